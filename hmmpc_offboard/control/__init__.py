@@ -1,0 +1,1 @@
+"""Pure control maths: numpy in, numpy out. No clocks, no I/O, no sockets."""

@@ -1,0 +1,184 @@
+"""Multi-rate composition of the control loops: position -> attitude -> rate -> torques.
+
+Owns the scheduling (each loop at its own rate, outer outputs held between ticks), the
+output level (torques for the in-process simulator or a torque-level autopilot, body rates
+or attitude for MAVLink), and the last-resort output guard: a non-finite output never leaves
+the cascade (the previous finite output is held and the event counted).
+
+Conventions: NED/FRD, SI; ``t`` is the caller's clock in seconds. Pure: no clocks, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal, Protocol
+
+import numpy as np
+
+from hmmpc_offboard.types import (
+    AttitudeSetpoint,
+    RateSetpoint,
+    Reference,
+    SolveInfo,
+    TorqueCommand,
+    VehicleState,
+)
+
+__all__ = ["AttitudeLoop", "Cascade", "PositionLoop", "RateLoop"]
+
+OutputLevel = Literal["torque", "rate", "attitude"]
+
+
+class PositionLoop(Protocol):
+    def update(self, state: VehicleState, ref: Reference, t: float) -> AttitudeSetpoint: ...
+    def reset(self) -> None: ...
+
+
+class AttitudeLoop(Protocol):
+    """Angle loop: attitude setpoint -> body-rate setpoint (or directly torques, as ADRC)."""
+
+    def update(
+        self, state: VehicleState, sp: AttitudeSetpoint, t: float
+    ) -> RateSetpoint | TorqueCommand: ...
+    def reset(self) -> None: ...
+
+
+class RateLoop(Protocol):
+    def update(self, state: VehicleState, sp: RateSetpoint, t: float) -> TorqueCommand: ...
+    def reset(self) -> None: ...
+
+
+def _finite_vec(a: np.ndarray) -> bool:
+    # A sum is non-finite iff some element is (inf - inf is nan); far cheaper than isfinite().all().
+    return math.isfinite(float(a.sum()))
+
+
+def _finite(cmd: Any) -> bool:
+    if isinstance(cmd, TorqueCommand):
+        return _finite_vec(cmd.tau_frd) and math.isfinite(cmd.thrust_n)
+    if isinstance(cmd, RateSetpoint):
+        return _finite_vec(cmd.omega_frd) and math.isfinite(cmd.thrust_n)
+    if isinstance(cmd, AttitudeSetpoint):
+        return (
+            _finite_vec(cmd.q_ned_frd)
+            and math.isfinite(cmd.thrust_n)
+            and math.isfinite(cmd.yaw_rate_ff_rad_s)
+        )
+    return False
+
+
+class Cascade:
+    """Runs position, attitude and rate loops at their own rates.
+
+    Call `update` at (at least) the fastest loop's rate. A loop runs when its tick is due;
+    between ticks its last output is held, as on an autopilot.
+
+    Parameters
+    ----------
+    position, attitude, rate
+        Loop objects; ``rate`` may be None when ``attitude`` outputs torques (ADRC) or when
+        the output level is "rate"/"attitude".
+    position_hz, attitude_hz, rate_hz
+        Loop rates.
+    output
+        "torque" (default), "rate" or "attitude": the level `update` returns.
+    """
+
+    def __init__(
+        self,
+        position: PositionLoop,
+        attitude: AttitudeLoop | None,
+        rate: RateLoop | None = None,
+        *,
+        position_hz: float = 50.0,
+        attitude_hz: float = 250.0,
+        rate_hz: float = 250.0,
+        output: OutputLevel = "torque",
+        name: str = "cascade",
+    ) -> None:
+        if output not in ("torque", "rate", "attitude"):
+            raise ValueError(f"output = {output!r}: allowed 'torque', 'rate', 'attitude'")
+        if output != "attitude" and attitude is None:
+            raise ValueError(f"output = {output!r} needs an attitude loop")
+        for key, hz in (
+            ("position_hz", position_hz),
+            ("attitude_hz", attitude_hz),
+            ("rate_hz", rate_hz),
+        ):
+            if not (0.0 < hz <= 10_000.0):
+                raise ValueError(f"{key} = {hz!r}: allowed (0, 10000] Hz")
+        self.position, self.attitude, self.rate = position, attitude, rate
+        self.periods = (1.0 / position_hz, 1.0 / attitude_hz, 1.0 / rate_hz)
+        self.output: OutputLevel = output
+        self.name = name
+        self.reset()
+
+    def reset(self) -> None:
+        for loop in (self.position, self.attitude, self.rate):
+            if loop is not None:
+                loop.reset()
+        self._next = [-np.inf, -np.inf, -np.inf]
+        self.attitude_sp: AttitudeSetpoint | None = None
+        self.rate_sp: RateSetpoint | None = None
+        self.torque: TorqueCommand | None = None
+        self.non_finite_count = 0
+
+    def _due(self, i: int, t: float) -> bool:
+        if t + 1e-9 < self._next[i]:
+            return False
+        # Keep the grid when on time; re-anchor after a stall so we never burst.
+        nxt = self._next[i] + self.periods[i]
+        self._next[i] = nxt if nxt > t else t + self.periods[i]
+        return True
+
+    def _guard(self, new: Any, old: Any) -> Any:
+        if _finite(new):
+            return new
+        self.non_finite_count += 1
+        return old
+
+    def update(
+        self, state: VehicleState, ref: Reference, t: float
+    ) -> TorqueCommand | RateSetpoint | AttitudeSetpoint:
+        """Advance the loops that are due at ``t`` and return the configured output level."""
+        if self._due(0, t) or self.attitude_sp is None:
+            sp = self.position.update(state, ref, t)
+            self.attitude_sp = self._guard(sp, self.attitude_sp)
+        if self.attitude_sp is None:  # position loop failed on its very first tick
+            raise ValueError("position loop produced a non-finite first output")
+        if self.output == "attitude":
+            return self.attitude_sp
+        assert self.attitude is not None
+        if self._due(1, t) or (self.rate_sp is None and self.torque is None):
+            out = self.attitude.update(state, self.attitude_sp, t)
+            if isinstance(out, TorqueCommand):
+                self.torque = self._guard(out, self.torque)
+                self.rate_sp = None
+            else:
+                self.rate_sp = self._guard(out, self.rate_sp)
+        if self.rate_sp is not None:
+            if self.output == "rate":
+                return self.rate_sp
+            if self.rate is None:
+                raise ValueError(
+                    "output 'torque' with a rate-setpoint angle loop needs a rate loop"
+                )
+            if self._due(2, t) or self.torque is None:
+                self.torque = self._guard(self.rate.update(state, self.rate_sp, t), self.torque)
+        elif self.output == "rate":
+            raise ValueError("this angle loop outputs torques; it cannot serve output 'rate'")
+        assert self.torque is not None
+        return self.torque
+
+    def solve_infos(self) -> dict[str, SolveInfo]:
+        """The latest `SolveInfo` of every loop that reports one (MPC loops do)."""
+        out: dict[str, SolveInfo] = {}
+        for key, loop in (
+            ("position", self.position),
+            ("attitude", self.attitude),
+            ("rate", self.rate),
+        ):
+            info = getattr(loop, "last_info", None)
+            if isinstance(info, SolveInfo):
+                out[key] = info
+        return out

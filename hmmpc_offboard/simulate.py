@@ -1,0 +1,248 @@
+"""In-process closed loop: a controller object flying the `sim_bridge` plant, no sockets.
+
+Owns the fixed-step co-simulation (plant at ``plant_dt_s`` with RK4, controller every
+``control_dt_s``, wind sampled at the control rate and held), disturbance injection, and the
+recorded time history (`SimResult`, exportable to CSV / NPZ).
+
+Conventions: NED/FRD, ``q_ned_frd`` [w, x, y, z], SI units, simulated time in seconds.
+The controller sees the true state (sensor models live in the bridge).
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from hmmpc_offboard.types import Reference, TorqueCommand, VehicleState
+from sim_bridge.dynamics import N_STATE, OMEGA, POS, QUAT, ROTOR, VEL, Quadrotor
+from sim_bridge.params import VehicleParams
+
+if TYPE_CHECKING:
+    from sim_bridge.wind import WindModel
+
+__all__ = ["Disturbance", "SimResult", "TorquePulses", "simulate"]
+
+
+class Controller(Protocol):
+    def update(self, state: VehicleState, ref: Reference, t: float) -> TorqueCommand: ...
+    def reset(self) -> None: ...
+
+
+class ReferenceSource(Protocol):
+    def at(self, t: float) -> Reference: ...
+
+
+class Disturbance(Protocol):
+    """External force (NED, N) and torque (FRD, N m) applied to the plant at time t."""
+
+    def wrench(self, t: float) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@dataclass(frozen=True)
+class TorquePulses:
+    """Rectangular body-torque (and optional force) pulses: ``(t_start_s, duration_s,
+    tau_frd_nm, force_ned_n)`` each."""
+
+    pulses: tuple[tuple[float, float, tuple[float, float, float], tuple[float, float, float]], ...]
+
+    def wrench(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        f = np.zeros(3)
+        tau = np.zeros(3)
+        for t0, dur, tq, fo in self.pulses:
+            if t0 <= t < t0 + dur:
+                tau += tq
+                f += fo
+        return f, tau
+
+
+@dataclass
+class SimResult:
+    """Time history at the control rate. Arrays have one row per control tick."""
+
+    t_s: np.ndarray
+    pos_ned: np.ndarray
+    vel_ned: np.ndarray
+    q_ned_frd: np.ndarray
+    omega_frd: np.ndarray
+    rotor_speed_rad_s: np.ndarray
+    ref_pos_ned: np.ndarray
+    ref_yaw_rad: np.ndarray
+    thrust_cmd_n: np.ndarray
+    tau_cmd_nm: np.ndarray
+    wind_ned: np.ndarray
+    q_sp_ned_frd: np.ndarray
+    omega_sp_frd: np.ndarray
+    solve_time_s: dict[str, np.ndarray] = field(default_factory=dict)
+    solve_ok: dict[str, np.ndarray] = field(default_factory=dict)
+    wall_time_s: float = 0.0
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Flat named columns (units in names) for CSV / pandas / PlotJuggler."""
+        cols: dict[str, np.ndarray] = {"t_s": self.t_s}
+
+        def put(prefix: str, arr: np.ndarray, names: str) -> None:
+            for i, n in enumerate(names.split()):
+                cols[f"{prefix}_{n}"] = arr[:, i]
+
+        put("pos", self.pos_ned, "n_m e_m d_m")
+        put("vel", self.vel_ned, "n_m_s e_m_s d_m_s")
+        put("q", self.q_ned_frd, "w x y z")
+        put("omega", self.omega_frd, "x_rad_s y_rad_s z_rad_s")
+        put("rotor", self.rotor_speed_rad_s, "1_rad_s 2_rad_s 3_rad_s 4_rad_s")
+        put("ref_pos", self.ref_pos_ned, "n_m e_m d_m")
+        cols["ref_yaw_rad"] = self.ref_yaw_rad
+        cols["thrust_cmd_n"] = self.thrust_cmd_n
+        put("tau_cmd", self.tau_cmd_nm, "x_nm y_nm z_nm")
+        put("wind", self.wind_ned, "n_m_s e_m_s d_m_s")
+        put("q_sp", self.q_sp_ned_frd, "w x y z")
+        put("omega_sp", self.omega_sp_frd, "x_rad_s y_rad_s z_rad_s")
+        for k, v in self.solve_time_s.items():
+            cols[f"solve_{k}_s"] = v
+        for k, v in self.solve_ok.items():
+            cols[f"solve_{k}_ok"] = v.astype(float)
+        return cols
+
+    def to_csv(self, path: str | Path) -> None:
+        cols = self.columns()
+        names = list(cols)
+        data = np.column_stack([cols[n] for n in names])
+        with Path(path).open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(names)
+            w.writerows(data.tolist())
+
+    def to_npz(self, path: str | Path) -> None:
+        np.savez_compressed(path, **self.columns())
+
+    def position_rmse_m(self, t_from_s: float = 0.0) -> np.ndarray:
+        """Whole-run position RMSE per NED axis from ``t_from_s`` on."""
+        m = self.t_s >= t_from_s
+        e = self.pos_ned[m] - self.ref_pos_ned[m]
+        return np.sqrt(np.mean(e * e, axis=0))
+
+
+def simulate(
+    controller: Controller,
+    params: VehicleParams,
+    reference: ReferenceSource,
+    *,
+    duration_s: float,
+    rng: np.random.Generator,
+    wind: WindModel | None = None,
+    disturbance: Disturbance | None = None,
+    plant_dt_s: float = 0.001,
+    control_dt_s: float = 0.004,
+    initial_pos_ned: np.ndarray | None = None,
+    initial_q_ned_frd: np.ndarray | None = None,
+    on_ground: bool = False,
+    progress: Callable[[float], None] | None = None,
+    wall_clock: Callable[[], float] | None = None,
+) -> SimResult:
+    """Fly ``controller`` against the nonlinear plant for ``duration_s``.
+
+    ``control_dt_s`` must be an integer multiple of ``plant_dt_s``. The plant starts at
+    ``initial_pos_ned`` (default: the reference at t = 0) with hover rotor speeds, or at rest
+    on the ground when ``on_ground``. ``wall_clock`` (e.g. ``time.perf_counter``) only fills
+    `SimResult.wall_time_s`; simulated time never depends on it.
+    """
+    ratio = control_dt_s / plant_dt_s
+    n_sub = round(ratio)
+    if n_sub < 1 or abs(ratio - n_sub) > 1e-9:
+        raise ValueError(
+            f"control_dt_s = {control_dt_s!r} must be an integer multiple of "
+            f"plant_dt_s = {plant_dt_s!r}"
+        )
+    n = round(duration_s / control_dt_s)
+    plant = Quadrotor(params)
+    ref0 = reference.at(0.0)
+    p0 = ref0.pos_ned if initial_pos_ned is None else np.asarray(initial_pos_ned, float)
+    if on_ground:
+        p0 = np.array([p0[0], p0[1], 0.0])
+    plant.reset(
+        pos_ned=p0, q_ned_frd=initial_q_ned_frd, rotor_speed_rad_s=0.0 if on_ground else None
+    )
+    if wind is not None:
+        wind.reset(rng)
+    controller.reset()
+    mixer = plant.mixer
+
+    rec = {
+        k: np.zeros((n, d))
+        for k, d in (
+            ("ref", 3),
+            ("tau", 3),
+            ("wind", 3),
+            ("qsp", 4),
+            ("wsp", 3),
+        )
+    }
+    xrec = np.zeros((n, N_STATE))
+    ref_yaw = np.zeros(n)
+    thrust = np.zeros(n)
+    solve_t: dict[str, np.ndarray] = {}
+    solve_ok: dict[str, np.ndarray] = {}
+    zero3 = np.zeros(3)
+    wind_now = zero3
+    t0_wall = wall_clock() if wall_clock else 0.0
+    x = plant.x
+    for k in range(n):
+        t = k * control_dt_s
+        xs = x.copy()  # one copy; the state's fields are views into it
+        xrec[k] = xs
+        state = VehicleState(
+            t_s=t, pos_ned=xs[0:3], vel_ned=xs[3:6], q_ned_frd=xs[6:10], omega_frd=xs[10:13]
+        )
+        ref = reference.at(t)
+        cmd = controller.update(state, ref, t)
+        rotor_cmd = mixer.allocate(cmd.thrust_n, cmd.tau_frd)
+        if wind is not None:
+            wind_now = wind.wind_ned(t, state.pos_ned, state.vel_ned)
+        f_ext, tau_ext = (zero3, zero3) if disturbance is None else disturbance.wrench(t)
+
+        rec["ref"][k] = ref.pos_ned
+        ref_yaw[k] = ref.yaw_rad
+        thrust[k] = cmd.thrust_n
+        rec["tau"][k] = cmd.tau_frd
+        rec["wind"][k] = wind_now
+        att_sp = getattr(controller, "attitude_sp", None)
+        if att_sp is not None:
+            rec["qsp"][k] = att_sp.q_ned_frd
+        rate_sp = getattr(controller, "rate_sp", None)
+        if rate_sp is not None:
+            rec["wsp"][k] = rate_sp.omega_frd
+        infos = getattr(controller, "solve_infos", None)
+        if infos is not None:
+            for name, info in infos().items():
+                if name not in solve_t:
+                    solve_t[name] = np.zeros(n)
+                    solve_ok[name] = np.ones(n, bool)
+                solve_t[name][k] = info.solve_time_s
+                solve_ok[name][k] = info.ok
+
+        plant.step(rotor_cmd, plant_dt_s, n_sub, wind_now, f_ext, tau_ext)
+        if progress is not None and k % 250 == 0:
+            progress(t)
+    wall = (wall_clock() - t0_wall) if wall_clock else 0.0
+    return SimResult(
+        t_s=np.arange(n) * control_dt_s,
+        pos_ned=xrec[:, POS],
+        vel_ned=xrec[:, VEL],
+        q_ned_frd=xrec[:, QUAT],
+        omega_frd=xrec[:, OMEGA],
+        rotor_speed_rad_s=xrec[:, ROTOR],
+        ref_pos_ned=rec["ref"],
+        ref_yaw_rad=ref_yaw,
+        thrust_cmd_n=thrust,
+        tau_cmd_nm=rec["tau"],
+        wind_ned=rec["wind"],
+        q_sp_ned_frd=rec["qsp"],
+        omega_sp_frd=rec["wsp"],
+        solve_time_s=solve_t,
+        solve_ok=solve_ok,
+        wall_time_s=wall,
+    )

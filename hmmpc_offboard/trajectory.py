@@ -1,0 +1,126 @@
+"""References: hover, step, the paper's helix, and waypoint/trajectory files.
+
+Each reference is an object with ``at(t) -> Reference``. NED: altitude is -z. Yaw in rad
+about z_NED (0 = north, positive towards east).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.types import Reference
+
+__all__ = ["Helix", "Hover", "Step", "WaypointTrajectory"]
+
+
+@dataclass(frozen=True)
+class Hover:
+    pos_ned: tuple[float, float, float] = (0.0, 0.0, -5.0)
+    yaw_rad: float = 0.0
+
+    def at(self, t: float) -> Reference:
+        return Reference(t_s=t, pos_ned=np.array(self.pos_ned, float), yaw_rad=self.yaw_rad)
+
+
+@dataclass(frozen=True)
+class Step:
+    """Hover at ``start`` then jump to ``end`` at ``t_step_s`` (no feed-forward)."""
+
+    start_ned: tuple[float, float, float] = (0.0, 0.0, -5.0)
+    end_ned: tuple[float, float, float] = (1.0, 0.0, -5.0)
+    t_step_s: float = 1.0
+    yaw_rad: float = 0.0
+
+    def at(self, t: float) -> Reference:
+        p = self.end_ned if t >= self.t_step_s else self.start_ned
+        return Reference(t_s=t, pos_ned=np.array(p, float), yaw_rad=self.yaw_rad)
+
+
+@dataclass(frozen=True)
+class Helix:
+    """The paper's helix (PAPER-NOTES section 6): radius 2 m at 0.025 Hz, climbing linearly
+    from ``alt_start_m`` to ``alt_end_m`` over ``duration_s``; yaw = horizontal velocity
+    heading (so it turns at the angular rate of the circle)."""
+
+    radius_m: float = 2.0
+    freq_hz: float = 0.025
+    alt_start_m: float = 5.0
+    alt_end_m: float = 25.0
+    duration_s: float = 100.0
+    yaw_from_velocity: bool = True
+
+    def at(self, t: float) -> Reference:
+        w = 2 * math.pi * self.freq_hz
+        r = self.radius_m
+        climb = (self.alt_end_m - self.alt_start_m) / self.duration_s
+        tc = min(max(t, 0.0), self.duration_s)
+        c, s = math.cos(w * tc), math.sin(w * tc)
+        vz = -climb if 0.0 <= t <= self.duration_s else 0.0
+        pos = np.array([r * c, r * s, -(self.alt_start_m + climb * tc)])
+        vel = np.array([-r * w * s, r * w * c, vz])
+        acc = np.array([-r * w * w * c, -r * w * w * s, 0.0])
+        yaw, yaw_rate = 0.0, 0.0
+        if self.yaw_from_velocity:
+            yaw = math.atan2(vel[1], vel[0])
+            yaw_rate = w
+        return Reference(
+            t_s=t, pos_ned=pos, vel_ned=vel, acc_ned=acc, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate
+        )
+
+
+class WaypointTrajectory:
+    """Piecewise-linear trajectory from a CSV with columns ``t_s,n_m,e_m,d_m[,yaw_rad]``.
+
+    Velocity is the segment slope; before the first / after the last row the end points hold.
+    """
+
+    def __init__(self, t_s: np.ndarray, pos_ned: np.ndarray, yaw_rad: np.ndarray) -> None:
+        if len(t_s) < 1 or np.any(np.diff(t_s) <= 0):
+            raise ConfigError("waypoints: t_s must be strictly increasing with at least one row")
+        if not (np.all(np.isfinite(pos_ned)) and np.all(np.isfinite(yaw_rad))):
+            raise ConfigError("waypoints: non-finite position or yaw")
+        self.t_s, self.pos_ned, self.yaw_rad = t_s, pos_ned, yaw_rad
+
+    @classmethod
+    def from_csv(cls, path: str | Path) -> WaypointTrajectory:
+        rows = []
+        with Path(path).open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            need = {"t_s", "n_m", "e_m", "d_m"}
+            if reader.fieldnames is None or not need <= set(reader.fieldnames):
+                raise ConfigError(f"{path}: header must contain {sorted(need)} (optional yaw_rad)")
+            for i, row in enumerate(reader, start=2):
+                try:
+                    rows.append(
+                        [
+                            float(row["t_s"]),
+                            float(row["n_m"]),
+                            float(row["e_m"]),
+                            float(row["d_m"]),
+                            float(row.get("yaw_rad") or 0.0),
+                        ]
+                    )
+                except ValueError as exc:
+                    raise ConfigError(f"{path}:{i}: {exc}") from exc
+        a = np.array(rows, float).reshape(-1, 5)
+        return cls(a[:, 0], a[:, 1:4], a[:, 4])
+
+    def at(self, t: float) -> Reference:
+        ts = self.t_s
+        if t <= ts[0] or len(ts) == 1:
+            return Reference(t_s=t, pos_ned=self.pos_ned[0].copy(), yaw_rad=float(self.yaw_rad[0]))
+        if t >= ts[-1]:
+            return Reference(
+                t_s=t, pos_ned=self.pos_ned[-1].copy(), yaw_rad=float(self.yaw_rad[-1])
+            )
+        i = int(np.searchsorted(ts, t) - 1)
+        f = (t - ts[i]) / (ts[i + 1] - ts[i])
+        p = self.pos_ned[i] + f * (self.pos_ned[i + 1] - self.pos_ned[i])
+        v = (self.pos_ned[i + 1] - self.pos_ned[i]) / (ts[i + 1] - ts[i])
+        return Reference(t_s=t, pos_ned=p, vel_ned=v, yaw_rad=float(self.yaw_rad[i]))
