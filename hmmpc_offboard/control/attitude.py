@@ -1,0 +1,158 @@
+"""Angle loop: robust H-infinity law and the MPC built on it ("H-MMPC"), plus the LQR and
+plain-MPC ablations, all mapping an attitude setpoint to a body-rate setpoint.
+
+Owns the angle-loop design (PAPER-NOTES sections 3-4, the corrected maths):
+
+* Design model (`model.angle_model`): per body axis ``theta' = omega``,
+  ``omega' = (omega_sp - omega) / tau_r`` -- the rate loop below (our rate MPC, or the
+  autopilot's over MAVLink) closing as a first-order lag, so the angle law is not designed
+  against an ideal rate actuator. A disturbance ``d`` (rad/s^2) enters the rate channel
+  (E = [0; I]): a torque disturbance over J, the thing gusts and pulses do.
+* H-infinity: the discrete game DARE at the loop rate (`hinf.synthesize`, margin over
+  gamma_opt) gives ``u = -K x`` with ``||T_zd||_inf < gamma`` and the value matrix X.
+* H-MMPC: constrained incremental MPC (OSQP) over the same model whose terminal cost is the
+  game-ARE X (the H-infinity receding-horizon form of Chen, Scherer & Allgower 1997 /
+  Magni et al. 2003) rather than pre-stabilised prediction ``u = -K x + c``: with the
+  terminal cost form the QP keeps the physical input as decision variable, so rate limits
+  and increment limits are plain box constraints and the Hessian conditioning does not
+  depend on how aggressive K is; the H-infinity law remains the exact fallback whenever the
+  solver fails, hits its iteration cap or returns non-finite values.
+* Ablations: ``"hinf"`` (the law alone), ``"lqr"`` (gamma -> inf), ``"mpc"`` (the same MPC
+  with the LQR Riccati solution as terminal cost and LQR fallback).
+
+State: ``x = [theta(3), omega(3)]`` with ``theta`` the small-angle attitude relative to the
+setpoint (minus the rotation vector from the attitude to the setpoint, body FRD) and
+``omega`` the body rate; the reference is ``[0, omega_ff]`` with the yaw-rate feed-forward.
+
+Conventions: FRD, rad, rad/s; ``t`` in seconds. Pure: no clocks, no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from hmmpc_offboard.control.hinf import HinfDesign, lqr, synthesize
+from hmmpc_offboard.control.mpc import IncrementalMPC
+from hmmpc_offboard.frames import quat_error_rotvec
+from hmmpc_offboard.model import angle_model, zoh
+from hmmpc_offboard.types import AttitudeSetpoint, RateSetpoint, SolveInfo, VehicleState
+from sim_bridge.configschema import param
+
+__all__ = ["AngleLoop", "AngleLoopConfig", "design_angle_loop"]
+
+Mode = Literal["hmmpc", "mpc", "hinf", "lqr"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class AngleLoopConfig:
+    rate_hz: float = param(250.0, lo=20.0, hi=2000.0, unit="Hz")
+    horizon: int = param(10, lo=1, hi=200)
+    rate_tau_s: tuple[float, ...] = param(
+        (0.04, 0.04, 0.06), lo=0.001, hi=1.0, length=3, unit="s", doc="inner rate-loop lag"
+    )
+    q_angle: tuple[float, ...] = param((100.0, 100.0, 40.0), lo=0.0, hi=1e6, length=3)
+    q_rate: tuple[float, ...] = param((1.0, 1.0, 1.0), lo=0.0, hi=1e6, length=3)
+    r_rate_sp: tuple[float, ...] = param((2.0, 2.0, 4.0), lo=1e-9, hi=1e9, length=3)
+    rd_rate_sp: tuple[float, ...] = param((0.02, 0.02, 0.02), lo=0.0, hi=1e9, length=3)
+    gamma_margin: float = param(1.1, lo=1.0, lo_open=True, hi=10.0, doc="gamma / gamma_opt")
+    rate_max_rad_s: tuple[float, ...] = param(
+        (3.84, 3.84, 3.49), lo=0.1, hi=50.0, length=3, unit="rad/s"
+    )
+    rate_sp_step_max_rad_s: float = param(
+        2.0, lo=0.01, hi=100.0, unit="rad/s", doc="|delta u| per tick"
+    )
+    soft_rate_factor: float = param(1.2, lo=1.0, hi=10.0, doc="soft |omega| bound / rate_max")
+    max_iter: int = param(60, lo=1, hi=10000)
+
+
+@dataclass(frozen=True)
+class AngleLoopDesign:
+    """Everything the angle loop derives from the config once: discrete model, gains."""
+
+    ad: np.ndarray
+    bd: np.ndarray
+    ed: np.ndarray
+    q: np.ndarray
+    r: np.ndarray
+    hinf: HinfDesign
+    k_lqr: np.ndarray
+    p_lqr: np.ndarray
+
+
+def design_angle_loop(cfg: AngleLoopConfig) -> AngleLoopDesign:
+    """Discretise the design model and solve the H-infinity and LQR problems (per sample)."""
+    dt = 1.0 / cfg.rate_hz
+    a, b, e = angle_model(np.asarray(cfg.rate_tau_s))
+    ad, bd = zoh(a, b, dt)
+    _, ed = zoh(a, e, dt)
+    # Per-sample weights without a dt factor: K and the margin over gamma_opt do not change
+    # under a common scaling of Q and R, but OSQP's absolute tolerances need O(1) costs.
+    q = np.diag(np.concatenate([cfg.q_angle, cfg.q_rate]))
+    r = np.diag(cfg.r_rate_sp)
+    h = synthesize(ad, bd, ed, q, r, margin=cfg.gamma_margin, dt_s=dt)
+    k_lqr, p_lqr = lqr(ad, bd, q, r, dt_s=dt)
+    return AngleLoopDesign(ad, bd, ed, q, r, h, k_lqr, p_lqr)
+
+
+class AngleLoop:
+    """Attitude setpoint -> body-rate setpoint, in one of the four modes."""
+
+    def __init__(self, cfg: AngleLoopConfig | None = None, mode: Mode = "hmmpc") -> None:
+        if mode not in ("hmmpc", "mpc", "hinf", "lqr"):
+            raise ValueError(f"mode = {mode!r}: allowed 'hmmpc', 'mpc', 'hinf', 'lqr'")
+        self.cfg = cfg = cfg or AngleLoopConfig()
+        self.mode: Mode = mode
+        self.design = d = design_angle_loop(cfg)
+        self.k = d.hinf.K if mode in ("hmmpc", "hinf") else d.k_lqr
+        self.rate_max = np.asarray(cfg.rate_max_rad_s, float)
+        self.mpc: IncrementalMPC | None = None
+        if mode in ("hmmpc", "mpc"):
+            terminal = d.hinf.X if mode == "hmmpc" else d.p_lqr
+            soft = self.rate_max * cfg.soft_rate_factor
+            inf3 = np.full(3, np.inf)
+            self.mpc = IncrementalMPC(
+                d.ad,
+                d.bd,
+                horizon=cfg.horizon,
+                Q=d.q,
+                Rd=np.diag(cfg.rd_rate_sp),
+                Ru=d.r,
+                P=terminal,
+                u_min=-self.rate_max,
+                u_max=self.rate_max,
+                du_max=np.full(3, cfg.rate_sp_step_max_rad_s),
+                x_min=np.concatenate([-inf3, -soft]),
+                x_max=np.concatenate([inf3, soft]),
+                max_iter=cfg.max_iter,
+            )
+        self.reset()
+
+    def reset(self) -> None:
+        if self.mpc is not None:
+            self.mpc.reset()
+        self._u_prev = np.zeros(3)
+        self.last_info = SolveInfo(status="law", ok=True)
+        self.fallback_count = 0
+
+    def _law(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+        return np.clip(u_ref - self.k @ (x - x_ref), -self.rate_max, self.rate_max)
+
+    def update(self, state: VehicleState, sp: AttitudeSetpoint, t: float) -> RateSetpoint:
+        theta = -quat_error_rotvec(state.q_ned_frd, sp.q_ned_frd)
+        ff = np.array([0.0, 0.0, sp.yaw_rate_ff_rad_s])
+        x = np.concatenate([theta, state.omega_frd])
+        x_ref = np.concatenate([np.zeros(3), ff])
+        if self.mpc is None:
+            u = self._law(x, x_ref, ff)
+        else:
+            u, info = self.mpc.solve(x, self._u_prev, x_ref, ff)
+            if u is None:
+                u = self._law(x, x_ref, ff)
+                info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)
+                self.fallback_count += 1
+            self.last_info = info
+        self._u_prev = u
+        return RateSetpoint(omega_frd=u, thrust_n=sp.thrust_n)

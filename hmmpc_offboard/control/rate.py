@@ -1,0 +1,116 @@
+"""Angular-velocity loop: constrained incremental MPC from body-rate setpoint to body torques.
+
+Owns the rate MPC of the paper's dual cascade and its fallback. Design model (`model.rate_model`):
+``omega' = J^-1 (tau_act + d)``, ``tau_act' = (tau_cmd - tau_act) / tau_motor``, with the
+gyroscopic ``omega x J omega`` fed forward (so the linear model holds at any rate) and an
+input-disturbance estimate ``d`` (N m) from a first-order observer, which makes the loop
+offset-free against steady torque disturbances (CG offset, motor mismatch, wind moments).
+Torque bounds come from the rotor limits through the mixer (`NominalModel.torque_max_nm`).
+On solver failure the loop falls back to the LQR gain of the same weights (never to zero).
+
+Conventions: FRD body axes, rad/s, N m; ``t`` in seconds. Pure: no clocks, no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hmmpc_offboard.control.hinf import lqr
+from hmmpc_offboard.control.mpc import IncrementalMPC
+from hmmpc_offboard.model import NominalModel, rate_model, zoh
+from hmmpc_offboard.types import RateSetpoint, SolveInfo, TorqueCommand, VehicleState
+from sim_bridge.configschema import param
+
+__all__ = ["RateMPC", "RateMPCConfig"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RateMPCConfig:
+    rate_hz: float = param(250.0, lo=50.0, hi=2000.0, unit="Hz")
+    horizon: int = param(8, lo=1, hi=100)
+    q_rate: tuple[float, ...] = param((1.0, 1.0, 0.5), lo=0.0, hi=1e6, length=3, doc="(rad/s)^-2")
+    r_torque: tuple[float, ...] = param(
+        (20.0, 20.0, 20.0), lo=1e-9, hi=1e9, length=3, doc="per (N m)^2 on |tau - tau_ref|"
+    )
+    rd_torque: tuple[float, ...] = param((2.0, 2.0, 2.0), lo=0.0, hi=1e9, length=3)
+    torque_margin: float = param(0.9, lo=0.1, hi=1.0, doc="fraction of mixer authority used")
+    disturbance_tau_s: float = param(0.1, lo=0.005, hi=10.0, unit="s", doc="observer time constant")
+    max_iter: int = param(60, lo=1, hi=10000)
+    r_scale_by_inertia: bool = param(
+        True, doc="weights r_torque are per J^2 (airframe-independent)"
+    )
+
+
+class RateMPC:
+    """Body-rate setpoint -> torque command through a constrained OSQP MPC."""
+
+    def __init__(self, model: NominalModel, cfg: RateMPCConfig | None = None) -> None:
+        self.cfg = cfg = cfg or RateMPCConfig()
+        self.model = model
+        self.dt = 1.0 / cfg.rate_hz
+        j = np.asarray(model.inertia_kg_m2, float)
+        self._j = j
+        a, b = rate_model(j, model.motor_tau_s)
+        self.ad, self.bd = zoh(a, b, self.dt)
+        q = np.diag(np.concatenate([cfg.q_rate, np.full(3, 1e-6)]))
+        # Weights in angular-acceleration units (per J^2, with 1e-4 so the defaults are O(1)):
+        # the same numbers then fit a 0.7 kg and a 2 kg airframe.
+        scale = 1e-4 / j**2 if cfg.r_scale_by_inertia else np.ones(3)
+        r = np.diag(np.asarray(cfg.r_torque) * scale)
+        rd = np.diag(np.asarray(cfg.rd_torque) * scale)
+        self.k_lqr, p_lqr = lqr(self.ad, self.bd, q, r, dt_s=self.dt)
+        self.tau_max = model.torque_max_nm * cfg.torque_margin
+        self.mpc = IncrementalMPC(
+            self.ad,
+            self.bd,
+            horizon=cfg.horizon,
+            Q=q,
+            Rd=rd,
+            Ru=r,
+            P=p_lqr,
+            u_min=-self.tau_max,
+            u_max=self.tau_max,
+            max_iter=cfg.max_iter,
+        )
+        # Disturbance enters like torque but without the motor lag: w = B_d * d.
+        self._e_d = np.zeros((6, 3))
+        self._e_d[:3, :] = np.diag(self.dt / j)
+        self.reset()
+
+    def reset(self) -> None:
+        self.mpc.reset()
+        self._tau_act = np.zeros(3)
+        self._tau_cmd = np.zeros(3)
+        self._d_hat = np.zeros(3)
+        self._omega_last: np.ndarray | None = None
+        self.last_info = SolveInfo()
+        self.fallback_count = 0
+
+    def update(self, state: VehicleState, sp: RateSetpoint, t: float) -> TorqueCommand:
+        omega = np.asarray(state.omega_frd, float)
+        j = self._j
+        gyro = np.cross(omega, j * omega)
+        if self._omega_last is not None:
+            # Observer: measured angular acceleration vs the torque we believe acts.
+            alpha = (omega - self._omega_last) / self.dt
+            resid = j * alpha + gyro - self._tau_act - self._d_hat
+            self._d_hat = self._d_hat + (self.dt / self.cfg.disturbance_tau_s) * resid
+            self._d_hat = np.clip(self._d_hat, -self.tau_max, self.tau_max)
+        self._omega_last = omega.copy()
+        x0 = np.concatenate([omega, self._tau_act])
+        x_ref = np.concatenate([sp.omega_frd, -self._d_hat])
+        u_ref = -self._d_hat
+        w = self._e_d @ self._d_hat
+        u, info = self.mpc.solve(x0, self._tau_cmd, x_ref, u_ref, affine=w)
+        if u is None:
+            u = np.clip(u_ref - self.k_lqr @ (x0 - x_ref), -self.tau_max, self.tau_max)
+            info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)
+            self.fallback_count += 1
+        self.last_info = info
+        self._tau_cmd = u
+        # Predict the achieved torque one step ahead through the rotor lag.
+        lag = np.exp(-self.dt / self.model.motor_tau_s)
+        self._tau_act = lag * self._tau_act + (1.0 - lag) * u
+        return TorqueCommand(tau_frd=u + gyro, thrust_n=sp.thrust_n)
