@@ -43,6 +43,11 @@ def build_controller(name: str, model: NominalModel, *, output: OutputLevel = "t
     if name in ("px4", "pid"):
         attitude, rate = AttitudeP(), RatePID(model.torque_max_nm)
     elif name == "adrc":
+        if output == "rate":
+            raise ConfigError(
+                "controller 'adrc' maps angles straight to torques; it has no body-rate "
+                "output (use output 'torque' or 'attitude', or another controller)"
+            )
         attitude, rate = ADRCAttitude(model), None
     else:
         attitude, rate = AngleLoop(mode=name), RateMPC(model)  # type: ignore[arg-type]
@@ -55,4 +60,5 @@ def build_controller(name: str, model: NominalModel, *, output: OutputLevel = "t
         rate_hz=250.0,
         output=output,
         name=name,
+        hover_thrust_n=model.hover_thrust_n,
     )

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 __all__ = [
+    "cross3",
     "enu_from_ned",
     "euler_from_quat",
     "euler_from_quat_array",
@@ -24,6 +25,13 @@ __all__ = [
     "rot_from_quat",
     "wrap_pi",
 ]
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for 3-vectors; np.cross costs ~10 us on 3-vectors and this runs every tick."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -67,6 +67,38 @@ def _finite(cmd: Any) -> bool:
     return False
 
 
+# Physically implausible magnitudes are treated like NaN: finite garbage (1e308) would
+# overflow inside the loops just the same.
+_POS_MAX_M, _VEL_MAX_M_S, _OMEGA_MAX_RAD_S = 1e6, 500.0, 100.0
+
+
+def _state_finite(s: VehicleState) -> bool:
+    if not (
+        math.isfinite(s.t_s)
+        and _finite_vec(s.pos_ned)
+        and _finite_vec(s.vel_ned)
+        and _finite_vec(s.q_ned_frd)
+        and _finite_vec(s.omega_frd)
+    ):
+        return False
+    return (
+        float(np.abs(s.pos_ned).max()) < _POS_MAX_M
+        and float(np.abs(s.vel_ned).max()) < _VEL_MAX_M_S
+        and float(np.abs(s.omega_frd).max()) < _OMEGA_MAX_RAD_S
+        and abs(float(s.q_ned_frd @ s.q_ned_frd) - 1.0) < 0.1
+    )
+
+
+def _ref_finite(r: Reference) -> bool:
+    return (
+        _finite_vec(r.pos_ned)
+        and _finite_vec(r.vel_ned)
+        and _finite_vec(r.acc_ned)
+        and math.isfinite(r.yaw_rad)
+        and math.isfinite(r.yaw_rate_rad_s)
+    )
+
+
 class Cascade:
     """Runs position, attitude and rate loops at their own rates.
 
@@ -95,6 +127,7 @@ class Cascade:
         rate_hz: float = 250.0,
         output: OutputLevel = "torque",
         name: str = "cascade",
+        hover_thrust_n: float = 0.0,
     ) -> None:
         if output not in ("torque", "rate", "attitude"):
             raise ValueError(f"output = {output!r}: allowed 'torque', 'rate', 'attitude'")
@@ -111,6 +144,11 @@ class Cascade:
         self.periods = (1.0 / position_hz, 1.0 / attitude_hz, 1.0 / rate_hz)
         self.output: OutputLevel = output
         self.name = name
+        # What a loop's output falls back to if it has never produced a finite value:
+        # level, no rotation, hover thrust (the least surprising thing for an airborne vehicle).
+        self._safe_att = AttitudeSetpoint(np.array([1.0, 0.0, 0.0, 0.0]), hover_thrust_n)
+        self._safe_rate = RateSetpoint(np.zeros(3), hover_thrust_n)
+        self._safe_torque = TorqueCommand(np.zeros(3), hover_thrust_n)
         self.reset()
 
     def reset(self) -> None:
@@ -122,6 +160,14 @@ class Cascade:
         self.rate_sp: RateSetpoint | None = None
         self.torque: TorqueCommand | None = None
         self.non_finite_count = 0
+        self.rejected_input_count = 0
+
+    def _held(self) -> TorqueCommand | RateSetpoint | AttitudeSetpoint:
+        if self.output == "attitude":
+            return self.attitude_sp or self._safe_att
+        if self.output == "rate":
+            return self.rate_sp or self._safe_rate
+        return self.torque or self._safe_torque
 
     def _due(self, i: int, t: float) -> bool:
         if t + 1e-9 < self._next[i]:
@@ -131,31 +177,40 @@ class Cascade:
         self._next[i] = nxt if nxt > t else t + self.periods[i]
         return True
 
-    def _guard(self, new: Any, old: Any) -> Any:
+    def _guard(self, new: Any, old: Any, safe: Any) -> Any:
         if _finite(new):
             return new
         self.non_finite_count += 1
-        return old
+        return old if old is not None else safe
 
     def update(
         self, state: VehicleState, ref: Reference, t: float
     ) -> TorqueCommand | RateSetpoint | AttitudeSetpoint:
-        """Advance the loops that are due at ``t`` and return the configured output level."""
+        """Advance the loops that are due at ``t`` and return the configured output level.
+
+        Never returns a non-finite value. A non-finite state or reference never reaches the
+        loops (their observers and warm starts would stay poisoned): the previous output is
+        held and `rejected_input_count` counted. A loop whose output is not finite
+        (numerical failure) is replaced by its previous output, or a level/hover default.
+        """
+        if not (_state_finite(state) and _ref_finite(ref)):
+            self.rejected_input_count += 1
+            return self._held()
         if self._due(0, t) or self.attitude_sp is None:
             sp = self.position.update(state, ref, t)
-            self.attitude_sp = self._guard(sp, self.attitude_sp)
-        if self.attitude_sp is None:  # position loop failed on its very first tick
-            raise ValueError("position loop produced a non-finite first output")
+            self.attitude_sp = self._guard(sp, self.attitude_sp, self._safe_att)
         if self.output == "attitude":
             return self.attitude_sp
         assert self.attitude is not None
         if self._due(1, t) or (self.rate_sp is None and self.torque is None):
             out = self.attitude.update(state, self.attitude_sp, t)
             if isinstance(out, TorqueCommand):
-                self.torque = self._guard(out, self.torque)
+                if self.output == "rate":
+                    raise ValueError("this angle loop outputs torques; it cannot serve 'rate'")
+                self.torque = self._guard(out, self.torque, self._safe_torque)
                 self.rate_sp = None
             else:
-                self.rate_sp = self._guard(out, self.rate_sp)
+                self.rate_sp = self._guard(out, self.rate_sp, self._safe_rate)
         if self.rate_sp is not None:
             if self.output == "rate":
                 return self.rate_sp
@@ -164,9 +219,8 @@ class Cascade:
                     "output 'torque' with a rate-setpoint angle loop needs a rate loop"
                 )
             if self._due(2, t) or self.torque is None:
-                self.torque = self._guard(self.rate.update(state, self.rate_sp, t), self.torque)
-        elif self.output == "rate":
-            raise ValueError("this angle loop outputs torques; it cannot serve output 'rate'")
+                out_t = self.rate.update(state, self.rate_sp, t)
+                self.torque = self._guard(out_t, self.torque, self._safe_torque)
         assert self.torque is not None
         return self.torque
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hmmpc_offboard.frames import quat_error_rotvec, quat_from_rot
+from hmmpc_offboard.frames import cross3, quat_error_rotvec, quat_from_rot
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.types import (
     AttitudeSetpoint,
@@ -38,13 +38,6 @@ __all__ = [
 ]
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # np.cross costs ~10 us on 3-vectors; this runs every position tick.
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 def _clip(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
     # np.clip's Python wrapper dominates on 3-vectors; the raw ufuncs are ~5x cheaper.
     return np.minimum(np.maximum(x, lo), hi)
@@ -64,13 +57,13 @@ def attitude_from_thrust_vector(
         s = math.sin(tilt_max_rad) / max(horiz, 1e-9)
         zb = np.array([zb[0] * s, zb[1] * s, math.cos(tilt_max_rad)])
     y_c = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
-    x_b = _cross(y_c, zb)
+    x_b = cross3(y_c, zb)
     nx = math.sqrt(x_b[0] ** 2 + x_b[1] ** 2 + x_b[2] ** 2)
     if nx < 1e-6:
         x_b = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     else:
         x_b = x_b / nx
-    y_b = _cross(zb, x_b)
+    y_b = cross3(zb, x_b)
     rot = np.column_stack([x_b, y_b, zb])
     thrust = max(0.0, float(-(f_ned @ zb)))
     return quat_from_rot(rot), thrust

@@ -19,6 +19,7 @@ import numpy as np
 
 from hmmpc_offboard.control.hinf import lqr
 from hmmpc_offboard.control.mpc import IncrementalMPC
+from hmmpc_offboard.frames import cross3
 from hmmpc_offboard.model import NominalModel, rate_model, zoh
 from hmmpc_offboard.types import RateSetpoint, SolveInfo, TorqueCommand, VehicleState
 from sim_bridge.configschema import param
@@ -91,7 +92,7 @@ class RateMPC:
     def update(self, state: VehicleState, sp: RateSetpoint, t: float) -> TorqueCommand:
         omega = np.asarray(state.omega_frd, float)
         j = self._j
-        gyro = np.cross(omega, j * omega)
+        gyro = cross3(omega, j * omega)
         if self._omega_last is not None:
             # Observer: measured angular acceleration vs the torque we believe acts.
             alpha = (omega - self._omega_last) / self.dt

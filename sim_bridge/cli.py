@@ -1,0 +1,218 @@
+"""The ``sim-bridge`` command line (also ``python -m sim_bridge.cli``).
+
+Owns argument parsing, the subcommand registry and the exit-code convention: 0 on success,
+2 on bad arguments or configuration (one ``sim-bridge ...: error: ...`` line on stderr, no
+traceback). Subcommands import their heavy modules lazily so ``sim-bridge --help`` is fast.
+
+Adding a subcommand: write ``_add_<name>(subparsers)`` that creates its parser with
+``subparsers.add_parser(...)`` and calls ``set_defaults(handler=<fn(args) -> int>)``, then
+append it to `SUBCOMMANDS`. Handlers raise `UsageError` (or let `ConfigError` propagate)
+for bad input.
+
+``wind`` subcommand
+-------------------
+Samples a Dryden turbulence layer at a fixed altitude and airspeed (u axis along
+``--direction-from-deg``) on its own grid t = k dt, k = 0 .. floor(T / dt), and writes
+``t_s,wn_m_s,we_m_s,wd_m_s`` (NED, m/s). ``--config FILE.toml`` adds that wind file's
+layers (steady, gusts, even another Dryden) on top, evaluated for a vehicle hovering at
+``--altitude-m``; the flag-defined Dryden layer keeps the same samples with or without it.
+``--stats`` prints the flag-defined Dryden's sigma and length scale per axis as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from sim_bridge.errors import ConfigError
+
+__all__ = ["SUBCOMMANDS", "UsageError", "build_parser", "main"]
+
+PROG = "sim-bridge"
+
+
+class UsageError(Exception):
+    """Bad command-line input; main() prints the message and returns 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    # argparse would print the usage block and sys.exit(2); we want one line and a return
+    # value so main() is callable in-process.
+    def error(self, message: str) -> Any:
+        raise UsageError(f"{self.prog}: error: {message}")
+
+
+def _number(kind: str) -> Callable[[str], float]:
+    """argparse type: a finite float, checked against ``kind`` ("any", ">=0", ">0")."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+        if kind == ">=0" and value < 0.0:
+            raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+        if kind == ">0" and value <= 0.0:
+            raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+# --------------------------------------------------------------------------------------
+# wind
+# --------------------------------------------------------------------------------------
+
+
+def _add_wind(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "wind",
+        help="sample Dryden turbulence to CSV / print its statistics",
+        description="Sample Dryden turbulence (MIL-HDBK-1797 low altitude) at a fixed "
+        "altitude and airspeed; write t_s,wn_m_s,we_m_s,wd_m_s (NED) to CSV.",
+    )
+    p.add_argument("--altitude-m", type=_number(">=0"), required=True, help="h above ground, m")
+    p.add_argument("--w20-m-s", type=_number(">=0"), required=True, help="wind at 6.096 m, m/s")
+    p.add_argument("--airspeed-m-s", type=_number(">0"), required=True, help="airspeed V, m/s")
+    p.add_argument("--dt-s", type=_number(">0"), default=0.01, help="sample time (0.01)")
+    p.add_argument("--duration-s", type=_number(">=0"), default=60.0, help="length (60)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (0)")
+    p.add_argument(
+        "--direction-from-deg",
+        type=_number("any"),
+        default=0.0,
+        help="mean wind from-direction orienting the u axis, deg from north (0)",
+    )
+    p.add_argument("--config", metavar="FILE.toml", help="add this wind file's layers")
+    p.add_argument("--out", metavar="FILE.csv", help="CSV output (required without --stats)")
+    p.add_argument("--stats", action="store_true", help="print sigma, L per axis as JSON")
+    p.set_defaults(handler=_run_wind)
+
+
+def _run_wind(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from sim_bridge.configschema import from_table
+    from sim_bridge.wind import DrydenConfig, DrydenWind, WindModel, WindSum, load_wind
+
+    prog = f"{PROG} wind"
+    if args.out is None and not args.stats:
+        raise UsageError(f"{prog}: error: --out FILE.csv is required unless --stats is given")
+    table = {
+        "w20_m_s": args.w20_m_s,
+        "altitude_m": args.altitude_m,
+        "airspeed_m_s": args.airspeed_m_s,
+        "dt_s": args.dt_s,
+        "direction_from_deg": args.direction_from_deg,
+    }
+    try:  # the config ranges (e.g. h <= 304.8 m) apply to the flags too
+        cfg = from_table(DrydenConfig, table)
+    except ConfigError as exc:
+        msg = str(exc)
+        for key in table:  # name the flag the user typed, not the config key
+            msg = msg.replace(f"{key} = ", f"--{key.replace('_', '-')} = ", 1)
+        raise UsageError(f"{prog}: error: {msg}") from None
+    dryden = DrydenWind(
+        cfg.w20_m_s,
+        altitude_m=cfg.altitude_m,
+        airspeed_m_s=cfg.airspeed_m_s,
+        dt_s=cfg.dt_s,
+        direction_from_deg=cfg.direction_from_deg,
+    )
+    extra: dict[str, WindModel] = {}
+    if args.config is not None:
+        extra = {f"config.{k}": v for k, v in load_wind(args.config).layers.items()}
+
+    fh = None
+    if args.out is not None:
+        try:  # open first so a bad path fails before any work
+            fh = open(args.out, "w", encoding="ascii", newline="")
+        except OSError as exc:
+            raise UsageError(f"{prog}: error: cannot write {args.out}: {exc.strerror}") from None
+    try:
+        if args.stats:
+            print(json.dumps(dryden.stats(), indent=2))
+        if fh is None:
+            return 0
+        n = math.floor(args.duration_s / cfg.dt_s + 1e-9) + 1
+        # One WindSum owns the seeding, so the Dryden stream is named "dryden" whether or
+        # not --config adds layers.
+        total = WindSum({"dryden": dryden, **extra})
+        total.reset(np.random.default_rng(args.seed))
+        wind = dryden.generate(n)  # batch path, bit-identical to wind_ned on the grid
+        t = np.arange(n) * cfg.dt_s
+        if extra:
+            pos = np.array([0.0, 0.0, -cfg.altitude_m])  # hovering vehicle
+            vel = np.zeros(3)
+            for layer in extra.values():
+                for i in range(n):
+                    wind[i] += layer.wind_ned(float(t[i]), pos, vel)
+        np.savetxt(
+            fh,
+            np.column_stack([t, wind]),
+            fmt="%.9g",
+            delimiter=",",
+            header="t_s,wn_m_s,we_m_s,wd_m_s",
+            comments="",
+        )
+    except OSError as exc:
+        raise UsageError(f"{prog}: error: cannot write {args.out}: {exc.strerror}") from None
+    finally:
+        if fh is not None:
+            fh.close()
+    return 0
+
+
+# --------------------------------------------------------------------------------------
+# entry point
+# --------------------------------------------------------------------------------------
+
+SUBCOMMANDS: tuple[Callable[[Any], None], ...] = (_add_wind,)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every registered subcommand."""
+    parser = _Parser(prog=PROG, description="Bundled SITL tools for hmmpc-offboard.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for add in SUBCOMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``sim-bridge``; returns the process exit code (2 on bad input)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except UsageError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    try:
+        return int(args.handler(args))
+    except UsageError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    except ConfigError as exc:
+        print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
