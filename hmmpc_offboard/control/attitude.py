@@ -10,13 +10,15 @@ Owns the angle-loop design (PAPER-NOTES sections 3-4, the corrected maths):
   (E = [0; I]): a torque disturbance over J, the thing gusts and pulses do.
 * H-infinity: the discrete game DARE at the loop rate (`hinf.synthesize`, margin over
   gamma_opt) gives ``u = -K x`` with ``||T_zd||_inf < gamma`` and the value matrix X.
-* H-MMPC: constrained incremental MPC (OSQP) over the same model whose terminal cost is the
-  game-ARE X (the H-infinity receding-horizon form of Chen, Scherer & Allgower 1997 /
-  Magni et al. 2003) rather than pre-stabilised prediction ``u = -K x + c``: with the
-  terminal cost form the QP keeps the physical input as decision variable, so rate limits
-  and increment limits are plain box constraints and the Hessian conditioning does not
-  depend on how aggressive K is; the H-infinity law remains the exact fallback whenever the
-  solver fails, hits its iteration cap or returns non-finite values.
+* H-MMPC (default form, ``mpc_form = "prestabilised"``): pre-stabilised prediction
+  ``u = -K x + c`` around the H-infinity law with the QP over ``c`` (`prestab`), so the
+  robust law is kept exactly when no limit is active and constraints (rate-setpoint bounds,
+  increments) only perturb it. The alternative ``"terminal_cost"`` form -- incremental MPC
+  whose terminal cost is the game-ARE X (Chen, Scherer & Allgower 1997; Magni et al. 2003)
+  -- is kept for comparison: with N = 10 its unconstrained first move is a finite-horizon
+  gain, measurably softer than K (about 40 % larger roll-error peaks under torque pulses in
+  the paper scenario), which is why it is not the default. In both forms the H-infinity
+  law is the fallback whenever the solver fails, hits its iteration cap or is non-finite.
 * Ablations: ``"hinf"`` (the law alone), ``"lqr"`` (gamma -> inf), ``"mpc"`` (the same MPC
   with the LQR Riccati solution as terminal cost and LQR fallback).
 
@@ -36,6 +38,7 @@ import numpy as np
 
 from hmmpc_offboard.control.hinf import HinfDesign, lqr, synthesize
 from hmmpc_offboard.control.mpc import IncrementalMPC
+from hmmpc_offboard.control.prestab import PrestabilisedMPC
 from hmmpc_offboard.frames import quat_error_rotvec
 from hmmpc_offboard.model import angle_model, zoh
 from hmmpc_offboard.types import AttitudeSetpoint, RateSetpoint, SolveInfo, VehicleState
@@ -66,24 +69,40 @@ class AngleLoopConfig:
     )
     soft_rate_factor: float = param(1.2, lo=1.0, hi=10.0, doc="soft |omega| bound / rate_max")
     max_iter: int = param(60, lo=1, hi=10000)
+    mpc_form: str = param(
+        "prestabilised",
+        choices=("prestabilised", "terminal_cost"),
+        doc="u = -Kx + c with QP over c, or MPC with the value matrix as terminal cost",
+    )
 
 
 @dataclass(frozen=True)
 class AngleLoopDesign:
-    """Everything the angle loop derives from the config once: discrete model, gains."""
+    """Everything the angle loop derives from the config once: discrete model, gains.
+
+    The three axes are decoupled in the design model, so each gets its own H-infinity
+    problem (its own gamma_opt and gamma, as the paper designs per channel); ``K`` and ``X``
+    are the axis solutions assembled in the stacked state order [theta(3), omega(3)].
+    """
 
     ad: np.ndarray
     bd: np.ndarray
     ed: np.ndarray
     q: np.ndarray
     r: np.ndarray
-    hinf: HinfDesign
+    axes: tuple[HinfDesign, ...]
+    k_hinf: np.ndarray
+    x_hinf: np.ndarray
     k_lqr: np.ndarray
     p_lqr: np.ndarray
 
 
+def _axis_index(i: int) -> np.ndarray:
+    return np.array([i, 3 + i])
+
+
 def design_angle_loop(cfg: AngleLoopConfig) -> AngleLoopDesign:
-    """Discretise the design model and solve the H-infinity and LQR problems (per sample)."""
+    """Discretise the design model and solve the H-infinity and LQR problems per axis."""
     dt = 1.0 / cfg.rate_hz
     a, b, e = angle_model(np.asarray(cfg.rate_tau_s))
     ad, bd = zoh(a, b, dt)
@@ -92,9 +111,25 @@ def design_angle_loop(cfg: AngleLoopConfig) -> AngleLoopDesign:
     # under a common scaling of Q and R, but OSQP's absolute tolerances need O(1) costs.
     q = np.diag(np.concatenate([cfg.q_angle, cfg.q_rate]))
     r = np.diag(cfg.r_rate_sp)
-    h = synthesize(ad, bd, ed, q, r, margin=cfg.gamma_margin, dt_s=dt)
+    k_h = np.zeros((3, 6))
+    x_h = np.zeros((6, 6))
+    axes = []
+    for i in range(3):
+        ix = _axis_index(i)
+        h = synthesize(
+            ad[np.ix_(ix, ix)],
+            bd[np.ix_(ix, [i])],
+            ed[np.ix_(ix, [i])],
+            q[np.ix_(ix, ix)],
+            r[np.ix_([i], [i])],
+            margin=cfg.gamma_margin,
+            dt_s=dt,
+        )
+        axes.append(h)
+        k_h[np.ix_([i], ix)] = h.K
+        x_h[np.ix_(ix, ix)] = h.X
     k_lqr, p_lqr = lqr(ad, bd, q, r, dt_s=dt)
-    return AngleLoopDesign(ad, bd, ed, q, r, h, k_lqr, p_lqr)
+    return AngleLoopDesign(ad, bd, ed, q, r, tuple(axes), k_h, x_h, k_lqr, p_lqr)
 
 
 class AngleLoop:
@@ -106,28 +141,43 @@ class AngleLoop:
         self.cfg = cfg = cfg or AngleLoopConfig()
         self.mode: Mode = mode
         self.design = d = design_angle_loop(cfg)
-        self.k = d.hinf.K if mode in ("hmmpc", "hinf") else d.k_lqr
+        self.k = d.k_hinf if mode in ("hmmpc", "hinf") else d.k_lqr
         self.rate_max = np.asarray(cfg.rate_max_rad_s, float)
-        self.mpc: IncrementalMPC | None = None
+        self.mpc: IncrementalMPC | PrestabilisedMPC | None = None
         if mode in ("hmmpc", "mpc"):
-            terminal = d.hinf.X if mode == "hmmpc" else d.p_lqr
-            soft = self.rate_max * cfg.soft_rate_factor
-            inf3 = np.full(3, np.inf)
-            self.mpc = IncrementalMPC(
-                d.ad,
-                d.bd,
-                horizon=cfg.horizon,
-                Q=d.q,
-                Rd=np.diag(cfg.rd_rate_sp),
-                Ru=d.r,
-                P=terminal,
-                u_min=-self.rate_max,
-                u_max=self.rate_max,
-                du_max=np.full(3, cfg.rate_sp_step_max_rad_s),
-                x_min=np.concatenate([-inf3, -soft]),
-                x_max=np.concatenate([inf3, soft]),
-                max_iter=cfg.max_iter,
-            )
+            value = d.x_hinf if mode == "hmmpc" else d.p_lqr
+            du = np.full(3, cfg.rate_sp_step_max_rad_s)
+            if cfg.mpc_form == "prestabilised":
+                self.mpc = PrestabilisedMPC(
+                    d.ad,
+                    d.bd,
+                    self.k,
+                    value,
+                    d.r,
+                    horizon=cfg.horizon,
+                    u_min=-self.rate_max,
+                    u_max=self.rate_max,
+                    du_max=du,
+                    max_iter=cfg.max_iter,
+                )
+            else:
+                soft = self.rate_max * cfg.soft_rate_factor
+                inf3 = np.full(3, np.inf)
+                self.mpc = IncrementalMPC(
+                    d.ad,
+                    d.bd,
+                    horizon=cfg.horizon,
+                    Q=d.q,
+                    Rd=np.diag(cfg.rd_rate_sp),
+                    Ru=d.r,
+                    P=value,
+                    u_min=-self.rate_max,
+                    u_max=self.rate_max,
+                    du_max=du,
+                    x_min=np.concatenate([-inf3, -soft]),
+                    x_max=np.concatenate([inf3, soft]),
+                    max_iter=cfg.max_iter,
+                )
         self.reset()
 
     def reset(self) -> None:
@@ -148,7 +198,10 @@ class AngleLoop:
         if self.mpc is None:
             u = self._law(x, x_ref, ff)
         else:
-            u, info = self.mpc.solve(x, self._u_prev, x_ref, ff)
+            if isinstance(self.mpc, PrestabilisedMPC):
+                u, info = self.mpc.solve(x, x_ref, ff, self._u_prev)
+            else:
+                u, info = self.mpc.solve(x, self._u_prev, x_ref, ff)
             if u is None:
                 u = self._law(x, x_ref, ff)
                 info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)

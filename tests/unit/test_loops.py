@@ -70,7 +70,7 @@ def test_angle_loop_falls_back_to_hinf_law_when_solver_is_capped():
     assert loop.fallback_count == 1
     assert loop.last_info.fallback and not loop.last_info.ok
     x = np.concatenate([-np.array([-0.2, 0.1, 0.0]), np.zeros(3)])
-    expected = np.clip(-loop.design.hinf.K @ x, -loop.rate_max, loop.rate_max)
+    expected = np.clip(-loop.design.k_hinf @ x, -loop.rate_max, loop.rate_max)
     # the small-angle state of a 0.2/-0.1 rad ZYX attitude is close to [0.2, -0.1, ~0.01]
     assert out.omega_frd == pytest.approx(expected, abs=0.15)
     assert np.any(np.abs(out.omega_frd) > 0.1)  # it did act, not zero

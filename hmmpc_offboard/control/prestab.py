@@ -1,0 +1,176 @@
+"""Pre-stabilised ("closed-loop paradigm") MPC: ``u_k = -K x_k + c_k``, QP over the
+perturbations ``c``.
+
+Owns the MPC form H-MMPC uses around a robust state-feedback law (PAPER-NOTES section 4,
+form 2; Kouvaritakis, Rossiter & Schuurmans 2000). Predictions use the closed loop
+``x+ = (A - B K) x + B c``; after the horizon ``c = 0`` (dual mode). With the cost
+``sum_k c_k' W c_k``, ``W = R + B' X B``, the QP returns ``c = 0`` -- exactly the law -- whenever no
+constraint is active, and the least perturbation of it that keeps the predicted inputs inside
+their bounds and increment bounds otherwise. For an LQR pair (K, X = DARE) this cost is
+exactly the infinite-horizon cost minus its constant part; for the H-infinity pair it is the
+same construction with the game value matrix, so the robust law is what the MPC optimises
+around instead of something it approximates.
+
+Why this form and not a terminal-cost MPC: with a finite horizon the terminal-cost MPC's
+unconstrained first move is a finite-horizon LQR-type gain, not the H-infinity gain (measured
+here: about 40 % larger roll-error peaks under torque pulses). Here the robust law is kept
+exactly and constraints only ever perturb it. Conditioning: the Hessian is block diagonal
+``W`` (condition number of ``W`` itself, reported by `PrestabilisedMPC.hessian_condition`);
+the constraint matrix grows with ``||(A - B K)^k||``, bounded for a stabilising K.
+
+Only the bound vectors change per step (linear term zero), so OSQP factorises once.
+Conventions: discrete time, per-sample weights. Pure: no clocks, no I/O.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from hmmpc_offboard.types import SolveInfo
+
+__all__ = ["PrestabilisedMPC"]
+
+_SOLVED = {int(osqp.SolverStatus.OSQP_SOLVED), int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)}
+_NAMES = {int(v): v.name.removeprefix("OSQP_").lower() for v in osqp.SolverStatus}
+
+
+class PrestabilisedMPC:
+    """Constrained perturbation of ``u = u_ref - K (x - x_ref)``.
+
+    Parameters
+    ----------
+    A, B : (n, n), (n, m) discrete model.
+    K : (m, n) stabilising gain.
+    X : (n, n) value matrix of the law (DARE or game DARE solution).
+    R : (m, m) input weight the law was designed with.
+    horizon : number of perturbation moves.
+    u_min, u_max : (m,) input bounds; du_max : (m,) bound on |u_k - u_{k-1}| or None.
+    """
+
+    def __init__(
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        K: np.ndarray,
+        X: np.ndarray,
+        R: np.ndarray,
+        *,
+        horizon: int,
+        u_min: np.ndarray,
+        u_max: np.ndarray,
+        du_max: np.ndarray | None = None,
+        eps_abs: float = 1e-4,
+        eps_rel: float = 1e-4,
+        max_iter: int = 100,
+    ) -> None:
+        n, m = B.shape
+        if K.shape != (m, n) or X.shape != (n, n) or R.shape != (m, m) or A.shape != (n, n):
+            raise ValueError(
+                f"shapes: A {A.shape}, B {B.shape}, K {K.shape}, X {X.shape}, R {R.shape}; "
+                f"expected A (n,n), B (n,m), K (m,n), X (n,n), R (m,m) with n={n}, m={m}"
+            )
+        if horizon < 1:
+            raise ValueError(f"horizon = {horizon}: must be >= 1")
+        phi = A - B @ K
+        if np.max(np.abs(np.linalg.eigvals(phi))) >= 1.0:
+            raise ValueError("K does not stabilise (A, B): pre-stabilised prediction needs it")
+        self.n, self.m, self.N = n, m, horizon
+        self.u_min, self.u_max = np.asarray(u_min, float), np.asarray(u_max, float)
+        self.du_max = None if du_max is None else np.asarray(du_max, float)
+        self.K = K
+        # x_k = F_k e0 + G_k c ; u_k = -K x_k + c_k  =>  u_k = Gu_k e0 + Hu_k c
+        F = np.zeros((horizon, n, n))
+        G = np.zeros((horizon, n, horizon * m))
+        F[0] = np.eye(n)
+        for k in range(1, horizon):
+            F[k] = phi @ F[k - 1]
+            G[k] = phi @ G[k - 1]
+            G[k][:, (k - 1) * m : k * m] += B
+        self._gu = np.concatenate([-K @ F[k] for k in range(horizon)])  # (N m, n)
+        hu = np.concatenate([-K @ G[k] for k in range(horizon)])  # (N m, N m)
+        hu += np.eye(horizon * m)
+        rows = [hu]
+        self._gd = None
+        if self.du_max is not None:
+            d = np.eye(horizon * m) - np.eye(horizon * m, k=-m)
+            rows.append(d @ hu)
+            self._gd = d @ self._gu
+        amat = np.vstack(rows)
+        w = R + B.T @ X @ B
+        self.hessian_condition = float(np.linalg.cond(w))
+        p = sp.csc_matrix(np.kron(np.eye(horizon), 2.0 * w))
+        self._l = np.zeros(amat.shape[0])
+        self._u = np.zeros(amat.shape[0])
+        self._umin_t = np.tile(self.u_min, horizon)
+        self._umax_t = np.tile(self.u_max, horizon)
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            p,
+            np.zeros(horizon * m),
+            sp.csc_matrix(amat),
+            self._l - 1.0,
+            self._u + 1.0,
+            verbose=False,
+            polishing=False,
+            warm_starting=True,
+            eps_abs=eps_abs,
+            eps_rel=eps_rel,
+            max_iter=max_iter,
+            check_termination=5,
+        )
+        self._c = np.zeros(horizon * m)
+        self._shift = np.concatenate(
+            [np.arange(m, horizon * m), np.arange(horizon * m - m, horizon * m)]
+        )
+
+    def reset(self) -> None:
+        self._c[:] = 0.0
+
+    def solve(
+        self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray, u_prev: np.ndarray
+    ) -> tuple[np.ndarray | None, SolveInfo]:
+        """First input ``u_0`` (or None when OSQP did not solve) for state error ``x - x_ref``."""
+        e0 = x - x_ref
+        nm = self.N * self.m
+        ur_t = np.tile(u_ref, self.N)
+        free = self._gu @ e0 + ur_t
+        law = free[: self.m]
+        if (
+            np.all(free >= self._umin_t)
+            and np.all(free <= self._umax_t)
+            and (
+                self.du_max is None
+                or (
+                    np.all(np.abs(law - u_prev) <= self.du_max)
+                    and np.all(np.abs(np.diff(free.reshape(self.N, self.m), axis=0)) <= self.du_max)
+                )
+            )
+        ):
+            # The law itself is feasible over the horizon: c = 0 is the optimum, no QP needed.
+            self._c[:] = 0.0
+            return np.minimum(np.maximum(law, self.u_min), self.u_max), SolveInfo(
+                "law_feasible", True
+            )
+        self._l[:nm] = self._umin_t - free
+        self._u[:nm] = self._umax_t - free
+        if self._gd is not None:
+            dfree = self._gd @ e0
+            dfree[: self.m] += u_ref - u_prev
+            dm = np.tile(self.du_max, self.N)
+            self._l[nm:] = -dm - dfree
+            self._u[nm:] = dm - dfree
+        self._solver.update(l=self._l, u=self._u)
+        self._solver.warm_start(
+            x=self._c[self._shift] * np.repeat(np.arange(self.N) < self.N - 1, self.m)
+        )
+        res = self._solver.solve(raise_error=False)
+        st = int(res.info.status_val)
+        t_s = float(res.info.solve_time + res.info.update_time)
+        if st not in _SOLVED or not np.all(np.isfinite(res.x)):
+            self._c[:] = 0.0
+            return None, SolveInfo(_NAMES.get(st, str(st)), False, int(res.info.iter), t_s)
+        self._c[:] = res.x
+        u0 = np.minimum(np.maximum(law + res.x[: self.m], self.u_min), self.u_max)
+        return u0, SolveInfo(_NAMES[st], True, int(res.info.iter), t_s)
