@@ -66,6 +66,53 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_design(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.design_report import design_report
+    from sim_bridge.params import load_vehicle
+
+    rep = design_report(load_vehicle(args.vehicle))
+    if args.json:
+        print(json.dumps(rep, indent=2))
+        return 0
+    al = rep["angle_loop"]
+    print(
+        f"{rep['vehicle']}: angle loop at {al['rate_hz']:.0f} Hz, rate-loop lag "
+        f"{al['rate_loop_lag_s']} s, gamma = {al['gamma_margin']} x gamma_opt"
+    )
+    for name, ax in al["axes"].items():
+        k = ax["K"][0]
+        print(
+            f"  {name:5s} gamma_opt {ax['gamma_opt']:.5f}  gamma {ax['gamma']:.5f}  "
+            f"K [{k[0]:.4f}, {k[1]:.4f}]  |pole| {ax['closed_loop_pole_radius']:.4f}  "
+            f"||Tzd|| {ax['achieved_norm_hamiltonian']:.5f} (sweep "
+            f"{ax['achieved_norm_sweep']:.5f}, LQR {ax['lqr_norm_same_weights']:.5f})"
+        )
+    print(f"  rate loop torque limits {rep['rate_loop']['torque_limits_nm']} N m")
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.compare import format_table, run_comparison
+
+    summary = run_comparison(
+        args.scenario,
+        controllers=args.controllers.split(","),
+        seeds=args.seeds,
+        out_dir=Path(args.out),
+        variant=args.variant,
+        mass_scale=args.mass_scale,
+        inertia_scale=args.inertia_scale,
+        jobs=args.jobs,
+        duration_s=args.duration_s,
+    )
+    print(format_table(summary))
+    print(
+        f"\n{len(summary['seeds']) * len(summary['controllers'])} runs in "
+        f"{summary['wall_time_s']:.1f} s wall; wrote {args.out}/: {', '.join(summary['files'])}"
+    )
+    return 0
+
+
 def _build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hmmpc", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -82,11 +129,21 @@ def _build_parser() -> argparse.ArgumentParser:
 
     sim_args(sub.add_parser("simulate", help="in-process hover-and-gust flight"), 60.0)
     sim_args(sub.add_parser("demo", help="the default demo (in-process for now)"), 30.0)
+    d = sub.add_parser("design", help="H-infinity / MPC design report")
+    d.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
+    d.add_argument("--json", action="store_true", help="full report as JSON")
+
+    p = sub.add_parser("compare", help="controllers x seeds on a scenario (the paper's Table 3)")
+    p.add_argument("--scenario", default="paper", help="name in configs/scenarios or a path")
+    p.add_argument("--seeds", type=int, default=10, help="number of seeds (1..N)")
+    p.add_argument("--controllers", default="pid,adrc,hinf,mpc,hmmpc", help="comma-separated")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--variant", default=None, help="clean | faithful (default: the scenario's)")
+    p.add_argument("--mass-scale", type=float, default=1.0, help="plant mass x (mismatch)")
+    p.add_argument("--inertia-scale", type=float, default=1.0, help="plant inertia x")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes")
+    p.add_argument("--duration-s", type=float, default=None, help="override the scenario's")
     return ap
-
-
-class _Parser(argparse.ArgumentParser):
-    pass
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -98,6 +155,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.cmd in ("simulate", "demo"):
             return _cmd_simulate(args)
+        if args.cmd == "compare":
+            return _cmd_compare(args)
+        if args.cmd == "design":
+            return _cmd_design(args)
     except (ConfigError, DesignError, ValueError) as exc:
         print(f"hmmpc {args.cmd}: {exc}", file=sys.stderr)
         return 2
