@@ -24,9 +24,9 @@ Definitions (time step dt = the recorded control period; all angles in rad):
 - Position: e_p = pos - ref_pos (NED). Running RMSE(t_k) = sqrt((1/t_k) sum_{j<=k} e_j^2 dt)
   with t_k = (k + 1) dt (rectangle rule); the whole-run value is its last sample; also the
   "late" RMSE over t >= ``rmse_exclude_s`` (the start transient excluded).
-- Control effort: integral of the squared torque command per FRD axis, N^2 m^2 s (sum over
-  ticks of tau^2 dt); and the RMS over ticks and rotors of (rotor speed - hover speed) in
-  rad/s, hover speed of the flown plant's parameters.
+- Control effort: integral of the squared torque command per FRD axis and summed over the
+  axes, N^2 m^2 s (sum over ticks of tau^2 dt); and the RMS over ticks and rotors of
+  (rotor speed - hover speed) in rad/s, hover speed of the flown plant's parameters.
 - Saturation: a rotor counts as saturated on a tick when its speed is within
   ``saturation_tol_frac`` x (max - min) of ``rotor_speed_max_rad_s`` or
   ``rotor_speed_min_rad_s``; the plant's rotor state is used (the mixer clips commands to
@@ -191,8 +191,10 @@ def control_effort(
     dt = float(t_s[1] - t_s[0]) if len(t_s) > 1 else 0.0
     tau = np.asarray(tau_cmd_nm, float)
     dev = np.asarray(rotor_speed_rad_s, float) - hover_rad_s
+    per_axis = np.sum(tau * tau, axis=0) * dt
     return {
-        "torque_sq_int_nm2_s": (np.sum(tau * tau, axis=0) * dt).tolist(),
+        "torque_sq_int_nm2_s": per_axis.tolist(),
+        "torque_sq_int_total_nm2_s": float(per_axis.sum()),
         "rotor_dev_rms_rad_s": _rms(dev.ravel()),
     }
 
