@@ -38,8 +38,8 @@ def main() -> None:
         )
         walls.append(s["wall_time_s"])
     med = statistics.median(walls)
-    head = f"| controller | vehicle | sim s | plant Hz | ctrl Hz | wall s (median of {args.repeats})"
-    print(head + " | x real time |")
+    head = f"| controller | vehicle | sim s | plant Hz | ctrl Hz | wall s (median of {args.repeats}"
+    print(head + ") | x real time |")
     print("|---|---|---|---|---|---|---|")
     print(
         f"| {args.controller} | {Path(args.vehicle).stem} | {args.duration_s:.0f} | 1000 | 250 "
