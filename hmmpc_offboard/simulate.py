@@ -139,6 +139,7 @@ def simulate(
     control_dt_s: float = 0.004,
     initial_pos_ned: np.ndarray | None = None,
     initial_q_ned_frd: np.ndarray | None = None,
+    initial_vel_ned: np.ndarray | None = None,
     on_ground: bool = False,
     progress: Callable[[float], None] | None = None,
     wall_clock: Callable[[], float] | None = None,
@@ -146,8 +147,9 @@ def simulate(
     """Fly ``controller`` against the nonlinear plant for ``duration_s``.
 
     ``control_dt_s`` must be an integer multiple of ``plant_dt_s``. The plant starts at
-    ``initial_pos_ned`` (default: the reference at t = 0) with hover rotor speeds, or at rest
-    on the ground when ``on_ground``. ``wall_clock`` (e.g. ``time.perf_counter``) only fills
+    ``initial_pos_ned`` and ``initial_vel_ned`` (default: the reference at t = 0, so a
+    "clean" start is on the path at the path's speed) with hover rotor speeds, or at rest on
+    the ground when ``on_ground``. ``wall_clock`` (e.g. ``time.perf_counter``) only fills
     `SimResult.wall_time_s`; simulated time never depends on it.
     """
     ratio = control_dt_s / plant_dt_s
@@ -161,10 +163,15 @@ def simulate(
     plant = Quadrotor(params)
     ref0 = reference.at(0.0)
     p0 = ref0.pos_ned if initial_pos_ned is None else np.asarray(initial_pos_ned, float)
+    v0 = ref0.vel_ned if initial_vel_ned is None else np.asarray(initial_vel_ned, float)
     if on_ground:
         p0 = np.array([p0[0], p0[1], 0.0])
+        v0 = np.zeros(3)
     plant.reset(
-        pos_ned=p0, q_ned_frd=initial_q_ned_frd, rotor_speed_rad_s=0.0 if on_ground else None
+        pos_ned=p0,
+        vel_ned=v0,
+        q_ned_frd=initial_q_ned_frd,
+        rotor_speed_rad_s=0.0 if on_ground else None,
     )
     if wind is not None:
         wind.reset(rng)
