@@ -31,8 +31,11 @@ __all__ = ["ADRCAttitude", "ADRCConfig"]
 @dataclass(frozen=True, kw_only=True)
 class ADRCConfig:
     rate_hz: float = param(250.0, lo=20.0, hi=4000.0, unit="Hz")
-    omega_c_rad_s: tuple[float, ...] = param((8.0, 8.0, 4.0), lo=0.1, hi=200.0, length=3)
-    omega_o_factor: float = param(5.0, lo=1.0, hi=20.0, doc="omega_o / omega_c (3-10 typical)")
+    # Tuned by a sweep on the paper helix with a 10 % torque pulse (best max error without
+    # ringing): omega_c below ~10 rad/s rings against the position loop, above ~18 rad/s the
+    # ESO meets the 30 ms rotor lag and the loop goes unstable.
+    omega_c_rad_s: tuple[float, ...] = param((15.0, 15.0, 6.0), lo=0.1, hi=200.0, length=3)
+    omega_o_factor: float = param(3.0, lo=1.0, hi=20.0, doc="omega_o / omega_c (3-10 typical)")
     torque_margin: float = param(0.9, lo=0.1, hi=1.0)
 
 

@@ -54,9 +54,14 @@ class AngleLoopConfig:
     rate_hz: float = param(250.0, lo=20.0, hi=2000.0, unit="Hz")
     horizon: int = param(10, lo=1, hi=200)
     rate_tau_s: tuple[float, ...] = param(
-        (0.04, 0.04, 0.06), lo=0.001, hi=1.0, length=3, unit="s", doc="inner rate-loop lag"
+        (0.025, 0.025, 0.04),
+        lo=0.001,
+        hi=1.0,
+        length=3,
+        unit="s",
+        doc="inner rate-loop lag: 0.025 s matches our rate MPC; use ~0.05 s for PX4's rate loop",
     )
-    q_angle: tuple[float, ...] = param((100.0, 100.0, 40.0), lo=0.0, hi=1e6, length=3)
+    q_angle: tuple[float, ...] = param((300.0, 300.0, 100.0), lo=0.0, hi=1e6, length=3)
     q_rate: tuple[float, ...] = param((1.0, 1.0, 1.0), lo=0.0, hi=1e6, length=3)
     r_rate_sp: tuple[float, ...] = param((2.0, 2.0, 4.0), lo=1e-9, hi=1e9, length=3)
     rd_rate_sp: tuple[float, ...] = param((0.02, 0.02, 0.02), lo=0.0, hi=1e9, length=3)

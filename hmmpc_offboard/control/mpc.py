@@ -2,16 +2,18 @@ r"""Linear incremental (delta-u) MPC solved as a condensed QP with OSQP.
 
 What this module owns
 ---------------------
-`IncrementalMPC`: the constrained receding-horizon law used by every MPC loop of the
-package (position, angle, angular velocity). It is pure maths: numpy/scipy/osqp in, numpy
-out, no clocks, no I/O. Timing comes from OSQP's own ``info`` fields. It never raises on a
-solver outcome: a failed step returns ``None`` plus a `~hmmpc_offboard.types.SolveInfo`
-saying why, and the caller applies its fallback law (the H-infinity gain, never zero).
+`IncrementalMPC`, the constrained receding-horizon law that every MPC loop of the package
+uses (position, angle, angular velocity). The module is pure maths: numpy/scipy/osqp in,
+numpy out, no clocks and no I/O; timing comes from OSQP's own ``info`` fields. It never
+raises on a solver outcome. A failed step returns ``None`` plus a
+`~hmmpc_offboard.types.SolveInfo` that says why, and the caller applies its fallback law
+(the H-infinity gain, never zero).
 
 Model
 -----
-Discrete, linear, with an optional known constant affine term ``w`` (gravity, a trim
-offset, an estimated disturbance), and the input written in increments (Wang 2009):
+The model is discrete and linear, with an optional known constant affine term ``w``
+(gravity, a trim offset, an estimated disturbance). The input is written in increments
+(Wang 2009):
 
 .. math::
 
@@ -19,15 +21,15 @@ offset, an estimated disturbance), and the input written in increments (Wang 200
     u_{-1} = u_\text{prev}.
 
 Stacking :math:`X = [x_1; \dots; x_N]`, :math:`\Delta U = [\Delta u_0; \dots;
-\Delta u_{N-1}]`, :math:`U = [u_0; \dots; u_{N-1}]`:
+\Delta u_{N-1}]` and :math:`U = [u_0; \dots; u_{N-1}]` gives
 
 .. math::
 
     U = \mathbf{1} u_\text{prev} + T \Delta U, \qquad
     X = \Phi x_0 + G_u u_\text{prev} + \Omega w + S \Delta U, \qquad S = \Gamma T,
 
-with :math:`\Phi = [A; A^2; \dots; A^N]`, :math:`\Gamma_{ij} = A^{i-j} B` (block lower
-triangular), :math:`T` the block lower-triangular matrix of identities (running sum),
+where :math:`\Phi = [A; A^2; \dots; A^N]`, :math:`\Gamma_{ij} = A^{i-j} B` (block lower
+triangular), :math:`T` is the block lower-triangular matrix of identities (a running sum),
 :math:`G_u = \Gamma \mathbf{1}` and :math:`\Omega_i = \sum_{j \le i} A^j`.
 
 Cost
@@ -37,79 +39,92 @@ Cost
     J = \sum_{k=1}^{N-1} e_k^\top Q e_k + e_N^\top P e_N
         + \sum_{k=0}^{N-1} \left( \Delta u_k^\top R_d \Delta u_k
         + (u_k - u^\text{ref}_k)^\top R_u (u_k - u^\text{ref}_k) \right)
-        + \rho^\top \sum \epsilon,
+        + \sum_{k,i} \left( \rho_i \epsilon_{k,i} + \rho_{2,i} \epsilon_{k,i}^2 \right),
     \qquad e_k = x_k - r_k.
 
-``P`` is the terminal weight *replacing* ``Q`` at :math:`k = N` (default ``P = Q``, i.e.
-uniform weighting). With this convention, ``Rd = 0``, ``Ru = R`` and ``P`` the DARE
-solution of :math:`(A, B, Q, R)`, the unconstrained first move equals the LQR law
-:math:`u_0 = -K x_0` for every horizon (the tail cost is exact), which the tests check. For
-the H-infinity receding-horizon form pass the game-ARE solution :math:`X` as ``P``.
+``P`` is the terminal weight and *replaces* ``Q`` at :math:`k = N`. The default is
+``P = Q``, which weights every step alike. Under this convention, with ``Rd = 0``,
+``Ru = R`` and ``P`` the DARE solution of :math:`(A, B, Q, R)`, the unconstrained first move
+equals the LQR law :math:`u_0 = -K x_0` for every horizon, because the tail cost is exact;
+the tests check this. For the H-infinity receding-horizon form, pass the game-ARE solution
+:math:`X` as ``P``.
 
 Constraints
 -----------
-* hard input bounds :math:`u_\min \le u_k \le u_\max`,
-* hard increment bounds :math:`|\Delta u_k| \le \Delta u_\max` (optional),
-* soft state bounds on the selected states (those with a finite ``x_min`` or ``x_max``):
-  :math:`x_\min - \epsilon_k \le C x_k \le x_\max + \epsilon_k`, :math:`\epsilon_k \ge 0`,
-  with the exact L1 penalty :math:`\rho^\top \epsilon_k` (linear cost, no quadratic term):
-  if :math:`\rho` exceeds the multipliers of the hard-bounded problem the soft solution is
-  the hard one whenever the latter is feasible, and otherwise the violation is minimised
-  instead of the QP going infeasible (hard state bounds go infeasible under gusts).
+* Hard input bounds :math:`u_\min \le u_k \le u_\max`.
+* Hard increment bounds :math:`|\Delta u_k| \le \Delta u_\max` (optional).
+* Soft state bounds on the selected states (those with a finite ``x_min`` or ``x_max``):
+  :math:`x_\min - \epsilon_k \le C x_k \le x_\max + \epsilon_k`, :math:`\epsilon_k \ge 0`.
+  Hard state bounds would make the QP infeasible under gusts.
 
-Slack layout (``slack_mode``): ``"per_step"`` (default) has one slack per constrained state
-dimension *and* step, so every predicted violation is penalised on its own and the optimiser
-returns into the bounds as fast as the inputs allow. ``"shared"`` has one slack per
-dimension for the whole horizon (fewer variables); its penalty is then on the *worst*
-violation only, so once a violation is unavoidable (e.g. :math:`x_0` already out of bounds
-after a gust) every other step may violate up to that amount for free. Per step costs
-:math:`N n_s` extra variables, measured at a few percent of the solve time.
+The slack penalty is the exact L1 term :math:`\rho^\top \epsilon` plus a small quadratic
+:math:`\rho_2 \epsilon^2` (default :math:`\rho_2 = 0.1 \rho`). The quadratic has zero slope
+at :math:`\epsilon = 0`, so it leaves exactness intact: once :math:`\rho` exceeds the
+multipliers of the hard-bounded problem, the soft solution *is* the hard one whenever the
+hard problem is feasible. Otherwise the violation is minimised instead of the QP going
+infeasible. What the quadratic buys is strict convexity in :math:`\epsilon`. With the pure
+L1 penalty, OSQP (ADMM) needed 2-4x more iterations and hit the iteration cap in about 30 %
+of the angle-loop benchmark steps whenever the reference pressed against a bound. Its
+"solved" answers were also up to 0.7 (in half-range units) away from the exact QP
+solution, because the slack's linear cost and its multipliers inflate OSQP's relative dual
+tolerance. Pass ``slack_quad_weight=0`` for the pure L1 form.
+
+Slack layout (``slack_mode``): ``"per_step"`` (the default) has one slack per constrained
+state dimension *and* step. Every predicted violation is penalised on its own, so the
+optimiser returns into the bounds as fast as the inputs allow. ``"shared"`` has one slack
+per dimension for the whole horizon, which means fewer variables, but its penalty is on the
+*worst* violation only. Once a violation is unavoidable (e.g. :math:`x_0` already out of
+bounds after a gust), every other step may then violate up to that amount for free. In the
+measurements, ``"shared"`` was not faster.
 
 Condensed QP
 ------------
-Decision :math:`z = [\Delta\tilde U; \epsilon]` with the inputs scaled by their half range,
-:math:`\Delta u = D \Delta\tilde u`, :math:`D = \operatorname{diag}((u_\max - u_\min)/2)`
-(1 for an unbounded or zero-range input), so the QP is well conditioned whatever the units.
+The decision is :math:`z = [\Delta\tilde U; \epsilon]`, with the inputs scaled by their
+half range: :math:`\Delta u = D \Delta\tilde u`, :math:`D = \operatorname{diag}((u_\max -
+u_\min)/2)` (1 for an unbounded or zero-range input). This keeps the QP well conditioned
+whatever the units.
 
 .. math::
 
-    \min_z \tfrac12 z^\top \begin{bmatrix} 2H & 0 \\ 0 & 0 \end{bmatrix} z
-    + \begin{bmatrix} 2 g \\ \rho \end{bmatrix}^\top z, \quad
+    \min_z \tfrac12 z^\top \begin{bmatrix} 2H & 0 \\ 0 & 2\operatorname{diag}\rho_2
+    \end{bmatrix} z + \begin{bmatrix} 2 g \\ \rho \end{bmatrix}^\top z, \quad
     H = \tilde S^\top \bar Q \tilde S + \tilde T^\top \bar R_u \tilde T + \bar D \bar R_d \bar D,
 
-with :math:`\tilde S = S \bar D`, :math:`\tilde T = T \bar D`, :math:`\bar Q =
-\operatorname{blkdiag}(Q, \dots, Q, P)`, and the gradient affine in the step data,
+where :math:`\tilde S = S \bar D`, :math:`\tilde T = T \bar D`, and :math:`\bar Q =
+\operatorname{blkdiag}(Q, \dots, Q, P)`. The gradient is affine in the step data:
 
 .. math::
 
     g = \tilde S^\top \bar Q (\Phi x_0 + G_u u_\text{prev} + \Omega w - R)
         + \tilde T^\top \bar R_u (\mathbf{1} u_\text{prev} - U^\text{ref}).
 
-``H`` and the constraint matrix are constant, so the OSQP problem is set up (and its KKT
-matrix factorised) once in ``__init__``; each `IncrementalMPC.solve` does two small
-mat-vecs (gradient, free state response), fills the bound vectors in place, calls
-``update(q=, l=, u=)``, warm-starts with the shifted previous solution (primal and dual)
-and solves.
+``H`` and the constraint matrix are constant. The OSQP problem is therefore set up, and its
+KKT matrix factorised, once in ``__init__``. Each `IncrementalMPC.solve` then does two small
+mat-vecs (the gradient and the free state response), fills the bound vectors in place,
+updates ``q``, ``l`` and ``u``, warm-starts with the shifted previous solution (primal and
+dual), and solves. The hot path talks to OSQP's compiled solver object directly when it is
+available (osqp >= 1.0). The Python wrapper's ``update``/``solve`` cost about 17 us per step
+in bookkeeping that this loop does not need. Older versions fall back to the public API.
 
 Conventions and guarantees
 --------------------------
-* ``x_ref``: ``(n,)`` constant, ``(N, n)`` for :math:`r_1 \dots r_N`, or ``(N + 1, n)``
-  for :math:`r_0 \dots r_N` (row 0 unused: :math:`x_0` is not controllable).
-* ``u_prev`` is clipped into :math:`[u_\min, u_\max]` before use, so the QP is always
-  feasible (zero increments are then admissible; the state bounds are soft). If the caller
-  applied an out-of-bounds input (another law), the increment bound holds relative to the
+* ``x_ref`` is ``(n,)`` for a constant reference, ``(N, n)`` for :math:`r_1 \dots r_N`, or
+  ``(N + 1, n)`` for :math:`r_0 \dots r_N` (row 0 is unused: :math:`x_0` is not a decision).
+* ``u_prev`` is clipped into :math:`[u_\min, u_\max]` before use. The QP is then always
+  feasible (zero increments are admissible and the state bounds are soft). If the caller
+  applied an out-of-bounds input (another law's), the increment bound holds relative to the
   clipped value.
 * The returned :math:`u_0` is clipped into :math:`[u_\min, u_\max] \cap [u_\text{prev} -
-  \Delta u_\max, u_\text{prev} + \Delta u_\max]`: OSQP satisfies constraints only to its
-  tolerance (about ``eps_abs`` in scaled units), the clip makes the hard bounds exact.
+  \Delta u_\max, u_\text{prev} + \Delta u_\max]`. OSQP satisfies constraints only to its
+  tolerance (about ``eps_abs`` in scaled units); the clip makes the hard bounds exact.
 * A step returns ``None`` unless OSQP reports ``solved`` or ``solved_inaccurate`` and the
-  solution is finite. ``max_iter_reached``/``time_limit_reached`` iterates are kept only as
-  the next warm start.
+  solution is finite. The iterates of ``max_iter_reached``/``time_limit_reached`` are kept,
+  but only as the next warm start.
 """
 
 from __future__ import annotations
 
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import osqp
@@ -121,22 +136,38 @@ from hmmpc_offboard.types import SolveInfo
 __all__ = ["IncrementalMPC", "UnconstrainedGain"]
 
 _OSQP_INF = 1e30
-_OK_STATUS = frozenset(
-    {int(osqp.SolverStatus.OSQP_SOLVED), int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)}
-)
-_KEEP_ITERATE_STATUS = frozenset(
-    {int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED), int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED)}
-)
-_STATUS_NAME = {
-    int(v): v.name.removeprefix("OSQP_").lower() for v in osqp.SolverStatus.__members__.values()
-}
+_STATUS = getattr(osqp, "SolverStatus", None)
+if _STATUS is not None:  # osqp >= 1.0
+    _OK_STATUS = frozenset({int(_STATUS.OSQP_SOLVED), int(_STATUS.OSQP_SOLVED_INACCURATE)})
+    _KEEP_ITERATE_STATUS = frozenset(
+        {int(_STATUS.OSQP_MAX_ITER_REACHED), int(_STATUS.OSQP_TIME_LIMIT_REACHED)}
+    )
+    _STATUS_NAME = {
+        int(v): v.name.removeprefix("OSQP_").lower() for v in _STATUS.__members__.values()
+    }
+else:  # pragma: no cover - osqp 0.6 status values
+    _OK_STATUS = frozenset({1, 2})
+    _KEEP_ITERATE_STATUS = frozenset({-2, -6})
+    _STATUS_NAME = {
+        1: "solved",
+        2: "solved_inaccurate",
+        -2: "max_iter_reached",
+        -6: "time_limit_reached",
+        -3: "primal_infeasible",
+        3: "primal_infeasible_inaccurate",
+        -4: "dual_infeasible",
+        4: "dual_infeasible_inaccurate",
+        -5: "sigint",
+        -7: "non_cvx",
+        -10: "unsolved",
+    }
 
 
 class UnconstrainedGain(NamedTuple):
     r"""Closed-form first move when no constraint is active.
 
     :math:`u_0 = K_x x_0 + K_u u_\text{prev} + K_r r + K_{u,\text{ref}} u_\text{ref} + K_w w`
-    for a constant state reference ``r`` and constant input reference.
+    for a constant state reference ``r`` and a constant input reference.
     """
 
     Kx: np.ndarray
@@ -149,7 +180,7 @@ class UnconstrainedGain(NamedTuple):
 def _matrix(name: str, value: ArrayLike, shape: tuple[int, int]) -> np.ndarray:
     """Return ``value`` as a finite float matrix of ``shape``; scalars/vectors mean diagonals."""
     arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
+    if arr.ndim == 0 and shape[0] == shape[1]:
         arr = float(arr) * np.eye(shape[0])
     elif arr.ndim == 1 and shape[0] == shape[1]:
         if arr.shape[0] != shape[0]:
@@ -169,7 +200,7 @@ def _psd(name: str, value: ArrayLike, n: int) -> np.ndarray:
     if not np.allclose(M, M.T, rtol=0.0, atol=1e-9 * scale):
         raise ValueError(f"{name}: not symmetric")
     M = 0.5 * (M + M.T)
-    if n and np.linalg.eigvalsh(M)[0] < -1e-9 * scale:
+    if np.linalg.eigvalsh(M)[0] < -1e-9 * scale:
         raise ValueError(f"{name}: not positive semi-definite")
     return M
 
@@ -191,8 +222,7 @@ def _vector(
 
 
 def _shift_index(offset: int, steps: int, width: int) -> np.ndarray:
-    """Indices that shift a block of ``steps`` stacked ``width``-vectors one step forward,
-    repeating the last step."""
+    """Indices that shift ``steps`` stacked ``width``-vectors one step forward (last repeated)."""
     k = np.minimum(np.arange(steps) + 1, steps - 1)
     return (offset + (k[:, None] * width + np.arange(width)[None, :])).reshape(-1)
 
@@ -215,19 +245,24 @@ class IncrementalMPC:
     P : array_like, optional
         Terminal weight on ``x_N`` (replaces ``Q`` there), PSD; default ``Q``.
     u_min, u_max : array_like
-        Hard input bounds ``(m,)`` or scalar; ``+-inf`` allowed per component.
+        Hard input bounds ``(m,)`` or scalar; ``+-inf`` is allowed per component.
     du_max : array_like, optional
-        Hard bound on ``|u_k - u_{k-1}|`` per step, ``(m,)`` or scalar, ``> 0``; ``inf`` allowed.
+        Hard bound on ``|u_k - u_{k-1}|`` per step, ``(m,)`` or scalar, ``> 0``; ``inf``
+        allowed. None means no increment bound (no constraint rows).
     x_min, x_max : array_like, optional
-        Soft state bounds ``(n,)``; ``-inf``/``+inf`` (or None) leaves a side free. States with
-        at least one finite side get slacks.
+        Soft state bounds ``(n,)``; ``-inf``/``+inf`` (or None) leaves a side free. States
+        with at least one finite side get slacks.
     slack_weight : float or array_like
-        Exact L1 penalty ``rho > 0`` per unit of violation (per step for ``"per_step"``),
-        scalar or ``(n,)``. Must exceed the constraint multipliers for exactness.
+        Exact L1 penalty ``rho > 0`` per unit of violation and step, scalar or ``(n,)``
+        (entries of unbounded states are ignored). Must exceed the constraint multipliers
+        for exactness.
+    slack_quad_weight : float or array_like, optional
+        Quadratic slack weight ``rho_2 >= 0``; default ``0.1 * slack_weight``. It does not
+        affect exactness, only the solver's convergence (see the module docstring).
     slack_mode : {"per_step", "shared"}
         One slack per constrained state and step, or one per state for the whole horizon.
     affine : array_like, optional
-        Constant affine term ``w`` ``(n,)`` added to every prediction step; default zero.
+        Constant affine term ``w`` ``(n,)`` added at every prediction step; default zero.
         `solve` can override it per call.
     eps_abs, eps_rel : float
         OSQP tolerances (scaled-input units).
@@ -236,10 +271,12 @@ class IncrementalMPC:
     time_limit_s : float
         OSQP time limit in seconds; ``0`` disables it.
     check_termination : int
-        OSQP checks convergence every this many iterations (OSQP's default is 25, which
-        costs extra iterations on small warm-started problems).
+        OSQP checks convergence every this many iterations. OSQP's own default, 25, wastes
+        iterations on small warm-started problems.
     warm_start : bool
         Warm-start each solve with the shifted previous solution; False solves cold.
+    osqp_settings : dict, optional
+        Extra OSQP settings passed to ``setup`` (expert use; they override the above).
 
     Raises
     ------
@@ -264,6 +301,7 @@ class IncrementalMPC:
         x_min: ArrayLike | None = None,
         x_max: ArrayLike | None = None,
         slack_weight: ArrayLike = 1e4,
+        slack_quad_weight: ArrayLike | None = None,
         slack_mode: Literal["per_step", "shared"] = "per_step",
         affine: ArrayLike | None = None,
         eps_abs: float = 1e-3,
@@ -272,9 +310,9 @@ class IncrementalMPC:
         time_limit_s: float = 0.0,
         check_termination: int = 5,
         warm_start: bool = True,
-        osqp_settings: dict | None = None,
-        _decision: str = "du",
+        osqp_settings: dict[str, Any] | None = None,
     ) -> None:
+        # --- validation ------------------------------------------------------------------
         B_arr = np.asarray(B, dtype=float)
         if B_arr.ndim != 2 or B_arr.shape[0] < 1 or B_arr.shape[1] < 1:
             raise ValueError(f"B: expected a 2-D (n, m) matrix, got shape {B_arr.shape}")
@@ -297,9 +335,8 @@ class IncrementalMPC:
             raise ValueError("u_min: exceeds u_max")
         if np.any(umin == np.inf) or np.any(umax == -np.inf):
             raise ValueError("u_min/u_max: empty input range")
-        if du_max is None:
-            dumax = None
-        else:
+        dumax = None
+        if du_max is not None:
             dumax = _vector("du_max", du_max, m, np.inf, allow_inf=True)
             if np.any(dumax <= 0.0):
                 raise ValueError("du_max: must be > 0")
@@ -310,6 +347,10 @@ class IncrementalMPC:
         if np.any(xmin > xmax):
             raise ValueError("x_min: exceeds x_max")
         rho = _vector("slack_weight", slack_weight, n, 0.0, allow_inf=False)
+        if slack_quad_weight is None:
+            rho2 = 0.1 * rho
+        else:
+            rho2 = _vector("slack_quad_weight", slack_quad_weight, n, 0.0, allow_inf=False)
         w = _vector("affine", affine, n, 0.0, allow_inf=False)
         if slack_mode not in ("per_step", "shared"):
             raise ValueError(f"slack_mode: expected 'per_step' or 'shared', got {slack_mode!r}")
@@ -326,12 +367,14 @@ class IncrementalMPC:
         ns = sel.size
         if ns and np.any(rho[sel] <= 0.0):
             raise ValueError("slack_weight: must be > 0 on the soft-bounded states")
+        if ns and np.any(rho2[sel] < 0.0):
+            raise ValueError("slack_quad_weight: must be >= 0")
 
-        # Input scaling: decision is du / s with s the half range.
+        # Input scaling: the decision is du / s with s the half range.
         rng = 0.5 * (umax - umin)
         s = np.where(np.isfinite(rng) & (rng > 0.0), rng, 1.0)
 
-        # --- prediction matrices -----------------------------------------------------------
+        # --- prediction matrices ---------------------------------------------------------
         powers = [np.eye(n)]
         for _ in range(N):
             powers.append(A_arr @ powers[-1])
@@ -340,7 +383,7 @@ class IncrementalMPC:
         for i in range(N):
             for j in range(i + 1):
                 Gamma[i * n : (i + 1) * n, j * m : (j + 1) * m] = powers[i - j] @ B_arr
-        Omega = np.vstack(list(np.cumsum(np.stack(powers[:N]), axis=0)))
+        Omega = np.cumsum(np.stack(powers[:N]), axis=0).reshape(N * n, n)
         ones_m = np.kron(np.ones((N, 1)), np.eye(m))
         ones_n = np.kron(np.ones((N, 1)), np.eye(n))
         T = np.kron(np.tril(np.ones((N, N))), np.eye(m))
@@ -363,17 +406,16 @@ class IncrementalMPC:
             )
         StQ = St.T @ Qbar
         TtR = Tt.T @ Rub
-        # Gradient (times 2, OSQP's 1/2 z'Pz convention) in the step data
+        # Gradient times 2 (OSQP's 1/2 z'Pz convention), affine in the step data
         # v = [x0, u_prev, r, u_ref, w].
         Mq = 2.0 * np.hstack(
             [StQ @ Phi, StQ @ Gu + TtR @ ones_m, -StQ @ ones_n, -TtR @ ones_m, StQ @ Omega]
         )
-        self._MR = np.ascontiguousarray(-2.0 * StQ)  # trajectory reference (N n)
-        self._MUR = np.ascontiguousarray(-2.0 * TtR)  # trajectory input reference (N m)
-        C = np.kron(np.eye(N), np.eye(n)[sel]) if ns else np.zeros((0, N * n))
+        C = np.kron(np.eye(N), np.eye(n)[sel])
         Mc = np.hstack([C @ Phi, C @ Gu, np.zeros((N * ns, n + m)), C @ Omega])
 
-        # --- constraint matrix (fixed) -----------------------------------------------------
+        # --- constraint matrix (fixed) ---------------------------------------------------
+        # Rows: [du bounds] [u bounds] [soft lower] [soft upper] [slack >= 0].
         nz = N * m
         neps = (N * ns if slack_mode == "per_step" else ns) if ns else 0
         nvar = nz + neps
@@ -395,23 +437,19 @@ class IncrementalMPC:
         hi.append(np.zeros(nz))
         shift_y.append(_shift_index(row, N, m))
         row += nz
-        row_xl = row_xu = row_eps = row
+        row_x = row
         if ns:
             Sx = C @ St
-            E = np.eye(N * ns) if slack_mode == "per_step" else np.kron(np.ones((N, 1)), np.eye(ns))
-            row_xl = row
-            blocks.append(np.hstack([Sx, E]))
-            lo.append(np.zeros(N * ns))
-            hi.append(np.full(N * ns, _OSQP_INF))
-            shift_y.append(_shift_index(row, N, ns))
-            row += N * ns
-            row_xu = row
-            blocks.append(np.hstack([Sx, -E]))
-            lo.append(np.full(N * ns, -_OSQP_INF))
-            hi.append(np.zeros(N * ns))
-            shift_y.append(_shift_index(row, N, ns))
-            row += N * ns
-            row_eps = row
+            if slack_mode == "per_step":
+                E = np.eye(N * ns)
+            else:
+                E = np.kron(np.ones((N, 1)), np.eye(ns))
+            for sign, lo_b, hi_b in ((1.0, 0.0, _OSQP_INF), (-1.0, -_OSQP_INF, 0.0)):
+                blocks.append(np.hstack([Sx, sign * E]))
+                lo.append(np.full(N * ns, lo_b))
+                hi.append(np.full(N * ns, hi_b))
+                shift_y.append(_shift_index(row, N, ns))
+                row += N * ns
             blocks.append(np.hstack([np.zeros((neps, nz)), np.eye(neps)]))
             lo.append(np.zeros(neps))
             hi.append(np.full(neps, _OSQP_INF))
@@ -421,58 +459,47 @@ class IncrementalMPC:
                 shift_y.append(np.arange(row, row + neps))
             row += neps
         n_con = row
-        Adense = np.vstack(blocks)
-        self._decision = _decision
-        if _decision == "u":
-            Ti = np.linalg.inv(T)
-            H = Ti.T @ H @ Ti
-            H = 0.5 * (H + H.T)
-            Mq = Ti.T @ Mq
-            self._MR = np.ascontiguousarray(Ti.T @ self._MR)
-            self._MUR = np.ascontiguousarray(Ti.T @ self._MUR)
-            Adense[:, :nz] = Adense[:, :nz] @ Ti
-            Adense[np.abs(Adense) < 1e-14] = 0.0
-        Acon = sp.csc_matrix(Adense)
+        Acon = sp.csc_matrix(np.vstack(blocks))
+        reps = N if slack_mode == "per_step" else 1
         Pfull = np.zeros((nvar, nvar))
         Pfull[:nz, :nz] = 2.0 * H
+        Pfull[nz:, nz:] = np.diag(2.0 * np.tile(rho2[sel], reps))
         Pqp = sp.triu(sp.csc_matrix(Pfull), format="csc")
-        q_eps = np.tile(rho[sel], N) if slack_mode == "per_step" else rho[sel].copy()
 
-        # --- per-step buffers (filled in place by solve) ------------------------------------
-        self._v = np.zeros(2 * n + 2 * m + n)
-        self._q = np.concatenate([np.zeros(nz), q_eps])
+        # --- per-step buffers (filled in place by solve) ---------------------------------
+        self._v = np.zeros(3 * n + 2 * m)
+        self._q = np.concatenate([np.zeros(nz), np.tile(rho[sel], reps)])
         self._l = np.concatenate(lo)
         self._u = np.concatenate(hi)
+        self._q_g = self._q[:nz]
         self._c = np.zeros(N * ns)
         self._tmp_m = np.zeros(m)
         self._z = np.zeros(nvar)
         self._y = np.zeros(n_con)
         self._ws_x = np.zeros(nvar)
         self._ws_y = np.zeros(n_con)
-        self._shift_x = np.concatenate(
-            [_shift_index(0, N, m)]
-            + (
-                [_shift_index(nz, N, ns) if slack_mode == "per_step" else np.arange(nz, nvar)]
-                if ns
-                else []
-            )
-        ).astype(np.intp)
+        shift_x = [_shift_index(0, N, m)]
+        if ns:
+            if slack_mode == "per_step":
+                shift_x.append(_shift_index(nz, N, ns))
+            else:
+                shift_x.append(np.arange(nz, nvar))
+        self._shift_x = np.concatenate(shift_x).astype(np.intp)
         self._shift_y = np.concatenate(shift_y).astype(np.intp)
         self._lu_view = self._l[row_u : row_u + nz].reshape(N, m)
         self._uu_view = self._u[row_u : row_u + nz].reshape(N, m)
-        self._l_x = self._l[row_xl : row_xl + N * ns]
-        self._u_x = self._u[row_xu : row_xu + N * ns]
+        self._l_x = self._l[row_x : row_x + N * ns]
+        self._u_x = self._u[row_x + N * ns : row_x + 2 * N * ns]
         self._xmin_t = np.tile(np.maximum(xmin[sel], -_OSQP_INF), N)
         self._xmax_t = np.tile(np.minimum(xmax[sel], _OSQP_INF), N)
         self._Mq = np.ascontiguousarray(Mq)
         self._Mc = np.ascontiguousarray(Mc)
-        self._q_g = self._q[:nz]
+        self._MR = np.ascontiguousarray(-2.0 * StQ)  # trajectory reference, (N m, N n)
+        self._MUR = np.ascontiguousarray(-2.0 * TtR)  # trajectory input reference, (N m, N m)
 
-        # --- stored problem data ------------------------------------------------------------
-        self._A, self._B = A_arr, B_arr
-        self._n, self._m, self._N, self._ns, self._nz, self._neps = n, m, N, ns, nz, neps
+        # --- stored problem data ---------------------------------------------------------
+        self._n, self._m, self._N, self._ns, self._nz = n, m, N, ns, nz
         self._sel = sel
-        self._slack_mode = slack_mode
         self._s = s
         self._inv_s = 1.0 / s
         self._umin, self._umax = umin, umax
@@ -481,7 +508,6 @@ class IncrementalMPC:
         self._dumax = np.full(m, np.inf) if dumax is None else dumax
         self._w = w
         self._H = H
-        self._row_eps = row_eps
         self._warm = bool(warm_start)
         self._have_ws = False
         # Slices of the step-data vector v = [x0, u_prev, r, u_ref, w].
@@ -491,10 +517,12 @@ class IncrementalMPC:
         self._sl_ur = slice(2 * n + m, 2 * n + 2 * m)
         self._sl_w = slice(2 * n + 2 * m, 3 * n + 2 * m)
 
-        settings = {
+        # --- OSQP, set up once ------------------------------------------------------------
+        new_api = _STATUS is not None
+        settings: dict[str, Any] = {
             "verbose": False,
-            "polishing": False,
-            "warm_starting": self._warm,
+            "polishing" if new_api else "polish": False,
+            "warm_starting" if new_api else "warm_start": self._warm,
             "eps_abs": float(eps_abs),
             "eps_rel": float(eps_rel),
             "max_iter": int(max_iter),
@@ -503,8 +531,17 @@ class IncrementalMPC:
         if time_limit_s > 0.0:
             settings["time_limit"] = float(time_limit_s)
         settings.update(osqp_settings or {})
-        self._solver = osqp.OSQP()
-        self._solver.setup(Pqp, self._q.copy(), Acon, self._l.copy(), self._u.copy(), **settings)
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(Pqp, self._q.copy(), Acon, self._l.copy(), self._u.copy(), **settings)
+        raw = getattr(self._osqp, "_solver", None)
+        self._raw = (
+            raw
+            if all(
+                hasattr(raw, a)
+                for a in ("update_data_vec", "warm_start", "solve", "info", "solution")
+            )
+            else None
+        )
 
     # ------------------------------------------------------------------------------------
     @property
@@ -524,19 +561,23 @@ class IncrementalMPC:
 
     @property
     def soft_states(self) -> np.ndarray:
-        """Indices of the soft-bounded states (order of the slack columns)."""
+        """Indices of the soft-bounded states (the column order of `last_slack`)."""
         return self._sel.copy()
 
     @property
     def last_slack(self) -> np.ndarray:
-        """Slacks of the last successful solve: ``(N, n_s)`` (``"per_step"``) or ``(1, n_s)``
-        (``"shared"``), in state units, clipped at zero."""
-        eps = np.maximum(self._z[self._nz :], 0.0)
-        return eps.reshape(-1, self._ns) if self._ns else np.zeros((1, 0))
+        """Slacks of the last solve in state units, clipped at zero.
+
+        ``(N, n_s)`` for ``"per_step"`` (row ``k`` belongs to ``x_{k+1}``), ``(1, n_s)`` for
+        ``"shared"``; zeros after a failed solve or `reset`.
+        """
+        if not self._ns:
+            return np.zeros((1, 0))
+        return np.maximum(self._z[self._nz :], 0.0).reshape(-1, self._ns)
 
     @property
     def last_input_plan(self) -> np.ndarray:
-        """Absolute input sequence ``(N, m)`` of the last successful solve (unclipped)."""
+        """Absolute input sequence ``(N, m)`` of the last solve (before the output clip)."""
         du = self._z[: self._nz].reshape(self._N, self._m) * self._s
         return self._v[self._sl_u] + np.cumsum(du, axis=0)
 
@@ -552,20 +593,19 @@ class IncrementalMPC:
         Returns
         -------
         UnconstrainedGain
-            Matrices with :math:`u_0 = K_x x_0 + K_u u_\text{prev} + K_r r + K_{u,\text{ref}}
-            u_\text{ref} + K_w w` (constant references). `solve` returns the same value when
-            no bound is active and ``u_prev`` lies within the input bounds.
+            Matrices such that :math:`u_0 = K_x x_0 + K_u u_\text{prev} + K_r r +
+            K_{u,\text{ref}} u_\text{ref} + K_w w` (constant references). `solve` returns
+            the same value when no bound is active and ``u_prev`` lies within the input
+            bounds.
         """
-        n, m = self._n, self._m
-        # z* = -H^-1 g, g = Mq v / 2; u0 = u_prev + s * z*[:m].
-        K = -(self._s[:, None] * np.linalg.solve(self._H, 0.5 * self._Mq)[:m])
-        Ku = K[:, self._sl_u] + np.eye(m)
+        # z* = -H^-1 g with g = Mq v / 2, and u0 = u_prev + s * z*[:m].
+        K = -(self._s[:, None] * np.linalg.solve(self._H, 0.5 * self._Mq)[: self._m])
         return UnconstrainedGain(
             Kx=K[:, self._sl_x].copy(),
-            Ku=Ku,
+            Ku=K[:, self._sl_u] + np.eye(self._m),
             Kr=K[:, self._sl_r].copy(),
             Kuref=K[:, self._sl_ur].copy(),
-            Kw=K[:, self._sl_w].copy() if n else np.zeros((m, 0)),
+            Kw=K[:, self._sl_w].copy(),
         )
 
     # ------------------------------------------------------------------------------------
@@ -585,10 +625,10 @@ class IncrementalMPC:
         x0 : array_like
             Current state ``(n,)``.
         u_prev : array_like
-            Input applied at the previous step ``(m,)`` (clipped into the input bounds).
+            Input applied at the previous step ``(m,)``; it is clipped into the input bounds.
         x_ref : array_like
-            State reference: ``(n,)`` constant, ``(N, n)`` for steps ``1..N`` or ``(N+1, n)``
-            for steps ``0..N``.
+            State reference: ``(n,)`` constant, ``(N, n)`` for steps ``1..N``, or
+            ``(N+1, n)`` for steps ``0..N``.
         u_ref : array_like, optional
             Input reference for the ``Ru`` term: ``(m,)`` or ``(N, m)``; default zero.
         affine : array_like, optional
@@ -600,7 +640,7 @@ class IncrementalMPC:
             First absolute input ``(m,)`` (not the increment), or None when OSQP did not
             return a usable solution (see ``info.status``).
         info : SolveInfo
-            Status string, ``ok``, OSQP iterations and OSQP-reported update+solve time.
+            Status string, ``ok``, OSQP iterations, and OSQP's reported update + solve time.
 
         Raises
         ------
@@ -616,14 +656,14 @@ class IncrementalMPC:
             raise ValueError(f"x0: expected shape ({n},), got {x0.shape}")
         if u_prev.shape != (m,):
             raise ValueError(f"u_prev: expected shape ({m},), got {u_prev.shape}")
-        v[: self._sl_x.stop] = x0
+        v[:n] = x0
         up = v[self._sl_u]
         np.maximum(u_prev, self._umin, out=up)
-        np.minimum(up, self._umax, out=up)  # NaN propagates to the finiteness check
+        np.minimum(up, self._umax, out=up)  # NaN propagates to the finiteness check below
         R_traj = None
         if x_ref.ndim == 1:
             if x_ref.shape != (n,):
-                raise ValueError(f"x_ref: expected shape ({n},), (N, n) or (N+1, n)")
+                raise ValueError(f"x_ref: expected shape ({n},), ({N}, {n}) or ({N + 1}, {n})")
             v[self._sl_r] = x_ref
         else:
             if x_ref.shape == (N + 1, n):
@@ -643,7 +683,7 @@ class IncrementalMPC:
                 v[self._sl_ur] = 0.0
                 U_traj = np.ascontiguousarray(u_ref).reshape(-1)
             else:
-                raise ValueError(f"u_ref: expected shape ({m},) or ({N}, {m})")
+                raise ValueError(f"u_ref: expected shape ({m},) or ({N}, {m}), got {u_ref.shape}")
         if affine is None:
             v[self._sl_w] = self._w
         else:
@@ -658,7 +698,7 @@ class IncrementalMPC:
         ):
             return None, SolveInfo(status="non_finite", ok=False)
 
-        # Linear term and bounds (in place).
+        # Linear term and bounds, in place.
         q_g = self._q_g
         np.dot(self._Mq, v, out=q_g)
         if R_traj is not None:
@@ -675,25 +715,37 @@ class IncrementalMPC:
             np.subtract(self._xmin_t, c, out=self._l_x)
             np.subtract(self._xmax_t, c, out=self._u_x)
 
-        solver = self._solver
-        solver.update(q=self._q, l=self._l, u=self._u)
-        if self._warm:
-            if self._have_ws:
-                np.take(self._z, self._shift_x, out=self._ws_x)
-                if self._decision == "u":
-                    self._ws_x[: self._nz].reshape(N, m)[:] -= self._z[:m]
-                else:
-                    self._ws_x[(N - 1) * m : N * m] = 0.0
-                np.take(self._y, self._shift_y, out=self._ws_y)
-                solver.warm_start(x=self._ws_x, y=self._ws_y)
-            else:
-                solver.warm_start(x=self._z, y=self._y)  # zeros after reset()
-        res = solver.solve(raise_error=False)
-        info = res.info
-        status_val = int(info.status_val)
-        iters = int(info.iter)
-        t_s = float(info.solve_time + info.update_time)
-        x = res.x
+        # Warm start: the previous plan shifted one step (last increment zero = hold input).
+        ws_x, ws_y = self._z, self._y  # zeros after reset()
+        if self._have_ws:
+            ws_x, ws_y = self._ws_x, self._ws_y
+            np.take(self._z, self._shift_x, out=ws_x)
+            ws_x[(N - 1) * m : N * m] = 0.0
+            np.take(self._y, self._shift_y, out=ws_y)
+
+        raw = self._raw
+        if raw is not None:
+            raw.update_data_vec(q=self._q, l=self._l, u=self._u)
+            if self._warm:
+                raw.warm_start(ws_x, ws_y)
+            raw.solve()
+            info = raw.info
+            sol = raw.solution
+            status_val = int(info.status_val)
+            iters = int(info.iter)
+            t_s = float(info.solve_time + info.update_time)
+            x = sol.x
+            y = sol.y
+        else:  # pragma: no cover - public-API path for wrappers without the raw object
+            self._osqp.update(q=self._q, l=self._l, u=self._u)
+            if self._warm:
+                self._osqp.warm_start(x=ws_x, y=ws_y)
+            res = self._osqp.solve(raise_error=False) if _STATUS else self._osqp.solve()
+            status_val = int(res.info.status_val)
+            iters = int(res.info.iter)
+            t_s = float(res.info.solve_time + getattr(res.info, "update_time", 0.0))
+            x, y = res.x, res.y
+
         if status_val in _OK_STATUS:
             z = self._z
             z[:] = x
@@ -703,18 +755,17 @@ class IncrementalMPC:
                 return None, SolveInfo(
                     status="non_finite_solution", ok=False, iterations=iters, solve_time_s=t_s
                 )
-            self._y[:] = res.y
+            self._y[:] = y
             self._have_ws = True
             dum = self._dumax
-            lo = np.maximum(self._umin, up - dum)
-            hi = np.minimum(self._umax, up + dum)
-            np.minimum(np.maximum(u0, lo, out=u0), hi, out=u0)
+            np.maximum(u0, np.maximum(self._umin, up - dum), out=u0)
+            np.minimum(u0, np.minimum(self._umax, up + dum), out=u0)
             return u0, SolveInfo(
                 status=_STATUS_NAME[status_val], ok=True, iterations=iters, solve_time_s=t_s
             )
-        if status_val in _KEEP_ITERATE_STATUS and np.isfinite(x).all() and np.isfinite(res.y).all():
+        if status_val in _KEEP_ITERATE_STATUS and np.isfinite(x).all() and np.isfinite(y).all():
             self._z[:] = x
-            self._y[:] = res.y
+            self._y[:] = y
             self._have_ws = True
         else:
             self.reset()

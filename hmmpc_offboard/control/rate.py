@@ -33,7 +33,7 @@ class RateMPCConfig:
     horizon: int = param(8, lo=1, hi=100)
     q_rate: tuple[float, ...] = param((1.0, 1.0, 0.5), lo=0.0, hi=1e6, length=3, doc="(rad/s)^-2")
     r_torque: tuple[float, ...] = param(
-        (20.0, 20.0, 20.0), lo=1e-9, hi=1e9, length=3, doc="per (N m)^2 on |tau - tau_ref|"
+        (5.0, 5.0, 5.0), lo=1e-9, hi=1e9, length=3, doc="per (N m)^2 on |tau - tau_ref|"
     )
     rd_torque: tuple[float, ...] = param((2.0, 2.0, 2.0), lo=0.0, hi=1e9, length=3)
     torque_margin: float = param(0.9, lo=0.1, hi=1.0, doc="fraction of mixer authority used")
