@@ -181,10 +181,55 @@ def _run_wind(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------------------
+# run (the bundled SITL; implementation in sim_bridge.bridge.run_from_args)
+# --------------------------------------------------------------------------------------
+
+
+def _add_run(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="run the SITL bridge (emulated PX4 / ArduPilot behind a MAVLink endpoint)",
+        description="Emulated autopilot + plant behind MAVLink. Default links mirror PX4 "
+        "SITL: UDP 14580 -> 127.0.0.1:14540 (offboard/API), 18570 -> 14550 (GCS); "
+        "ArduPilot adds a TCP server on 5760. Ctrl-C stops it.",
+    )
+    p.add_argument("--vehicle", default="configs/vehicles/x500.toml", help="vehicle TOML")
+    p.add_argument("--wind", default=None, help="wind TOML (default: calm)")
+    p.add_argument("--personality", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--speed", type=_number(">=0"), default=1.0, help="x real time (0 = max)")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--boot-time", type=_number(">=0"), default=None, help="s until ready")
+    p.add_argument("--host", default="127.0.0.1", help="local address to bind")
+    p.add_argument("--onboard-port", type=int, default=14580, help="0 disables the link")
+    p.add_argument("--onboard-remote", default="127.0.0.1:14540")
+    p.add_argument("--gcs-port", type=int, default=18570)
+    p.add_argument("--gcs-remote", default="127.0.0.1:14550")
+    p.add_argument("--no-gcs", action="store_true", help="no GCS link")
+    p.add_argument("--tcp-port", type=int, default=None, help="TCP server port")
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="CONN",
+        help="extra link, pymavlink or MAVSDK syntax (udpin:..., udpout://..., tcpin:..., "
+        "serial:///dev/ttyACM0:57600); repeatable",
+    )
+    p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 key file")
+    p.add_argument("--ideal-sensors", action="store_true", help="no sensor noise")
+    p.add_argument("-v", "--verbose", action="store_true")
+    p.set_defaults(handler=_run_run)
+
+
+def _run_run(args: argparse.Namespace) -> int:
+    from sim_bridge.bridge import run_from_args
+
+    return run_from_args(args)
+
+
+# --------------------------------------------------------------------------------------
 # entry point
 # --------------------------------------------------------------------------------------
 
-SUBCOMMANDS: tuple[Callable[[Any], None], ...] = (_add_wind,)
+SUBCOMMANDS: tuple[Callable[[Any], None], ...] = (_add_wind, _add_run)
 
 
 def build_parser() -> argparse.ArgumentParser:

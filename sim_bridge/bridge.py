@@ -1,0 +1,425 @@
+"""The bundled SITL, composed: plant + wind + sensors + autopilot + MAVLink endpoint + clock.
+
+Owns the fixed-step loop and the bridge's lifecycle:
+
+- `SimCore` (no sockets, no wall clock): the 1 kHz RK4 plant, the wind model, the sensor /
+  estimator model and the emulated autopilot, advanced one inner-loop period at a time
+  (`step`, 250 Hz by default: 4 plant steps per autopilot update). Unit tests fly it
+  directly.
+- `Bridge`: a `SimCore` behind an `Endpoint`, paced by a `Clock`. Each tick it reads the
+  links, steps the core, then sends what is due. `start()` runs the loop on a background
+  thread (in-process use from tests), `run()` runs it in the calling thread (CLI),
+  `stop()` ends either cleanly. With a `LockstepClock`, `advance(seconds)` runs exactly that
+  much simulated time and returns.
+
+Randomness: one seed -> `numpy.random.SeedSequence` -> independent generators for the
+sensors and the wind, so a run is reproducible given the seed and the message timing.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim_bridge.autopilot import Autopilot, RateController, make_autopilot
+from sim_bridge.clock import Clock, LockstepClock, ScaledClock
+from sim_bridge.dynamics import Quadrotor
+from sim_bridge.endpoint import (
+    Endpoint,
+    Link,
+    TelemetrySource,
+    UdpLink,
+    open_link,
+    parse_connection,
+)
+from sim_bridge.errors import ConfigError
+from sim_bridge.params import VehicleParams, load_vehicle
+from sim_bridge.sensors import Estimate, ImuSample, SensorConfig, Sensors
+
+__all__ = ["Bridge", "BridgeConfig", "SimCore", "load_wind_model"]
+
+log = logging.getLogger("sim_bridge")
+
+
+def load_wind_model(path: str | Path | None) -> Any:
+    """The wind model from a ``configs/wind/*.toml`` file, or None (calm)."""
+    if path is None:
+        return None
+    from sim_bridge.wind import load_wind
+
+    return load_wind(path)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BridgeConfig:
+    """How the bridge runs. Ports default to PX4 SITL's layout, bound to loopback.
+
+    ``links``: connection strings (either grammar) for extra links; ``tcp_port`` adds a TCP
+    server (ArduPilot SITL's 5760). A port of None disables that link, 0 picks a free one
+    (see `Bridge.ports`).
+    """
+
+    personality: str = "px4"
+    seed: int = 0
+    plant_rate_hz: float = 1000.0
+    control_rate_hz: float = 250.0
+    boot_time_s: float | None = None
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    host: str = "127.0.0.1"
+    onboard_port: int | None = 14580
+    onboard_remote: tuple[str, int] | None = ("127.0.0.1", 14540)
+    gcs_port: int | None = 18570
+    gcs_remote: tuple[str, int] | None = ("127.0.0.1", 14550)
+    tcp_port: int | None = None
+    links: tuple[str, ...] = ()
+    signing_key: bytes | None = None
+    rate_controller: str | RateController = "pid"
+
+    def validate(self) -> None:
+        if self.personality not in ("px4", "ardupilot"):
+            raise ConfigError(f"personality = {self.personality!r}: allowed 'px4', 'ardupilot'")
+        ratio = self.plant_rate_hz / self.control_rate_hz
+        if not (self.control_rate_hz > 0 and abs(ratio - round(ratio)) < 1e-9 and ratio >= 1):
+            raise ConfigError(
+                f"plant_rate_hz / control_rate_hz = {ratio!r}: must be a whole number >= 1"
+            )
+
+
+class SimCore(TelemetrySource):
+    """Plant + wind + sensors + autopilot, stepped at the autopilot's inner-loop rate."""
+
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        *,
+        wind: Any = None,
+        config: BridgeConfig | None = None,
+    ) -> None:
+        self.config = config or BridgeConfig()
+        self.config.validate()
+        c = self.config
+        self.vehicle = vehicle
+        self.quad = Quadrotor(vehicle)
+        self.wind = wind
+        self.sensors = Sensors(c.sensors)
+        self.autopilot: Autopilot = make_autopilot(
+            c.personality,
+            vehicle,
+            self.quad.mixer,
+            boot_time_s=c.boot_time_s,
+            rate_controller=c.rate_controller,
+        )
+        self.dt_s = 1.0 / c.control_rate_hz
+        self.plant_dt_s = 1.0 / c.plant_rate_hz
+        self.n_sub = round(c.plant_rate_hz / c.control_rate_hz)
+        self.t_s = 0.0
+        self._n = 0
+        self.rotor_cmd = np.zeros(4)
+        self.wind_ned = np.zeros(3)
+        self._est: Estimate | None = None
+
+    def reset(self) -> None:
+        ss = np.random.SeedSequence(self.config.seed)
+        s_sensors, s_wind = ss.spawn(2)
+        self.quad.reset()
+        self.sensors.reset(np.random.default_rng(s_sensors))
+        if self.wind is not None:
+            self.wind.reset(np.random.default_rng(s_wind))
+        self.t_s = 0.0
+        self._n = 0
+        self.rotor_cmd = np.zeros(4)
+        self._est = self._estimate()
+        self.autopilot.reset(0.0, self._est)
+
+    def _estimate(self) -> Estimate:
+        q = self.quad
+        return self.sensors.estimate(
+            self.t_s, self.dt_s, q.pos_ned, q.vel_ned, q.q_ned_frd, q.omega_frd
+        )
+
+    def step(self) -> None:
+        """One inner-loop period: estimate, autopilot update, plant sub-steps."""
+        self._est = est = self._estimate()
+        self.rotor_cmd = self.autopilot.update(self.t_s, self.dt_s, est)
+        q = self.quad
+        if self.wind is not None:
+            self.wind_ned = np.asarray(self.wind.wind_ned(self.t_s, q.pos_ned, q.vel_ned), float)
+            q.step(self.rotor_cmd, self.plant_dt_s, self.n_sub, wind_ned=self.wind_ned)
+        else:
+            q.step(self.rotor_cmd, self.plant_dt_s, self.n_sub)
+        # Count ticks rather than summing dt: timers at whole seconds must not slip by a tick.
+        self._n += 1
+        self.t_s = self._n * self.dt_s
+
+    def run_for(self, seconds: float) -> None:
+        for _ in range(round(seconds / self.dt_s)):
+            self.step()
+
+    # TelemetrySource
+    def now_s(self) -> float:
+        return self.t_s
+
+    def estimate(self) -> Estimate:
+        assert self._est is not None
+        return self._est
+
+    def imu(self) -> ImuSample:
+        q = self.quad
+        f = q.specific_force_frd(self.wind_ned if self.wind is not None else None)
+        return self.sensors.imu(self.t_s, q.omega_frd, f, q.q_ned_frd)
+
+
+class Bridge:
+    """The SITL bridge: `SimCore` + `Endpoint`, paced by a clock.
+
+    Parameters
+    ----------
+    vehicle : airframe parameters, or a path to a ``configs/vehicles/*.toml`` file.
+    wind : a `WindModel`, a path to a wind TOML file, or None (calm).
+    config : ports, personality, seed, rates, signing key.
+    speed : real-time factor when ``clock`` is not given (``math.inf``: as fast as possible).
+    lockstep : use a `LockstepClock` (drive it with `advance`).
+    clock : an explicit clock (overrides ``speed`` / ``lockstep``).
+    """
+
+    def __init__(
+        self,
+        vehicle: VehicleParams | str | Path,
+        *,
+        wind: Any = None,
+        config: BridgeConfig | None = None,
+        speed: float = 1.0,
+        lockstep: bool = False,
+        clock: Clock | None = None,
+    ) -> None:
+        if isinstance(vehicle, str | Path):
+            vehicle = load_vehicle(vehicle)
+        if isinstance(wind, str | Path):
+            wind = load_wind_model(wind)
+        self.config = config or BridgeConfig()
+        self.core = SimCore(vehicle, wind=wind, config=self.config)
+        if clock is None:
+            clock = LockstepClock() if lockstep else ScaledClock(speed)
+        self.clock = clock
+        self.endpoint: Endpoint | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self.ticks = 0
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def open(self) -> None:
+        """Reset the simulation and open the links (raises on a busy port)."""
+        c = self.config
+        self.core.reset()
+        self.clock.t_s = 0.0
+        links: list[Link] = []
+        try:
+            if c.onboard_port is not None:
+                links.append(UdpLink((c.host, c.onboard_port), c.onboard_remote, name="onboard"))
+            if c.gcs_port is not None:
+                links.append(UdpLink((c.host, c.gcs_port), c.gcs_remote, name="gcs", profile="gcs"))
+            if c.tcp_port is not None:
+                spec = parse_connection(f"tcpin:{c.host}:{c.tcp_port}")
+                links.append(open_link(spec, name="tcp"))
+            for i, s in enumerate(c.links):
+                links.append(open_link(parse_connection(s, c.host), name=f"link{i}"))
+        except OSError as exc:
+            for link in links:
+                link.close()
+            raise ConfigError(f"cannot open MAVLink link: {exc}") from exc
+        self.endpoint = Endpoint(self.core.autopilot, self.core, links, signing_key=c.signing_key)
+
+    @property
+    def ports(self) -> dict[str, int]:
+        """Actual local ports by link name (useful when a port of 0 was requested)."""
+        out: dict[str, int] = {}
+        assert self.endpoint is not None
+        for st in self.endpoint.links:
+            local = getattr(st.link, "local", None)
+            if local:
+                out[st.link.name] = local[1]
+        return out
+
+    def start(self) -> Bridge:
+        """Open the links and run the loop on a background thread."""
+        if self.endpoint is None:
+            self.open()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run_guarded, name="sim-bridge", daemon=True)
+        self._thread.start()
+        return self
+
+    def run(self) -> None:
+        """Run the loop in the calling thread until `stop` (or KeyboardInterrupt)."""
+        if self.endpoint is None:
+            self.open()
+        self._stop.clear()
+        try:
+            self._loop()
+        finally:
+            self._close()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        self.clock.release()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+            self._close()
+
+    def __enter__(self) -> Bridge:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _close(self) -> None:
+        if self.endpoint is not None:
+            self._final_drops = dict(self.endpoint.drops)
+            self.endpoint.close()
+            self.endpoint = None
+
+    def _run_guarded(self) -> None:
+        try:
+            self._loop()
+        except BaseException as exc:  # surfaced by advance()/check()
+            self._error = exc
+            log.exception("bridge loop crashed")
+
+    def check(self) -> None:
+        """Re-raise a crash of the background loop in the caller's thread."""
+        if self._error is not None:
+            raise RuntimeError("sim-bridge loop crashed") from self._error
+
+    # -- loop -------------------------------------------------------------------------------------
+    def _loop(self) -> None:
+        ep = self.endpoint
+        assert ep is not None
+        core = self.core
+        clock = self.clock
+        clock.start()
+        ep.service(core.t_s)
+        while clock.pace(self._stop):
+            ep.poll(core.t_s)
+            core.step()
+            # Send before publishing the new time: a lockstep caller woken by advance() then
+            # finds everything due at that time already on the wire.
+            ep.service(core.t_s)
+            self.ticks += 1
+            clock.advance(core.dt_s)
+
+    def advance(self, seconds: float, timeout_s: float = 60.0) -> None:
+        """Lockstep only: run ``seconds`` of simulated time, return when done."""
+        if not isinstance(self.clock, LockstepClock):
+            raise RuntimeError("advance() needs lockstep=True")
+        self.check()
+        self.clock.grant(seconds)
+        if not self.clock.wait_consumed(timeout_s):
+            self.check()
+            raise TimeoutError(f"bridge did not simulate {seconds} s within {timeout_s} s")
+        self.check()
+
+    @property
+    def t_s(self) -> float:
+        return self.core.t_s
+
+    @property
+    def autopilot(self) -> Autopilot:
+        return self.core.autopilot
+
+    def drop_counters(self) -> dict[str, int]:
+        """Dropped packets by reason (kept after `stop`)."""
+        if self.endpoint is not None:
+            return dict(self.endpoint.drops)
+        return dict(getattr(self, "_final_drops", {}))
+
+
+# --------------------------------------------------------------------------------------------
+# `sim-bridge run` (the parser lives in sim_bridge.cli; this is the handler's body)
+# --------------------------------------------------------------------------------------------
+
+
+def _host_port(text: str, what: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ConfigError(f"{what} {text!r}: expected HOST:PORT") from None
+    if not 0 < p < 65536:
+        raise ConfigError(f"{what} {text!r}: port out of range")
+    return host or "127.0.0.1", p
+
+
+def run_from_args(args: Any) -> int:
+    """Handler of ``sim-bridge run``: build the bridge from CLI arguments and run it in the
+    foreground until Ctrl-C / SIGTERM. Events (mode changes, arming, failsafes) go to stderr
+    through `logging`."""
+    import signal
+    import sys
+
+    from sim_bridge.endpoint import load_signing_key
+
+    logging.basicConfig(
+        stream=sys.stderr,
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    tcp_port = args.tcp_port
+    if tcp_port is None and args.personality == "ardupilot":
+        tcp_port = 5760  # ArduPilot SITL's default endpoint
+    cfg = BridgeConfig(
+        personality=args.personality,
+        seed=args.seed,
+        boot_time_s=args.boot_time,
+        host=args.host,
+        onboard_port=None if args.onboard_port == 0 else args.onboard_port,
+        onboard_remote=_host_port(args.onboard_remote, "--onboard-remote"),
+        gcs_port=None if args.no_gcs else args.gcs_port,
+        gcs_remote=_host_port(args.gcs_remote, "--gcs-remote"),
+        tcp_port=tcp_port,
+        links=tuple(args.connect or ()),
+        signing_key=key,
+        sensors=SensorConfig() if not args.ideal_sensors else SensorConfig.ideal(),
+    )
+    speed = math.inf if args.speed == 0 else args.speed
+    bridge = Bridge(args.vehicle, wind=args.wind, config=cfg, speed=speed)
+    bridge.open()
+    assert bridge.endpoint is not None
+    desc = ", ".join(
+        f"{st.link.name}={getattr(st.link, 'local', ('?', 0))[1]}"
+        + (f"->{st.link.remote[1]}" if getattr(st.link, "remote", None) else "")
+        for st in bridge.endpoint.links
+    )
+    log.info(
+        "sim-bridge %s: vehicle %s, wind %s, speed %sx, seed %d, links %s%s",
+        cfg.personality,
+        bridge.core.vehicle.name,
+        args.wind or "calm",
+        "max" if math.isinf(speed) else f"{speed:g}",
+        cfg.seed,
+        desc,
+        ", signing on" if key else "",
+    )
+
+    def _term(signum: int, frame: Any) -> None:
+        bridge._stop.set()
+
+    signal.signal(signal.SIGTERM, _term)
+    try:
+        bridge.run()
+    except KeyboardInterrupt:
+        log.info("Ctrl-C: shutting down")
+    finally:
+        bridge._stop.set()
+        bridge._close()
+    drops = bridge.drop_counters()
+    log.info("stopped at t=%.1f s simulated; dropped packets: %s", bridge.t_s, drops or "none")
+    return 0
