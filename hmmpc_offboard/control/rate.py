@@ -75,9 +75,11 @@ class RateMPC:
             u_max=self.tau_max,
             max_iter=cfg.max_iter,
         )
-        # Disturbance enters like torque but without the motor lag: w = B_d * d.
-        self._e_d = np.zeros((6, 3))
-        self._e_d[:3, :] = np.diag(self.dt / j)
+        # The disturbance enters like torque but without the motor lag: w = [dt/J d; 0].
+        self._dt_over_j = self.dt / j
+        self._inv_dt = 1.0 / self.dt
+        self._obs_gain = self.dt / cfg.disturbance_tau_s
+        self._lag = float(np.exp(-self.dt / model.motor_tau_s))
         self.reset()
 
     def reset(self) -> None:
@@ -88,22 +90,30 @@ class RateMPC:
         self._omega_last: np.ndarray | None = None
         self.last_info = SolveInfo()
         self.fallback_count = 0
+        # Work buffers: this runs at 250-500 Hz, where allocating six small arrays per call
+        # costs as much as the QP itself.
+        self._x0 = np.zeros(6)
+        self._x_ref = np.zeros(6)
+        self._w = np.zeros(6)
 
     def update(self, state: VehicleState, sp: RateSetpoint, t: float) -> TorqueCommand:
-        omega = np.asarray(state.omega_frd, float)
+        omega = state.omega_frd
         j = self._j
         gyro = cross3(omega, j * omega)
+        d_hat = self._d_hat
         if self._omega_last is not None:
             # Observer: measured angular acceleration vs the torque we believe acts.
-            alpha = (omega - self._omega_last) / self.dt
-            resid = j * alpha + gyro - self._tau_act - self._d_hat
-            self._d_hat = self._d_hat + (self.dt / self.cfg.disturbance_tau_s) * resid
-            self._d_hat = np.clip(self._d_hat, -self.tau_max, self.tau_max)
+            resid = j * (omega - self._omega_last) * self._inv_dt + gyro - self._tau_act - d_hat
+            d_hat += self._obs_gain * resid
+            np.minimum(np.maximum(d_hat, -self.tau_max, out=d_hat), self.tau_max, out=d_hat)
         self._omega_last = omega.copy()
-        x0 = np.concatenate([omega, self._tau_act])
-        x_ref = np.concatenate([sp.omega_frd, -self._d_hat])
-        u_ref = -self._d_hat
-        w = self._e_d @ self._d_hat
+        x0, x_ref, w = self._x0, self._x_ref, self._w
+        x0[:3] = omega
+        x0[3:] = self._tau_act
+        x_ref[:3] = sp.omega_frd
+        np.negative(d_hat, out=x_ref[3:])
+        u_ref = x_ref[3:]
+        np.multiply(self._dt_over_j, d_hat, out=w[:3])
         u, info = self.mpc.solve(x0, self._tau_cmd, x_ref, u_ref, affine=w)
         if u is None:
             u = np.clip(u_ref - self.k_lqr @ (x0 - x_ref), -self.tau_max, self.tau_max)
@@ -112,6 +122,5 @@ class RateMPC:
         self.last_info = info
         self._tau_cmd = u
         # Predict the achieved torque one step ahead through the rotor lag.
-        lag = np.exp(-self.dt / self.model.motor_tau_s)
-        self._tau_act = lag * self._tau_act + (1.0 - lag) * u
+        self._tau_act = self._lag * self._tau_act + (1.0 - self._lag) * u
         return TorqueCommand(tau_frd=u + gyro, thrust_n=sp.thrust_n)
