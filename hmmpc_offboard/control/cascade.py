@@ -49,8 +49,9 @@ class RateLoop(Protocol):
 
 
 def _finite_vec(a: np.ndarray) -> bool:
-    # A sum is non-finite iff some element is (inf - inf is nan); far cheaper than isfinite().all().
-    return math.isfinite(float(a.sum()))
+    # a @ a is non-finite if any element is (or is so large its square overflows, which is
+    # garbage too); one BLAS call is ~5x cheaper than np.isfinite(a).all() on tiny vectors.
+    return math.isfinite(float(a @ a))
 
 
 def _finite(cmd: Any) -> bool:
@@ -73,19 +74,14 @@ _POS_MAX_M, _VEL_MAX_M_S, _OMEGA_MAX_RAD_S = 1e6, 500.0, 100.0
 
 
 def _state_finite(s: VehicleState) -> bool:
-    if not (
-        math.isfinite(s.t_s)
-        and _finite_vec(s.pos_ned)
-        and _finite_vec(s.vel_ned)
-        and _finite_vec(s.q_ned_frd)
-        and _finite_vec(s.omega_frd)
-    ):
-        return False
+    # Squared norms: one dot product per vector, and "not (nan < x)" rejects NaN and inf.
+    p, v, w, q = s.pos_ned, s.vel_ned, s.omega_frd, s.q_ned_frd
     return (
-        float(np.abs(s.pos_ned).max()) < _POS_MAX_M
-        and float(np.abs(s.vel_ned).max()) < _VEL_MAX_M_S
-        and float(np.abs(s.omega_frd).max()) < _OMEGA_MAX_RAD_S
-        and abs(float(s.q_ned_frd @ s.q_ned_frd) - 1.0) < 0.1
+        math.isfinite(s.t_s)
+        and float(p @ p) < _POS_MAX_M**2
+        and float(v @ v) < _VEL_MAX_M_S**2
+        and float(w @ w) < _OMEGA_MAX_RAD_S**2
+        and abs(float(q @ q) - 1.0) < 0.1
     )
 
 

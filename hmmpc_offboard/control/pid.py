@@ -93,7 +93,12 @@ class PositionPID:
 
     def __init__(self, model: NominalModel, gains: PositionPIDGains | None = None) -> None:
         self.model = model
-        self.gains = gains or PositionPIDGains()
+        self.gains = g = gains or PositionPIDGains()
+        self._kp = np.array([g.xy_p, g.xy_p, g.z_p])
+        self._kpv = np.array([g.xy_vel_p, g.xy_vel_p, g.z_vel_p])
+        self._kiv = np.array([g.xy_vel_i, g.xy_vel_i, g.z_vel_i])
+        self._kdv = np.array([g.xy_vel_d, g.xy_vel_d, g.z_vel_d])
+        self._g_ned = np.array([0.0, 0.0, model.gravity_m_s2])
         self.reset()
 
     def reset(self) -> None:
@@ -106,8 +111,7 @@ class PositionPID:
         g = self.gains
         dt = 0.0 if self._t_last is None else min(max(t - self._t_last, 0.0), 0.1)
         self._t_last = t
-        kp = np.array([g.xy_p, g.xy_p, g.z_p])
-        vel_sp = ref.vel_ned + kp * (ref.pos_ned - state.pos_ned)
+        vel_sp = ref.vel_ned + self._kp * (ref.pos_ned - state.pos_ned)
         vxy = math.hypot(vel_sp[0], vel_sp[1])
         if vxy > g.vel_xy_max_m_s:
             vel_sp[:2] *= g.vel_xy_max_m_s / vxy
@@ -118,19 +122,17 @@ class PositionPID:
             a = dt / (dt + 1.0 / (2 * math.pi * 5.0))  # 5 Hz low-pass, as PX4's vel deriv
             self._acc_f += a * (acc - self._acc_f)
         self._vel_last = state.vel_ned.copy()
-        kpv = np.array([g.xy_vel_p, g.xy_vel_p, g.z_vel_p])
-        kiv = np.array([g.xy_vel_i, g.xy_vel_i, g.z_vel_i])
-        kdv = np.array([g.xy_vel_d, g.xy_vel_d, g.z_vel_d])
-        acc_sp = ref.acc_ned + kpv * err + self._int - kdv * self._acc_f
-        m, grav = self.model.mass_kg, self.model.gravity_m_s2
-        f = m * (acc_sp - np.array([0.0, 0.0, grav]))
+        acc_sp = ref.acc_ned + self._kpv * err + self._int - self._kdv * self._acc_f
+        f = self.model.mass_kg * (acc_sp - self._g_ned)
         t_max = self.model.max_thrust_n
         f[2] = min(f[2], -g.thrust_min_frac * t_max)
         q_sp, thrust = attitude_from_thrust_vector(f, ref.yaw_rad, g.tilt_max_rad)
         saturated = thrust >= t_max
         thrust = min(thrust, t_max)
         if dt > 0 and not saturated:
-            self._int = _clip(self._int + kiv * err * dt, -g.int_acc_max_m_s2, g.int_acc_max_m_s2)
+            self._int = _clip(
+                self._int + self._kiv * err * dt, -g.int_acc_max_m_s2, g.int_acc_max_m_s2
+            )
         return AttitudeSetpoint(
             q_ned_frd=q_sp, thrust_n=thrust, yaw_rate_ff_rad_s=ref.yaw_rate_rad_s
         )
