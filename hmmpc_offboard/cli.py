@@ -1,4 +1,4 @@
-"""`hmmpc` command line: demo, simulate (and, as they land, compare, design, fly, plot).
+"""`hmmpc` command line: demo, fly, plot, simulate, compare, design.
 
 Owns argument parsing and user-facing messages only; the work lives in the modules it calls.
 Bad arguments or configs print one clear line and exit with code 2.
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hmmpc_offboard.errors import ConfigError, DesignError
+from hmmpc_offboard.errors import ConfigError, DesignError, LinkError
 
 __all__ = ["main"]
 
@@ -113,6 +113,58 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_fly(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.runtime.app import FlyOptions, fly, summary_lines
+    from hmmpc_offboard.runtime.logplots import plot_log
+
+    log = Path(args.log) if args.log else Path("logs") / time.strftime("fly-%Y%m%d-%H%M%S.csv")
+    opts = FlyOptions(
+        connect=args.connect,
+        vehicle=Path(args.vehicle),
+        controller=args.controller,
+        mission=args.mission,
+        log=log,
+        time_scale=args.time_scale,
+        target_system=args.target_system,
+        source_system=args.source_system,
+        source_component=args.source_component,
+        heartbeat=args.heartbeat,
+        signing_key=args.signing_key,
+        baud=args.baud,
+        backend=args.backend,
+        ardupilot_gps=not args.no_gps,
+        connect_timeout_s=args.connect_timeout_s,
+    )
+    res, _ = fly(opts)
+    for line in summary_lines(res):
+        print(line)
+    print(f"  log: {log}")
+    if args.plots:
+        print(f"  plots: {', '.join(str(p) for p in plot_log(log))}")
+    return 0 if res.ok else 1
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.runtime.logplots import plot_log
+
+    for p in plot_log(args.log, args.out):
+        print(p)
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.runtime.app import demo
+
+    return demo(
+        out_dir=Path(args.out),
+        speed=args.speed,
+        seed=args.seed,
+        duration_s=args.duration_s,
+        controller=args.controller,
+        ideal_sensors=args.ideal_sensors,
+    )
+
+
 def _build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hmmpc", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -128,7 +180,54 @@ def _build_parser() -> argparse.ArgumentParser:
         p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
     sim_args(sub.add_parser("simulate", help="in-process hover-and-gust flight"), 60.0)
-    sim_args(sub.add_parser("demo", help="the default demo (in-process for now)"), 30.0)
+    dm = sub.add_parser(
+        "demo",
+        help="start the bundled SITL on loopback and fly the paper's helix in Dryden wind "
+        "with H-MMPC over MAVLink",
+    )
+    dm.add_argument("--speed", type=float, default=4.0, help="SITL x real time (default 4)")
+    dm.add_argument("--seed", type=int, default=1)
+    dm.add_argument("--duration-s", type=float, default=None, help="mission length (50 s)")
+    dm.add_argument("--controller", default="hmmpc", help="controller name (default hmmpc)")
+    dm.add_argument("--out", default="demo_out", help="log + plots directory")
+    dm.add_argument(
+        "--ideal-sensors", action="store_true", help="noise-free SITL sensors (isolates MAVLink)"
+    )
+
+    f = sub.add_parser("fly", help="fly a mission on a PX4 / ArduPilot over MAVLink")
+    f.add_argument(
+        "--connect",
+        required=True,
+        help="udpin://0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:5760, tcpin:..., "
+        "serial:///dev/ttyACM0:57600 or /dev/ttyACM0,57600 (MAVSDK or pymavlink syntax)",
+    )
+    f.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML (model)")
+    f.add_argument(
+        "--controller",
+        default=str(REPO_CONFIGS / "controllers" / "hmmpc.toml"),
+        help="configs/controllers/*.toml or a controller name",
+    )
+    f.add_argument(
+        "--mission",
+        default=str(REPO_CONFIGS / "missions" / "hover.toml"),
+        help="configs/missions/*.toml or a waypoint CSV (t_s,n_m,e_m,d_m[,yaw_rad])",
+    )
+    f.add_argument("--log", default=None, help="flight log CSV (default logs/fly-DATE.csv)")
+    f.add_argument("--plots", action="store_true", help="write the standard plots afterwards")
+    f.add_argument("--time-scale", type=float, default=1.0, help="SITL speed-up (1 on hardware)")
+    f.add_argument("--target-system", type=int, default=None, help="autopilot sysid to fly")
+    f.add_argument("--source-system", type=int, default=245)
+    f.add_argument("--source-component", type=int, default=190)
+    f.add_argument("--heartbeat", choices=("gcs", "onboard"), default="gcs")
+    f.add_argument("--signing-key", default=None, help="64 hex digits, a key file, or passphrase")
+    f.add_argument("--baud", type=int, default=None, help="baud for a bare serial device")
+    f.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
+    f.add_argument("--no-gps", action="store_true", help="ArduCopter: GUIDED_NOGPS")
+    f.add_argument("--connect-timeout-s", type=float, default=30.0)
+
+    pl = sub.add_parser("plot", help="standard PNG plots of a flight log")
+    pl.add_argument("log", help="flight log CSV written by hmmpc fly / demo")
+    pl.add_argument("--out", default=None, help="directory (default: next to the log)")
     d = sub.add_parser("design", help="H-infinity / MPC design report")
     d.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
     d.add_argument("--json", action="store_true", help="full report as JSON")
@@ -153,8 +252,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # argparse already printed the message
         return int(exc.code or 0)
     try:
-        if args.cmd in ("simulate", "demo"):
+        if args.cmd == "simulate":
             return _cmd_simulate(args)
+        if args.cmd == "demo":
+            return _cmd_demo(args)
+        if args.cmd == "fly":
+            return _cmd_fly(args)
+        if args.cmd == "plot":
+            return _cmd_plot(args)
         if args.cmd == "compare":
             return _cmd_compare(args)
         if args.cmd == "design":
@@ -162,6 +267,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, DesignError, ValueError) as exc:
         print(f"hmmpc {args.cmd}: {exc}", file=sys.stderr)
         return 2
+    except LinkError as exc:
+        print(f"hmmpc {args.cmd}: {exc}", file=sys.stderr)
+        return 1
     return 2  # pragma: no cover
 
 

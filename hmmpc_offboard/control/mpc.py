@@ -62,12 +62,19 @@ The slack penalty is the exact L1 term :math:`\rho^\top \epsilon` plus a small q
 at :math:`\epsilon = 0`, so it leaves exactness intact: once :math:`\rho` exceeds the
 multipliers of the hard-bounded problem, the soft solution *is* the hard one whenever the
 hard problem is feasible. Otherwise the violation is minimised instead of the QP going
-infeasible. What the quadratic buys is strict convexity in :math:`\epsilon`. With the pure
-L1 penalty, OSQP (ADMM) needed 2-4x more iterations and hit the iteration cap in about 30 %
-of the angle-loop benchmark steps whenever the reference pressed against a bound. Its
-"solved" answers were also up to 0.7 (in half-range units) away from the exact QP
-solution, because the slack's linear cost and its multipliers inflate OSQP's relative dual
-tolerance. Pass ``slack_quad_weight=0`` for the pure L1 form.
+infeasible. The quadratic makes the QP strictly convex in :math:`\epsilon`. Its measured
+effect is small; it removed the few inaccurate "solved" steps of the pure L1 form when
+:math:`x_0` starts far outside a bound. Pass ``slack_quad_weight=0`` for the pure L1 form.
+
+Inside the QP, each slack is carried in *penalty units*, :math:`\hat\epsilon = \rho
+\epsilon`: a linear cost of 1, and :math:`1/\rho` in the state rows. This matters a lot.
+In state units, the :math:`\rho = 10^4` cost and the equally large multipliers of the slack
+rows dominate OSQP's cost scaling and its relative dual tolerance. In the angle-loop test
+with the reference beyond a bound, OSQP then hit the 200-iteration cap on 908 of 1500
+steps. With the duality-gap check off it stopped instead, reporting "solved" up to 20-40 %
+of the input range away from the exact QP solution (checked against a dense interior-point
+solve). In penalty units the same run had 0 cap hits (23 of 1500 with gusts added) and
+errors below 4 % of the range.
 
 Slack layout (``slack_mode``): ``"per_step"`` (the default) has one slack per constrained
 state dimension *and* step. Every predicted violation is penalised on its own, so the
@@ -75,19 +82,28 @@ optimiser returns into the bounds as fast as the inputs allow. ``"shared"`` has 
 per dimension for the whole horizon, which means fewer variables, but its penalty is on the
 *worst* violation only. Once a violation is unavoidable (e.g. :math:`x_0` already out of
 bounds after a gust), every other step may then violate up to that amount for free. In the
-measurements, ``"shared"`` was not faster.
+angle-loop benchmark, ``"shared"`` needed the same iterations and was about 15 % faster per
+solve (100 vs 116 us median).
+
+Known limitation: when a state starts far outside a soft bound, the violated rows'
+multipliers are at least :math:`\rho`, and ADMM needs many iterations to reach them. With
+:math:`\rho = 10^4`, a double integrator starting 25 % above its velocity bound took more
+than :math:`2 \cdot 10^4` iterations cold. With :math:`\rho = 10^3` (still exact there; the
+hard problem's multipliers peak near 460) it took about 1400. Under ``max_iter`` such
+steps return None, and the caller's fallback law flies them. Choose :math:`\rho` a few times
+the largest multiplier of the hard-bounded problem rather than as large as possible.
 
 Condensed QP
 ------------
-The decision is :math:`z = [\Delta\tilde U; \epsilon]`, with the inputs scaled by their
+The decision is :math:`z = [\Delta\tilde U; \hat\epsilon]`, with the inputs scaled by their
 half range: :math:`\Delta u = D \Delta\tilde u`, :math:`D = \operatorname{diag}((u_\max -
 u_\min)/2)` (1 for an unbounded or zero-range input). This keeps the QP well conditioned
 whatever the units.
 
 .. math::
 
-    \min_z \tfrac12 z^\top \begin{bmatrix} 2H & 0 \\ 0 & 2\operatorname{diag}\rho_2
-    \end{bmatrix} z + \begin{bmatrix} 2 g \\ \rho \end{bmatrix}^\top z, \quad
+    \min_z \tfrac12 z^\top \begin{bmatrix} 2H & 0 \\ 0 & 2\operatorname{diag}(\rho_2/\rho^2)
+    \end{bmatrix} z + \begin{bmatrix} 2 g \\ \mathbf{1} \end{bmatrix}^\top z, \quad
     H = \tilde S^\top \bar Q \tilde S + \tilde T^\top \bar R_u \tilde T + \bar D \bar R_d \bar D,
 
 where :math:`\tilde S = S \bar D`, :math:`\tilde T = T \bar D`, and :math:`\bar Q =
@@ -117,9 +133,13 @@ Conventions and guarantees
 * The returned :math:`u_0` is clipped into :math:`[u_\min, u_\max] \cap [u_\text{prev} -
   \Delta u_\max, u_\text{prev} + \Delta u_\max]`. OSQP satisfies constraints only to its
   tolerance (about ``eps_abs`` in scaled units); the clip makes the hard bounds exact.
-* A step returns ``None`` unless OSQP reports ``solved`` or ``solved_inaccurate`` and the
-  solution is finite. The iterates of ``max_iter_reached``/``time_limit_reached`` are kept,
-  but only as the next warm start.
+* A step returns ``None`` unless OSQP reports ``solved`` or ``solved_inaccurate``, the
+  solution is finite, and its input plan keeps the input bounds to within 5 % of the half
+  range (status ``"inaccurate_plan"`` otherwise). The last check exists because OSQP's
+  relative primal tolerance scales with the largest row activity. A large slack (a state
+  far outside its bound) can make "solved" accept a plan that is plainly wrong. The
+  iterates of ``max_iter_reached``/``time_limit_reached`` are kept, but only as the next
+  warm start.
 """
 
 from __future__ import annotations
@@ -136,6 +156,8 @@ from hmmpc_offboard.types import SolveInfo
 __all__ = ["IncrementalMPC", "UnconstrainedGain"]
 
 _OSQP_INF = 1e30
+# Largest input-bound violation (in half-range units) tolerated in a plan OSQP calls solved.
+_PLAN_TOL = 0.05
 _STATUS = getattr(osqp, "SolverStatus", None)
 if _STATUS is not None:  # osqp >= 1.0
     _OK_STATUS = frozenset({int(_STATUS.OSQP_SOLVED), int(_STATUS.OSQP_SOLVED_INACCURATE)})
@@ -419,6 +441,9 @@ class IncrementalMPC:
         nz = N * m
         neps = (N * ns if slack_mode == "per_step" else ns) if ns else 0
         nvar = nz + neps
+        reps = N if slack_mode == "per_step" else 1
+        # Slack variables in penalty units, eps_hat = rho * eps (see the module docstring).
+        sig = np.tile(rho[sel], reps)
         blocks: list[np.ndarray] = []
         lo: list[np.ndarray] = []
         hi: list[np.ndarray] = []
@@ -444,6 +469,7 @@ class IncrementalMPC:
                 E = np.eye(N * ns)
             else:
                 E = np.kron(np.ones((N, 1)), np.eye(ns))
+            E = E / sig[None, :]
             for sign, lo_b, hi_b in ((1.0, 0.0, _OSQP_INF), (-1.0, -_OSQP_INF, 0.0)):
                 blocks.append(np.hstack([Sx, sign * E]))
                 lo.append(np.full(N * ns, lo_b))
@@ -460,15 +486,14 @@ class IncrementalMPC:
             row += neps
         n_con = row
         Acon = sp.csc_matrix(np.vstack(blocks))
-        reps = N if slack_mode == "per_step" else 1
         Pfull = np.zeros((nvar, nvar))
         Pfull[:nz, :nz] = 2.0 * H
-        Pfull[nz:, nz:] = np.diag(2.0 * np.tile(rho2[sel], reps))
+        Pfull[nz:, nz:] = np.diag(2.0 * np.tile(rho2[sel], reps) / sig**2)
         Pqp = sp.triu(sp.csc_matrix(Pfull), format="csc")
 
         # --- per-step buffers (filled in place by solve) ---------------------------------
         self._v = np.zeros(3 * n + 2 * m)
-        self._q = np.concatenate([np.zeros(nz), np.tile(rho[sel], reps)])
+        self._q = np.concatenate([np.zeros(nz), np.ones(neps)])  # rho / sig
         self._l = np.concatenate(lo)
         self._u = np.concatenate(hi)
         self._q_g = self._q[:nz]
@@ -500,6 +525,9 @@ class IncrementalMPC:
         # --- stored problem data ---------------------------------------------------------
         self._n, self._m, self._N, self._ns, self._nz = n, m, N, ns, nz
         self._sel = sel
+        self._sig = sig
+        self._per_step = slack_mode == "per_step"
+        self._last_ok = False
         self._s = s
         self._inv_s = 1.0 / s
         self._umin, self._umax = umin, umax
@@ -527,6 +555,11 @@ class IncrementalMPC:
             "eps_rel": float(eps_rel),
             "max_iter": int(max_iter),
             "check_termination": int(check_termination),
+            # The QP is feasible and bounded by construction (clipped u_prev, soft state
+            # bounds, positive-definite Hessian), so an infeasibility certificate can only be
+            # a false alarm on a large slack; keep the detection from firing on one.
+            "eps_prim_inf": 1e-12,
+            "eps_dual_inf": 1e-12,
         }
         if time_limit_s > 0.0:
             settings["time_limit"] = float(time_limit_s)
@@ -569,15 +602,19 @@ class IncrementalMPC:
         """Slacks of the last solve in state units, clipped at zero.
 
         ``(N, n_s)`` for ``"per_step"`` (row ``k`` belongs to ``x_{k+1}``), ``(1, n_s)`` for
-        ``"shared"``; zeros after a failed solve or `reset`.
+        ``"shared"``; all NaN when the last solve returned None (or none has run).
         """
-        if not self._ns:
-            return np.zeros((1, 0))
-        return np.maximum(self._z[self._nz :], 0.0).reshape(-1, self._ns)
+        rows = self._N if self._per_step else 1
+        if not self._last_ok:
+            return np.full((rows, self._ns), np.nan)
+        return np.maximum(self._z[self._nz :] / self._sig, 0.0).reshape(rows, self._ns)
 
     @property
     def last_input_plan(self) -> np.ndarray:
-        """Absolute input sequence ``(N, m)`` of the last solve (before the output clip)."""
+        """Absolute inputs ``(N, m)`` planned by the last solve (before the output clip);
+        all NaN when it returned None (or none has run)."""
+        if not self._last_ok:
+            return np.full((self._N, self._m), np.nan)
         du = self._z[: self._nz].reshape(self._N, self._m) * self._s
         return self._v[self._sl_u] + np.cumsum(du, axis=0)
 
@@ -691,6 +728,7 @@ class IncrementalMPC:
             if affine.shape != (n,):
                 raise ValueError(f"affine: expected shape ({n},), got {affine.shape}")
             v[self._sl_w] = affine
+        self._last_ok = False
         if not (
             np.isfinite(v).all()
             and (R_traj is None or np.isfinite(R_traj).all())
@@ -715,8 +753,11 @@ class IncrementalMPC:
             np.subtract(self._xmin_t, c, out=self._l_x)
             np.subtract(self._xmax_t, c, out=self._u_x)
 
-        # Warm start: the previous plan shifted one step (last increment zero = hold input).
-        ws_x, ws_y = self._z, self._y  # zeros after reset()
+        # Warm start: the previous plan (primal and dual) shifted one step, the last
+        # increment zero (hold the input); zeros after reset(). Making the slacks and their
+        # multipliers consistent with the shifted plan rolled out from the new x0 was tried
+        # and raised iteration counts.
+        ws_x, ws_y = self._z, self._y
         if self._have_ws:
             ws_x, ws_y = self._ws_x, self._ws_y
             np.take(self._z, self._shift_x, out=ws_x)
@@ -755,8 +796,17 @@ class IncrementalMPC:
                 return None, SolveInfo(
                     status="non_finite_solution", ok=False, iterations=iters, solve_time_s=t_s
                 )
+            # OSQP's relative primal tolerance grows with the largest row activity, which a
+            # large slack dominates; reject a "solved" plan that breaks the input bounds.
+            xi = np.cumsum(z[: self._nz].reshape(N, m), axis=0)
+            if max((self._lu_view - xi).max(), (xi - self._uu_view).max()) > _PLAN_TOL:
+                self.reset()
+                return None, SolveInfo(
+                    status="inaccurate_plan", ok=False, iterations=iters, solve_time_s=t_s
+                )
             self._y[:] = y
             self._have_ws = True
+            self._last_ok = True
             dum = self._dumax
             np.maximum(u0, np.maximum(self._umin, up - dum), out=u0)
             np.minimum(u0, np.minimum(self._umax, up + dum), out=u0)

@@ -1,0 +1,96 @@
+"""Pure encoding: controller setpoints -> SET_ATTITUDE_TARGET fields.
+
+Owns the setpoint -> wire map (``shared/MAVLINK.md``, "SET_ATTITUDE_TARGET"):
+
+- `RateSetpoint` -> type_mask 128 (attitude ignored, all three body rates given: PX4's rate
+  path needs roll *and* pitch rates, an ignored yaw rate would leave yaw uncontrolled, and
+  ArduCopter rejects partial rate masks), q = identity (ArduCopter checks the quaternion is
+  unit length even when it is ignored);
+- `AttitudeSetpoint` -> type_mask 7 (rates ignored), the unit quaternion LOCAL_NED -> BODY_FRD;
+- thrust: newtons -> 0..1 through a `ThrustMap`, or, for ArduCopter without GUID_OPTIONS
+  bit 3, a climb-rate command ``0.5 + v_up / (2 v_max)`` (its documented semantics), which
+  the caller must have chosen knowingly.
+
+thrust_body (a MAVLink extension pymavlink 2.4.50's dialect lacks) is never used: bit 32
+stays clear, so both autopilots read the scalar thrust. The result is a plain dataclass; the
+link packs it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hmmpc_offboard.mavlink.profiles import MASK_ATTITUDE_THRUST, MASK_RATES_THRUST
+from hmmpc_offboard.mavlink.thrust import ThrustMap
+from hmmpc_offboard.types import AttitudeSetpoint, RateSetpoint
+
+__all__ = ["AttitudeTarget", "climb_rate_thrust", "encode_setpoint", "level_hover_target"]
+
+_IDENTITY = (1.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeTarget:
+    """SET_ATTITUDE_TARGET payload fields (targets and time are the link's)."""
+
+    type_mask: int
+    q: tuple[float, float, float, float]
+    body_roll_rate: float
+    body_pitch_rate: float
+    body_yaw_rate: float
+    thrust: float
+
+    def finite(self) -> bool:
+        vals = (*self.q, self.body_roll_rate, self.body_pitch_rate, self.body_yaw_rate)
+        return all(math.isfinite(v) for v in vals) and math.isfinite(self.thrust)
+
+
+def _unit(q: np.ndarray) -> tuple[float, float, float, float]:
+    n = float(np.linalg.norm(q))
+    if not (n > 1e-6 and math.isfinite(n)):
+        return _IDENTITY
+    qq = np.asarray(q, float) / n
+    return (float(qq[0]), float(qq[1]), float(qq[2]), float(qq[3]))
+
+
+def climb_rate_thrust(climb_up_m_s: float, speed_up_m_s: float, speed_down_m_s: float) -> float:
+    """ArduCopter's climb-rate reading of SET_ATTITUDE_TARGET.thrust (0.5 = hold altitude)."""
+    if climb_up_m_s >= 0:
+        u = 0.5 + climb_up_m_s / (2.0 * speed_up_m_s)
+    else:
+        u = 0.5 + climb_up_m_s / (2.0 * speed_down_m_s)
+    return min(max(u, 0.0), 1.0)
+
+
+def encode_setpoint(
+    sp: RateSetpoint | AttitudeSetpoint,
+    thrust_map: ThrustMap,
+    *,
+    thrust_override: float | None = None,
+) -> AttitudeTarget:
+    """A controller output -> SET_ATTITUDE_TARGET fields.
+
+    ``thrust_override``: the already-normalised thrust to send instead of mapping
+    ``sp.thrust_n`` (the climb-rate mode).
+    """
+    thrust = thrust_map.to_norm(sp.thrust_n) if thrust_override is None else thrust_override
+    if isinstance(sp, RateSetpoint):
+        w = sp.omega_frd
+        return AttitudeTarget(
+            MASK_RATES_THRUST, _IDENTITY, float(w[0]), float(w[1]), float(w[2]), float(thrust)
+        )
+    if isinstance(sp, AttitudeSetpoint):
+        return AttitudeTarget(
+            MASK_ATTITUDE_THRUST, _unit(sp.q_ned_frd), 0.0, 0.0, 0.0, float(thrust)
+        )
+    raise TypeError(f"cannot encode {type(sp).__name__} for MAVLink (rate or attitude only)")
+
+
+def level_hover_target(yaw_rad: float, hover_norm: float) -> AttitudeTarget:
+    """Level attitude at the current heading and hover thrust: what the runner streams while
+    a safe mode is being requested after its own controller was judged unfit."""
+    c, s = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return AttitudeTarget(MASK_ATTITUDE_THRUST, (c, 0.0, 0.0, s), 0.0, 0.0, 0.0, hover_norm)

@@ -1,0 +1,510 @@
+"""The pymavlink link: transports, own heartbeat, discovery, commands, params, signing.
+
+Owns one MAVLink 2 conversation with one autopilot:
+
+- a `Transport` moves bytes: `MavutilTransport` (pymavlink's UDP / TCP / serial files, from
+  a `ConnectionSpec`) or `MemoryTransport` (an in-process byte queue pair: the "simulated
+  MAVLink link" the socket-free tests use). The `Link` owns its own pymavlink ``MAVLink``
+  object for framing, parsing and signing on top of either, so both behave identically;
+- our HEARTBEAT at 1 Hz (GCS type by default, so PX4 with NAV_DLL_ACT > 0 still arms),
+  sent only once the transport has a peer (on udpin the autopilot speaks first);
+- discovery: the first HEARTBEAT from component 1 of an autopilot (``autopilot`` not
+  INVALID, type not GCS), optionally only from ``target_system``;
+- COMMAND_LONG with ACK matching on the command id, ACKs addressed to us (or broadcast),
+  retries (``confirmation`` incremented) and timeouts, IN_PROGRESS extending the wait, and
+  duplicate ACKs (PX4 v1.17 ACKs DO_SET_MODE twice) counted and dropped;
+- the PARAM protocol (read by name: PARAM_VALUE is matched on ``param_id``, since unsolicited
+  ones arrive; values decoded per autopilot) and SET_MESSAGE_INTERVAL;
+- MAVLink 2 signing: outgoing signed, incoming unsigned messages rejected except PX4's
+  allow-list (HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION).
+
+Undecodable messages (PX4's EVENT 410 and friends are not in pymavlink's common dialect) are
+counted by id, never raised. Time: a wall clock (``wall``, injectable) for transport
+timeouts; ``time_scale`` (the SITL's speed-up) shortens the heartbeat period so the
+autopilot sees 1 Hz in its own time.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import math
+import os
+import re
+import select
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+os.environ["MAVLINK20"] = "1"  # pymavlink picks the wire version at import time
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from hmmpc_offboard.errors import ConfigError, LinkError
+from hmmpc_offboard.mavlink.connection import ConnectionSpec
+from hmmpc_offboard.mavlink.decode import Ack, Heartbeat, ParamValue, StatusText, decode
+from hmmpc_offboard.mavlink.encode import AttitudeTarget
+from hmmpc_offboard.mavlink.profiles import AutopilotProfile, make_profile
+
+__all__ = [
+    "Link",
+    "MavutilTransport",
+    "MemoryTransport",
+    "PendingCommand",
+    "load_signing_key",
+    "memory_pair",
+    "open_link",
+]
+
+MAV_TYPE_GCS = 6
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS = 0, 5
+RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+}
+_UNSIGNED_OK = frozenset({0, 109, 246, 247})  # HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION
+
+
+class Transport(Protocol):
+    def write(self, data: bytes) -> None: ...
+    def read(self) -> bytes: ...
+    def wait(self, timeout_s: float) -> None: ...
+    @property
+    def has_peer(self) -> bool: ...
+    def close(self) -> None: ...
+
+
+class MemoryTransport:
+    """One end of an in-memory byte pipe (see `memory_pair`). ``drop_rx`` / ``drop_tx``
+    cut one direction (tests of link loss). ``on_wait(timeout_s)``, if set, is what
+    `wait` does: a lockstep test advances the peer (and its fake wall clock) there."""
+
+    def __init__(self, rx: deque[bytes], tx: deque[bytes]) -> None:
+        self._rx, self._tx = rx, tx
+        self.drop_rx = False
+        self.drop_tx = False
+        self.on_wait: Callable[[float], None] | None = None
+
+    def write(self, data: bytes) -> None:
+        if not self.drop_tx:
+            self._tx.append(bytes(data))
+
+    def read(self) -> bytes:
+        if not self._rx:
+            return b""
+        chunks = []
+        while self._rx:
+            chunks.append(self._rx.popleft())
+        return b"" if self.drop_rx else b"".join(chunks)
+
+    def wait(self, timeout_s: float) -> None:
+        if self.on_wait is not None:
+            self.on_wait(timeout_s)
+
+    @property
+    def has_peer(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        self._rx.clear()
+
+
+def memory_pair() -> tuple[MemoryTransport, MemoryTransport]:
+    """Two connected in-memory transports (a <-> b)."""
+    ab: deque[bytes] = collections.deque()
+    ba: deque[bytes] = collections.deque()
+    return MemoryTransport(ba, ab), MemoryTransport(ab, ba)
+
+
+class MavutilTransport:
+    """Bytes over a pymavlink ``mavfile`` (udpin / udpout / tcp / tcpin / serial)."""
+
+    def __init__(self, spec: ConnectionSpec) -> None:
+        self.spec = spec
+        try:
+            if spec.kind == "serial":
+                self.f = mavutil.mavlink_connection(spec.device, baud=spec.baud)
+            else:
+                self.f = mavutil.mavlink_connection(spec.to_pymavlink())
+        except OSError as exc:
+            raise LinkError(f"cannot open {spec}: {exc}") from exc
+
+    def write(self, data: bytes) -> None:
+        try:
+            self.f.write(data)
+        except OSError:
+            pass  # a dead peer shows up as missing heartbeats, not as an exception here
+
+    def read(self) -> bytes:
+        out = []
+        # Drain everything queued (a long stall must not leave old heartbeats behind newer
+        # telemetry), bounded so a flood cannot starve the caller.
+        for _ in range(20000):
+            try:
+                d = self.f.recv(65536)
+            except OSError:
+                break
+            if not d:
+                break
+            out.append(d if isinstance(d, bytes | bytearray) else d.encode("latin-1"))
+        return b"".join(out)
+
+    def wait(self, timeout_s: float) -> None:
+        fd = getattr(self.f, "fd", None)
+        if fd is None or timeout_s <= 0:
+            if timeout_s > 0:
+                time.sleep(timeout_s)
+            return
+        try:
+            select.select([fd], [], [], timeout_s)
+        except (OSError, ValueError):
+            time.sleep(timeout_s)
+
+    @property
+    def has_peer(self) -> bool:
+        f = self.f
+        if isinstance(f, mavutil.mavudp) and f.udp_server:
+            return f.last_address is not None
+        return True
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def load_signing_key(text: str) -> bytes:
+    """A 32-byte signing key from 64 hex digits, a file holding them, or a passphrase
+    (SHA-256 of it, MAVProxy's ``signing setup PASSPHRASE`` convention)."""
+    s = text.strip()
+    p = Path(s)
+    if len(s) < 4096 and p.is_file():
+        s = p.read_text().strip()
+    if re.fullmatch(r"[0-9a-fA-F]{64}", s):
+        return bytes.fromhex(s)
+    if not s:
+        raise ConfigError("signing key: empty")
+    return hashlib.sha256(s.encode()).digest()
+
+
+def _signing_timestamp(wall_unix_s: float) -> int:
+    return int(max(wall_unix_s - 1420070400.0, 0.0) * 1e5)  # 10 us units since 2015-01-01
+
+
+@dataclass
+class PendingCommand:
+    """A COMMAND_LONG in flight. ``state``: pending, acked, timeout."""
+
+    command: int
+    params: tuple[float, ...]
+    retries: int
+    timeout_s: float
+    sent_at: float
+    attempt: int = 0
+    state: str = "pending"
+    result: int | None = None
+
+    @property
+    def accepted(self) -> bool:
+        return self.state == "acked" and self.result == MAV_RESULT_ACCEPTED
+
+    @property
+    def done(self) -> bool:
+        return self.state != "pending"
+
+    def describe(self) -> str:
+        if self.state == "acked":
+            return RESULT_NAMES.get(self.result or 0, str(self.result))
+        return "no ACK" if self.state == "timeout" else "pending"
+
+
+@dataclass
+class LinkStats:
+    rx: Counter[str] = field(default_factory=Counter)
+    tx: Counter[str] = field(default_factory=Counter)
+    bad_data: int = 0
+    undecodable: Counter[int] = field(default_factory=Counter)
+    duplicate_acks: int = 0
+    foreign: int = 0
+    rx_bytes: int = 0
+
+
+class Link:
+    """One MAVLink 2 conversation with one autopilot over a `Transport`.
+
+    Call `poll` often (it returns the decoded messages from the target autopilot) and
+    `service` every loop (heartbeat, command retries). Blocking helpers (`wait_heartbeat`,
+    `command`, `read_param`) are for setup, before setpoints stream.
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        *,
+        source_system: int = 245,
+        source_component: int = 190,
+        target_system: int | None = None,
+        heartbeat_type: str = "gcs",
+        signing_key: bytes | None = None,
+        wall: Callable[[], float] = time.monotonic,
+        unix_time: Callable[[], float] = time.time,
+        time_scale: float = 1.0,
+    ) -> None:
+        if heartbeat_type not in ("gcs", "onboard"):
+            raise ConfigError(f"heartbeat_type = {heartbeat_type!r}: allowed gcs, onboard")
+        if not (time_scale > 0 and math.isfinite(time_scale)):
+            raise ConfigError(f"time_scale = {time_scale!r}: must be > 0")
+        self.transport = transport
+        self.wall = wall
+        self.time_scale = time_scale
+        self.mav = mavlink.MAVLink(self, srcSystem=source_system, srcComponent=source_component)
+        self.mav.robust_parsing = True
+        self.source_system, self.source_component = source_system, source_component
+        self._want_target = target_system
+        self.target_system: int | None = None
+        self.target_component = 1
+        self.profile: AutopilotProfile | None = None
+        self.heartbeat: Heartbeat | None = None
+        self.heartbeat_wall: float | None = None
+        self.last_rx_wall: float | None = None
+        self._hb_type = MAV_TYPE_GCS if heartbeat_type == "gcs" else MAV_TYPE_ONBOARD_CONTROLLER
+        self._next_hb = -math.inf
+        self._pending: dict[int, PendingCommand] = {}
+        self._recent_acked: dict[int, float] = {}
+        self._params: dict[str, ParamValue] = {}
+        self._backlog: list[Any] = []
+        self.status_texts: deque[StatusText] = collections.deque(maxlen=50)
+        self.stats = LinkStats()
+        self.signing = signing_key is not None
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ConfigError("signing key must be 32 bytes")
+            s = self.mav.signing
+            s.secret_key = signing_key
+            s.sign_outgoing = True
+            s.link_id = 0
+            s.timestamp = _signing_timestamp(unix_time())
+            s.allow_unsigned_callback = lambda _mav, msgid: msgid in _UNSIGNED_OK
+
+    # pymavlink's MAVLink object writes through this
+    def write(self, data: bytes) -> None:
+        self.transport.write(data)
+
+    def close(self) -> None:
+        self.transport.close()
+
+    # -- receive ------------------------------------------------------------------------------
+    def poll(self, timeout_s: float = 0.0) -> list[Any]:
+        """Read what has arrived (waiting up to ``timeout_s`` for something) and return the
+        decoded messages from the target autopilot, oldest first."""
+        out, self._backlog = self._backlog, []
+        data = self.transport.read()
+        if not data and timeout_s > 0 and not out:
+            self.transport.wait(timeout_s)
+            data = self.transport.read()
+        if not data:
+            return out
+        self.stats.rx_bytes += len(data)
+        now = self.wall()
+        self.last_rx_wall = now
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception:  # robust_parsing turns most errors into BAD_DATA; be safe anyway
+            self.stats.bad_data += 1
+            msgs = []
+        for m in msgs:
+            d = self._handle(m, now)
+            if d is not None:
+                out.append(d)
+        return out
+
+    def _handle(self, m: Any, now: float) -> Any:
+        t = m.get_type()
+        if t == "BAD_DATA":
+            self.stats.bad_data += 1
+            return None
+        if t.startswith("UNKNOWN_"):
+            self.stats.undecodable[int(t[8:])] += 1
+            return None
+        self.stats.rx[t] += 1
+        src = m.get_srcSystem()
+        if t == "HEARTBEAT":
+            hb = decode(m)
+            assert isinstance(hb, Heartbeat)
+            if self.target_system is None and self._is_autopilot(hb):
+                self.target_system = hb.sysid
+                self.target_component = hb.compid
+                self.profile = make_profile(hb.autopilot)
+            if src == self.target_system and hb.compid == self.target_component:
+                self.heartbeat, self.heartbeat_wall = hb, now
+                return hb
+            return None
+        if self.target_system is None or src != self.target_system:
+            self.stats.foreign += 1
+            return None
+        d = decode(m)
+        if isinstance(d, Ack):
+            if d.target_system not in (0, self.source_system):
+                return None
+            self._on_ack(d, now)
+        elif isinstance(d, ParamValue):
+            self._params[d.name] = d
+        elif isinstance(d, StatusText):
+            self.status_texts.append(d)
+        return d
+
+    def _is_autopilot(self, hb: Heartbeat) -> bool:
+        if hb.autopilot == MAV_AUTOPILOT_INVALID or hb.type == MAV_TYPE_GCS or hb.compid != 1:
+            return False
+        return self._want_target is None or hb.sysid == self._want_target
+
+    def _on_ack(self, ack: Ack, now: float) -> None:
+        p = self._pending.get(ack.command)
+        if p is None or p.done:
+            self.stats.duplicate_acks += 1
+            return
+        if ack.result == MAV_RESULT_IN_PROGRESS:
+            p.sent_at = now  # still working: keep waiting, do not resend
+            return
+        p.state, p.result = "acked", ack.result
+        self._recent_acked[ack.command] = now
+
+    # -- transmit -----------------------------------------------------------------------------
+    def send(self, msg: Any) -> None:
+        self.mav.send(msg)
+        self.stats.tx[msg.get_type()] += 1
+
+    def service(self) -> None:
+        """Own heartbeat when due, command retries / timeouts."""
+        now = self.wall()
+        if now >= self._next_hb and self.transport.has_peer:
+            self._next_hb = now + 1.0 / self.time_scale
+            self.send(
+                self.mav.heartbeat_encode(
+                    self._hb_type, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
+                )
+            )
+        for p in self._pending.values():
+            if p.done or now - p.sent_at < p.timeout_s:
+                continue
+            if p.attempt >= p.retries:
+                p.state = "timeout"
+                continue
+            p.attempt += 1
+            self._send_command(p, now)
+
+    def _send_command(self, p: PendingCommand, now: float) -> None:
+        assert self.target_system is not None
+        pr = list(p.params) + [0.0] * (7 - len(p.params))
+        self.send(
+            self.mav.command_long_encode(
+                self.target_system, self.target_component, p.command, p.attempt, *pr
+            )
+        )
+        p.sent_at = now
+
+    def command_long(
+        self, command: int, *params: float, retries: int = 2, timeout_s: float = 0.5
+    ) -> PendingCommand:
+        """Send a command (non-blocking); watch the returned `PendingCommand`."""
+        if self.target_system is None:
+            raise LinkError("no autopilot discovered yet")
+        p = PendingCommand(command, tuple(float(x) for x in params), retries, timeout_s, 0.0)
+        self._pending[command] = p
+        self._send_command(p, self.wall())
+        return p
+
+    def send_attitude_target(self, sp: AttitudeTarget, time_boot_ms: int) -> None:
+        assert self.target_system is not None
+        self.send(
+            self.mav.set_attitude_target_encode(
+                int(time_boot_ms) & 0xFFFFFFFF,
+                self.target_system,
+                self.target_component,
+                sp.type_mask,
+                list(sp.q),
+                sp.body_roll_rate,
+                sp.body_pitch_rate,
+                sp.body_yaw_rate,
+                sp.thrust,
+            )
+        )
+
+    def set_message_interval(self, msg_id: int, rate_hz: float) -> PendingCommand:
+        interval = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
+        return self.command_long(511, float(msg_id), interval)
+
+    def set_mode(self, mode: str) -> PendingCommand:
+        assert self.profile is not None
+        return self.command_long(176, *self.profile.set_mode_params(mode))
+
+    def arm(self, arm: bool = True, force: bool = False) -> PendingCommand:
+        assert self.profile is not None
+        return self.command_long(
+            400, 1.0 if arm else 0.0, self.profile.force_arm_magic if force else 0.0
+        )
+
+    # -- blocking helpers (setup only) ------------------------------------------------------
+    def _spin(self, until: Callable[[], bool], timeout_s: float) -> bool:
+        t_end = self.wall() + timeout_s
+        while True:
+            self.service()
+            self._backlog.extend(self.poll(0.005))
+            if until():
+                return True
+            if self.wall() >= t_end:
+                return False
+
+    def wait_heartbeat(self, timeout_s: float = 30.0) -> Heartbeat:
+        """Block until the target autopilot's heartbeat arrives."""
+        if not self._spin(lambda: self.heartbeat is not None, timeout_s):
+            who = f"system {self._want_target}" if self._want_target else "any autopilot"
+            raise LinkError(
+                f"no HEARTBEAT from {who} within {timeout_s:g} s (check the connection string, "
+                "that the autopilot sends to this port, and the firewall)"
+            )
+        assert self.heartbeat is not None
+        return self.heartbeat
+
+    def command(self, command: int, *params: float, timeout_s: float = 3.0) -> PendingCommand:
+        p = self.command_long(command, *params)
+        self._spin(lambda: p.done, timeout_s)
+        if not p.done:
+            p.state = "timeout"
+        return p
+
+    def read_param(self, name: str, timeout_s: float = 3.0, retries: int = 3) -> float | None:
+        """A parameter's value (decoded per autopilot), or None if it never arrives."""
+        assert self.target_system is not None and self.profile is not None
+        self._params.pop(name, None)
+        for _ in range(retries):
+            self.send(
+                self.mav.param_request_read_encode(
+                    self.target_system, self.target_component, name.encode(), -1
+                )
+            )
+            if self._spin(lambda: name in self._params, timeout_s / retries):
+                pv = self._params[name]
+                return self.profile.decode_param(pv.value, pv.param_type)
+        return None
+
+    # -- health -------------------------------------------------------------------------------
+    def heartbeat_age_s(self) -> float:
+        if self.heartbeat_wall is None:
+            return math.inf
+        return self.wall() - self.heartbeat_wall
+
+
+def open_link(spec: ConnectionSpec, **kwargs: Any) -> Link:
+    """A `Link` over pymavlink's transport for ``spec``."""
+    return Link(MavutilTransport(spec), **kwargs)

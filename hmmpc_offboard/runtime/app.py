@@ -1,0 +1,387 @@
+"""What ``hmmpc fly`` and ``hmmpc demo`` do, apart from argument parsing.
+
+Owns assembling a flight from user inputs (connection string, vehicle, controller config,
+mission) into a `Link` + `Runner` + `FlightLog`, Ctrl-C handling (first: land, second: hold
+and exit), live progress lines, and the demo: the bundled bridge started as a subprocess on
+loopback (PX4 SITL's port layout, ``--speed`` x real time), the paper's helix flown over
+MAVLink in Dryden wind, the log and its plots written, and the tracking compared with the
+in-process simulation of the same controller, helix, wind file and seed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from hmmpc_offboard.errors import ConfigError, LinkError
+from hmmpc_offboard.mavlink.connection import parse_connection
+from hmmpc_offboard.runtime.config import RunnerConfig, load_runner_config
+from hmmpc_offboard.runtime.flightlog import FlightLog
+from hmmpc_offboard.runtime.missions import Mission, load_mission
+from hmmpc_offboard.runtime.runner import LOG_COLUMNS, Phase, Runner, RunResult
+
+__all__ = ["FlyOptions", "ProgressPrinter", "demo", "fly"]
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+class ProgressPrinter:
+    """One status line per ``interval_s`` of wall time: phase, time, error, mode."""
+
+    def __init__(self, stream: TextIO = sys.stdout, interval_s: float = 1.0) -> None:
+        self.stream = stream
+        self.interval_s = interval_s
+        self._last = -math.inf
+        self._phase = ""
+
+    def __call__(self, d: dict[str, Any]) -> None:
+        now = time.monotonic()
+        if now - self._last < self.interval_s and d["phase"] == self._phase:
+            return
+        self._last, self._phase = now, d["phase"]
+        tm = d.get("t_mission_s")
+        when = (
+            f"{tm:5.1f}/{d['mission_s']:.0f} s"
+            if tm is not None and d["phase"] == "MISSION"
+            else f"t {d['t_s']:6.1f} s"
+        )
+        err = f"err {d['err_m']:.3f} m" if d.get("err_m") is not None else "err   -  "
+        alt = f"alt {d['alt_m']:5.1f} m" if d.get("alt_m") is not None else ""
+        self.stream.write(
+            f"  [{d['phase']:<13}] {when}  {err}  {alt}  {d['mode']}"
+            f"{' armed' if d['armed'] else ''}  hover {d['hover']:.3f}\n"
+        )
+        self.stream.flush()
+
+
+@dataclass
+class FlyOptions:
+    connect: str
+    vehicle: Path
+    controller: str | RunnerConfig | None = None  # configs/controllers TOML or a name
+    mission: str | None = None
+    log: Path | None = None
+    time_scale: float = 1.0
+    target_system: int | None = None
+    source_system: int = 245
+    source_component: int = 190
+    heartbeat: str = "gcs"
+    signing_key: str | None = None
+    baud: int | None = None
+    backend: str = "pymavlink"
+    ardupilot_gps: bool = True
+    connect_timeout_s: float = 30.0
+    quiet: bool = False
+
+
+def _runner_config(spec: str | RunnerConfig | None) -> RunnerConfig:
+    from hmmpc_offboard.controllers import CONTROLLERS
+
+    if isinstance(spec, RunnerConfig):
+        return spec
+    if spec is None:
+        return RunnerConfig()
+    if spec in CONTROLLERS:
+        return RunnerConfig(controller=spec)
+    return load_runner_config(spec)
+
+
+def _mission(spec: str | None) -> Mission:
+    if spec is None:
+        spec = str(ROOT / "configs/missions/hover.toml")
+    return load_mission(spec)
+
+
+def fly(opts: FlyOptions, *, stream: TextIO = sys.stdout) -> tuple[RunResult, Path | None]:
+    """Fly one mission; returns the result and the log path."""
+    return _fly(opts, _mission(opts.mission), stream), opts.log
+
+
+def _fly(
+    opts: FlyOptions,
+    mission: Mission,
+    stream: TextIO,
+    on_open: Callable[[], None] | None = None,
+    latencies_out: list[float] | None = None,
+) -> RunResult:
+    """Build link + runner + log and fly. ``on_open`` runs once our port is bound (the demo
+    starts the bridge there: the autopilot speaks first on UDP)."""
+    from hmmpc_offboard.mavlink.link import load_signing_key, open_link
+    from hmmpc_offboard.model import NominalModel
+    from sim_bridge.params import load_vehicle
+
+    if opts.backend != "pymavlink":
+        raise ConfigError(
+            f"--backend {opts.backend}: only 'pymavlink' is implemented (the MAVSDK backend "
+            "is not yet; see README, 'Flying a real PX4 or ArduPilot')"
+        )
+    spec = parse_connection(opts.connect, baud=opts.baud)
+    params = load_vehicle(opts.vehicle)
+    model = NominalModel.from_params(params)
+    cfg = _runner_config(opts.controller)
+    key = load_signing_key(opts.signing_key) if opts.signing_key else None
+    log = None
+    if opts.log is not None:
+        meta = {
+            "connect": str(spec),
+            "vehicle": str(opts.vehicle),
+            "controller": cfg.controller,
+            "runner_config": repr(cfg),
+            "mission": mission.name,
+            "mission_duration_s": mission.duration_s,
+            "time_scale": opts.time_scale,
+            "started_unix_s": time.time(),
+            "phase_codes": {p.name: int(p) for p in Phase},
+        }
+        log = FlightLog(opts.log, LOG_COLUMNS, meta=meta)
+    link = open_link(
+        spec,
+        source_system=opts.source_system,
+        source_component=opts.source_component,
+        target_system=opts.target_system,
+        heartbeat_type=opts.heartbeat,
+        signing_key=key,
+        time_scale=opts.time_scale,
+    )
+    if on_open is not None:
+        on_open()
+    runner = Runner(
+        link,
+        model,
+        mission,
+        cfg,
+        log=log,
+        time_scale=opts.time_scale,
+        ardupilot_gps=opts.ardupilot_gps,
+        progress=None if opts.quiet else ProgressPrinter(stream),
+        connect_timeout_s=opts.connect_timeout_s,
+    )
+    previous = signal.getsignal(signal.SIGINT)
+
+    def on_sigint(_sig: int, _frame: Any) -> None:
+        runner.interrupt()
+        stream.write(
+            "\n  Ctrl-C: landing (again: hold and exit)\n"
+            if runner.interrupts == 1
+            else "\n  Ctrl-C: hold and exit\n"
+        )
+
+    signal.signal(signal.SIGINT, on_sigint)
+    try:
+        if not opts.quiet:
+            stream.write(
+                f"hmmpc fly: {cfg.controller} -> {spec} ({mission.name}, "
+                f"{mission.duration_s:g} s)\n"
+            )
+        return runner.run()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        link.close()
+        if latencies_out is not None:
+            latencies_out.extend(runner.latencies_s)
+
+
+def summary_lines(res: RunResult) -> list[str]:
+    s = res.stats
+    out = [f"  outcome: {res.outcome} - {res.reason}"]
+    if res.safe_mode:
+        out.append(
+            f"  final mode: {res.final_mode} (safe mode {res.safe_mode}, "
+            f"{'confirmed' if res.confirmed else 'NOT confirmed'} by heartbeat)"
+        )
+    if res.mission_rmse_m:
+        r = res.mission_rmse_m
+        out.append(
+            f"  mission position RMSE  N {r[0]:.3f}  E {r[1]:.3f}  D {r[2]:.3f} m "
+            f"(norm {math.sqrt(sum(x * x for x in r)):.3f} m)"
+        )
+    out.append(
+        f"  ticks {s['ticks']}, missed {s['missed_ticks']}, telemetry-in -> setpoint-out "
+        f"median {1e3 * s['latency_median_s']:.2f} ms, p99 {1e3 * s['latency_p99_s']:.2f} ms"
+    )
+    out.append(f"  hover thrust {s['hover_thrust']:.3f}, fallback used: {s['fallback_used']}")
+    return out
+
+
+# -- demo -------------------------------------------------------------------------------------
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _in_process_reference(
+    vehicle: Path,
+    controller: str,
+    mission: Mission,
+    wind_path: Path,
+    seed: int,
+    mission_start_s: float,
+) -> np.ndarray:
+    """Position RMSE (N, E, D) of the same controller flying the same helix in-process, in
+    the same wind file with its gusts shifted by the mission start the flight measured (the
+    bridge's clock starts at boot, the in-process one at the mission start)."""
+    from hmmpc_offboard.controllers import build_controller
+    from hmmpc_offboard.model import NominalModel
+    from hmmpc_offboard.simulate import simulate
+    from sim_bridge.configschema import load_toml
+    from sim_bridge.params import load_vehicle
+    from sim_bridge.wind import build_wind
+
+    params = load_vehicle(vehicle)
+    table = load_toml(wind_path)
+    gusts = []
+    for g in table.get("gusts", []):
+        t = float(g["t_start_s"]) - mission_start_s
+        if t >= 0:
+            gusts.append({**g, "t_start_s": t})
+    table["gusts"] = gusts
+    ctrl = build_controller(controller, NominalModel.from_params(params))
+    res = simulate(
+        ctrl,
+        params,
+        mission.reference,
+        duration_s=mission.duration_s,
+        rng=np.random.default_rng(seed),
+        wind=build_wind(table),
+    )
+    return res.position_rmse_m()
+
+
+def bridge_command(
+    bridge_port: int,
+    client_port: int,
+    *,
+    vehicle: Path,
+    wind: Path | None,
+    speed: float,
+    seed: int,
+    ideal_sensors: bool = False,
+) -> tuple[list[str], dict[str, str]]:
+    """argv + environment of a ``sim-bridge run`` subprocess on loopback (PX4 layout)."""
+    cmd = [
+        sys.executable, "-m", "sim_bridge.cli", "run", "--vehicle", str(vehicle),
+        "--personality", "px4", "--speed", f"{speed:g}", "--seed", str(seed),
+        "--host", "127.0.0.1", "--onboard-port", str(bridge_port),
+        "--onboard-remote", f"127.0.0.1:{client_port}", "--no-gcs",
+    ]  # fmt: skip
+    if wind is not None:
+        cmd += ["--wind", str(wind)]
+    if ideal_sensors:
+        cmd.append("--ideal-sensors")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
+    return cmd, env
+
+
+def demo(
+    *,
+    out_dir: Path,
+    speed: float = 4.0,
+    seed: int = 1,
+    mission_path: Path | None = None,
+    duration_s: float | None = None,
+    vehicle: Path | None = None,
+    controller: str = "hmmpc",
+    ideal_sensors: bool = False,
+    stream: TextIO = sys.stdout,
+) -> int:
+    """The README's main command. Returns the process exit code."""
+    from dataclasses import replace
+
+    from hmmpc_offboard.runtime.logplots import plot_log
+
+    vehicle = vehicle or ROOT / "configs/vehicles/paper_quad.toml"
+    mission_path = mission_path or ROOT / "configs/missions/helix_demo.toml"
+    wind = ROOT / "configs/missions/demo_wind.toml"
+    mission = load_mission(mission_path)
+    if duration_s is not None:
+        mission = replace(mission, duration_s=duration_s)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log_path = out_dir / "flight.csv"
+    bridge_port, client_port = _free_udp_port(), _free_udp_port()
+    cmd, env = bridge_command(
+        bridge_port,
+        client_port,
+        vehicle=vehicle,
+        wind=wind,
+        speed=speed,
+        seed=seed,
+        ideal_sensors=ideal_sensors,
+    )
+    stream.write(
+        f"hmmpc demo: bundled SITL (PX4 personality, {speed:g}x real time, seed {seed}) on "
+        f"127.0.0.1:{bridge_port} -> :{client_port}; {controller} flies "
+        f"{mission.name} ({mission.duration_s:g} s) in Dryden wind over MAVLink\n"
+    )
+    stream.flush()
+    opts = FlyOptions(
+        connect=f"udpin://127.0.0.1:{client_port}",
+        vehicle=vehicle,
+        controller=controller,
+        mission=None,
+        log=log_path,
+        time_scale=speed,
+        connect_timeout_s=30.0,
+    )
+    t0 = time.monotonic()
+    bridge_log = (out_dir / "bridge.log").open("w")
+    # Our udpin port must exist before the bridge speaks: the bridge starts from the hook
+    # `_fly` runs once the link's socket is bound.
+    proc: subprocess.Popen[bytes] | None = None
+
+    def start_bridge() -> None:
+        nonlocal proc
+        proc = subprocess.Popen(cmd, stdout=bridge_log, stderr=subprocess.STDOUT, env=env)
+
+    try:
+        res = _fly(opts, mission, stream, on_open=start_bridge)
+    except (LinkError, ConfigError) as exc:
+        stream.write(f"hmmpc demo: {exc}\n")
+        return 1
+    finally:
+        if proc is not None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        bridge_log.close()
+    wall = time.monotonic() - t0
+    for line in summary_lines(res):
+        stream.write(line + "\n")
+    plots = plot_log(log_path, out_dir)
+    stream.write(f"  log: {log_path}\n  plots: {', '.join(p.name for p in plots)} in {out_dir}\n")
+    stream.write(f"  flown in {wall:.1f} s wall\n")
+    if not res.ok:
+        return 1
+    t0 = float(res.stats.get("mission_start_s") or 0.0)
+    ref = _in_process_reference(vehicle, controller, mission, wind, seed, t0)
+    flown = np.array(res.mission_rmse_m)
+    ratio = float(np.linalg.norm(flown) / max(np.linalg.norm(ref), 1e-9))
+    stream.write(
+        f"  in-process {controller} on the same helix, wind file and seed: RMSE "
+        f"N {ref[0]:.3f}  E {ref[1]:.3f}  D {ref[2]:.3f} m (norm {np.linalg.norm(ref):.3f} m); "
+        f"over MAVLink / in-process = {ratio:.2f} (target <= 2)\n"
+    )
+    if ratio > 2.0 and not ideal_sensors:
+        stream.write(
+            "  (the SITL's position-estimate noise counts as tracking error over MAVLink; "
+            "--ideal-sensors isolates the link itself)\n"
+        )
+    return 0

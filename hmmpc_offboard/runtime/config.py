@@ -1,0 +1,126 @@
+"""Typed runner configuration: controller stack, loop rate, limits, failsafes, geofence.
+
+Owns `RunnerConfig` (``configs/controllers/*.toml``, table ``[runner]`` plus sub-tables) and
+`Geofence`. Every value is validated at load with the key, the value and the allowed range
+(`sim_bridge.configschema`). SI units in the key names; angles in degrees only where the
+key says so (they are converted once, here).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hmmpc_offboard.controllers import CONTROLLERS
+from hmmpc_offboard.errors import ConfigError
+from sim_bridge.configschema import from_table, load_toml, param
+
+__all__ = ["FailsafeConfig", "Geofence", "LimitsConfig", "RunnerConfig", "load_runner_config"]
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """Relative to the mission origin (NED). ``kind``: none, cylinder (radius + altitude
+    band), box (north/east/altitude bands)."""
+
+    kind: str = param("cylinder", choices=("none", "cylinder", "box"))
+    radius_m: float = param(20.0, lo=1.0, hi=10_000.0, unit="m")
+    north_m: tuple[float, ...] = param((-20.0, 20.0), length=2, unit="m")
+    east_m: tuple[float, ...] = param((-20.0, 20.0), length=2, unit="m")
+    alt_min_m: float = param(-2.0, lo=-100.0, hi=10_000.0, unit="m")
+    alt_max_m: float = param(40.0, lo=0.5, hi=10_000.0, unit="m")
+
+    def validate(self) -> None:
+        if self.alt_max_m <= self.alt_min_m:
+            raise ConfigError(
+                f"geofence.alt_max_m = {self.alt_max_m} must exceed alt_min_m = {self.alt_min_m}"
+            )
+        for key, (lo, hi) in (("north_m", self.north_m), ("east_m", self.east_m)):
+            if hi <= lo:
+                raise ConfigError(f"geofence.{key} = [{lo}, {hi}]: max must exceed min")
+
+    def breach(self, rel_ned: np.ndarray) -> str | None:
+        """None inside, else a description of the breach."""
+        if self.kind == "none":
+            return None
+        n, e, d = (float(x) for x in rel_ned)
+        alt = -d
+        if alt > self.alt_max_m:
+            return f"altitude {alt:.1f} m above {self.alt_max_m:g} m"
+        if alt < self.alt_min_m:
+            return f"altitude {alt:.1f} m below {self.alt_min_m:g} m"
+        if self.kind == "cylinder":
+            r = math.hypot(n, e)
+            if r > self.radius_m:
+                return f"{r:.1f} m from the origin (radius {self.radius_m:g} m)"
+            return None
+        if not self.north_m[0] <= n <= self.north_m[1]:
+            return f"north {n:.1f} m outside [{self.north_m[0]:g}, {self.north_m[1]:g}] m"
+        if not self.east_m[0] <= e <= self.east_m[1]:
+            return f"east {e:.1f} m outside [{self.east_m[0]:g}, {self.east_m[1]:g}] m"
+        return None
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    max_tilt_deg: float = param(50.0, lo=5.0, hi=89.0, unit="deg")
+    max_rate_rad_s: float = param(7.0, lo=0.5, hi=30.0, unit="rad/s")
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    safe_mode: str = param("hold", choices=("hold", "land", "rtl"))
+    attitude_max_age_s: float = param(0.1, lo=0.005, hi=2.0, unit="s")
+    position_max_age_s: float = param(0.3, lo=0.01, hi=5.0, unit="s")
+    telemetry_timeout_s: float = param(0.5, lo=0.05, hi=10.0, unit="s")
+    link_timeout_s: float = param(2.5, lo=0.5, hi=30.0, unit="s")
+    link_give_up_s: float = param(10.0, lo=1.0, hi=600.0, unit="s")
+    solver_failures: int = param(10, lo=1, hi=10_000)
+    mode_confirm_s: float = param(3.0, lo=0.5, hi=30.0, unit="s")
+    mode_attempts: int = param(3, lo=1, hi=10)
+    arm_attempts: int = param(3, lo=1, hi=10)
+    # ArduCopter needs ~42 s after boot (GPS + EKF origin) before its pre-arm checks pass.
+    prearm_timeout_s: float = param(120.0, lo=5.0, hi=3600.0, unit="s")
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    """How the runner flies: the controller stack, its fallback, rate, limits, failsafes."""
+
+    controller: str = param("hmmpc", choices=CONTROLLERS)
+    fallback: str = param("hinf", choices=(*CONTROLLERS, "none"))
+    output: str = param("rate", choices=("rate", "attitude"))
+    rate_hz: float = param(100.0, lo=10.0, hi=500.0, unit="Hz")
+    position_rate_hz: float = param(50.0, lo=5.0, hi=200.0, unit="Hz")
+    prestream_s: float = param(1.2, lo=1.0, hi=10.0, unit="s")
+    takeoff_speed_m_s: float = param(1.0, lo=0.2, hi=5.0, unit="m/s")
+    settle_s: float = param(3.0, lo=0.0, hi=60.0, unit="s")
+    land_timeout_s: float = param(60.0, lo=5.0, hi=600.0, unit="s")
+    hover_estimator: bool = param(True)
+    ardupilot_thrust: str = param("require-thrust", choices=("require-thrust", "climb-rate"))
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
+    geofence: Geofence = field(default_factory=Geofence)
+
+    def validate(self) -> None:
+        if self.controller == "adrc" and self.output == "rate":
+            raise ConfigError(
+                "runner.controller = 'adrc' has no body-rate output: use output = 'attitude'"
+            )
+
+
+def load_runner_config(path: str | Path | None) -> RunnerConfig:
+    """``configs/controllers/NAME.toml`` (a ``[runner]`` table), or the defaults."""
+    if path is None:
+        return RunnerConfig()
+    table = load_toml(path)
+    unknown = sorted(set(table) - {"runner"})
+    if unknown:
+        raise ConfigError(f"{path}: unknown table {unknown[0]!r}; expected [runner]")
+    try:
+        return from_table(RunnerConfig, table.get("runner", {}), prefix="runner.")
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc

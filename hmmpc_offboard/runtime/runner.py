@@ -1,0 +1,1139 @@
+"""The offboard runner: fly a controller over a MAVLink `Link`, safely.
+
+Owns the flight state machine and every watchdog around the pure controller::
+
+    SETUP (heartbeat, hover-thrust param, GUID_OPTIONS, stream rates)
+      -> WAIT_ESTIMATE (fresh attitude + position, vehicle disarmed)
+      -> PRESTREAM (idle setpoints >= prestream_s: proof of life before the mode switch)
+      -> SET_MODE (OFFBOARD / GUIDED) -> ARM -> TAKEOFF (quintic to the mission start, settle)
+      -> MISSION -> LAND (autopilot land mode) -> DONE (disarmed)
+
+Every step's ACK is checked and every state change is confirmed from the autopilot's
+HEARTBEAT (custom_mode, armed bit), not from the ACK alone: PX4 v1.17 ACKs DO_SET_MODE twice
+and accepts OFFBOARD it cannot yet fly. A refused step is retried a bounded number of times
+and then reported with the ACK result and the autopilot's STATUSTEXTs.
+
+Failsafes (any flight phase): telemetry stale; link lost; controller non-finite or failing
+``solver_failures`` ticks in a row (-> fallback controller, then the safe mode); tilt or rate
+beyond limits; geofence breach; the pilot or GCS (or the autopilot's own failsafe) changes
+the mode -> stop streaming at once and never fight it; Ctrl-C -> land (second -> hold and
+exit). Each requests the configured safe mode and confirms it from the heartbeat; while it
+is pending the runner streams a level, hover-thrust attitude (or keeps its controller
+holding position, where the controller is not the problem).
+
+Time: the loop is driven by telemetry. Setpoints go out on a fixed-rate grid of autopilot
+time (`TickGrid`), computed as soon as the telemetry that completes a tick arrives;
+watchdog timeouts run on wall time x ``time_scale`` (see `runtime.clock`).
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+
+from hmmpc_offboard.control.cascade import Cascade
+from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.estimation import EstimatorConfig, StateEstimator, TelemetrySample
+from hmmpc_offboard.frames import euler_from_quat
+from hmmpc_offboard.mavlink.decode import (
+    IN_AIR,
+    ON_GROUND,
+    Ack,
+    Health,
+    Heartbeat,
+    LandedState,
+    StatusText,
+)
+from hmmpc_offboard.mavlink.encode import (
+    AttitudeTarget,
+    climb_rate_thrust,
+    encode_setpoint,
+    level_hover_target,
+)
+from hmmpc_offboard.mavlink.link import Link, PendingCommand
+from hmmpc_offboard.mavlink.profiles import (
+    GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST,
+    MASK_RATES_THRUST,
+    AutopilotProfile,
+    make_profile,
+)
+from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, ThrustMap
+from hmmpc_offboard.model import NominalModel
+from hmmpc_offboard.runtime.clock import RunnerClock, TickGrid
+from hmmpc_offboard.runtime.config import RunnerConfig
+from hmmpc_offboard.runtime.flightlog import FlightLog
+from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Transition
+from hmmpc_offboard.trajectory import Hover
+from hmmpc_offboard.types import Reference, VehicleState
+
+__all__ = ["LOG_COLUMNS", "Phase", "RunResult", "Runner"]
+
+MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED, MSG_HIGHRES_IMU = 31, 32, 105
+MSG_EXTENDED_SYS_STATE, MSG_SYS_STATUS = 245, 1
+PROBE_ARM_S = 5.0
+BOOT_WAIT_S = 30.0
+RETRY_INTERVAL_S = 1.0
+
+
+class Phase(IntEnum):
+    SETUP = 0
+    WAIT_ESTIMATE = 1
+    PRESTREAM = 2
+    SET_MODE = 3
+    ARM = 4
+    TAKEOFF = 5
+    MISSION = 6
+    LAND = 7
+    FAILSAFE = 8
+    LINK_LOST = 9
+    DONE = 10
+
+
+FLYING = (Phase.TAKEOFF, Phase.MISSION)
+
+LOG_COLUMNS = [
+    "t_s", "wall_s", "phase", "custom_mode", "armed", "landed_state",
+    "pos_n_m", "pos_e_m", "pos_d_m", "vel_n_m_s", "vel_e_m_s", "vel_d_m_s",
+    "q_w", "q_x", "q_y", "q_z", "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s",
+    "roll_rad", "pitch_rad", "yaw_rad",
+    "ref_n_m", "ref_e_m", "ref_d_m", "ref_yaw_rad", "err_m",
+    "sp_type_mask", "sp_q_w", "sp_q_x", "sp_q_y", "sp_q_z",
+    "sp_rate_x_rad_s", "sp_rate_y_rad_s", "sp_rate_z_rad_s", "sp_thrust", "sp_thrust_n",
+    "hover_thrust", "controller_fallback", "solve_position_ok", "solve_position_s",
+    "solve_attitude_ok", "solve_attitude_s", "ctrl_s", "latency_s", "tick_interval_s",
+    "missed_ticks", "rx_bytes", "setpoints_sent", "att_age_s", "pos_age_s",
+]  # fmt: skip
+
+
+@dataclass
+class RunResult:
+    """How a run ended. ``outcome``: completed, failsafe, link_lost, pilot, refused,
+    interrupted, aborted."""
+
+    outcome: str
+    reason: str
+    phase: str
+    safe_mode: str | None = None
+    confirmed: bool = False
+    final_mode: str = ""
+    mission_rmse_m: list[float] | None = None
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.outcome == "completed"
+
+
+@dataclass
+class _ModeRequest:
+    mode: str
+    purpose: str
+    pending: PendingCommand | None = None
+    attempts: int = 0
+    sent_at: float = -math.inf
+    first_at: float = -math.inf
+    acks: list[str] = field(default_factory=list)
+
+
+class Runner:
+    """Flies ``mission`` with ``config.controller`` over ``link``.
+
+    Parameters
+    ----------
+    link : an open `Link` (socket or in-memory).
+    model : the controller's nominal vehicle model.
+    mission : what to fly after take-off.
+    config : controller, rates, limits, failsafes, geofence.
+    log : an unopened `FlightLog` with `LOG_COLUMNS` (or None).
+    controller_factory : ``name -> Cascade``; default `build_controller` with the configured
+        output level. Tests inject misbehaving controllers here.
+    time_scale : the SITL's real-time factor (1 on a vehicle).
+    ardupilot_gps : ArduCopter: fly GUIDED (True) or GUIDED_NOGPS.
+    progress : called about once per second of watchdog time with a status dict.
+    """
+
+    def __init__(
+        self,
+        link: Link,
+        model: NominalModel,
+        mission: Mission,
+        config: RunnerConfig | None = None,
+        *,
+        log: FlightLog | None = None,
+        controller_factory: Callable[[str], Cascade] | None = None,
+        time_scale: float = 1.0,
+        ardupilot_gps: bool = True,
+        wall: Callable[[], float] = time.monotonic,
+        progress: Callable[[dict[str, Any]], None] | None = None,
+        connect_timeout_s: float = 30.0,
+    ) -> None:
+        self.link = link
+        self.model = model
+        self.mission = mission
+        self.cfg = config or RunnerConfig()
+        self.log = log
+        if controller_factory is None:
+            from hmmpc_offboard.controllers import build_controller
+
+            def controller_factory(name: str) -> Cascade:
+                return build_controller(name, model, output=self.cfg.output)  # type: ignore[arg-type]
+
+        self._factory = controller_factory
+        self.clock = RunnerClock(wall, time_scale)
+        self.wall = wall
+        self.ardupilot_gps = ardupilot_gps
+        self.progress = progress
+        self.connect_timeout_s = connect_timeout_s
+        fs = self.cfg.failsafe
+        self.est = StateEstimator(
+            EstimatorConfig(
+                attitude_max_age_s=fs.attitude_max_age_s,
+                position_max_age_s=fs.position_max_age_s,
+            )
+        )
+        self.grid = TickGrid(self.cfg.rate_hz)
+        self.phase = Phase.SETUP
+        self.result: RunResult | None = None
+        self.events: list[tuple[float, str]] = []
+        self.profile: AutopilotProfile | None = None
+        self.thrust_map = ThrustMap(model.hover_thrust_n, 0.5)
+        self.hte: HoverThrustEstimator | None = None
+        self.climb_rate_mode = False
+        self._speed_up_m_s, self._speed_dn_m_s = 2.5, 1.5
+        self.ctrl: Cascade | None = None
+        self.fallback: Cascade | None = None
+        self.using_fallback = False
+        self._bad_ticks = 0
+        self._nonfinite_seen = 0
+        self._rejected_seen = 0
+        self.streaming = False
+        self._stream_kind = "idle"  # idle | control | level
+        self._hold_ref: Hover | None = None
+        self._mode_req: _ModeRequest | None = None
+        self._arm_pending: PendingCommand | None = None
+        self._arm_attempts = 0
+        self._arm_sent_at = -math.inf
+        self._arm_acks: list[str] = []
+        self._phase_w = 0.0
+        self._phase_t: float | None = None
+        self._new_attitude = False
+        self._last_att_wall = -math.inf
+        self._att_rx_wall = 0.0
+        self.landed_state = 0
+        self.health: Health | None = None
+        self.interrupts = 0
+        self._origin = np.zeros(3)
+        self._takeoff: Transition | None = None
+        self._placed: PlacedMission | None = None
+        self._t_mission0: float | None = None
+        self._sq_err = np.zeros(3)
+        self._n_err = 0
+        self._last_progress = -math.inf
+        self._last_tick_wall = -math.inf
+        self.setpoints_sent = 0
+        self.latencies_s: list[float] = []
+        self._statustext_mark = 0
+        self._failsafe_reason = ""
+        self._outcome_pending = ""
+        self._link_lost_at = 0.0
+        self._disarm_sent = False
+        self._ground_since: float | None = None
+        self._last_target: AttitudeTarget | None = None
+        self._last_state: VehicleState | None = None
+        self._last_ref: Reference | None = None
+
+    # -- public ---------------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        """Setup, then loop until the run ends. Returns the `RunResult`."""
+        try:
+            self.setup()
+            # Everything built so far lives for the whole flight: move it out of the
+            # collector's view so a full collection cannot pause a tick for tens of ms.
+            gc.collect()
+            gc.freeze()
+            while self.step(0.002):
+                pass
+        finally:
+            self.close()
+        assert self.result is not None
+        return self.result
+
+    def interrupt(self) -> None:
+        """Ctrl-C: first -> land; second -> hold and exit."""
+        self.interrupts += 1
+
+    def close(self) -> None:
+        if self.log is not None:
+            self.log.update_meta(events=self.events, result=self._result_dict())
+            self.log.close()
+
+    # -- setup (blocking; nothing streams yet) ------------------------------------------------
+    def setup(self) -> None:
+        link = self.link
+        if self.log is not None and self.log._fh is None:
+            self.log.open()
+        # Build (design, OSQP set-up) before talking: a stall on a live link reads as a loss.
+        self.ctrl = self._factory(self.cfg.controller)
+        if self.cfg.fallback != "none" and self.cfg.fallback != self.cfg.controller:
+            self.fallback = self._factory(self.cfg.fallback)
+        self._check_mission_in_fence()
+        hb = link.wait_heartbeat(self.connect_timeout_s)
+        self.profile = make_profile(hb.autopilot, gps=self.ardupilot_gps)
+        link.profile = self.profile
+        self._event(
+            f"connected: system {hb.sysid}, {self.profile.name}, mode "
+            f"{self.profile.mode_name(hb.custom_mode)}"
+        )
+        hover = link.read_param(self.profile.hover_param)
+        if hover is None or not 0.05 <= hover <= 0.95:
+            self._event(
+                f"{self.profile.hover_param} = {hover!r} unusable: seeding hover thrust 0.5"
+            )
+            hover = 0.5
+        self.thrust_map.set_hover_norm(hover)
+        self._event(f"hover thrust {hover:.3f} from {self.profile.hover_param}")
+        if self.cfg.hover_estimator:
+            self.hte = HoverThrustEstimator(hover, gravity_m_s2=self.model.gravity_m_s2)
+        if self.profile.name == "ardupilot":
+            guid = link.read_param("GUID_OPTIONS")
+            has_bit = guid is not None and (int(guid) & GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST)
+            if not has_bit:
+                if self.cfg.ardupilot_thrust != "climb-rate":
+                    self._finish(
+                        "refused",
+                        f"ArduCopter GUID_OPTIONS = {guid!r}: bit 3 (8) is not set, so "
+                        "SET_ATTITUDE_TARGET thrust would be read as a climb-rate command. Set "
+                        "it (e.g. 'param set GUID_OPTIONS 8') or choose ardupilot_thrust = "
+                        "'climb-rate' to fly its climb-rate mode knowingly",
+                    )
+                    return
+                self.climb_rate_mode = True
+                up = link.read_param("WPNAV_SPEED_UP")
+                dn = link.read_param("WPNAV_SPEED_DN")
+                self._speed_up_m_s = (up or 250.0) / 100.0
+                self._speed_dn_m_s = (dn or 150.0) / 100.0
+                self._event(
+                    "ArduCopter climb-rate thrust mode (GUID_OPTIONS bit 3 clear): "
+                    f"v_up {self._speed_up_m_s} m/s, v_down {self._speed_dn_m_s} m/s"
+                )
+        for msg_id, hz in (
+            (MSG_ATTITUDE_QUATERNION, self.cfg.rate_hz),
+            (MSG_LOCAL_POSITION_NED, self.cfg.position_rate_hz),
+            (MSG_HIGHRES_IMU, 50.0),
+            (MSG_EXTENDED_SYS_STATE, 5.0),
+            (MSG_SYS_STATUS, 2.0),
+        ):
+            p = link.command(511, float(msg_id), 1e6 / hz, timeout_s=1.5)
+            if not p.accepted:
+                self._event(f"SET_MESSAGE_INTERVAL {msg_id} at {hz:g} Hz: {p.describe()}")
+        self._enter(Phase.WAIT_ESTIMATE)
+
+    def _check_mission_in_fence(self) -> None:
+        # Only take-off-relative missions can be checked before the origin is known.
+        fence = self.cfg.geofence
+        m = self.mission
+        if m.origin != "takeoff":
+            return
+        for t in np.arange(0.0, m.duration_s + 1e-9, 0.1):
+            why = fence.breach(m.reference.at(float(t)).pos_ned)
+            if why is not None:
+                raise ConfigError(f"mission {m.name!r} leaves the geofence at t = {t:.1f} s: {why}")
+
+    # -- loop -----------------------------------------------------------------------------------
+    def step(self, timeout_s: float = 0.0) -> bool:
+        """One loop iteration. Returns False once the run has ended."""
+        if self.result is not None:
+            return False
+        for d in self.link.poll(timeout_s):
+            self._ingest(d)
+        if self._new_attitude:
+            self._new_attitude = False
+            t = self.est.t_newest_s
+            if self.grid.due(t):
+                self._tick(t)
+        now = self.clock.watchdog_s()
+        self._manage(now)
+        self._untimed_stream(now)
+        self.link.service()
+        if self.log is not None:
+            self.log.tick()
+        self._report_progress(now)
+        return self.result is None
+
+    def _ingest(self, d: Any) -> None:
+        if isinstance(d, TelemetrySample):
+            self.est.update(d)
+            if d.kind in ("attitude", "odometry"):
+                self._new_attitude = True
+                self._last_att_wall = self.wall()
+                self._att_rx_wall = self._last_att_wall
+            elif d.kind == "imu" and self.hte is not None and d.accel_frd is not None:
+                airborne = (
+                    self.phase == Phase.MISSION
+                    or (self.phase == Phase.TAKEOFF and self._phase_age_t(d.t_s) > 3.0)
+                ) and self.landed_state in (IN_AIR, 0)  # 0: no EXTENDED_SYS_STATE
+                if self.hte.update(-float(d.accel_frd[2]), d.t_s, airborne=airborne):
+                    self.thrust_map.set_hover_norm(self.hte.h)
+        elif isinstance(d, LandedState):
+            self.landed_state = d.landed_state
+        elif isinstance(d, Health):
+            self.health = d
+        elif isinstance(d, StatusText):
+            self._event(f"autopilot: {d.text}")
+        elif isinstance(d, Heartbeat):
+            # The pilot (or a GCS, or the autopilot's failsafe) took over: stop before the
+            # next tick can send another setpoint.
+            p = self.profile
+            if p is not None and self.phase in (Phase.ARM, *FLYING) and self.result is None:
+                if d.custom_mode != p.custom_mode(p.offboard_mode):
+                    self._pilot(d, f"during {self.phase.name.lower()}")
+        elif isinstance(d, Ack):
+            pass  # the link matches ACKs
+
+    def _phase_age_t(self, t: float) -> float:
+        return 0.0 if self._phase_t is None else t - self._phase_t
+
+    # -- the tick: state -> setpoint ------------------------------------------------------------
+    def _tick(self, t: float) -> None:
+        state = self.est.state()
+        if self._phase_t is None:
+            self._phase_t = t
+        self._last_state = state
+        target: AttitudeTarget | None = None
+        ref: Reference | None = None
+        ctrl_s = math.nan
+        infos: dict[str, Any] = {}
+        ph = self.phase
+        if ph in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM):
+            target = AttitudeTarget(MASK_RATES_THRUST, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)
+            if ph == Phase.PRESTREAM and self._phase_age_t(t) >= self.cfg.prestream_s:
+                self._request_mode(self.profile.offboard_mode, "offboard")  # type: ignore[union-attr]
+                self._enter(Phase.SET_MODE)
+        elif self.streaming and self._stream_kind == "control" and state is not None:
+            ref = self._reference(t, state)
+            c0 = time.perf_counter()
+            ctrl = self.fallback if self.using_fallback else self.ctrl
+            assert ctrl is not None
+            out = ctrl.update(state, ref, t)
+            ctrl_s = time.perf_counter() - c0
+            infos = ctrl.solve_infos()
+            override = self._climb_rate(state, ref) if self.climb_rate_mode else None
+            target = encode_setpoint(out, self.thrust_map, thrust_override=override)
+            if self.phase in FLYING:
+                self._controller_health(ctrl, infos, target)
+            if self.phase in FLYING and self.result is None:
+                self._flight_checks(state)
+            if self._stream_kind == "level":  # a check above just judged the output unfit
+                target = self._level_target(state)
+        elif self.streaming and (self._stream_kind == "level" or state is None):
+            target = self._level_target(state)
+        if self.phase == Phase.MISSION and ref is not None and state is not None:
+            e = state.pos_ned - ref.pos_ned
+            self._sq_err += e * e
+            self._n_err += 1
+        if target is not None and self.streaming and self.result is None:
+            if not target.finite():
+                target = self._level_target(state)
+            self.link.send_attitude_target(target, round(t * 1000))
+            self.setpoints_sent += 1
+            self._last_target = target
+            self._last_tick_wall = self.clock.watchdog_s()
+            if self.hte is not None:
+                self.hte.command(target.thrust, t)
+            self.latencies_s.append(self.wall() - self._att_rx_wall)
+        self._schedule(t)
+        self._log_row(t, state, ref, target if self.streaming else None, infos, ctrl_s)
+
+    def _reference(self, t: float, state: VehicleState) -> Reference:
+        if self._hold_ref is not None:
+            return self._hold_ref.at(t)
+        if self.phase == Phase.MISSION and self._placed is not None:
+            assert self._t_mission0 is not None
+            return self._placed.at(t - self._t_mission0)
+        if self._takeoff is not None and self._phase_t is not None:
+            return self._takeoff.at(t - self._phase_t)
+        return Hover(tuple(state.pos_ned)).at(t)  # type: ignore[arg-type]
+
+    def _climb_rate(self, state: VehicleState, ref: Reference) -> float:
+        # ArduCopter climb-rate mode: its own altitude controller closes the loop, we feed it
+        # the reference climb rate plus a proportional altitude correction.
+        climb = -float(ref.vel_ned[2]) + 1.0 * float(state.pos_ned[2] - ref.pos_ned[2])
+        return climb_rate_thrust(climb, self._speed_up_m_s, self._speed_dn_m_s)
+
+    def _level_target(self, state: VehicleState | None) -> AttitudeTarget:
+        yaw = 0.0
+        if state is not None:
+            yaw = float(euler_from_quat(state.q_ned_frd)[2])
+        elif self._last_state is not None:
+            yaw = float(euler_from_quat(self._last_state.q_ned_frd)[2])
+        hover = 0.5 if self.climb_rate_mode else self.thrust_map.hover_norm
+        return level_hover_target(yaw, hover)
+
+    def _schedule(self, t: float) -> None:
+        """Phase changes that follow autopilot time."""
+        if self.phase == Phase.TAKEOFF and self._takeoff is not None and self._phase_t is not None:
+            if t - self._phase_t >= self._takeoff.T + self.cfg.settle_s:
+                self._t_mission0 = t
+                self._enter(Phase.MISSION)
+                self._phase_t = t
+        elif self.phase == Phase.MISSION and self._t_mission0 is not None:
+            if t - self._t_mission0 >= self.mission.duration_s:
+                self._event("mission complete")
+                self._begin_land("completed", "mission complete")
+
+    # -- health and limits ----------------------------------------------------------------------
+    def _controller_health(self, ctrl: Cascade, infos: dict[str, Any], tgt: AttitudeTarget) -> None:
+        bad = not all(getattr(i, "ok", True) for i in infos.values())
+        if ctrl.non_finite_count > self._nonfinite_seen:
+            self._nonfinite_seen = ctrl.non_finite_count
+            bad = True
+        if ctrl.rejected_input_count > self._rejected_seen:
+            self._rejected_seen = ctrl.rejected_input_count
+            bad = True
+        if not tgt.finite():
+            bad = True
+        self._bad_ticks = self._bad_ticks + 1 if bad else 0
+        if self._bad_ticks < self.cfg.failsafe.solver_failures:
+            return
+        self._bad_ticks = 0
+        if not self.using_fallback and self.fallback is not None:
+            self._event(
+                f"controller {self.cfg.controller} failing: switching to {self.cfg.fallback}"
+            )
+            self.fallback.reset()
+            self.using_fallback = True
+            self._nonfinite_seen = self.fallback.non_finite_count
+            self._rejected_seen = self.fallback.rejected_input_count
+            return
+        self._failsafe("controller failing (non-finite output or solver failures)", "level")
+
+    def _flight_checks(self, s: VehicleState) -> None:
+        lim = self.cfg.limits
+        q = s.q_ned_frd
+        tilt = math.acos(min(1.0, max(-1.0, 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))))
+        if tilt > math.radians(lim.max_tilt_deg):
+            self._failsafe(
+                f"tilt {math.degrees(tilt):.0f} deg beyond {lim.max_tilt_deg:g}", "level"
+            )
+            return
+        rate = float(np.max(np.abs(s.omega_frd)))
+        if rate > lim.max_rate_rad_s:
+            self._failsafe(f"body rate {rate:.1f} rad/s beyond {lim.max_rate_rad_s:g}", "level")
+            return
+        why = self.cfg.geofence.breach(s.pos_ned - self._origin)
+        if why is not None:
+            self._hold_ref = Hover(tuple(float(x) for x in s.pos_ned))  # type: ignore[arg-type]
+            self._failsafe(f"geofence: {why}", "control")
+
+    # -- state machine outside ticks ----------------------------------------------------------
+    def _manage(self, now: float) -> None:
+        if self.result is not None:
+            return
+        fs = self.cfg.failsafe
+        hb = self.link.heartbeat
+        ph = self.phase
+        if self.interrupts:
+            self._on_interrupt()
+            if self.result is not None:
+                return
+        # link lost: no heartbeat for link_timeout_s (watchdog time)
+        hb_age = self.link.heartbeat_age_s() * self.clock.time_scale
+        # Once the autopilot flies the landing itself, a lost link changes nothing we do.
+        landing_itself = ph == Phase.LAND and self._mode_req is None
+        if (
+            ph not in (Phase.SETUP, Phase.LINK_LOST)
+            and not landing_itself
+            and hb_age > fs.link_timeout_s
+        ):
+            self._on_link_lost(now, hb_age)
+            return
+        if ph == Phase.LINK_LOST:
+            self._manage_link_lost(now)
+            return
+        if ph == Phase.WAIT_ESTIMATE:
+            if self.est.state() is not None and hb is not None:
+                if hb.armed:
+                    self._finish(
+                        "aborted", "the vehicle is already armed: start on the ground, disarmed"
+                    )
+                    return
+                if not self._booted(hb) and now - self._phase_w < BOOT_WAIT_S:
+                    return
+                self.streaming, self._stream_kind = True, "idle"
+                # Tick statistics count the stream: the setup's blocking reads (params,
+                # intervals) leave a backlog that is not a missed setpoint.
+                self.grid.reset()
+                self._enter(Phase.PRESTREAM)
+            elif now - self._phase_w > 30.0:
+                self._finish(
+                    "aborted",
+                    "no healthy estimate within 30 s: stale "
+                    f"{', '.join(self.est.stale_sources()) or 'heartbeat'}",
+                )
+            return
+        if ph in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM, *FLYING, Phase.LAND):
+            if self.streaming and self._telemetry_stale(now):
+                if ph in FLYING or ph == Phase.LAND:
+                    self._failsafe(f"telemetry stale: {self._stale_text(now)}", "level")
+                else:
+                    self._finish(
+                        "aborted", f"telemetry stale before take-off: {self._stale_text(now)}"
+                    )
+                return
+        assert hb is not None and self.profile is not None
+        offboard = self.profile.custom_mode(self.profile.offboard_mode)
+        if ph == Phase.SET_MODE:
+            self._manage_mode_request(now, on_confirm=lambda: self._begin_arm(now))
+            return
+        if ph == Phase.ARM:
+            if hb.custom_mode != offboard:
+                self._pilot(hb, "while arming")
+                return
+            self._manage_arm(now, hb)
+            return
+        if ph in FLYING:
+            if hb.custom_mode != offboard:
+                self._pilot(hb, f"during {ph.name.lower()}")
+            elif not hb.armed:  # TAKEOFF starts only after a heartbeat showed armed
+                self.streaming = False
+                self._finish(
+                    "aborted",
+                    "the autopilot disarmed the vehicle in flight",
+                    safe=None,
+                    confirmed=False,
+                )
+            return
+        if ph == Phase.LAND:
+            self._manage_land(now, hb)
+            return
+        if ph == Phase.FAILSAFE:
+            self._manage_failsafe(now, hb)
+
+    def _booted(self, hb: Heartbeat) -> bool:
+        """The autopilot finished booting: a STANDBY heartbeat or passing pre-arm checks.
+        PX4 left in OFFBOARD without setpoints reports neither until setpoints flow, so that
+        case goes ahead; after BOOT_WAIT_S the runner goes ahead anyway (arming decides)."""
+        assert self.profile is not None
+        if hb.custom_mode == self.profile.custom_mode(self.profile.offboard_mode):
+            return True
+        return hb.system_status >= 3 or bool(self.health and self.health.prearm_ok)
+
+    def _prearm_pending(self) -> bool:
+        """SYS_STATUS reports PREARM_CHECK and it does not pass yet (MAVSDK's is_armable).
+        Checked in the offboard mode: ArduCopter's checks depend on the mode."""
+        return self.health is not None and self.health.prearm_ok is False
+
+    def _telemetry_stale(self, now: float) -> bool:
+        fs = self.cfg.failsafe
+        if self.est.stale_sources():
+            return True
+        age_w = (self.wall() - self._last_att_wall) * self.clock.time_scale
+        return age_w > fs.telemetry_timeout_s
+
+    def _stale_text(self, now: float) -> str:
+        ages = self.est.ages()
+        age_w = (self.wall() - self._last_att_wall) * self.clock.time_scale
+        return (
+            f"attitude {ages['attitude']:.2f} s, position {ages['position']:.2f} s old "
+            f"(last attitude {age_w:.2f} s ago)"
+        )
+
+    def _untimed_stream(self, now: float) -> None:
+        """Keep the level setpoint flowing when telemetry (which drives ticks) has stopped."""
+        if not (self.streaming and self._stream_kind == "level" and self.result is None):
+            return
+        if now - self._last_tick_wall < 2.0 / self.cfg.rate_hz:
+            return
+        tgt = self._level_target(None)
+        t_ms = round(max(self.est.t_newest_s, 0.0) * 1000)
+        self.link.send_attitude_target(tgt, t_ms)
+        self.setpoints_sent += 1
+        self._last_tick_wall = now
+
+    # -- mode requests --------------------------------------------------------------------------
+    def _request_mode(self, mode: str, purpose: str) -> None:
+        now = self.clock.watchdog_s()
+        self._mode_req = _ModeRequest(mode, purpose, first_at=now)
+        self._statustext_mark = len(self.events)
+        self._send_mode(now)
+
+    def _send_mode(self, now: float) -> None:
+        r = self._mode_req
+        assert r is not None
+        r.attempts += 1
+        r.sent_at = now
+        r.pending = self.link.set_mode(r.mode)
+        self._event(f"request {r.mode} ({r.purpose}), attempt {r.attempts}")
+
+    def _mode_confirmed(self) -> bool:
+        hb, r = self.link.heartbeat, self._mode_req
+        assert r is not None and self.profile is not None
+        return hb is not None and hb.custom_mode == self.profile.custom_mode(r.mode)
+
+    def _manage_mode_request(self, now: float, on_confirm: Callable[[], None]) -> None:
+        r = self._mode_req
+        assert r is not None
+        if self._mode_confirmed():
+            self._event(f"{r.mode} confirmed by heartbeat")
+            self._mode_req = None
+            on_confirm()
+            return
+        p = r.pending
+        if p is not None and p.done:
+            desc = p.describe()
+            if not r.acks or r.acks[-1] != desc:
+                r.acks.append(desc)
+        rejected = p is not None and p.done and not p.accepted
+        if rejected or now - r.sent_at >= self.cfg.failsafe.mode_confirm_s:
+            if r.attempts < self.cfg.failsafe.mode_attempts:
+                if now - r.sent_at >= RETRY_INTERVAL_S:
+                    self._send_mode(now)
+            elif now - r.sent_at >= (RETRY_INTERVAL_S if rejected else 0.0):
+                self._mode_failed(r)
+
+    def _mode_failed(self, r: _ModeRequest) -> None:
+        texts = self._autopilot_texts()
+        why = (
+            f"{r.mode} not confirmed after {r.attempts} attempts (ACK: "
+            f"{', '.join(r.acks) or 'none'}){texts}"
+        )
+        if r.purpose == "offboard":
+            self.streaming = False
+            self._finish("refused", f"autopilot refused {r.mode}: {why}")
+        elif r.purpose == "land":
+            self._event(why)
+            self._failsafe(f"land mode refused: {why}", "control", request=True)
+        else:
+            self.streaming = False
+            self._finish(
+                self._outcome_pending or "failsafe",
+                f"{self._failsafe_reason}; safe mode {why}",
+                safe=r.mode,
+                confirmed=False,
+            )
+
+    def _autopilot_texts(self) -> str:
+        texts = [e for _, e in self.events[self._statustext_mark :] if e.startswith("autopilot:")]
+        return ("; " + " | ".join(texts[-3:])) if texts else ""
+
+    # -- arming ---------------------------------------------------------------------------------
+    def _begin_arm(self, now: float) -> None:
+        self._enter(Phase.ARM)
+        self._statustext_mark = len(self.events)
+        if not self._prearm_pending():
+            self._send_arm(now)
+        else:
+            self._event("waiting for the pre-arm checks (SYS_STATUS)")
+
+    def _send_arm(self, now: float) -> None:
+        self._arm_attempts += 1
+        self._arm_sent_at = now
+        self._arm_pending = self.link.arm(True)
+        self._event(f"arm, attempt {self._arm_attempts}")
+
+    def _manage_arm(self, now: float, hb: Heartbeat) -> None:
+        if hb.armed:
+            self._event("armed (heartbeat)")
+            self._begin_takeoff()
+            return
+        if self._arm_attempts == 0:
+            wait_s = now - self._phase_w
+            if not self._prearm_pending():
+                self._send_arm(now)
+            elif wait_s > self.cfg.failsafe.prearm_timeout_s:
+                self.streaming = False
+                acks = f" (probe ARM: {', '.join(self._arm_acks)})" if self._arm_acks else ""
+                self._finish(
+                    "refused",
+                    "the autopilot's pre-arm checks did not pass within "
+                    f"{self.cfg.failsafe.prearm_timeout_s:g} s in "
+                    f"{self.profile.offboard_mode}{acks}{self._autopilot_texts()}",  # type: ignore[union-attr]
+                )
+            elif wait_s > PROBE_ARM_S and self._arm_pending is None:
+                # One early ARM makes the autopilot say why it is not ready (STATUSTEXT);
+                # if it arms after all, fine: the heartbeat decides.
+                self._event("pre-arm still failing: one probe ARM to learn why")
+                self._arm_pending = self.link.arm(True)
+            elif self._arm_pending is not None and self._arm_pending.done:
+                d = self._arm_pending.describe()
+                if d not in self._arm_acks:
+                    self._arm_acks.append(d)
+            return
+        p = self._arm_pending
+        if p is not None and p.done:
+            d = p.describe()
+            if not self._arm_acks or self._arm_acks[-1] != d:
+                self._arm_acks.append(d)
+        rejected = p is not None and p.done and not p.accepted
+        if rejected or now - self._arm_sent_at >= self.cfg.failsafe.mode_confirm_s:
+            if self._arm_attempts < self.cfg.failsafe.arm_attempts:
+                if now - self._arm_sent_at >= RETRY_INTERVAL_S:
+                    self._send_arm(now)
+            elif now - self._arm_sent_at >= (RETRY_INTERVAL_S if rejected else 0.0):
+                self.streaming = False
+                self._finish(
+                    "refused",
+                    f"arming refused after {self._arm_attempts} attempts (ACK: "
+                    f"{', '.join(self._arm_acks) or 'none'}){self._autopilot_texts()}",
+                )
+
+    def _begin_takeoff(self) -> None:
+        s = self.est.state() or self._last_state
+        assert s is not None and self.ctrl is not None
+        self._origin = s.pos_ned.copy()
+        self._placed = self.mission.placed(self._origin)
+        start = self._placed.at(0.0)
+        yaw0 = float(euler_from_quat(s.q_ned_frd)[2])
+        self._takeoff = Transition.for_speed(
+            s.pos_ned, start.pos_ned, yaw0, start.yaw_rad, self.cfg.takeoff_speed_m_s
+        )
+        self.ctrl.reset()
+        self._stream_kind = "control"
+        self._enter(Phase.TAKEOFF)
+        self._phase_t = None  # set by the next tick (autopilot time)
+
+    # -- landing --------------------------------------------------------------------------------
+    def _begin_land(self, outcome: str, why: str) -> None:
+        s = self._last_state
+        if s is not None:
+            self._hold_ref = Hover(tuple(float(x) for x in s.pos_ned))  # type: ignore[arg-type]
+        self._outcome_pending = outcome
+        self._failsafe_reason = why
+        self._enter(Phase.LAND)
+        assert self.profile is not None
+        self._request_mode(self.profile.land_mode, "land")
+
+    def _manage_land(self, now: float, hb: Heartbeat) -> None:
+        assert self.profile is not None
+        if self._mode_req is not None:
+            land_cm = self.profile.custom_mode(self.profile.land_mode)
+            offb = self.profile.custom_mode(self.profile.offboard_mode)
+            if hb.custom_mode not in (land_cm, offb):
+                self._pilot(hb, "while landing")
+                return
+            self._manage_mode_request(now, on_confirm=self._land_confirmed)
+            return
+        if not hb.armed:
+            self._event("disarmed: landed")
+            self._finish(
+                self._outcome_pending,
+                self._failsafe_reason,
+                safe=self.profile.land_mode,
+                confirmed=True,
+            )
+            return
+        if self.landed_state == ON_GROUND:
+            if self._ground_since is None:
+                self._ground_since = now
+            elif now - self._ground_since > 5.0 and not self._disarm_sent:
+                self._event("on the ground but armed: disarming")
+                self.link.arm(False)
+                self._disarm_sent = True
+        if now - self._phase_w > self.cfg.land_timeout_s:
+            self._finish(
+                self._outcome_pending,
+                f"{self._failsafe_reason}; still armed "
+                f"{self.cfg.land_timeout_s:g} s after {self.profile.land_mode}",
+                safe=self.profile.land_mode,
+                confirmed=True,
+            )
+
+    def _land_confirmed(self) -> None:
+        # The autopilot flies the landing: stop streaming (PX4 ignores setpoints outside
+        # OFFBOARD; ArduCopter ignores them outside GUIDED).
+        self.streaming = False
+        self._phase_w = self.clock.watchdog_s()
+
+    # -- failsafes ------------------------------------------------------------------------------
+    def _failsafe(self, reason: str, stream: str, *, request: bool = True) -> None:
+        if self.phase == Phase.FAILSAFE or self.result is not None:
+            return
+        assert self.profile is not None
+        self._event(f"FAILSAFE: {reason}")
+        self._failsafe_reason = reason
+        if self._outcome_pending not in ("link_lost", "interrupted"):
+            self._outcome_pending = "failsafe"
+        self._stream_kind = stream
+        self.streaming = True
+        self._enter(Phase.FAILSAFE)
+        mode = self.profile.safe_mode(self.cfg.failsafe.safe_mode)  # type: ignore[arg-type]
+        self._request_mode(mode, "safe")
+
+    def _manage_failsafe(self, now: float, hb: Heartbeat) -> None:
+        assert self.profile is not None and self._mode_req is not None
+        offb = self.profile.custom_mode(self.profile.offboard_mode)
+        if not self._mode_confirmed() and hb.custom_mode != offb:
+            # Someone else (pilot, GCS, the autopilot's own failsafe) chose a mode: never
+            # fight it. It is the safe mode now.
+            name = self.profile.mode_name(hb.custom_mode)
+            self.streaming = False
+            self._event(f"autopilot now in {name} (not requested by us): accepted")
+            self._finish(
+                self._outcome_pending or "failsafe",
+                self._failsafe_reason,
+                safe=name,
+                confirmed=True,
+            )
+            return
+
+        def confirmed() -> None:
+            self.streaming = False
+            r_mode = self.profile.mode_name(hb.custom_mode)  # type: ignore[union-attr]
+            self._finish(
+                self._outcome_pending or "failsafe",
+                self._failsafe_reason,
+                safe=r_mode,
+                confirmed=True,
+            )
+
+        self._manage_mode_request(now, on_confirm=confirmed)
+
+    def _pilot(self, hb: Heartbeat, when: str) -> None:
+        assert self.profile is not None
+        # Stop at once: a setpoint after the pilot took over could fight the pilot.
+        self.streaming = False
+        name = self.profile.mode_name(hb.custom_mode)
+        self._event(f"mode changed to {name} {when}: stopped streaming")
+        self._finish(
+            "pilot",
+            f"mode changed to {name} {when} by the pilot, a GCS or the "
+            "autopilot's failsafe: control handed over",
+            safe=name,
+            confirmed=True,
+        )
+
+    def _on_link_lost(self, now: float, hb_age: float) -> None:
+        # Nothing we send is known to arrive and we have no fresh state: stop streaming, so
+        # the autopilot's own offboard-loss failsafe (COM_OBL_RC_ACT / GUID_TIMEOUT) applies,
+        # and wait for the link to come back to request and confirm the safe mode.
+        self._event(f"LINK LOST: no heartbeat for {hb_age:.1f} s")
+        was_flying = self.phase in (*FLYING, Phase.LAND, Phase.FAILSAFE, Phase.ARM)
+        self.streaming = False
+        if not was_flying:
+            self._finish(
+                "link_lost", f"link lost ({hb_age:.1f} s without heartbeat) before take-off"
+            )
+            return
+        self._failsafe_reason = f"link lost ({hb_age:.1f} s without heartbeat)"
+        self._mode_req = None  # whatever was pending is moot; re-decided when the link returns
+        self._link_lost_at = now
+        self._enter(Phase.LINK_LOST)
+
+    def _manage_link_lost(self, now: float) -> None:
+        assert self.profile is not None
+        hb = self.link.heartbeat
+        fresh = self.link.heartbeat_age_s() * self.clock.time_scale < 1.5
+        if hb is not None and fresh:
+            offb = self.profile.custom_mode(self.profile.offboard_mode)
+            if hb.custom_mode != offb:
+                name = self.profile.mode_name(hb.custom_mode)
+                self._event(f"link back: autopilot in {name} (its own failsafe): accepted")
+                self._finish("link_lost", self._failsafe_reason, safe=name, confirmed=True)
+                return
+            self._event("link back, still in offboard: requesting the safe mode")
+            self._outcome_pending = "link_lost"
+            self._stream_kind, self.streaming = "level", True
+            self._enter(Phase.FAILSAFE)
+            self._request_mode(
+                self.profile.safe_mode(self.cfg.failsafe.safe_mode),  # type: ignore[arg-type]
+                "safe",
+            )
+            return
+        if now - self._link_lost_at > self.cfg.failsafe.link_give_up_s:
+            self._finish(
+                "link_lost",
+                f"{self._failsafe_reason}; not back within "
+                f"{self.cfg.failsafe.link_give_up_s:g} s: the autopilot's own failsafe "
+                "is in charge",
+                confirmed=False,
+            )
+
+    def _on_interrupt(self) -> None:
+        ph = self.phase
+        assert self.profile is not None or ph == Phase.SETUP
+        if self.interrupts >= 2:
+            self.interrupts = 0
+            self.streaming = False
+            if self.profile is not None and ph in (*FLYING, Phase.LAND, Phase.FAILSAFE):
+                hold = self.profile.safe_mode("hold")
+                self.link.set_mode(hold)
+                self._finish(
+                    "interrupted",
+                    f"second Ctrl-C: {hold} requested, exiting without confirmation",
+                    safe=hold,
+                    confirmed=False,
+                )
+            else:
+                self._finish("interrupted", "second Ctrl-C")
+            return
+        if getattr(self, "_interrupt_handled", False):
+            return
+        self._interrupt_handled = True
+        if ph in FLYING:
+            self._event("Ctrl-C: landing (Ctrl-C again: hold and exit)")
+            self._begin_land("interrupted", "Ctrl-C")
+        elif ph in (Phase.LAND, Phase.FAILSAFE):
+            pass  # already on the way to a safe mode
+        else:
+            self.streaming = False
+            self._finish("interrupted", f"Ctrl-C during {ph.name.lower()}: nothing flown")
+
+    # -- bookkeeping ----------------------------------------------------------------------------
+    def _enter(self, ph: Phase) -> None:
+        self.phase = ph
+        self._phase_w = self.clock.watchdog_s()
+        if ph not in (Phase.TAKEOFF,):
+            self._phase_t = self.est.t_newest_s if math.isfinite(self.est.t_newest_s) else None
+        self._event(f"phase {ph.name}")
+
+    def _event(self, text: str) -> None:
+        t = self.est.t_newest_s
+        self.events.append((t if math.isfinite(t) else 0.0, text))
+
+    def _finish(
+        self,
+        outcome: str,
+        reason: str,
+        *,
+        safe: str | None = None,
+        confirmed: bool = False,
+    ) -> None:
+        if self.result is not None:
+            return
+        hb = self.link.heartbeat
+        final = self.profile.mode_name(hb.custom_mode) if (hb and self.profile) else ""
+        rmse = None
+        if self._n_err:
+            rmse = np.sqrt(self._sq_err / self._n_err).tolist()
+        lat = np.array(self.latencies_s) if self.latencies_s else np.array([np.nan])
+        self.result = RunResult(
+            outcome=outcome,
+            reason=reason,
+            phase=self.phase.name,
+            safe_mode=safe,
+            confirmed=confirmed,
+            final_mode=final,
+            mission_rmse_m=rmse,
+            stats={
+                "ticks": self.grid.ticks,
+                "missed_ticks": self.grid.missed,
+                "max_tick_interval_s": self.grid.max_interval_s,
+                "setpoints_sent": self.setpoints_sent,
+                "latency_median_s": float(np.median(lat)),
+                "latency_p99_s": float(np.percentile(lat, 99)),
+                "hover_thrust": self.thrust_map.hover_norm,
+                "fallback_used": self.using_fallback,
+                "duplicate_acks": self.link.stats.duplicate_acks,
+                "undecodable": dict(self.link.stats.undecodable),
+                "mission_samples": self._n_err,
+                "mission_start_s": self._t_mission0,
+            },
+        )
+        self._event(f"end: {outcome}: {reason}")
+        self.phase = Phase.DONE
+
+    def _result_dict(self) -> dict[str, Any] | None:
+        r = self.result
+        if r is None:
+            return None
+        return {
+            "outcome": r.outcome, "reason": r.reason, "phase": r.phase,
+            "safe_mode": r.safe_mode, "confirmed": r.confirmed, "final_mode": r.final_mode,
+            "mission_rmse_m": r.mission_rmse_m, "stats": r.stats,
+        }  # fmt: skip
+
+    def _report_progress(self, now: float) -> None:
+        if self.progress is None or now - self._last_progress < 1.0:
+            return
+        self._last_progress = now
+        s, r = self._last_state, self._last_ref
+        err = float(np.linalg.norm(s.pos_ned - r.pos_ned)) if (s is not None and r) else None
+        hb = self.link.heartbeat
+        self.progress(
+            {
+                "phase": self.phase.name,
+                "t_s": self.est.t_newest_s,
+                "t_mission_s": (self.est.t_newest_s - self._t_mission0)
+                if self._t_mission0 is not None
+                else None,
+                "mission_s": self.mission.duration_s,
+                "err_m": err,
+                "alt_m": -float(s.pos_ned[2] - self._origin[2]) if s is not None else None,
+                "mode": self.profile.mode_name(hb.custom_mode) if (hb and self.profile) else "",
+                "armed": bool(hb.armed) if hb else False,
+                "hover": self.thrust_map.hover_norm,
+            }
+        )
+
+    def _log_row(
+        self,
+        t: float,
+        s: VehicleState | None,
+        ref: Reference | None,
+        tgt: AttitudeTarget | None,
+        infos: dict[str, Any],
+        ctrl_s: float,
+    ) -> None:
+        self._last_ref = ref
+        if self.log is None:
+            return
+        hb = self.link.heartbeat
+        ages = self.est.ages()
+        row: dict[str, Any] = {
+            "t_s": t,
+            "wall_s": self.wall(),
+            "phase": int(self.phase),
+            "custom_mode": hb.custom_mode if hb else None,
+            "armed": hb.armed if hb else None,
+            "landed_state": self.landed_state,
+            "hover_thrust": self.thrust_map.hover_norm,
+            "controller_fallback": self.using_fallback,
+            "ctrl_s": ctrl_s,
+            "latency_s": self.wall() - self._att_rx_wall if tgt is not None else None,
+            "tick_interval_s": self.grid.max_interval_s,
+            "missed_ticks": self.grid.missed,
+            "rx_bytes": self.link.stats.rx_bytes,
+            "setpoints_sent": self.setpoints_sent,
+            "att_age_s": ages["attitude"],
+            "pos_age_s": ages["position"],
+        }
+        if s is not None:
+            rpy = euler_from_quat(s.q_ned_frd)
+            for k, v in zip(("pos_n_m", "pos_e_m", "pos_d_m"), s.pos_ned, strict=True):
+                row[k] = v
+            for k, v in zip(("vel_n_m_s", "vel_e_m_s", "vel_d_m_s"), s.vel_ned, strict=True):
+                row[k] = v
+            for k, v in zip(("q_w", "q_x", "q_y", "q_z"), s.q_ned_frd, strict=True):
+                row[k] = v
+            for k, v in zip(
+                ("omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s"), s.omega_frd, strict=True
+            ):
+                row[k] = v
+            row["roll_rad"], row["pitch_rad"], row["yaw_rad"] = (float(x) for x in rpy)
+        if ref is not None:
+            row["ref_n_m"], row["ref_e_m"], row["ref_d_m"] = (float(x) for x in ref.pos_ned)
+            row["ref_yaw_rad"] = ref.yaw_rad
+            if s is not None:
+                row["err_m"] = float(np.linalg.norm(s.pos_ned - ref.pos_ned))
+        if tgt is not None:
+            row["sp_type_mask"] = tgt.type_mask
+            row["sp_q_w"], row["sp_q_x"], row["sp_q_y"], row["sp_q_z"] = tgt.q
+            row["sp_rate_x_rad_s"] = tgt.body_roll_rate
+            row["sp_rate_y_rad_s"] = tgt.body_pitch_rate
+            row["sp_rate_z_rad_s"] = tgt.body_yaw_rate
+            row["sp_thrust"] = tgt.thrust
+            if not self.climb_rate_mode:
+                row["sp_thrust_n"] = self.thrust_map.to_newtons(tgt.thrust)
+        for key in ("position", "attitude"):
+            info = infos.get(key)
+            if info is not None:
+                row[f"solve_{key}_ok"] = bool(info.ok)
+                row[f"solve_{key}_s"] = info.solve_time_s
+        self.log.append(row)

@@ -1,0 +1,358 @@
+"""Tests of `hmmpc_offboard.control.mpc.IncrementalMPC` (condensed delta-u MPC over OSQP).
+
+The references are independent of the module: the unconstrained optimum is the stacked
+least-squares problem built here by simulating the model, and the LQR gain comes from
+scipy's DARE.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from hmmpc_offboard.control.mpc import IncrementalMPC
+from hmmpc_offboard.types import SolveInfo
+
+DT = 0.1
+A_DI = np.array([[1.0, DT], [0.0, 1.0]])
+B_DI = np.array([[0.5 * DT * DT], [DT]])
+TIGHT = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 100_000, "check_termination": 1}
+
+
+def _sqrt_psd(M: np.ndarray) -> np.ndarray:
+    w, V = np.linalg.eigh(M)
+    return (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
+
+
+def _closed_form_u0(A, B, N, Q, Rd, Ru, P, x0, u_prev, r, u_ref, w):
+    """First input of the unconstrained problem, by stacked least squares over delta-u.
+
+    The prediction is built by simulating the model (not from the module's matrices):
+    residual(dU) = F dU - b is affine, so its columns are unit-increment responses.
+    """
+    m = B.shape[1]
+
+    def residual(dU: np.ndarray) -> np.ndarray:
+        x, u, out = x0.copy(), u_prev.copy(), []
+        sq, sp, srd, sru = _sqrt_psd(Q), _sqrt_psd(P), _sqrt_psd(Rd), _sqrt_psd(Ru)
+        for k in range(N):
+            du = dU[k * m : (k + 1) * m]
+            u = u + du
+            out += [srd @ du, sru @ (u - u_ref[k])]
+            x = A @ x + B @ u + w
+            out.append((sp if k == N - 1 else sq) @ (x - r[k]))
+        return np.concatenate(out)
+
+    base = residual(np.zeros(N * m))
+    F = np.column_stack([residual(e) - base for e in np.eye(N * m)])
+    dU = np.linalg.lstsq(F, -base, rcond=None)[0]
+    return u_prev + dU[:m]
+
+
+def _random_system(seed: int = 3):
+    rng = np.random.default_rng(seed)
+    A = np.eye(3) + 0.1 * rng.standard_normal((3, 3))
+    B = 0.2 * rng.standard_normal((3, 2))
+    M = rng.standard_normal((3, 3))
+    Q = M @ M.T + 0.1 * np.eye(3)
+    return A, B, Q
+
+
+# --------------------------------------------------------------------------- unconstrained
+@pytest.mark.parametrize("system", ["double_integrator", "random_3x2"])
+def test_unconstrained_matches_closed_form(system):
+    if system == "double_integrator":
+        A, B, Q = A_DI, B_DI, np.diag([2.0, 0.3])
+        x0, u_prev = np.array([1.5, -0.4]), np.array([0.2])
+        w = np.array([0.0, -0.05])  # gravity-like affine term
+    else:
+        A, B, Q = _random_system()
+        x0, u_prev = np.array([0.7, -0.3, 0.5]), np.array([0.1, -0.2])
+        w = np.array([0.01, 0.0, -0.02])
+    n, m = B.shape
+    N = 8
+    Rd = 0.5 * np.eye(m)
+    Ru = 0.05 * np.eye(m)
+    P = 3.0 * Q
+    rng = np.random.default_rng(0)
+    r_traj = rng.uniform(-0.5, 0.5, (N, n))
+    u_ref = rng.uniform(-0.1, 0.1, m)
+    mpc = IncrementalMPC(
+        A, B, horizon=N, Q=Q, Rd=Rd, Ru=Ru, P=P, u_min=-1e3, u_max=1e3, affine=w, **TIGHT
+    )
+    expected = _closed_form_u0(A, B, N, Q, Rd, Ru, P, x0, u_prev, r_traj, [u_ref] * N, w)
+
+    u0, info = mpc.solve(x0, u_prev, r_traj, u_ref)
+    assert info.ok and info.status == "solved"
+    np.testing.assert_allclose(u0, expected, atol=1e-4, rtol=0)
+
+    # Constant reference, and the closed-form gain of the module itself.
+    r = r_traj[0]
+    expected_c = _closed_form_u0(A, B, N, Q, Rd, Ru, P, x0, u_prev, [r] * N, [u_ref] * N, w)
+    u0c, info = mpc.solve(x0, u_prev, r, u_ref)
+    np.testing.assert_allclose(u0c, expected_c, atol=1e-4, rtol=0)
+    g = mpc.unconstrained_gain()
+    u_gain = g.Kx @ x0 + g.Ku @ u_prev + g.Kr @ r + g.Kuref @ u_ref + g.Kw @ w
+    np.testing.assert_allclose(u_gain, expected_c, atol=1e-9, rtol=0)
+
+
+def test_reference_shapes_are_equivalent():
+    mpc = IncrementalMPC(A_DI, B_DI, horizon=6, Q=np.diag([1.0, 0.1]), Rd=0.1, **_di_bounds())
+    x0, up, r = np.array([1.0, 0.0]), np.zeros(1), np.array([0.2, 0.0])
+    u_a, _ = mpc.solve(x0, up, r)
+    mpc.reset()
+    u_b, _ = mpc.solve(x0, up, np.tile(r, (6, 1)))
+    mpc.reset()
+    u_c, _ = mpc.solve(x0, up, np.tile(r, (7, 1)))
+    np.testing.assert_allclose(u_b, u_a, atol=1e-9)
+    np.testing.assert_allclose(u_c, u_a, atol=1e-9)
+    with pytest.raises(ValueError, match="x_ref"):
+        mpc.solve(x0, up, np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="x0"):
+        mpc.solve(np.zeros(3), up, r)
+
+
+# --------------------------------------------------------------------------- LQR limit
+def test_first_move_is_lqr_with_dare_terminal_cost():
+    Q, R = np.diag([1.0, 0.1]), np.array([[0.1]])
+    X = sla.solve_discrete_are(A_DI, B_DI, Q, R)
+    K = np.linalg.solve(R + B_DI.T @ X @ B_DI, B_DI.T @ X @ A_DI)
+    x0 = np.array([1.0, 0.5])
+    for N in (1, 5, 30):
+        mpc = IncrementalMPC(A_DI, B_DI, horizon=N, Q=Q, Rd=0.0, Ru=R, P=X, u_min=-np.inf,
+                             u_max=np.inf, **TIGHT)  # fmt: skip
+        g = mpc.unconstrained_gain()
+        # Exact tail cost: the first move is the LQR law for every horizon and u_prev.
+        np.testing.assert_allclose(g.Kx, -K, atol=1e-8)
+        np.testing.assert_allclose(g.Ku, 0.0, atol=1e-8)
+        u0, info = mpc.solve(x0, np.array([0.3]), np.zeros(2))
+        assert info.ok
+        np.testing.assert_allclose(u0, -K @ x0, atol=1e-4)
+
+    # With P = Q instead, the receding-horizon gain converges to LQR as N grows.
+    errs = []
+    for N in (3, 10, 40, 120):
+        mpc = IncrementalMPC(A_DI, B_DI, horizon=N, Q=Q, Rd=0.0, Ru=R, u_min=-1, u_max=1)
+        errs.append(np.abs(mpc.unconstrained_gain().Kx + K).max())
+    assert all(b < a for a, b in itertools.pairwise(errs))
+    assert errs[-1] < 1e-3 * np.abs(K).max()
+
+
+# --------------------------------------------------------------------------- constraints
+def _di_bounds(**kw):
+    out = {"u_min": -1.0, "u_max": 1.0, "du_max": 0.3, "x_min": [-np.inf, -2.0],
+           "x_max": [np.inf, 2.0]}  # fmt: skip
+    out.update(kw)
+    return out
+
+
+def _closed_loop(mpc, x0, steps, *, fallback_du=0.3):
+    x, up = np.asarray(x0, float), np.zeros(mpc.n_u)
+    xs, us, slacks, infos = [x], [], [], []
+    for _ in range(steps):
+        u, info = mpc.solve(x, up, np.zeros(mpc.n_x))
+        infos.append(info)
+        slacks.append(mpc.last_slack.max() if u is not None else np.nan)
+        if u is None:  # stand-in fallback: brake at the increment limit
+            u = np.clip(up - fallback_du * np.sign(x[1]), -1.0, 1.0)
+        x = A_DI @ x + B_DI @ u
+        xs.append(x)
+        us.append(u)
+        up = u
+    return np.array(xs), np.array(us), np.array(slacks), infos
+
+
+def test_closed_loop_respects_hard_and_feasible_soft_bounds():
+    mpc = IncrementalMPC(A_DI, B_DI, horizon=20, Q=np.diag([1.0, 0.1]), Rd=1.0,
+                         max_iter=500, **_di_bounds())  # fmt: skip
+    xs, us, slacks, infos = _closed_loop(mpc, [10.0, 0.0], 150)
+    assert all(i.ok for i in infos), {i.status for i in infos}
+    # Hard bounds are exact (the output clip removes the solver's tolerance).
+    assert np.abs(us).max() <= 1.0
+    assert np.abs(np.diff(np.concatenate([[0.0], us[:, 0]]))).max() <= 0.3 + 1e-12
+    # The soft velocity bound is feasible here and held to the solver tolerance.
+    assert np.abs(xs[:, 1]).max() <= 2.0 + 1e-3
+    assert np.abs(xs[:, 1]).max() >= 1.99  # it is actually active (cruise at the bound)
+    # Slack is zero wherever the bound is inactive.
+    inactive = np.abs(xs[:-1, 1]) < 1.9
+    assert slacks[inactive].max() < 1e-6
+    # And the regulation finishes.
+    assert np.abs(xs[-1]).max() < 1e-3
+
+
+def test_soft_bound_violated_not_infeasible_when_impossible():
+    # v0 = 2.5 > v_max = 2 with |a| <= 1 and |da| <= 0.3 per step: x_1..x_5 must violate.
+    # With the default slack_weight 1e4, OSQP needs > 2e4 iterations for this cold start
+    # (the violated rows' multipliers are ~rho); 1e3 still exceeds the hard problem's
+    # multipliers here (max ~460 in the feasible run) and solves in ~1.4e3.
+    mpc = IncrementalMPC(A_DI, B_DI, horizon=20, Q=np.diag([1.0, 0.1]), Rd=1.0,
+                         slack_weight=1e3, max_iter=3000, **_di_bounds())  # fmt: skip
+    u0, info = mpc.solve(np.array([0.0, 2.5]), np.zeros(1), np.zeros(2))
+    assert info.ok and info.status in ("solved", "solved_inaccurate")
+    np.testing.assert_allclose(u0, [-0.3], atol=1e-6)  # brake as hard as allowed
+    eps = mpc.last_slack[:, 0]
+    # Unavoidable violations of the predicted braking ramp, then back within bounds.
+    v_pred = 2.5 + DT * np.cumsum(np.clip(-0.3 * np.arange(1, 21), -1.0, 0.0))
+    # The exact QP (dense interior-point solve) has 0.47, 0.41, 0.32, 0.22. OSQP's relative
+    # primal tolerance scales with the slack rows' activity (rho * eps), so the slacks are
+    # only good to about 1e-2 here, and the plan tail to about 3e-2.
+    assert eps[0] == pytest.approx(v_pred[0] - 2.0, abs=1e-2)
+    np.testing.assert_allclose(eps[1:4], v_pred[1:4] - 2.0, atol=3e-2)
+    assert eps[8:].max() < 1e-3
+
+    xs, _, _, infos = _closed_loop(mpc, [0.0, 2.5], 60)
+    statuses = {i.status for i in infos}
+    assert "primal_infeasible" not in statuses and "infeasible" not in statuses
+    assert xs[:, 1].max() == pytest.approx(2.5)
+    assert np.all(np.diff(xs[:8, 1]) < 0.0)  # braking from the first step
+    assert np.abs(xs[20:, 1]).max() <= 2.0 + 1e-3
+
+
+def test_shared_slack_mode_also_holds_the_bound():
+    mpc = IncrementalMPC(A_DI, B_DI, horizon=20, Q=np.diag([1.0, 0.1]), Rd=1.0,
+                         slack_mode="shared", max_iter=500, **_di_bounds())  # fmt: skip
+    xs, _, _, infos = _closed_loop(mpc, [10.0, 0.0], 120)
+    assert sum(not i.ok for i in infos) == 0
+    assert np.abs(xs[:, 1]).max() <= 2.0 + 1e-3
+    assert mpc.last_slack.shape == (1, 1)
+
+
+def test_u_prev_outside_bounds_is_clipped_not_infeasible():
+    mpc = IncrementalMPC(A_DI, B_DI, horizon=10, Q=np.diag([1.0, 0.1]), Rd=1.0, **_di_bounds())
+    u0, info = mpc.solve(np.array([1.0, 0.0]), np.array([5.0]), np.zeros(2))
+    assert info.ok
+    assert -1.0 <= u0[0] <= 1.0 and u0[0] >= 1.0 - 0.3
+
+
+# --------------------------------------------------------------------------- failures
+def test_iteration_cap_returns_none_with_status():
+    mpc = IncrementalMPC(A_DI, B_DI, horizon=20, Q=np.diag([1.0, 0.1]), Rd=1.0, max_iter=1,
+                         check_termination=1, **_di_bounds())  # fmt: skip
+    u0, info = mpc.solve(np.array([10.0, 0.0]), np.zeros(1), np.zeros(2))
+    assert u0 is None
+    assert isinstance(info, SolveInfo) and not info.ok
+    assert info.status == "max_iter_reached" and info.iterations == 1
+    assert np.isnan(mpc.last_slack).all() and np.isnan(mpc.last_input_plan).all()
+
+
+def test_time_limit_returns_none_with_status():
+    mpc = IncrementalMPC(A_DI, B_DI, horizon=20, Q=np.diag([1.0, 0.1]), Rd=1.0,
+                         time_limit_s=1e-9, max_iter=100_000, **_di_bounds())  # fmt: skip
+    u0, info = mpc.solve(np.array([10.0, 0.0]), np.zeros(1), np.zeros(2))
+    assert u0 is None and not info.ok
+    assert info.status == "time_limit_reached"
+
+
+@pytest.mark.parametrize(
+    "x0, u_prev, x_ref",
+    [
+        ([np.nan, 0.0], [0.0], [0.0, 0.0]),
+        ([0.0, np.inf], [0.0], [0.0, 0.0]),
+        ([0.0, 0.0], [np.nan], [0.0, 0.0]),
+        ([0.0, 0.0], [0.0], [0.0, np.nan]),
+        ([0.0, 0.0], [0.0], np.full((11, 2), np.inf)),
+    ],
+)
+def test_non_finite_inputs_skip_the_solver(x0, u_prev, x_ref):
+    mpc = IncrementalMPC(A_DI, B_DI, horizon=10, Q=np.eye(2), Rd=1.0, **_di_bounds())
+    u0, info = mpc.solve(np.array(x0), np.array(u_prev), np.array(x_ref))
+    assert u0 is None
+    assert info == SolveInfo(status="non_finite", ok=False)
+    # The controller still works on the next, finite step.
+    u0, info = mpc.solve(np.array([1.0, 0.0]), np.zeros(1), np.zeros(2))
+    assert info.ok and u0 is not None
+
+
+# --------------------------------------------------------------------------- warm start
+def _angle_loop(**kw):
+    dt, tau = 0.01, 0.05
+    a = np.array([[1.0, dt], [0.0, 1.0 - dt / tau]])
+    b = np.array([[0.0], [dt / tau]])
+    A, B = np.kron(np.eye(3), a), np.kron(np.eye(3), b)
+    Q = np.kron(np.eye(3), np.diag([40.0, 1.0]))
+    Rd, Ru = 0.05 * np.eye(3), 0.01 * np.eye(3)
+    P = sla.solve_discrete_are(A, B, Q, Ru + Rd)
+    return A, B, IncrementalMPC(A, B, horizon=10, Q=Q, Rd=Rd, Ru=Ru, P=P, u_min=-4.0,
+                                u_max=4.0, du_max=1.0, x_min=np.tile([-0.6, -3.5], 3),
+                                x_max=np.tile([0.6, 3.5], 3), **kw)  # fmt: skip
+
+
+def _angle_loop_iterations(mpc, A, B, steps=600):
+    rng = np.random.default_rng(1)
+    x, up, r, its = np.zeros(6), np.zeros(3), np.zeros(6), []
+    for k in range(steps):
+        if k % 100 == 0:
+            r = np.zeros(6)
+            r[::2] = rng.uniform(-0.5, 0.5, 3)
+        u, info = mpc.solve(x, up, r)
+        its.append(info.iterations)
+        u = np.clip(up, -4, 4) if u is None else u
+        x = A @ x + B @ u
+        x[1::2] += 0.05 * rng.standard_normal(3)
+        up = u
+    return np.array(its)
+
+
+def test_warm_start_reduces_iterations():
+    A, B, warm = _angle_loop(check_termination=1)
+    _, _, cold = _angle_loop(check_termination=1, warm_start=False)
+    it_warm = _angle_loop_iterations(warm, A, B)
+    it_cold = _angle_loop_iterations(cold, A, B)
+    print(f"mean OSQP iterations: warm {it_warm.mean():.1f}, cold {it_cold.mean():.1f}")
+    assert it_warm.mean() < 0.6 * it_cold.mean()
+
+
+def test_reset_drops_the_warm_start():
+    A, _, mpc = _angle_loop(check_termination=1)
+    _, _, fresh = _angle_loop(check_termination=1)
+    x0, r = np.array([0.3, 0.0, -0.2, 0.1, 0.0, 0.0]), np.zeros(6)
+    mpc.solve(x0, np.zeros(3), r)
+    mpc.solve(A @ x0, np.zeros(3), r)
+    mpc.reset()
+    u_a, info_a = mpc.solve(x0, np.zeros(3), r)
+    u_b, info_b = fresh.solve(x0, np.zeros(3), r)
+    assert info_a.iterations == info_b.iterations
+    np.testing.assert_allclose(u_a, u_b, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- validation
+def test_properties():
+    _, _, mpc = _angle_loop()
+    assert (mpc.n_x, mpc.n_u, mpc.horizon) == (6, 3, 10)
+    np.testing.assert_array_equal(mpc.soft_states, np.arange(6))
+    assert mpc.last_slack.shape == (10, 6)
+
+
+@pytest.mark.parametrize(
+    "override, name",
+    [
+        ({"horizon": 0}, "horizon"),
+        ({"horizon": 2.5}, "horizon"),
+        ({"u_min": 2.0}, "u_min"),
+        ({"Q": np.diag([1.0, -1.0])}, "Q"),
+        ({"Q": np.array([[1.0, 0.5], [0.0, 1.0]])}, "Q"),
+        ({"P": -np.eye(2)}, "P"),
+        ({"Rd": -1.0}, "Rd"),
+        ({"Ru": np.eye(2)}, "Ru"),
+        ({"B": np.ones((3, 1))}, "A"),
+        ({"A": np.full((2, 2), np.nan)}, "A"),
+        ({"du_max": 0.0}, "du_max"),
+        ({"x_min": [0.0, 3.0], "x_max": [1.0, 2.0]}, "x_min"),
+        ({"x_min": [0.0]}, "x_min"),
+        ({"slack_weight": 0.0, "x_max": [np.inf, 1.0]}, "slack_weight"),
+        ({"affine": [0.0, np.nan]}, "affine"),
+        ({"slack_mode": "sometimes"}, "slack_mode"),
+        ({"max_iter": 0}, "max_iter"),
+        ({"Q": np.zeros((2, 2)), "Rd": 0.0}, "Rd/Ru"),
+    ],
+)
+def test_invalid_arguments_raise_value_error_naming_them(override, name):
+    kw = {"A": A_DI, "B": B_DI, "horizon": 5, "Q": np.eye(2), "Rd": 1.0, "u_min": -1.0,
+          "u_max": 1.0}  # fmt: skip
+    kw.update(override)
+    A, B = kw.pop("A"), kw.pop("B")
+    with pytest.raises(ValueError, match=name):
+        IncrementalMPC(A, B, **kw)
