@@ -13,9 +13,11 @@ pid      position MPC            quaternion P             PX4 K-PID
 adrc     position MPC            linear ADRC -> torques   (none)
 lqr      position MPC            LQR law                  rate MPC
 hinf     position MPC            H-infinity law           rate MPC
-mpc      position MPC            MPC, LQR terminal cost   rate MPC
-hmmpc    position MPC            MPC, game-ARE terminal   rate MPC
-                                 cost, H-inf fallback
+mpc      position MPC            pre-stabilised MPC       rate MPC
+                                 around the LQR law
+hmmpc    position MPC            pre-stabilised MPC       rate MPC
+                                 around the H-inf law
+                                 (law = fallback)
 ======== ====================== ======================== =======================
 """
 
