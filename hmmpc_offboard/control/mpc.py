@@ -299,6 +299,11 @@ class IncrementalMPC:
         Warm-start each solve with the shifted previous solution; False solves cold.
     osqp_settings : dict, optional
         Extra OSQP settings passed to ``setup`` (expert use; they override the above).
+    skip_inactive : bool
+        Before calling OSQP, evaluate the unconstrained optimum (one precomputed mat-vec) and
+        return it when it satisfies every constraint row with zero slack: it is then the
+        exact QP solution (status ``"unconstrained_optimum"``, 0 iterations). False always
+        calls OSQP (tests compare the two).
 
     Raises
     ------
@@ -333,6 +338,7 @@ class IncrementalMPC:
         check_termination: int = 5,
         warm_start: bool = True,
         osqp_settings: dict[str, Any] | None = None,
+        skip_inactive: bool = True,
     ) -> None:
         # --- validation ------------------------------------------------------------------
         B_arr = np.asarray(B, dtype=float)
@@ -536,6 +542,15 @@ class IncrementalMPC:
         self._dumax = np.full(m, np.inf) if dumax is None else dumax
         self._w = w
         self._H = H
+        # The unconstrained optimum and the constraint rows it must satisfy: when no
+        # constraint would be active it IS the QP's solution (convex QP, KKT with zero
+        # multipliers), and OSQP's ~20-90 us are not spent. Most ticks of a well-tuned loop
+        # are like that.
+        self._skip = bool(skip_inactive)
+        self._neg_inv_P = -np.linalg.inv(2.0 * H)
+        self._A_du = np.ascontiguousarray(Acon.toarray()[:, :nz])
+        self._az = np.zeros(n_con)
+        self._zu = np.zeros(nz)
         self._warm = bool(warm_start)
         self._have_ws = False
         # Slices of the step-data vector v = [x0, u_prev, r, u_ref, w].
@@ -753,6 +768,22 @@ class IncrementalMPC:
             np.subtract(self._xmin_t, c, out=self._l_x)
             np.subtract(self._xmax_t, c, out=self._u_x)
 
+        if self._skip:
+            zu, az = self._zu, self._az
+            np.dot(self._neg_inv_P, q_g, out=zu)
+            np.dot(self._A_du, zu, out=az)
+            if (az >= self._l).all() and (az <= self._u).all():
+                z = self._z
+                z[: self._nz] = zu
+                z[self._nz :] = 0.0
+                self._y[:] = 0.0
+                self._have_ws = True
+                self._last_ok = True
+                u0 = up + self._s * zu[:m]
+                dum = self._dumax
+                np.maximum(u0, np.maximum(self._umin, up - dum), out=u0)
+                np.minimum(u0, np.minimum(self._umax, up + dum), out=u0)
+                return u0, SolveInfo(status="unconstrained_optimum", ok=True)
         # Warm start: the previous plan (primal and dual) shifted one step, the last
         # increment zero (hold the input); zeros after reset(). Making the slacks and their
         # multipliers consistent with the shifted plan rolled out from the new x0 was tried

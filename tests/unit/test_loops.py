@@ -87,16 +87,25 @@ def test_angle_mpc_matches_hinf_law_direction_when_solved():
 
 
 def test_rate_mpc_falls_back_and_stays_within_torque_limits(model):
+    # A 10 rad/s rate error saturates the torque bounds, so the QP must run; one
+    # iteration cannot solve it and the LQR fallback acts, still within the limits.
     rate = RateMPC(model, RateMPCConfig(max_iter=1))
-    st = VehicleState(t_s=0.0, omega_frd=np.array([2.0, -2.0, 1.0]))
-    out = rate.update(st, RateSetpoint(np.zeros(3), 6.8), 0.0)
-    assert rate.fallback_count == 1
-    assert np.all(
-        np.abs(out.tau_frd)
-        <= rate.tau_max
-        + np.abs(np.cross([2.0, -2.0, 1.0], model.inertia_kg_m2 * [2.0, -2.0, 1.0]))
-        + 1e-12
-    )
+    w = np.array([10.0, -10.0, 5.0])
+    out = rate.update(VehicleState(t_s=0.0, omega_frd=w), RateSetpoint(np.zeros(3), 6.8), 0.0)
+    assert rate.fallback_count == 1 and rate.last_info.fallback
+    gyro = np.abs(np.cross(w, model.inertia_kg_m2 * w))
+    assert np.all(np.abs(out.tau_frd) <= rate.tau_max + gyro + 1e-12)
+    assert np.all(np.abs(out.tau_frd - np.cross(w, model.inertia_kg_m2 * w)) > 0.1 * rate.tau_max)
+
+
+def test_rate_mpc_skips_the_qp_only_when_no_limit_binds(model):
+    rate = RateMPC(model)
+    small = VehicleState(t_s=0.0, omega_frd=np.array([0.05, -0.05, 0.02]))
+    rate.update(small, RateSetpoint(np.zeros(3), 6.8), 0.0)
+    assert rate.last_info.status == "unconstrained_optimum"
+    big = VehicleState(t_s=0.004, omega_frd=np.array([10.0, -10.0, 5.0]))
+    rate.update(big, RateSetpoint(np.zeros(3), 6.8), 0.004)
+    assert rate.last_info.status in ("solved", "solved_inaccurate")
 
 
 @pytest.mark.parametrize("name", ["hmmpc", "mpc", "hinf"])

@@ -81,9 +81,26 @@ def test_unconstrained_matches_closed_form(system):
     r_traj = rng.uniform(-0.5, 0.5, (N, n))
     u_ref = rng.uniform(-0.1, 0.1, m)
     mpc = IncrementalMPC(
-        A, B, horizon=N, Q=Q, Rd=Rd, Ru=Ru, P=P, u_min=-1e3, u_max=1e3, affine=w, **TIGHT
+        A,
+        B,
+        horizon=N,
+        Q=Q,
+        Rd=Rd,
+        Ru=Ru,
+        P=P,
+        u_min=-1e3,
+        u_max=1e3,
+        affine=w,
+        skip_inactive=False,
+        **TIGHT,
     )
     expected = _closed_form_u0(A, B, N, Q, Rd, Ru, P, x0, u_prev, r_traj, [u_ref] * N, w)
+    shortcut = IncrementalMPC(
+        A, B, horizon=N, Q=Q, Rd=Rd, Ru=Ru, P=P, u_min=-1e3, u_max=1e3, affine=w, **TIGHT
+    )
+    u_short, info_short = shortcut.solve(x0, u_prev, r_traj, u_ref)
+    assert info_short.status == "unconstrained_optimum"
+    assert u_short == pytest.approx(expected, abs=1e-9)
 
     u0, info = mpc.solve(x0, u_prev, r_traj, u_ref)
     assert info.ok and info.status == "solved"
@@ -356,3 +373,35 @@ def test_invalid_arguments_raise_value_error_naming_them(override, name):
     A, B = kw.pop("A"), kw.pop("B")
     with pytest.raises(ValueError, match=name):
         IncrementalMPC(A, B, **kw)
+
+
+def test_skip_inactive_returns_the_qp_solution_and_osqp_runs_when_limits_bind():
+    """The unconstrained-optimum shortcut is exact when no limit binds and steps aside when
+    one does (same closed loop as always calling OSQP with tight tolerances)."""
+    a = np.array([[1.0, 0.02], [0.0, 1.0]])
+    b = np.array([[0.0002], [0.02]])
+    kw = dict(
+        horizon=12,
+        Q=np.diag([10.0, 1.0]),
+        Rd=np.array([[0.01]]),
+        Ru=np.array([[0.1]]),
+        u_min=[-2.0],
+        u_max=[2.0],
+        du_max=[0.5],
+        eps_abs=1e-9,
+        eps_rel=1e-9,
+        max_iter=20000,
+    )
+    fast = IncrementalMPC(a, b, **kw)
+    slow = IncrementalMPC(a, b, skip_inactive=False, **kw)
+    statuses = set()
+    for x0 in ([0.01, 0.0], [0.05, -0.02], [3.0, 0.0]):
+        u_f, info_f = fast.solve(np.array(x0), np.zeros(1), np.zeros(2))
+        u_s, info_s = slow.solve(np.array(x0), np.zeros(1), np.zeros(2))
+        fast.reset()
+        slow.reset()
+        statuses.add(info_f.status)
+        assert info_f.ok and info_s.ok
+        assert u_f == pytest.approx(u_s, abs=1e-6)
+    assert "unconstrained_optimum" in statuses  # small errors: no limit binds
+    assert statuses - {"unconstrained_optimum"}  # 3 m error: the du limit binds, OSQP ran
