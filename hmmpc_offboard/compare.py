@@ -68,7 +68,7 @@ __all__ = [
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO_DIR = REPO / "configs" / "scenarios"
-VARIANTS = ("clean", "faithful")
+VARIANTS = ("clean", "faithful", "faithful_jump")
 RMSE_DECIMATE = 25  # running-RMSE curves kept at 10 Hz for the plots (250 Hz / 25)
 
 # The paper's numbers (Table 3 and Fig. 10), as printed. Table 3 most likely reports max
@@ -167,6 +167,8 @@ class VariantsConfig:
 
     clean: StartConfig = dataclasses.field(default_factory=StartConfig)
     faithful: StartConfig = dataclasses.field(default_factory=StartConfig)
+    # The paper's probable set-up: on the ground, the reference jumps to the helix at t = 0.
+    faithful_jump: StartConfig = dataclasses.field(default_factory=StartConfig)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -883,7 +885,7 @@ def format_table(summary: dict[str, Any]) -> str:
         "(controllers designed on nominal). Cells: median [2.5 %, 97.5 %] over seeds "
         "(paper's value). Paper: Table 3 (probably max |angle|; its yaw number is set beside"
         " our max |yaw error|, as max |yaw| on the helix is ~pi) and Fig. 10 (final RMSE, "
-        "its Z includes a take-off: compare Z with --variant faithful)."
+        "its Z includes a take-off: compare Z with --variant faithful_jump)."
     )
     lines = [head, "", "| metric | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for label, key, pk in rows:
