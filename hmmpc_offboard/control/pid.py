@@ -157,15 +157,21 @@ class AttitudeP:
         g = self.gains
         self._kp = np.array([g.roll_p, g.pitch_p, g.yaw_p])
         self._max = np.array([g.rollrate_max_rad_s, g.pitchrate_max_rad_s, g.yawrate_max_rad_s])
+        self._kp_l, self._max_l = self._kp.tolist(), self._max.tolist()
 
     def reset(self) -> None:
         """Stateless: nothing to reset."""
 
     def update(self, state: VehicleState, sp: AttitudeSetpoint, t: float) -> RateSetpoint:
-        e = quat_error_rotvec(state.q_ned_frd, sp.q_ned_frd)
-        rate = self._kp * e
-        rate[2] += sp.yaw_rate_ff_rad_s
-        return RateSetpoint(omega_frd=_clip(rate, -self._max, self._max), thrust_n=sp.thrust_n)
+        ex, ey, ez = quat_error_rotvec(state.q_ned_frd, sp.q_ned_frd).tolist()
+        kr, kq, ky = self._kp_l
+        mr, mq, my = self._max_l
+        rate = [
+            min(max(kr * ex, -mr), mr),
+            min(max(kq * ey, -mq), mq),
+            min(max(ky * ez + sp.yaw_rate_ff_rad_s, -my), my),
+        ]
+        return RateSetpoint(omega_frd=np.array(rate), thrust_n=sp.thrust_n)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -201,28 +207,39 @@ class RatePID:
         self._kp = np.array([g.roll_p, g.pitch_p, g.yaw_p])
         self._ki = np.array([g.roll_i, g.pitch_i, g.yaw_i])
         self._kd = np.array([g.roll_d, g.pitch_d, g.yaw_d])
+        self._kp_l, self._ki_l, self._kd_l = self._kp.tolist(), self._ki.tolist(), self._kd.tolist()
+        self._tmax_l = self.torque_max_nm.tolist()
         self.reset()
 
     def reset(self) -> None:
-        self._int = np.zeros(3)
-        self._omega_last: np.ndarray | None = None
+        self._int = [0.0, 0.0, 0.0]
+        self._omega_last: list[float] | None = None
         self._t_last: float | None = None
-        self._accel = np.zeros(3)
+        self._accel = [0.0, 0.0, 0.0]
 
     def update(self, state: VehicleState, sp: RateSetpoint, t: float) -> TorqueCommand:
+        # Scalar arithmetic per axis: on 3-vectors numpy's per-call overhead is ~10x the
+        # arithmetic, and this runs every tick of the PX4-style baseline.
         g = self.gains
-        omega = state.omega_frd
+        omega = state.omega_frd.tolist()
+        w_sp = sp.omega_frd.tolist()
         dt = 0.0 if self._t_last is None else min(max(t - self._t_last, 0.0), 0.05)
-        if dt > 0 and self._omega_last is not None:
-            a = dt / (dt + 1.0 / (2 * math.pi * g.dterm_cutoff_hz))
-            self._accel += a * ((omega - self._omega_last) / dt - self._accel)
-        self._omega_last = omega.copy()
+        acc = self._accel
+        integ = self._int
+        last = self._omega_last
+        alpha = dt / (dt + 1.0 / (2 * math.pi * g.dterm_cutoff_hz)) if dt > 0 else 0.0
+        lim = g.int_lim
+        out = [0.0, 0.0, 0.0]
+        for i in range(3):
+            if dt > 0 and last is not None:
+                acc[i] += alpha * ((omega[i] - last[i]) / dt - acc[i])
+            err = w_sp[i] - omega[i]
+            u = self._kp_l[i] * err + integ[i] - self._kd_l[i] * acc[i]
+            if dt > 0:
+                # PX4 shrinks the integrator gain as the error grows (i_factor) against windup
+                i_factor = max(0.0, 1.0 - err * err * _INV_400DEG2)
+                integ[i] = min(max(integ[i] + i_factor * dt * self._ki_l[i] * err, -lim), lim)
+            out[i] = min(max(u, -1.0), 1.0) * self._tmax_l[i]
+        self._omega_last = omega
         self._t_last = t
-        err = sp.omega_frd - omega
-        u = self._kp * err + self._int - self._kd * self._accel
-        if dt > 0:
-            # PX4 shrinks the integrator gain as the error grows (i_factor) to limit windup
-            i_factor = np.maximum(0.0, 1.0 - err * err * _INV_400DEG2)
-            self._int = _clip(self._int + (i_factor * dt) * self._ki * err, -g.int_lim, g.int_lim)
-        u = _clip(u, -1.0, 1.0)
-        return TorqueCommand(tau_frd=u * self.torque_max_nm, thrust_n=sp.thrust_n)
+        return TorqueCommand(tau_frd=np.array(out), thrust_n=sp.thrust_n)
