@@ -7,10 +7,13 @@ same read as the next one's), and the latency from the read that delivered a tic
 telemetry to the SET_ATTITUDE_TARGET leaving (decode, estimation, controller, encode,
 send), median and p99. Target: p99 <= 2 ms, no missed ticks at 100 Hz.
 
-Measured (2-core VM, hmmpc, 15 s hover): 100 Hz median 0.35 ms, p99 0.93 ms; 250 Hz
-median 0.24 ms, p99 0.69 ms. Missed ticks (~2 %) come from the bridge process delivering
-telemetry in wall-clock bursts (a bare pymavlink listener sees the same gaps, with
-contiguous autopilot timestamps): the runner counts the merged ticks rather than bursting.
+Measured (2-core VM, hmmpc, 15 s hover, three runs): 100 Hz median 0.35-0.47 ms, p99
+1.2-1.6 ms, missed 1-13 of ~3340 ticks; 250 Hz median 0.21-0.27 ms, p99 0.7-1.1 ms, missed
+51-98 of ~8300. Before the bridge paced each message to its own due time and stopped
+flushing catch-up bursts (same VM, same load): 100 Hz missed 38-151, 250 Hz 188-557. What is
+left comes from the VM's scheduling (benchmarks/telemetry_jitter.py measures its floor: a bare
+4 ms sleep loop is woken 10-50 ms late at p99): a client stalled that long reads two ticks'
+telemetry in one go and counts the older as missed rather than bursting.
 
     PYTHONPATH=. python benchmarks/link_latency.py [--hover-s 15] [--rates 100,250]
 """
@@ -65,6 +68,7 @@ def run(rate_hz: float, hover_s: float, controller: str) -> dict:
         "median_ms": float(np.median(a)),
         "p99_ms": float(np.percentile(a, 99)),
         "max_ms": float(a.max()),
+        "reason": "" if res.ok else res.reason,
     }
 
 
@@ -81,6 +85,7 @@ def main() -> int:
         print(
             f"{r['rate_hz']:>4.0f}Hz {r['outcome']:>10} {r['ticks']:>6} {r['missed']:>6} "
             f"{r['median_ms']:>6.2f} ms {r['p99_ms']:>6.2f} ms {r['max_ms']:>6.2f} ms"
+            + (f"  ({r['reason']})" if r["reason"] else "")
         )
     ok = rows[0]["missed"] == 0 and all(r["p99_ms"] <= 2.0 for r in rows)
     print("target (p99 <= 2 ms, no missed ticks at 100 Hz):", "met" if ok else "NOT met")

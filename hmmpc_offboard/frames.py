@@ -13,6 +13,7 @@ import numpy as np
 
 __all__ = [
     "cross3",
+    "deg_from_rad",
     "enu_from_ned",
     "euler_from_quat",
     "euler_from_quat_array",
@@ -131,6 +132,12 @@ def quat_error_rotvec(q: np.ndarray, q_sp: np.ndarray) -> np.ndarray:
     s = math.sqrt(ex * ex + ey * ey + ez * ez)
     k = 2.0 if s < 1e-9 else 2.0 * math.atan2(s, ew) / s
     return np.array([k * ex, k * ey, k * ez])
+
+
+def deg_from_rad(a: float) -> float:
+    """Radians (or rad/s) -> degrees (deg/s). Only the MAVSDK adapter needs degrees: its
+    offboard API takes ``AttitudeRate`` in deg/s and ``Attitude`` in deg."""
+    return float(a) * (180.0 / math.pi)
 
 
 def wrap_pi(a: float | np.ndarray) -> float | np.ndarray:

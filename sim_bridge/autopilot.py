@@ -803,6 +803,14 @@ class Autopilot:
     def booted(self, t_s: float) -> bool:
         return t_s >= self.boot_time_s
 
+    def local_position_valid(self, t_s: float) -> bool:
+        """Whether LOCAL_POSITION_NED / ODOMETRY are sent (PX4: always, from boot)."""
+        return True
+
+    def _ready_texts(self) -> tuple[str, ...]:
+        """STATUSTEXTs when the estimator has converged (position valid, armable)."""
+        return ()
+
     def gcs_heartbeat(self, t_s: float) -> None:
         self.last_gcs_heartbeat_t = t_s
 
@@ -913,7 +921,8 @@ class Autopilot:
             self.home_ned = est.pos_ned.copy()
         if self.booted(t_s) and not self._ready_announced:
             self._ready_announced = True
-            self.emit(t_s, "Ready for takeoff!", SEV_INFO)
+            for text in self._ready_texts():
+                self.emit(t_s, text, SEV_INFO)
         # Angular acceleration for the D term: differentiated rate, low-passed (~30 Hz).
         if self._omega_prev is not None and dt_s > 0.0:
             raw = (est.omega_frd - self._omega_prev) / dt_s
@@ -1101,6 +1110,9 @@ class Px4Autopilot(Autopilot):
             rc.i = np.array([p["MC_ROLLRATE_I"], p["MC_PITCHRATE_I"], p["MC_YAWRATE_I"]])
             rc.d = np.array([p["MC_ROLLRATE_D"], p["MC_PITCHRATE_D"], p["MC_YAWRATE_D"]])
             rc.int_lim = np.array([p["MC_RR_INT_LIM"], p["MC_PR_INT_LIM"], p["MC_YR_INT_LIM"]])
+
+    def _ready_texts(self) -> tuple[str, ...]:
+        return ("Ready for takeoff!",)
 
     def _vmax_xy(self) -> float:
         return min(self.params["MPC_XY_VEL_MAX"], 5.0)
@@ -1543,6 +1555,10 @@ def _position_target(
 
 _HOME_ALT_M = 488.0  # AMSL of the SITL home (PX4's default Zurich location)
 _COPTER_ARMABLE = {CopterMode.GUIDED, CopterMode.GUIDED_NOGPS, CopterMode.LOITER}
+# Modes whose requires_GPS() is true (ArduCopter mode.h): Copter::set_mode refuses them
+# until position_ok() (EKF origin set, absolute position valid). GUIDED_NOGPS, LAND,
+# STABILIZE and ALT_HOLD do not need it.
+_COPTER_NEEDS_POSITION = {CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE, CopterMode.RTL}
 
 
 class ArduCopterAutopilot(Autopilot):
@@ -1556,7 +1572,30 @@ class ArduCopterAutopilot(Autopilot):
         self.mode = CopterMode.STABILIZE
         self._guided_timed_out = False
         self._takeoff_target: float | None = None
+        self._aligned_announced = False
         super().__init__(vehicle, mixer, **kw)  # type: ignore[arg-type]
+
+    def _ahrs_ready_t(self) -> float:
+        return min(self.boot_time_s, 2.0)
+
+    def position_ok(self, t_s: float) -> bool:
+        """EKF origin set and absolute position valid (ArduCopter's position_ok())."""
+        return self.booted(t_s)
+
+    def local_position_valid(self, t_s: float) -> bool:
+        # GCS_MAVLINK::send_local_position sends nothing without the EKF origin.
+        return self.position_ok(t_s)
+
+    def _ready_texts(self) -> tuple[str, ...]:
+        # What ArduCopter 4.x SITL says once GPS and the EKF origin are in (no PX4-style
+        # "Ready for takeoff"; "pre-arm good" is MAVProxy's own text, not the autopilot's).
+        return ("EKF3 IMU0 origin set", "EKF3 IMU0 is using GPS")
+
+    def update(self, t_s: float, dt_s: float, est: Estimate) -> np.ndarray:
+        if not self._aligned_announced and t_s >= self._ahrs_ready_t():
+            self._aligned_announced = True
+            self.emit(t_s, "EKF3 IMU0 tilt alignment complete", SEV_INFO)
+        return super().update(t_s, dt_s, est)
 
     def _make_params(self) -> ParamStore:
         hover = self.vehicle.weight_n / self.vehicle.max_thrust_n
@@ -1604,9 +1643,9 @@ class ArduCopterAutopilot(Autopilot):
             if self.mode == CopterMode.STABILIZE:
                 return "Arm: Throttle not calibrated / no RC in STABILIZE"
             return "Arm: Mode not armable"
-        if not self.booted(t_s) and self.mode != CopterMode.GUIDED_NOGPS:
+        if not self.position_ok(t_s) and self.mode != CopterMode.GUIDED_NOGPS:
             return "PreArm: Need Position Estimate"
-        if t_s < min(self.boot_time_s, 2.0):
+        if t_s < self._ahrs_ready_t():
             return "PreArm: AHRS not healthy"
         return None
 
@@ -1657,6 +1696,11 @@ class ArduCopterAutopilot(Autopilot):
     def _set_mode(self, t_s: float, mode: CopterMode) -> CommandResult:
         if mode == CopterMode.STABILIZE and self.flight.armed:
             return self._reject(t_s, MAV_RESULT_FAILED, "Mode change failed: no RC for STABILIZE")
+        if mode in _COPTER_NEEDS_POSITION and not self.position_ok(t_s):
+            # Copter::mode_change_failed: a WARNING STATUSTEXT; the ACK is FAILED.
+            text = f"Mode change to {mode.name} failed: requires position"
+            self.emit(t_s, text, SEV_WARNING)
+            return CommandResult(MAV_RESULT_FAILED, text, SEV_WARNING)
         if mode != self.mode:
             self.emit(t_s, f"Mode {mode.name}", SEV_INFO)
         self.mode = mode

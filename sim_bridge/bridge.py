@@ -7,7 +7,9 @@ Owns the fixed-step loop and the bridge's lifecycle:
   (`step`, 250 Hz by default: 4 plant steps per autopilot update). Unit tests fly it
   directly.
 - `Bridge`: a `SimCore` behind an `Endpoint`, paced by a `Clock`. Each tick it reads the
-  links, steps the core, then sends what is due. `start()` runs the loop on a background
+  links, steps the core, then sends what is due. At real time (or N x) each control step
+  waits for its own wall-clock deadline (`ScaledClock`), so telemetry leaves at its nominal
+  spacing instead of in catch-up bursts. `start()` runs the loop on a background
   thread (in-process use from tests), `run()` runs it in the calling thread (CLI),
   `stop()` ends either cleanly. With a `LockstepClock`, `advance(seconds)` runs exactly that
   much simulated time and returns.
@@ -18,6 +20,7 @@ sensors and the wind, so a run is reproducible given the seed and the message ti
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import threading
@@ -31,6 +34,8 @@ from sim_bridge.autopilot import Autopilot, RateController, make_autopilot
 from sim_bridge.clock import Clock, LockstepClock, ScaledClock
 from sim_bridge.dynamics import Quadrotor
 from sim_bridge.endpoint import (
+    DEFAULT_RATES_HZ,
+    HIL_STATE_QUATERNION,
     Endpoint,
     Link,
     TelemetrySource,
@@ -40,7 +45,7 @@ from sim_bridge.endpoint import (
 )
 from sim_bridge.errors import ConfigError
 from sim_bridge.params import VehicleParams, load_vehicle
-from sim_bridge.sensors import Estimate, ImuSample, SensorConfig, Sensors
+from sim_bridge.sensors import Estimate, GroundTruth, ImuSample, SensorConfig, Sensors
 
 __all__ = ["Bridge", "BridgeConfig", "SimCore", "load_wind_model"]
 
@@ -161,6 +166,19 @@ class SimCore(TelemetrySource):
         for _ in range(round(seconds / self.dt_s)):
             self.step()
 
+    def warm_up(self, seconds: float = 0.1) -> None:
+        """Pay the first-call costs (numba cache loads, wind filter set-up, message packing:
+        ~150 ms) on a scratch core before any client is served. Otherwise the first real
+        step stalls right after the first heartbeat: a telemetry gap and, at 4x, a quarter
+        of a client's lost-link timeout. The scratch shares only the wind model, which the
+        next `reset` re-seeds; call it before `reset`."""
+        scratch = SimCore(self.vehicle, wind=self.wind, config=self.config)
+        scratch.reset()
+        scratch.run_for(seconds)
+        ep = Endpoint(scratch.autopilot, scratch, [])
+        for mid in (*DEFAULT_RATES_HZ, HIL_STATE_QUATERNION):
+            ep._build(mid, scratch.t_s)
+
     # TelemetrySource
     def now_s(self) -> float:
         return self.t_s
@@ -173,6 +191,22 @@ class SimCore(TelemetrySource):
         q = self.quad
         f = q.specific_force_frd(self.wind_ned if self.wind is not None else None)
         return self.sensors.imu(self.t_s, q.omega_frd, f, q.q_ned_frd)
+
+    def truth(self) -> GroundTruth:
+        """The plant's state at `t_s` (HIL_STATE_QUATERNION, PX4's GROUND_TRUTH stream).
+        For logging and evaluation only: the autopilot never sees it."""
+        q = self.quad
+        wind = self.wind_ned if self.wind is not None else None
+        air = q.vel_ned - self.wind_ned  # zeros when calm
+        return GroundTruth(
+            self.t_s,
+            q.pos_ned.copy(),
+            q.vel_ned.copy(),
+            q.q_ned_frd.copy(),
+            q.omega_frd.copy(),
+            q.accel_ned(wind),
+            float(np.linalg.norm(air)),
+        )
 
 
 class Bridge:
@@ -217,6 +251,7 @@ class Bridge:
     def open(self) -> None:
         """Reset the simulation and open the links (raises on a busy port)."""
         c = self.config
+        self.core.warm_up()
         self.core.reset()
         self.clock.t_s = 0.0
         links: list[Link] = []
@@ -257,10 +292,18 @@ class Bridge:
         return self
 
     def run(self) -> None:
-        """Run the loop in the calling thread until `stop` (or KeyboardInterrupt)."""
+        """Run the loop in the calling thread until `stop` (or KeyboardInterrupt).
+
+        This is the dedicated-process path (``sim-bridge run``): everything built so far
+        lives for the whole run, so it is moved out of the cyclic collector's view first. A
+        full collection over it stalls the loop for tens of ms, a visible telemetry gap.
+        (`start`, used in-process by tests, leaves the host process's collector alone.)
+        """
         if self.endpoint is None:
             self.open()
         self._stop.clear()
+        gc.collect()
+        gc.freeze()
         try:
             self._loop()
         finally:
@@ -306,12 +349,14 @@ class Bridge:
         clock = self.clock
         clock.start()
         ep.service(core.t_s)
+        wait = None if isinstance(clock, LockstepClock) else clock.wait_until
         while clock.pace(self._stop):
             ep.poll(core.t_s)
             core.step()
             # Send before publishing the new time: a lockstep caller woken by advance() then
-            # finds everything due at that time already on the wire.
-            ep.service(core.t_s)
+            # finds everything due at that time already on the wire. Paced in real time, each
+            # message waits for its own due time within the step (`Clock.wait_until`).
+            ep.service(core.t_s, wait)
             self.ticks += 1
             clock.advance(core.dt_s)
 

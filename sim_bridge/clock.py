@@ -12,6 +12,16 @@ that time relates to the wall clock:
 
 The loop calls `advance(dt)` after each fixed step and `pace()` before the next one.
 Wall time comes from `time.monotonic` (injectable for tests).
+
+Real-time pacing (`ScaledClock`) is per control step against a monotonic deadline: each step
+waits until the wall time at which its simulated time is due, so telemetry leaves at its
+nominal wall-clock spacing (10 ms for a 100 Hz stream at 1x, 10/N ms at Nx), the way PX4
+SITL streams it, and the simulation is never more than one step ahead of the wall. After a
+late wake-up (the OS did not schedule us) the missed steps are not run back-to-back and
+flushed as one burst -- a client at 100 Hz would read that as merged, i.e. missed, ticks --
+but caught up at ``catchup_rate`` x the nominal pace (steps at least half a period apart by
+default); a stall longer than ``max_lag_s`` moves the anchor instead (time stretches, it
+never jumps).
 """
 
 from __future__ import annotations
@@ -49,37 +59,60 @@ class Clock:
     def release(self) -> None:
         """Wake a blocked `pace` (used on shutdown)."""
 
+    def wait_until(self, t_s: float) -> None:
+        """Block until simulated time ``t_s`` is due on the wall (no-op unless paced).
+
+        The endpoint calls it per message inside a step, so each stream leaves at its own
+        due time rather than on the control-step grid."""
+
 
 class ScaledClock(Clock):
     """Simulated time runs ``speed`` times faster than the wall clock.
 
-    If the loop falls behind by more than ``max_lag_s`` of wall time (slow machine,
-    debugger), the anchor is moved instead of running a burst of catch-up steps: time
-    stretches, it never jumps. `overruns` counts those events so benchmarks can report it.
+    `pace` sleeps until the current simulated time is due on the wall (never more than
+    ``min_sleep_s`` early: a shorter sleep costs more in timer slack, ~50 us on Linux, than
+    it gains, and would cap the speed-up near 20x). Behind schedule, consecutive steps
+    still keep at least 1 / ``catchup_rate`` of their nominal wall spacing, so the lag is
+    worked off smoothly instead of in a burst. Behind by more than ``max_lag_s`` of wall
+    time, the anchor is moved instead: time stretches, it never jumps. `overruns` counts
+    those events so benchmarks can report them.
     """
 
     def __init__(
         self,
         speed: float = 1.0,
         *,
-        max_lag_s: float = 0.25,
+        catchup_rate: float = 2.0,
+        max_lag_s: float = 0.2,
+        min_sleep_s: float = 2e-4,
         wall: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        event_wait: Callable[[threading.Event, float], object] | None = None,
     ) -> None:
         super().__init__()
         if not speed > 0.0:
             raise ValueError(f"speed = {speed!r}: must be > 0 (math.inf = as fast as possible)")
+        if not catchup_rate > 1.0:
+            raise ValueError(f"catchup_rate = {catchup_rate!r}: must be > 1")
         self.speed = float(speed)
+        self.catchup_rate = float(catchup_rate)
         self.max_lag_s = max_lag_s
+        self.min_sleep_s = min_sleep_s
         self._wall = wall
         self._sleep = sleep
+        # Long waits go through the stop event so stop() interrupts them (injectable too).
+        self._event_wait = event_wait or threading.Event.wait
         self._wall0 = 0.0
         self._t0 = 0.0
+        self._prev_t = 0.0
+        self._prev_wall = -math.inf
         self.overruns = 0
 
     def start(self) -> None:
         self._wall0 = self._wall()
         self._t0 = self.t_s
+        self._prev_t = self.t_s
+        self._prev_wall = -math.inf
 
     def wall_target(self) -> float:
         """Wall time at which the current simulated time is due."""
@@ -92,22 +125,37 @@ class ScaledClock(Clock):
             return False
         if math.isinf(self.speed):
             return True
-        target = self.wall_target()
         now = self._wall()
+        target = self.wall_target()
         if now - target > self.max_lag_s:
-            # Re-anchor: running the missed steps back-to-back would starve the sockets.
+            # Re-anchor: working off a long stall would keep the stream compressed for as
+            # long again (and starve the sockets if it were run back-to-back).
             self.overruns += 1
             self._wall0 = now
             self._t0 = self.t_s
-            return True
+            target = now
+        # Behind schedule: no closer than 1/catchup_rate of the nominal step spacing.
+        step_wall = (self.t_s - self._prev_t) / self.speed
+        target = max(target, self._prev_wall + step_wall / self.catchup_rate)
         delay = target - now
-        if delay > 0.0:
+        if delay >= self.min_sleep_s:
             # Event.wait rather than sleep so stop() interrupts long waits at low speed.
             if delay > 0.002:
-                stop.wait(delay)
+                self._event_wait(stop, delay)
             else:
                 self._sleep(delay)
+            now = self._wall()
+        self._prev_t = self.t_s
+        self._prev_wall = now
         return not stop.is_set()
+
+    def wait_until(self, t_s: float) -> None:
+        if math.isinf(self.speed):
+            return
+        delay = self._wall0 + (t_s - self._t0) / self.speed - self._wall()
+        if delay >= self.min_sleep_s:
+            # At most one control step (4 ms at 1x): a plain sleep.
+            self._sleep(delay)
 
 
 class LockstepClock(Clock):

@@ -388,6 +388,10 @@ class Quadrotor:
         )
         return self.x
 
+    def accel_ned(self, wind_ned: np.ndarray | None = None) -> np.ndarray:
+        """True kinematic acceleration (m/s^2, NED; 0 at rest, gravity not included)."""
+        return state_derivative(self.x, self.x[ROTOR], self.p, wind_ned)[VEL]
+
     def specific_force_frd(self, wind_ned: np.ndarray | None = None) -> np.ndarray:
         """What an ideal accelerometer reads (m/s^2, FRD): total non-gravity force / m."""
         d = state_derivative(self.x, self.x[ROTOR], self.p, wind_ned)

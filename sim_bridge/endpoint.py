@@ -20,7 +20,9 @@ Owns everything that touches bytes and sockets:
   rejected, signatures are checked before timestamps are trusted (a forged packet cannot
   poison the replay window), and timestamps must increase per (link id, sysid, compid);
 - the protocol services: HEARTBEAT at 1 Hz, telemetry streams at PX4's onboard rates (per
-  link, changeable with SET_MESSAGE_INTERVAL), commands with COMMAND_ACK addressed to the
+  link, changeable with SET_MESSAGE_INTERVAL; each message leaves at its own due time when
+  the loop is paced, see `Endpoint.service`), PX4 SITL's ground-truth stream
+  (HIL_STATE_QUATERNION, off until requested), commands with COMMAND_ACK addressed to the
   requester (PX4's duplicate DO_SET_MODE ACK included), REQUEST_MESSAGE, PING, TIMESYNC,
   the PARAM protocol, an empty mission, STATUSTEXT for autopilot events.
 
@@ -83,6 +85,7 @@ COMMAND_INT, COMMAND_LONG, COMMAND_ACK = 75, 76, 77
 SET_ATTITUDE_TARGET, ATTITUDE_TARGET = 82, 83
 SET_POSITION_TARGET_LOCAL_NED = 84
 HIGHRES_IMU, TIMESYNC = 105, 111
+HIL_STATE_QUATERNION = 115
 RADIO_STATUS = 109
 AUTOPILOT_VERSION = 148
 BATTERY_STATUS = 147
@@ -122,6 +125,16 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     GPS_RAW_INT: 5.0,
     SYSTEM_TIME: 1.0,
 }
+# Streams that exist but are off until a client asks (SET_MESSAGE_INTERVAL / REQUEST_MESSAGE),
+# per personality, with the rate a "default" (param2 = 0) interval request selects (None:
+# stays off). PX4 SITL's GROUND_TRUTH stream: HIL_STATE_QUATERNION with the simulator's
+# true state. ArduPilot SITL has no such stream (its truth is SIMSTATE): not emulated.
+OPTIONAL_STREAMS_HZ: dict[str, dict[int, float | None]] = {
+    "px4": {HIL_STATE_QUATERNION: None},
+    "ardupilot": {},
+}
+_G0 = 9.80665  # standard gravity, m/s^2 (1 m/s^2 = 1000 / g0 mG)
+
 # PX4's "normal" (GCS) mode is much lighter.
 GCS_RATES_HZ: dict[int, float] = {
     ATTITUDE: 20.0,
@@ -704,6 +717,10 @@ class TelemetrySource:
     def imu(self) -> Any:
         raise NotImplementedError
 
+    def truth(self) -> Any:
+        """The true state (`sim_bridge.sensors.GroundTruth`), or None if not simulated."""
+        return None
+
 
 @dataclass
 class _LinkState:
@@ -753,6 +770,7 @@ class Endpoint:
         self._sign_streams: dict[tuple[int, int, int], int] = {}
         self._sign_ts = 0
         self._unsigned_allow = _UNSIGNED_ALLOW.get(autopilot.personality, frozenset())
+        self._optional = OPTIONAL_STREAMS_HZ.get(autopilot.personality, {})
         for i, link in enumerate(links):
             self.add_link(link, index=i)
         if signing_key is not None:
@@ -974,11 +992,10 @@ class Endpoint:
             mid = int(mid)
             out = self._build_requested(mid, t)
             if out is None:
-                result = (
-                    ap_mod.MAV_RESULT_FAILED
-                    if mid == HOME_POSITION
-                    else ap_mod.MAV_RESULT_UNSUPPORTED
-                )
+                # A message we can send but have no data for yet (home not set, no position
+                # estimate): FAILED; one we never send: UNSUPPORTED.
+                known = mid in DEFAULT_RATES_HZ or mid in self._optional
+                result = ap_mod.MAV_RESULT_FAILED if known else ap_mod.MAV_RESULT_UNSUPPORTED
                 self._ack(st, msg, command, result)
                 return
             self._ack(st, msg, command, ap_mod.MAV_RESULT_ACCEPTED)
@@ -993,7 +1010,7 @@ class Endpoint:
             self.drops["invalid_field"] += 1
             return ap_mod.MAV_RESULT_DENIED
         mid = int(p1)
-        if mid not in DEFAULT_RATES_HZ and mid != HEARTBEAT:
+        if mid not in DEFAULT_RATES_HZ and mid != HEARTBEAT and mid not in self._optional:
             return ap_mod.MAV_RESULT_DENIED
         if mid == HEARTBEAT:
             return ap_mod.MAV_RESULT_ACCEPTED  # PX4 keeps the heartbeat at 1 Hz
@@ -1001,8 +1018,9 @@ class Endpoint:
             st.intervals.pop(mid, None)
         elif p2 == 0:
             table = GCS_RATES_HZ if st.link.profile == "gcs" else DEFAULT_RATES_HZ
-            if mid in table:
-                st.intervals[mid] = 1.0 / table[mid]
+            hz = table.get(mid, self._optional.get(mid))
+            if hz:
+                st.intervals[mid] = 1.0 / hz
             else:
                 st.intervals.pop(mid, None)
         elif p2 > 0:
@@ -1164,31 +1182,51 @@ class Endpoint:
         typ, autopilot, base, custom, status = self.ap.heartbeat(t)
         return self.ml.MAVLink_heartbeat_message(typ, autopilot, base, custom, status, 3)
 
-    def service(self, t_s: float) -> None:
-        """Send what is due at ``t_s``: events, heartbeats, streams."""
+    def service(self, t_s: float, wait_until: Callable[[float], None] | None = None) -> None:
+        """Send what is due at ``t_s``: events, heartbeats, streams.
+
+        ``wait_until(t_due)``, when given, blocks until a message's own due time (simulated
+        seconds, at most one control step before ``t_s``) has come on the wall clock: the
+        real-time loop steps the simulation on its grid (250 Hz) but each stream leaves at
+        its nominal spacing (a 100 Hz stream every 10 ms, not 8 / 12 ms), carrying the newest
+        estimate, as PX4's stream scheduler sends the latest sample when a stream is due.
+        """
         self._flush_events()
         self._tick_cache = {}
-        for st in self.links:
+        due_now: list[tuple[float, int, int]] = []  # (due, link index, msg id; -1 heartbeat)
+        for i, st in enumerate(self.links):
             if not st.link.connected:
                 continue
             if t_s >= st.next_heartbeat:
+                due_now.append((st.next_heartbeat, i, -1))
+            for mid in st.intervals:
+                due = st.next_due.get(mid, 0.0)
+                if t_s + 1e-9 >= due:
+                    due_now.append((due, i, mid))
+        if not due_now:
+            return
+        if wait_until is not None and len(due_now) > 1:
+            due_now.sort()
+        for due, i, mid in due_now:
+            st = self.links[i]
+            if wait_until is not None:
+                wait_until(due)
+            if mid < 0:
                 self.send(st, self._heartbeat(t_s))
                 st.next_heartbeat = max(st.next_heartbeat + 1.0, t_s - 0.5)
-            for mid, iv in st.intervals.items():
-                due = st.next_due.get(mid, 0.0)
-                if t_s + 1e-9 < due:
-                    continue
-                msg = self._tick_cache.get(mid)
+                continue
+            iv = st.intervals[mid]
+            msg = self._tick_cache.get(mid)
+            if msg is None:
+                msg = self._build(mid, t_s)
                 if msg is None:
-                    msg = self._build(mid, t_s)
-                    if msg is None:
-                        st.next_due[mid] = t_s + iv
-                        continue
-                    self._tick_cache[mid] = msg
-                self.send(st, msg)
-                # Keep the phase (no drift) but never queue a burst after a stall.
-                nd = due + iv
-                st.next_due[mid] = nd if nd > t_s else t_s + iv
+                    st.next_due[mid] = t_s + iv
+                    continue
+                self._tick_cache[mid] = msg
+            self.send(st, msg)
+            # Keep the phase (no drift) but never queue a burst after a stall.
+            nd = due + iv
+            st.next_due[mid] = nd if nd > t_s else t_s + iv
 
     def _build_requested(self, mid: int, t: float) -> list[Any] | None:
         if mid == AUTOPILOT_VERSION:
@@ -1197,7 +1235,7 @@ class Endpoint:
             return [self._heartbeat(t)]
         if mid == PROTOCOL_VERSION:
             return [self.ml.MAVLink_protocol_version_message(200, 100, 200, bytes(8), bytes(8))]
-        if mid in DEFAULT_RATES_HZ:
+        if mid in DEFAULT_RATES_HZ or mid in self._optional:
             m = self._build(mid, t)
             return None if m is None else [m]
         return None
@@ -1239,6 +1277,8 @@ class Endpoint:
             return ml.MAVLink_attitude_quaternion_message(
                 ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2], (0.0, 0.0, 0.0, 0.0)
             )
+        if mid in (LOCAL_POSITION_NED, ODOMETRY) and not self.ap.local_position_valid(t):
+            return None  # ArduPilot sends no local position before the EKF origin is set
         if mid == LOCAL_POSITION_NED:
             p, v = est.pos_ned, est.vel_ned
             return ml.MAVLink_local_position_ned_message(ms, p[0], p[1], p[2], v[0], v[1], v[2])
@@ -1359,7 +1399,41 @@ class Endpoint:
             return ml.MAVLink_timesync_message(0, int(t * 1e9))
         if mid == SYSTEM_TIME:
             return ml.MAVLink_system_time_message(int((self.start_epoch_s + t) * 1e6), ms)
+        if mid == HIL_STATE_QUATERNION:
+            return self._hil_state_quaternion(us)
         return None
+
+    def _hil_state_quaternion(self, us: int) -> Any:
+        """HIL_STATE_QUATERNION from the simulator's truth, in common.xml's units: lat / lon
+        degE7 and alt mm (AMSL) around the SITL home, velocity cm/s (NED), airspeeds cm/s
+        (indicated = true x sqrt(rho / rho0), ISA), acceleration mG (kinematic, NED, as
+        PX4's stream takes it from the local position; PX4 leaves the airspeeds 0)."""
+        tr = self.source.truth()
+        if tr is None:
+            return None
+        lat, lon, alt = _ned_to_geo(tr.pos_ned)
+        v, a = tr.vel_ned, tr.accel_ned
+        tas = tr.airspeed_m_s
+        ias = tas * math.sqrt(max(0.0, 1.0 - 2.25577e-5 * alt) ** 4.25588)
+        k = 1000.0 / _G0
+        return self.ml.MAVLink_hil_state_quaternion_message(
+            us,
+            tuple(float(x) for x in tr.q_ned_frd),
+            float(tr.omega_frd[0]),
+            float(tr.omega_frd[1]),
+            float(tr.omega_frd[2]),
+            lat,
+            lon,
+            round(alt * 1000.0),
+            _i16(round(v[0] * 100.0)),
+            _i16(round(v[1] * 100.0)),
+            _i16(round(v[2] * 100.0)),
+            _u16(round(ias * 100.0)),
+            _u16(round(tas * 100.0)),
+            _i16(round(a[0] * k)),
+            _i16(round(a[1] * k)),
+            _i16(round(a[2] * k)),
+        )
 
 
 PROTOCOL_VERSION = 300
@@ -1369,13 +1443,17 @@ def _i16(v: float) -> int:
     return int(max(-32768, min(32767, v)))
 
 
+def _u16(v: float) -> int:
+    return int(max(0, min(65535, v)))
+
+
 def _ned_to_geo(pos_ned: Any) -> tuple[int, int, float]:
     """Flat-earth NED -> (lat 1e7 deg, lon 1e7 deg, alt AMSL m) around the SITL home."""
     lat = HOME_LAT_DEG + math.degrees(pos_ned[0] / _R_EARTH)
     lon = HOME_LON_DEG + math.degrees(
         pos_ned[1] / (_R_EARTH * math.cos(math.radians(HOME_LAT_DEG)))
     )
-    return int(lat * 1e7), int(lon * 1e7), HOME_ALT_M - float(pos_ned[2])
+    return round(lat * 1e7), round(lon * 1e7), HOME_ALT_M - float(pos_ned[2])
 
 
 def is_addr_in_use(exc: OSError) -> bool:

@@ -1,14 +1,28 @@
 """Sensor and estimator emulation: what the autopilot believes, not the truth.
 
-Owns `SensorConfig` (noise levels, bias random walks, latency) and `Sensors`, which turns
-the plant's true state into
+Owns `SensorConfig` (noise levels, bias random walks, estimator error model, latency),
+`GaussMarkov` (the first-order Gauss-Markov process it uses) and `Sensors`, which turns the
+plant's true state into
 
 - an IMU sample (`ImuSample`: gyro and accelerometer with white noise and a slowly
   wandering bias, a magnetometer reading), reported on HIGHRES_IMU, and
 - an estimator output (`Estimate`: position, velocity, attitude, body rates), which is what
-  the emulated autopilot controls on and what telemetry reports. It carries the small
-  errors a converged EKF has: white position / velocity noise, a slowly varying attitude
-  error, and the gyro's residual bias on the body rates.
+  the emulated autopilot controls on and what telemetry reports. It carries the errors a
+  converged EKF has, not raw sensor noise.
+
+Position / velocity error model. A converged EKF's position error is not white: it is the
+GPS error low-passed by the filter, a slowly varying, correlated offset (decimetres over
+seconds on a real GPS, ~1 cm for PX4's SIH / Gazebo SITL), plus a tiny sample-to-sample
+part. Per NED axis the position error is ``g + w``: ``g`` a first-order Gauss-Markov process
+(``pos_error_m`` stationary sigma, ``pos_error_tau_s`` correlation time: autocorrelation
+``sigma^2 exp(-|lag| / tau)``), ``w`` white (``pos_noise_m``). ``g`` is discretised exactly
+(``phi = exp(-dt / tau)``, driving noise ``sigma sqrt(1 - phi^2)``, so the variance is
+``sigma^2`` at any step size) and starts from its stationary distribution, as the Dryden
+wind filters do: there is no warm-up transient. The velocity error is consistent with it:
+the estimate's position moves with its velocity, so the smooth part of the position error's
+motion, its mean reversion ``-g / tau`` (sigma ``pos_error_m / pos_error_tau_s``, ~7 mm/s),
+appears in the velocity error, plus a small white part (``vel_noise_m_s``). The attitude
+error is a slower Gauss-Markov wander; the body rates carry part of the gyro bias.
 
 Latency (``latency_s``) delays the estimate by a fixed amount of simulated time (a ring
 buffer of past estimates), as a slow estimator or a delayed telemetry path would.
@@ -24,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Estimate", "ImuSample", "SensorConfig", "Sensors"]
+__all__ = ["Estimate", "GaussMarkov", "GroundTruth", "ImuSample", "SensorConfig", "Sensors"]
 
 # Earth field at PX4's default SITL home (Zurich), NED, gauss. Only its direction matters.
 _MAG_NED_GAUSS = np.array([0.21, 0.015, 0.43])
@@ -41,8 +55,10 @@ class SensorConfig:
     accel_bias_walk_m_s3: float = 1.0e-3
     accel_bias_init_m_s2: float = 0.02
     mag_noise_gauss: float = 0.002
-    pos_noise_m: float = 0.01
-    vel_noise_m_s: float = 0.01
+    pos_error_m: float = 0.01  # correlated (Gauss-Markov) EKF position error, 1 sigma / axis
+    pos_error_tau_s: float = 1.5  # its correlation time
+    pos_noise_m: float = 0.002  # white part of the position error
+    vel_noise_m_s: float = 0.005  # white part of the velocity error
     att_error_rad: float = 0.002  # steady estimator attitude error (per axis, 1 sigma)
     rate_residual_fraction: float = 0.1  # part of the gyro bias the estimator fails to remove
     latency_s: float = 0.0
@@ -59,6 +75,7 @@ class SensorConfig:
             accel_bias_walk_m_s3=0.0,
             accel_bias_init_m_s2=0.0,
             mag_noise_gauss=0.0,
+            pos_error_m=0.0,
             pos_noise_m=0.0,
             vel_noise_m_s=0.0,
             att_error_rad=0.0,
@@ -66,6 +83,41 @@ class SensorConfig:
             latency_s=0.0,
             enabled=False,
         )
+
+
+class GaussMarkov:
+    """First-order Gauss-Markov processes (independent, one per element of ``shape``).
+
+    ``dx = -x / tau dt + sigma sqrt(2 / tau) dW``: stationary variance ``sigma^2``,
+    autocorrelation ``sigma^2 exp(-|lag| / tau)``. `step` is the exact discretisation for
+    any ``dt``; `reset` draws the stationary initial state.
+    """
+
+    def __init__(self, sigma: float, tau_s: float, shape: int | tuple[int, ...] = 3) -> None:
+        if not sigma >= 0.0:
+            raise ValueError(f"sigma = {sigma!r}: must be >= 0")
+        if not tau_s > 0.0:
+            raise ValueError(f"tau_s = {tau_s!r}: must be > 0")
+        self.sigma = float(sigma)
+        self.tau_s = float(tau_s)
+        self.x = np.zeros(shape)
+        self._dt = -1.0
+        self._phi = 1.0
+        self._q = 0.0
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        self.x = rng.normal(0.0, self.sigma, self.x.shape) if self.sigma > 0 else self.x * 0.0
+        return self.x
+
+    def step(self, dt_s: float, rng: np.random.Generator) -> np.ndarray:
+        if self.sigma == 0.0:
+            return self.x
+        if dt_s != self._dt:  # the bridge steps at a fixed dt: compute once
+            self._dt = dt_s
+            self._phi = float(np.exp(-dt_s / self.tau_s))
+            self._q = self.sigma * float(np.sqrt(1.0 - self._phi * self._phi))
+        self.x = self._phi * self.x + rng.normal(0.0, self._q, self.x.shape)
+        return self.x
 
 
 @dataclass(frozen=True)
@@ -77,6 +129,22 @@ class Estimate:
     vel_ned: np.ndarray
     q_ned_frd: np.ndarray
     omega_frd: np.ndarray
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """The plant's true state (what PX4 SITL publishes as ``*_groundtruth``), NED / FRD.
+
+    ``accel_ned``: kinematic acceleration (gravity not included); ``airspeed_m_s``: the
+    norm of the velocity relative to the air mass (wind included)."""
+
+    t_s: float
+    pos_ned: np.ndarray
+    vel_ned: np.ndarray
+    q_ned_frd: np.ndarray
+    omega_frd: np.ndarray
+    accel_ned: np.ndarray
+    airspeed_m_s: float
 
 
 @dataclass(frozen=True)
@@ -125,6 +193,7 @@ class Sensors:
         self._gyro_bias = np.zeros(3)
         self._accel_bias = np.zeros(3)
         self._att_err = np.zeros(3)
+        self._pos_err = GaussMarkov(config.pos_error_m, config.pos_error_tau_s, 3)
         self._delay: deque[Estimate] = deque()
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -134,6 +203,10 @@ class Sensors:
         self._gyro_bias = rng.normal(0.0, c.gyro_bias_init_rad_s, 3) if c.enabled else np.zeros(3)
         self._accel_bias = rng.normal(0.0, c.accel_bias_init_m_s2, 3) if c.enabled else np.zeros(3)
         self._att_err = rng.normal(0.0, c.att_error_rad, 3) if c.enabled else np.zeros(3)
+        if c.enabled:
+            self._pos_err.reset(rng)
+        else:
+            self._pos_err.x = np.zeros(3)
         self._delay.clear()
 
     def _walk(self, dt_s: float) -> None:
@@ -191,10 +264,12 @@ class Sensors:
         else:
             self._walk(dt_s)
             rng = self._rng
+            g = self._pos_err.step(dt_s, rng)
             est = Estimate(
                 t_s,
-                pos_ned + rng.normal(0.0, c.pos_noise_m, 3),
-                vel_ned + rng.normal(0.0, c.vel_noise_m_s, 3),
+                pos_ned + g + rng.normal(0.0, c.pos_noise_m, 3),
+                # The smooth part of the position error's motion shows in the velocity.
+                vel_ned - g / c.pos_error_tau_s + rng.normal(0.0, c.vel_noise_m_s, 3),
                 _small_rotation(np.asarray(q_ned_frd, float), self._att_err),
                 omega_frd
                 + c.rate_residual_fraction * self._gyro_bias

@@ -2,13 +2,17 @@
 
 Owns the message -> value map: telemetry -> `TelemetrySample` (NED/FRD, ``[w, x, y, z]``,
 SI, autopilot time in s since its boot), HEARTBEAT -> `Heartbeat`, COMMAND_ACK -> `Ack`,
-PARAM_VALUE -> `ParamValue`, EXTENDED_SYS_STATE -> `LandedState`, STATUSTEXT -> `StatusText`.
+PARAM_VALUE -> `ParamValue`, EXTENDED_SYS_STATE -> `LandedState`, STATUSTEXT -> `StatusText`,
+HOME_POSITION -> `HomePosition`, and HIL_STATE_QUATERNION (a SITL's ground truth, PX4's
+GROUND_TRUTH stream) -> `GroundTruth`. The truth is deliberately a different type from
+`TelemetrySample`: nothing that feeds the estimator or the controller accepts it.
 Works on any object with pymavlink's message interface (``get_type()``, fields as
 attributes, ``get_srcSystem()``); no I/O.
 
-Units on the wire: ``time_boot_ms`` (ms), ``time_usec`` (us), SCALED_IMU accelerations in
-milli-g; everything else already SI. ODOMETRY's velocity is in ``child_frame_id`` (PX4 sends
-BODY_FRD): rotated to NED here.
+Units on the wire: ``time_boot_ms`` (ms), ``time_usec`` (us), SCALED_IMU and
+HIL_STATE_QUATERNION accelerations in milli-g, HIL_STATE_QUATERNION / HOME_POSITION
+latitude / longitude in degE7, altitude in mm, velocity in cm/s; everything else already SI.
+ODOMETRY's velocity is in ``child_frame_id`` (PX4 sends BODY_FRD): rotated to NED here.
 """
 
 from __future__ import annotations
@@ -24,8 +28,10 @@ from hmmpc_offboard.frames import quat_from_euler, rot_from_quat
 
 __all__ = [
     "Ack",
+    "GroundTruth",
     "Health",
     "Heartbeat",
+    "HomePosition",
     "LandedState",
     "ParamValue",
     "StatusText",
@@ -95,7 +101,60 @@ class StatusText:
     text: str
 
 
-Decoded = TelemetrySample | Heartbeat | Ack | ParamValue | LandedState | StatusText | Health
+@dataclass(frozen=True, slots=True)
+class HomePosition:
+    """HOME_POSITION: the home both as geodetic (deg, deg, m AMSL) and in the autopilot's
+    local NED frame, which ties the two frames together (see `GroundTruth.local_ned`)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    pos_ned: np.ndarray
+
+
+_R_EARTH_M = 6378137.0
+
+
+@dataclass(frozen=True, slots=True)
+class GroundTruth:
+    """A SITL's true state (HIL_STATE_QUATERNION): for logging and evaluation only.
+
+    Position is geodetic (``lat_deg``, ``lon_deg``, ``alt_m`` AMSL); `local_ned` maps it
+    into the autopilot's local frame through a `HomePosition`. ``accel_ned_m_s2`` as the
+    sender defines it (the bundled SITL: kinematic NED acceleration, as PX4's stream takes it
+    from its local position)."""
+
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned: np.ndarray
+    q_ned_frd: np.ndarray
+    omega_frd: np.ndarray
+    accel_ned_m_s2: np.ndarray
+    true_airspeed_m_s: float
+
+    def local_ned(self, home: HomePosition) -> np.ndarray:
+        """Position in the local NED frame of ``home`` (flat earth around the home: the
+        error is < 1 mm within 1 km)."""
+        n = math.radians(self.lat_deg - home.lat_deg) * _R_EARTH_M
+        e = math.radians(self.lon_deg - home.lon_deg) * _R_EARTH_M
+        e *= math.cos(math.radians(home.lat_deg))
+        d = -(self.alt_m - home.alt_m)
+        return np.asarray(home.pos_ned, float) + np.array([n, e, d])
+
+
+Decoded = (
+    TelemetrySample
+    | Heartbeat
+    | Ack
+    | ParamValue
+    | LandedState
+    | StatusText
+    | Health
+    | HomePosition
+    | GroundTruth
+)
 PREARM_CHECK = 268435456
 GYRO_ACCEL = 1 | 2
 
@@ -222,6 +281,33 @@ def _sys_status(m: Any) -> Health:
     return Health(prearm_ok=prearm, sensors_ok=(health & GYRO_ACCEL) == (present & GYRO_ACCEL))
 
 
+def _home_position(m: Any) -> HomePosition:
+    return HomePosition(
+        lat_deg=m.latitude * 1e-7,
+        lon_deg=m.longitude * 1e-7,
+        alt_m=m.altitude * 1e-3,
+        pos_ned=np.array([m.x, m.y, m.z], float),
+    )
+
+
+def _hil_state_quaternion(m: Any) -> GroundTruth | None:
+    q = np.array(list(m.attitude_quaternion), float)
+    if not math.isfinite(float(q.sum())) or float(q @ q) < 0.25:
+        return None
+    k = _G * 1e-3  # milli-g -> m/s^2
+    return GroundTruth(
+        t_s=m.time_usec * 1e-6,
+        lat_deg=m.lat * 1e-7,
+        lon_deg=m.lon * 1e-7,
+        alt_m=m.alt * 1e-3,
+        vel_ned=np.array([m.vx, m.vy, m.vz], float) * 1e-2,
+        q_ned_frd=q / np.linalg.norm(q),
+        omega_frd=np.array([m.rollspeed, m.pitchspeed, m.yawspeed], float),
+        accel_ned_m_s2=np.array([m.xacc, m.yacc, m.zacc], float) * k,
+        true_airspeed_m_s=m.true_airspeed * 1e-2,
+    )
+
+
 def _statustext(m: Any) -> StatusText:
     text = m.text
     if isinstance(text, bytes):
@@ -242,4 +328,6 @@ _DECODERS = {
     "EXTENDED_SYS_STATE": _extended_sys_state,
     "STATUSTEXT": _statustext,
     "SYS_STATUS": _sys_status,
+    "HOME_POSITION": _home_position,
+    "HIL_STATE_QUATERNION": _hil_state_quaternion,
 }

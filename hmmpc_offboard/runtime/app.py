@@ -5,7 +5,9 @@ mission) into a `Link` + `Runner` + `FlightLog`, Ctrl-C handling (first: land, s
 and exit), live progress lines, and the demo: the bundled bridge started as a subprocess on
 loopback (PX4 SITL's port layout, ``--speed`` x real time), the paper's helix flown over
 MAVLink in Dryden wind, the log and its plots written, and the tracking compared with the
-in-process simulation of the same controller, helix, wind file and seed.
+in-process simulation of the same controller, helix, wind file and seed. The demo requests the
+SITL's ground truth: the comparison uses the TRUE trajectory's RMSE (what the in-process
+simulation measures), the estimate-based one is printed beside it.
 """
 
 from __future__ import annotations
@@ -121,11 +123,12 @@ def _fly(
     from hmmpc_offboard.model import NominalModel
     from sim_bridge.params import load_vehicle
 
+    if opts.backend == "mavsdk":
+        from hmmpc_offboard.runtime.mavsdk_flight import fly_mavsdk
+
+        return fly_mavsdk(opts, mission, stream, on_open, latencies_out)
     if opts.backend != "pymavlink":
-        raise ConfigError(
-            f"--backend {opts.backend}: only 'pymavlink' is implemented (the MAVSDK backend "
-            "is not yet; see README, 'Flying a real PX4 or ArduPilot')"
-        )
+        raise ConfigError(f"--backend {opts.backend}: allowed pymavlink, mavsdk")
     spec = parse_connection(opts.connect, baud=opts.baud)
     params = load_vehicle(opts.vehicle)
     model = NominalModel.from_params(params)
@@ -204,7 +207,13 @@ def summary_lines(res: RunResult) -> list[str]:
         r = res.mission_rmse_m
         out.append(
             f"  mission position RMSE  N {r[0]:.3f}  E {r[1]:.3f}  D {r[2]:.3f} m "
-            f"(norm {math.sqrt(sum(x * x for x in r)):.3f} m)"
+            f"(norm {math.sqrt(sum(x * x for x in r)):.3f} m; estimate vs reference)"
+        )
+    if res.truth_rmse_m:
+        r = res.truth_rmse_m
+        out.append(
+            f"  true position RMSE     N {r[0]:.3f}  E {r[1]:.3f}  D {r[2]:.3f} m "
+            f"(norm {math.sqrt(sum(x * x for x in r)):.3f} m; SITL ground truth vs reference)"
         )
     out.append(
         f"  ticks {s['ticks']}, missed {s['missed_ticks']}, telemetry-in -> setpoint-out "
@@ -333,7 +342,7 @@ def demo(
     opts = FlyOptions(
         connect=f"udpin://127.0.0.1:{client_port}",
         vehicle=vehicle,
-        controller=controller,
+        controller=RunnerConfig(controller=controller, ground_truth=True),
         mission=None,
         log=log_path,
         time_scale=speed,
@@ -372,16 +381,27 @@ def demo(
         return 1
     t0 = float(res.stats.get("mission_start_s") or 0.0)
     ref = _in_process_reference(vehicle, controller, mission, wind, seed, t0)
-    flown = np.array(res.mission_rmse_m)
-    ratio = float(np.linalg.norm(flown) / max(np.linalg.norm(ref), 1e-9))
+    ref_norm = max(float(np.linalg.norm(ref)), 1e-9)
+    est_ratio = float(np.linalg.norm(res.mission_rmse_m)) / ref_norm
     stream.write(
         f"  in-process {controller} on the same helix, wind file and seed: RMSE "
-        f"N {ref[0]:.3f}  E {ref[1]:.3f}  D {ref[2]:.3f} m (norm {np.linalg.norm(ref):.3f} m); "
-        f"over MAVLink / in-process = {ratio:.2f} (target <= 2)\n"
+        f"N {ref[0]:.3f}  E {ref[1]:.3f}  D {ref[2]:.3f} m (norm {np.linalg.norm(ref):.3f} m)\n"
     )
+    if res.truth_rmse_m:
+        ratio = float(np.linalg.norm(res.truth_rmse_m)) / ref_norm
+        stream.write(
+            f"  over MAVLink / in-process (true trajectory) = {ratio:.2f} (target <= 2); "
+            f"estimate-based {est_ratio:.2f}\n"
+        )
+    else:
+        ratio = est_ratio
+        stream.write(
+            f"  over MAVLink / in-process (estimate-based: no ground truth) = {ratio:.2f} "
+            "(target <= 2)\n"
+        )
     if ratio > 2.0 and not ideal_sensors:
         stream.write(
-            "  (the SITL's position-estimate noise counts as tracking error over MAVLink; "
+            "  (the SITL's estimator error counts as tracking error over MAVLink; "
             "--ideal-sensors isolates the link itself)\n"
         )
     return 0

@@ -100,6 +100,9 @@ class RunnerConfig:
     settle_s: float = param(3.0, lo=0.0, hi=60.0, unit="s")
     land_timeout_s: float = param(60.0, lo=5.0, hi=600.0, unit="s")
     hover_estimator: bool = param(True)
+    # SITL only: request the simulator's ground truth (HIL_STATE_QUATERNION, PX4 SITL's
+    # GROUND_TRUTH stream) to log it and score the true trajectory. Never used for control.
+    ground_truth: bool = param(False)
     ardupilot_thrust: str = param("require-thrust", choices=("require-thrust", "climb-rate"))
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)

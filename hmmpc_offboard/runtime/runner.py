@@ -21,6 +21,12 @@ exit). Each requests the configured safe mode and confirms it from the heartbeat
 is pending the runner streams a level, hover-thrust attitude (or keeps its controller
 holding position, where the controller is not the problem).
 
+Ground truth (SITL only, ``ground_truth = true``): the simulator's true state
+(HIL_STATE_QUATERNION) is requested, mapped into the local frame through HOME_POSITION,
+logged beside the estimate (``truth_*`` columns) and scored against the reference
+(`RunResult.truth_rmse_m`). It is kept apart from the telemetry samples: it never reaches
+the estimator, the controller or any failsafe.
+
 Time: the loop is driven by telemetry. Setpoints go out on a fixed-rate grid of autopilot
 time (`TickGrid`), computed as soon as the telemetry that completes a tick arrives;
 watchdog timeouts run on wall time x ``time_scale`` (see `runtime.clock`).
@@ -46,8 +52,10 @@ from hmmpc_offboard.mavlink.decode import (
     IN_AIR,
     ON_GROUND,
     Ack,
+    GroundTruth,
     Health,
     Heartbeat,
+    HomePosition,
     LandedState,
     StatusText,
 )
@@ -77,6 +85,7 @@ __all__ = ["LOG_COLUMNS", "Phase", "RunResult", "Runner"]
 
 MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED, MSG_HIGHRES_IMU = 31, 32, 105
 MSG_EXTENDED_SYS_STATE, MSG_SYS_STATUS = 245, 1
+MSG_HIL_STATE_QUATERNION, MSG_HOME_POSITION = 115, 242
 PROBE_ARM_S = 5.0
 BOOT_WAIT_S = 30.0
 RETRY_INTERVAL_S = 1.0
@@ -109,6 +118,8 @@ LOG_COLUMNS = [
     "hover_thrust", "controller_fallback", "solve_position_ok", "solve_position_s",
     "solve_attitude_ok", "solve_attitude_s", "ctrl_s", "latency_s", "tick_interval_s",
     "missed_ticks", "rx_bytes", "setpoints_sent", "att_age_s", "pos_age_s",
+    "truth_pos_n_m", "truth_pos_e_m", "truth_pos_d_m",
+    "truth_vel_n_m_s", "truth_vel_e_m_s", "truth_vel_d_m_s", "truth_err_m",
 ]  # fmt: skip
 
 
@@ -125,6 +136,8 @@ class RunResult:
     final_mode: str = ""
     mission_rmse_m: list[float] | None = None
     stats: dict[str, Any] = field(default_factory=dict)
+    # Ground truth (SITL): the true trajectory's RMSE vs the reference (N, E, D), or None.
+    truth_rmse_m: list[float] | None = None
 
     @property
     def ok(self) -> bool:
@@ -235,6 +248,12 @@ class Runner:
         self._t_mission0: float | None = None
         self._sq_err = np.zeros(3)
         self._n_err = 0
+        self.home: HomePosition | None = None
+        self.truth: GroundTruth | None = None  # newest sample (never fed to control)
+        self._truth_ned: np.ndarray | None = None
+        self._truth_sq_err = np.zeros(3)
+        self._truth_n = 0
+        self.truth_samples = 0
         self._last_progress = -math.inf
         self._last_tick_wall = -math.inf
         self.setpoints_sent = 0
@@ -333,6 +352,15 @@ class Runner:
             p = link.command(511, float(msg_id), 1e6 / hz, timeout_s=1.5)
             if not p.accepted:
                 self._event(f"SET_MESSAGE_INTERVAL {msg_id} at {hz:g} Hz: {p.describe()}")
+        if self.cfg.ground_truth:
+            # At the tick rate: each tick's state then has a truth sample of the same time.
+            hz = self.cfg.rate_hz
+            p = link.command(511, float(MSG_HIL_STATE_QUATERNION), 1e6 / hz, timeout_s=1.5)
+            self._event(
+                f"ground truth (HIL_STATE_QUATERNION) at {hz:g} Hz: {p.describe()}"
+                + ("" if p.accepted else " (no truth columns)")
+            )
+            link.command(512, float(MSG_HOME_POSITION), timeout_s=0.5)  # origin of the frame
         self._enter(Phase.WAIT_ESTIMATE)
 
     def _check_mission_in_fence(self) -> None:
@@ -381,6 +409,10 @@ class Runner:
                 ) and self.landed_state in (IN_AIR, 0)  # 0: no EXTENDED_SYS_STATE
                 if self.hte.update(-float(d.accel_frd[2]), d.t_s, airborne=airborne):
                     self.thrust_map.set_hover_norm(self.hte.h)
+        elif isinstance(d, GroundTruth):
+            self._on_truth(d)
+        elif isinstance(d, HomePosition):
+            self.home = d
         elif isinstance(d, LandedState):
             self.landed_state = d.landed_state
         elif isinstance(d, Health):
@@ -396,6 +428,22 @@ class Runner:
                     self._pilot(d, f"during {self.phase.name.lower()}")
         elif isinstance(d, Ack):
             pass  # the link matches ACKs
+
+    def _on_truth(self, g: GroundTruth) -> None:
+        """Keep the newest truth sample and score it: it goes nowhere near the estimator."""
+        self.truth = g
+        self.truth_samples += 1
+        if self.home is None:
+            self._truth_ned = None  # no frame yet: HOME_POSITION ties geodetic to local
+            return
+        self._truth_ned = g.local_ned(self.home)
+        if self.phase == Phase.MISSION and self._hold_ref is None and self._placed is not None:
+            assert self._t_mission0 is not None
+            tm = g.t_s - self._t_mission0
+            if 0.0 <= tm <= self.mission.duration_s:
+                e = self._truth_ned - self._placed.at(tm).pos_ned
+                self._truth_sq_err += e * e
+                self._truth_n += 1
 
     def _phase_age_t(self, t: float) -> float:
         return 0.0 if self._phase_t is None else t - self._phase_t
@@ -571,10 +619,10 @@ class Runner:
                 # intervals) leave a backlog that is not a missed setpoint.
                 self.grid.reset()
                 self._enter(Phase.PRESTREAM)
-            elif now - self._phase_w > 30.0:
+            elif now - self._phase_w > self._estimate_wait_s():
                 self._finish(
                     "aborted",
-                    "no healthy estimate within 30 s: stale "
+                    f"no healthy estimate within {self._estimate_wait_s():g} s: stale "
                     f"{', '.join(self.est.stale_sources()) or 'heartbeat'}",
                 )
             return
@@ -615,6 +663,14 @@ class Runner:
             return
         if ph == Phase.FAILSAFE:
             self._manage_failsafe(now, hb)
+
+    def _estimate_wait_s(self) -> float:
+        """How long WAIT_ESTIMATE waits. ArduCopter sends no LOCAL_POSITION_NED before its EKF
+        origin is set (GPS lock, part of what its ~40 s pre-arm waits for): as long as the
+        pre-arm timeout there; PX4 has a local position within ~1 s."""
+        if self.profile is not None and self.profile.name == "ardupilot":
+            return max(30.0, self.cfg.failsafe.prearm_timeout_s)
+        return 30.0
 
     def _booted(self, hb: Heartbeat) -> bool:
         """The autopilot finished booting: a STANDBY heartbeat or passing pre-arm checks.
@@ -1013,6 +1069,9 @@ class Runner:
         if self._n_err:
             rmse = np.sqrt(self._sq_err / self._n_err).tolist()
         lat = np.array(self.latencies_s) if self.latencies_s else np.array([np.nan])
+        truth_rmse = None
+        if self._truth_n:
+            truth_rmse = np.sqrt(self._truth_sq_err / self._truth_n).tolist()
         self.result = RunResult(
             outcome=outcome,
             reason=reason,
@@ -1034,7 +1093,10 @@ class Runner:
                 "undecodable": dict(self.link.stats.undecodable),
                 "mission_samples": self._n_err,
                 "mission_start_s": self._t_mission0,
+                "truth_samples": self.truth_samples,
+                "truth_mission_samples": self._truth_n,
             },
+            truth_rmse_m=truth_rmse,
         )
         self._event(f"end: {outcome}: {reason}")
         self.phase = Phase.DONE
@@ -1046,7 +1108,8 @@ class Runner:
         return {
             "outcome": r.outcome, "reason": r.reason, "phase": r.phase,
             "safe_mode": r.safe_mode, "confirmed": r.confirmed, "final_mode": r.final_mode,
-            "mission_rmse_m": r.mission_rmse_m, "stats": r.stats,
+            "mission_rmse_m": r.mission_rmse_m, "truth_rmse_m": r.truth_rmse_m,
+            "stats": r.stats,
         }  # fmt: skip
 
     def _report_progress(self, now: float) -> None:
@@ -1122,6 +1185,16 @@ class Runner:
             row["ref_yaw_rad"] = ref.yaw_rad
             if s is not None:
                 row["err_m"] = float(np.linalg.norm(s.pos_ned - ref.pos_ned))
+        g, g_ned = self.truth, self._truth_ned
+        if g is not None and g_ned is not None and abs(g.t_s - t) <= 1.5 / self.cfg.rate_hz:
+            row["truth_pos_n_m"], row["truth_pos_e_m"], row["truth_pos_d_m"] = (
+                float(x) for x in g_ned
+            )
+            row["truth_vel_n_m_s"], row["truth_vel_e_m_s"], row["truth_vel_d_m_s"] = (
+                float(x) for x in g.vel_ned
+            )
+            if ref is not None:
+                row["truth_err_m"] = float(np.linalg.norm(g_ned - ref.pos_ned))
         if tgt is not None:
             row["sp_type_mask"] = tgt.type_mask
             row["sp_q_w"], row["sp_q_x"], row["sp_q_y"], row["sp_q_z"] = tgt.q

@@ -1,8 +1,10 @@
 """ArduCopter 4.7 personality over TCP (SITL's 5760 layout, on a free loopback port).
 
-GUIDED rules: refused arm -> FAILED + STATUSTEXT "Arm: ...", climb-rate thrust by default,
-GUID_OPTIONS bit 3 for real thrust, GUID_TIMEOUT levels and holds altitude in GUIDED,
-PARAM_SET echoed with PARAM_VALUE and no ACK, LAND disarms.
+GUIDED rules: GUIDED refused (FAILED + "Mode change to GUIDED failed: requires position")
+until the EKF origin is set, no LOCAL_POSITION_NED before it, ArduPilot's EKF texts rather
+than PX4's "Ready for takeoff"; refused arm -> FAILED + STATUSTEXT "Arm: ...", climb-rate
+thrust by default, GUID_OPTIONS bit 3 for real thrust, GUID_TIMEOUT levels and holds
+altitude in GUIDED, PARAM_SET echoed with PARAM_VALUE and no ACK, LAND disarms.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from sitl_helpers import X500, LockstepClient, free_port
 
 from sim_bridge.bridge import Bridge, BridgeConfig
 
-GUIDED = 4
+GUIDED, GUIDED_NOGPS = 4, 20
 
 
 @pytest.fixture
@@ -53,15 +55,33 @@ def test_ardupilot_guided_over_tcp(copter):
     assert [a.result for a in c.acks(msgs, 400)] == [4]
     assert any(m.text.startswith("Arm") for m in msgs if m.get_type() == "STATUSTEXT")
 
-    # GUIDED (a single ACK), arming before the position estimate is refused the same way.
+    # Before the EKF origin: GUIDED (requires_GPS) is refused, FAILED plus ArduCopter's
+    # mode_change_failed text; there is no local position on the wire yet.
     c.command(176, 1, GUIDED)
+    msgs = c.run(0.1)
+    assert [a.result for a in c.acks(msgs, 176)] == [4]
+    texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert "Mode change to GUIDED failed: requires position" in texts
+    assert bridge.autopilot.mode.name == "STABILIZE"
+    assert not [m for m in msgs if m.get_type() in ("LOCAL_POSITION_NED", "ODOMETRY")]
+    # GUIDED_NOGPS needs no position (a single ACK); arming before the AHRS is healthy is
+    # refused the same way as above.
+    c.command(176, 1, GUIDED_NOGPS)
     msgs = c.run(0.1)
     assert [a.result for a in c.acks(msgs, 176)] == [0]
     c.command(400, 1)
     msgs = c.run(0.1)
     assert [a.result for a in c.acks(msgs, 400)] == [4]
     assert any("PreArm" in m.text for m in msgs if m.get_type() == "STATUSTEXT")
-    c.run(9.0, step=0.05)
+    msgs = c.run(9.0, step=0.05)
+    # Position valid: ArduPilot's EKF texts (never PX4's "Ready for takeoff"), local position.
+    texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert "EKF3 IMU0 is using GPS" in texts and "EKF3 IMU0 origin set" in texts
+    assert not any("Ready for takeoff" in t for t in texts)
+    assert [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"]
+    c.command(176, 1, GUIDED)
+    msgs = c.run(0.1)
+    assert [a.result for a in c.acks(msgs, 176)] == [0]
     c.command(400, 1)
     msgs = c.run(0.2)
     assert [a.result for a in c.acks(msgs, 400)] == [0]
@@ -107,7 +127,7 @@ def test_ardupilot_guided_over_tcp(copter):
 def test_ardupilot_partial_rate_mask_and_bad_quaternion_are_dropped(copter):
     bridge, c = copter
     c.run(0.5)
-    c.command(176, 1, GUIDED)
+    c.command(176, 1, GUIDED_NOGPS)  # GUIDED needs the position estimate (10 s)
     c.run(0.1)
     before = dict(bridge.drop_counters())
     c.m.mav.set_attitude_target_send(0, 1, 1, 3, [1, 0, 0, 0], 0, 0, 0, 0.5)  # partial mask

@@ -54,9 +54,14 @@ def test_fly_cli_bad_connection_string_exits_2_with_the_forms(capsys):
     assert "udpin://0.0.0.0:14540" in err and "/dev/ttyACM0,57600" in err
 
 
-def test_fly_cli_mavsdk_backend_is_reported_unimplemented(capsys):
-    assert main(["fly", "--connect", "udpin://127.0.0.1:1", "--backend", "mavsdk"]) == 2
-    assert "mavsdk" in capsys.readouterr().err
+def test_fly_cli_mavsdk_backend_refuses_signing_with_a_clear_message(capsys):
+    # MAVSDK has no MAVLink signing: refused before anything is opened (the flight itself
+    # is tests/sitl/test_fly_mavsdk.py).
+    argv = ["fly", "--connect", "udpin://127.0.0.1:1", "--backend", "mavsdk",
+            "--signing-key", "0" * 64]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "MAVSDK has no MAVLink signing" in err and "--backend pymavlink" in err
 
 
 @pytest.mark.slow

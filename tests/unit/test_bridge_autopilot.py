@@ -48,9 +48,8 @@ def x500():
 
 
 def make_core(x500, personality="px4", sensors=None, **kw) -> SimCore:
-    cfg = BridgeConfig(
-        personality=personality, sensors=sensors or SensorConfig.ideal(), boot_time_s=1.0, **kw
-    )
+    kw.setdefault("boot_time_s", 1.0)
+    cfg = BridgeConfig(personality=personality, sensors=sensors or SensorConfig.ideal(), **kw)
     core = SimCore(x500, config=cfg)
     core.reset()
     return core
@@ -295,6 +294,52 @@ def test_ardupilot_refused_arm_is_failed_with_statustext(x500):
     res = ap.command(core.t_s, CMD_COMPONENT_ARM_DISARM, ARM)  # STABILIZE, no RC
     assert res.result == MAV_RESULT_FAILED
     assert any(e.text.startswith("Arm:") for e in ap.drain_events())
+
+
+@pytest.mark.parametrize("mode, name", [(4, "GUIDED"), (5, "LOITER"), (17, "BRAKE"), (6, "RTL")])
+def test_ardupilot_position_modes_are_refused_until_the_ekf_has_a_position(x500, mode, name):
+    # GIVEN ArduCopter before its EKF origin / position (boot_time_s = 1 here)
+    core = make_core(x500, "ardupilot")
+    ap = core.autopilot
+    core.run_for(0.5)
+    ap.drain_events()
+    # WHEN a mode whose requires_GPS() is true is requested, THEN it is refused: FAILED plus
+    # ArduCopter's mode_change_failed text, and the mode does not change.
+    res = ap.command(core.t_s, CMD_DO_SET_MODE, (1.0, float(mode), 0, 0, 0, 0, 0))
+    assert res.result == MAV_RESULT_FAILED
+    texts = [e.text for e in ap.drain_events()]
+    assert texts == [f"Mode change to {name} failed: requires position"]
+    assert ap.mode.name == "STABILIZE"
+    assert not ap.local_position_valid(core.t_s)
+    # ... and accepted once the position is valid.
+    core.run_for(0.6)
+    assert ap.local_position_valid(core.t_s)
+    res = ap.command(core.t_s, CMD_DO_SET_MODE, (1.0, float(mode), 0, 0, 0, 0, 0))
+    assert res.result == MAV_RESULT_ACCEPTED and ap.mode.name == name
+
+
+@pytest.mark.parametrize("mode, name", [(20, "GUIDED_NOGPS"), (9, "LAND")])
+def test_ardupilot_modes_without_position_need_no_estimate(x500, mode, name):
+    core = make_core(x500, "ardupilot")
+    core.run_for(0.5)
+    res = core.autopilot.command(core.t_s, CMD_DO_SET_MODE, (1.0, float(mode), 0, 0, 0, 0, 0))
+    assert res.result == MAV_RESULT_ACCEPTED and core.autopilot.mode.name == name
+
+
+def test_ardupilot_says_ekf_texts_not_px4s_ready_for_takeoff(x500):
+    texts = {}
+    for personality in ("px4", "ardupilot"):
+        core = make_core(x500, personality, boot_time_s=3.0)
+        core.run_for(3.5)
+        texts[personality] = [e.text for e in core.autopilot.drain_events()]
+    assert "Ready for takeoff!" in texts["px4"]
+    ap_texts = texts["ardupilot"]
+    assert not any("Ready for takeoff" in t for t in ap_texts)
+    assert ap_texts == [
+        "EKF3 IMU0 tilt alignment complete",
+        "EKF3 IMU0 origin set",
+        "EKF3 IMU0 is using GPS",
+    ]
 
 
 def test_ardupilot_ignores_attitude_target_outside_guided(x500):

@@ -59,8 +59,17 @@ def test_px4_helix_with_hmmpc_completes_and_lands_disarmed():
 
 
 def test_ardupilot_guided_completes_once_guid_options_bit_3_is_set():
-    res, _, _ = fly("ardupilot")
+    res, runner, sitl = fly("ardupilot")
     assert res.ok, res
+    # ArduCopter refuses GUIDED and sends no local position until its EKF origin is set:
+    # the runner waits for the estimate, so GUIDED is asked for once, and accepted.
+    texts = [e for _, e in runner.events]
+    assert not any("requires position" in e for e in texts)
+    assert any("EKF3 IMU0 is using GPS" in e for e in texts)
+    assert not any("Ready for takeoff" in e for e in texts)
+    t_prestream = next(t for t, e in runner.events if e == "phase PRESTREAM")
+    assert t_prestream >= sitl.core.autopilot.boot_time_s
+    assert sum(e.startswith("request GUIDED") for e in texts) == 1
 
 
 def test_ardupilot_default_guid_options_is_refused_with_instructions():
