@@ -54,18 +54,17 @@ def _finite_vec(a: np.ndarray) -> bool:
     return math.isfinite(float(a @ a))
 
 
+_VECTOR_OF = {TorqueCommand: "tau_frd", RateSetpoint: "omega_frd", AttitudeSetpoint: "q_ned_frd"}
+
+
 def _finite(cmd: Any) -> bool:
-    if isinstance(cmd, TorqueCommand):
-        return _finite_vec(cmd.tau_frd) and math.isfinite(cmd.thrust_n)
-    if isinstance(cmd, RateSetpoint):
-        return _finite_vec(cmd.omega_frd) and math.isfinite(cmd.thrust_n)
-    if isinstance(cmd, AttitudeSetpoint):
-        return (
-            _finite_vec(cmd.q_ned_frd)
-            and math.isfinite(cmd.thrust_n)
-            and math.isfinite(cmd.yaw_rate_ff_rad_s)
-        )
-    return False
+    # One float sum: non-finite iff some term is (inf - inf is nan). Runs on every output.
+    name = _VECTOR_OF.get(type(cmd))
+    if name is None:
+        return False
+    v = getattr(cmd, name)
+    extra = cmd.yaw_rate_ff_rad_s if name == "q_ned_frd" else 0.0
+    return math.isfinite(float(v @ v) + cmd.thrust_n + extra)
 
 
 # Physically implausible magnitudes are treated like NaN: finite garbage (1e308) would
@@ -86,13 +85,8 @@ def _state_finite(s: VehicleState) -> bool:
 
 
 def _ref_finite(r: Reference) -> bool:
-    return (
-        _finite_vec(r.pos_ned)
-        and _finite_vec(r.vel_ned)
-        and _finite_vec(r.acc_ned)
-        and math.isfinite(r.yaw_rad)
-        and math.isfinite(r.yaw_rate_rad_s)
-    )
+    p, v, acc = r.pos_ned, r.vel_ned, r.acc_ned
+    return math.isfinite(float(p @ p + v @ v + acc @ acc) + r.yaw_rad + r.yaw_rate_rad_s)
 
 
 class Cascade:
@@ -140,6 +134,11 @@ class Cascade:
         self.periods = (1.0 / position_hz, 1.0 / attitude_hz, 1.0 / rate_hz)
         self.output: OutputLevel = output
         self.name = name
+        self._reporting = tuple(
+            (key, loop)
+            for key, loop in (("position", position), ("attitude", attitude), ("rate", rate))
+            if hasattr(loop, "last_info")
+        )
         # What a loop's output falls back to if it has never produced a finite value:
         # level, no rotation, hover thrust (the least surprising thing for an airborne vehicle).
         self._safe_att = AttitudeSetpoint(np.array([1.0, 0.0, 0.0, 0.0]), hover_thrust_n)
@@ -223,12 +222,8 @@ class Cascade:
     def solve_infos(self) -> dict[str, SolveInfo]:
         """The latest `SolveInfo` of every loop that reports one (MPC loops do)."""
         out: dict[str, SolveInfo] = {}
-        for key, loop in (
-            ("position", self.position),
-            ("attitude", self.attitude),
-            ("rate", self.rate),
-        ):
-            info = getattr(loop, "last_info", None)
+        for key, loop in self._reporting:
+            info = loop.last_info
             if isinstance(info, SolveInfo):
                 out[key] = info
         return out
