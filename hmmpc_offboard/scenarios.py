@@ -30,7 +30,8 @@ def hover_gust_wind(
     w20_m_s: float, gust_m_s: float, gust_t_s: float, direction_ned=(0.6, 0.8, 0.0)
 ) -> WindSum:
     """Dryden (relative-airspeed mode, vehicle altitude) plus one full 1-cosine gust."""
-    layers: dict[str, Any] = {"dryden": DrydenWind(w20_m_s, dt_s=0.004)}
+    # 100 Hz turbulence samples: the spectrum above ~5 Hz carries no energy a quadrotor feels.
+    layers: dict[str, Any] = {"dryden": DrydenWind(w20_m_s, dt_s=0.01)}
     if gust_m_s > 0:
         layers["gust"] = OneMinusCosineGust(gust_t_s, gust_m_s, direction_ned, GUST_RISE_S)
     return WindSum(layers)

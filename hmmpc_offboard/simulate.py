@@ -197,6 +197,11 @@ def simulate(
     wind_now = zero3
     t0_wall = wall_clock() if wall_clock else 0.0
     x = plant.x
+    # Resolved once: attribute lookups per tick are a measurable share of a 250 Hz loop.
+    rec_ref, rec_tau, rec_wind = rec["ref"], rec["tau"], rec["wind"]
+    rec_qsp, rec_wsp = rec["qsp"], rec["wsp"]
+    has_sp = hasattr(controller, "attitude_sp") and hasattr(controller, "rate_sp")
+    infos = getattr(controller, "solve_infos", None)
     for k in range(n):
         t = k * control_dt_s
         xs = x.copy()  # one copy; the state's fields are views into it
@@ -211,18 +216,18 @@ def simulate(
             wind_now = wind.wind_ned(t, state.pos_ned, state.vel_ned)
         f_ext, tau_ext = (zero3, zero3) if disturbance is None else disturbance.wrench(t)
 
-        rec["ref"][k] = ref.pos_ned
+        rec_ref[k] = ref.pos_ned
         ref_yaw[k] = ref.yaw_rad
         thrust[k] = cmd.thrust_n
-        rec["tau"][k] = cmd.tau_frd
-        rec["wind"][k] = wind_now
-        att_sp = getattr(controller, "attitude_sp", None)
-        if att_sp is not None:
-            rec["qsp"][k] = att_sp.q_ned_frd
-        rate_sp = getattr(controller, "rate_sp", None)
-        if rate_sp is not None:
-            rec["wsp"][k] = rate_sp.omega_frd
-        infos = getattr(controller, "solve_infos", None)
+        rec_tau[k] = cmd.tau_frd
+        rec_wind[k] = wind_now
+        if has_sp:
+            att_sp = controller.attitude_sp  # type: ignore[attr-defined]
+            if att_sp is not None:
+                rec_qsp[k] = att_sp.q_ned_frd
+            rate_sp = controller.rate_sp  # type: ignore[attr-defined]
+            if rate_sp is not None:
+                rec_wsp[k] = rate_sp.omega_frd
         if infos is not None:
             for name, info in infos().items():
                 if name not in solve_t:

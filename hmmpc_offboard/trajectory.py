@@ -24,8 +24,17 @@ class Hover:
     pos_ned: tuple[float, float, float] = (0.0, 0.0, -5.0)
     yaw_rad: float = 0.0
 
+    def __post_init__(self) -> None:
+        # Read-only arrays built once: `at` runs every control tick and consumers never
+        # write into a reference.
+        arrs = [np.array(self.pos_ned, float), np.zeros(3), np.zeros(3)]
+        for a in arrs:
+            a.flags.writeable = False
+        object.__setattr__(self, "_arrays", tuple(arrs))
+
     def at(self, t: float) -> Reference:
-        return Reference(t_s=t, pos_ned=np.array(self.pos_ned, float), yaw_rad=self.yaw_rad)
+        p, v, a = self._arrays  # type: ignore[attr-defined]
+        return Reference(t_s=t, pos_ned=p, vel_ned=v, acc_ned=a, yaw_rad=self.yaw_rad)
 
 
 @dataclass(frozen=True)
