@@ -58,8 +58,9 @@ from pymavlink.dialects.v20 import common as _common
 from pymavlink.generator.mavcrc import x25crc
 
 from sim_bridge import autopilot as ap_mod
-from sim_bridge.autopilot import Autopilot, SetpointVerdict, euler_from_quat
+from sim_bridge.autopilot import Autopilot, SetpointVerdict
 from sim_bridge.errors import ConfigError
+from sim_bridge.quat import euler_from_quat
 
 __all__ = [
     "DEFAULT_RATES_HZ",
