@@ -47,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[2]
 VEHICLE_PATH = ROOT / "configs/vehicles/paper_quad.toml"
 VEHICLE = load_vehicle(VEHICLE_PATH)
 MODEL = NominalModel.from_params(VEHICLE)
-SPEED = 4.0
+SPEED = 2.0  # in-process bridge + MAVSDK threads share the GIL; 4x starved the loop
 CFG = RunnerConfig(controller="px4", settle_s=1.0, takeoff_speed_m_s=1.5)
 HOVER = Mission("hover", Hover((0.0, 0.0, -3.0)), 6.0)
 PX4_HOLD = (4 << 16) | (3 << 24)
