@@ -23,12 +23,14 @@ hmmpc    position MPC            pre-stabilised MPC       rate MPC
 
 from __future__ import annotations
 
-from hmmpc_offboard.control.adrc import ADRCAttitude
-from hmmpc_offboard.control.attitude import AngleLoop
+from dataclasses import replace
+
+from hmmpc_offboard.control.adrc import ADRCAttitude, ADRCConfig
+from hmmpc_offboard.control.attitude import AngleLoop, AngleLoopConfig
 from hmmpc_offboard.control.cascade import Cascade, OutputLevel
 from hmmpc_offboard.control.pid import AttitudeP, PositionPID, RatePID
-from hmmpc_offboard.control.position import PositionMPC
-from hmmpc_offboard.control.rate import RateMPC
+from hmmpc_offboard.control.position import PositionMPC, PositionMPCConfig
+from hmmpc_offboard.control.rate import RateMPC, RateMPCConfig
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.model import NominalModel
 
@@ -37,11 +39,33 @@ __all__ = ["CONTROLLERS", "build_controller"]
 CONTROLLERS = ("px4", "pid", "adrc", "lqr", "hinf", "mpc", "hmmpc")
 
 
-def build_controller(name: str, model: NominalModel, *, output: OutputLevel = "torque") -> Cascade:
-    """A ready-to-step controller stack: ``u = ctrl.update(state, ref, t)``."""
+def build_controller(
+    name: str,
+    model: NominalModel,
+    *,
+    output: OutputLevel = "torque",
+    inner_hz: float = 250.0,
+    angle: AngleLoopConfig | None = None,
+) -> Cascade:
+    """A ready-to-step controller stack: ``u = ctrl.update(state, ref, t)``.
+
+    ``inner_hz`` is the rate at which the caller steps the angle and rate loops (250 Hz in
+    the simulator; the setpoint stream's rate over MAVLink). The angle loop is designed
+    (discretised, H-infinity and MPC) at exactly that rate: a law designed for 4 ms and
+    stepped every 10 ms is not the designed law (at 100 Hz its gains are about 5 % off).
+    ``angle`` overrides the angle-loop
+    tuning (e.g. ``rate_tau_s`` for an autopilot's rate loop); its ``rate_hz`` is replaced
+    by ``inner_hz``.
+    """
     if name not in CONTROLLERS:
         raise ConfigError(f"controller = {name!r}: allowed {', '.join(CONTROLLERS)}")
-    position = PositionPID(model) if name == "px4" else PositionMPC(model)
+    # The position MPC's model is discretised at its own rate, 50 Hz or the inner rate if
+    # the caller ticks slower than that.
+    position_hz = min(50.0, inner_hz)
+    if name == "px4":
+        position = PositionPID(model)
+    else:
+        position = PositionMPC(model, PositionMPCConfig(rate_hz=position_hz))
     if name in ("px4", "pid"):
         attitude, rate = AttitudeP(), RatePID(model.torque_max_nm)
     elif name == "adrc":
@@ -50,16 +74,19 @@ def build_controller(name: str, model: NominalModel, *, output: OutputLevel = "t
                 "controller 'adrc' maps angles straight to torques; it has no body-rate "
                 "output (use output 'torque' or 'attitude', or another controller)"
             )
-        attitude, rate = ADRCAttitude(model), None
+        attitude, rate = ADRCAttitude(model, ADRCConfig(rate_hz=inner_hz)), None
     else:
-        attitude, rate = AngleLoop(mode=name), RateMPC(model)  # type: ignore[arg-type]
+        angle_cfg = replace(angle or AngleLoopConfig(), rate_hz=inner_hz)
+        # Over MAVLink (output "rate"/"attitude") the autopilot closes the rate loop.
+        rate_mpc = RateMPC(model, RateMPCConfig(rate_hz=inner_hz)) if output == "torque" else None
+        attitude, rate = AngleLoop(angle_cfg, mode=name), rate_mpc  # type: ignore[arg-type]
     return Cascade(
         position,
         attitude,
         rate,
-        position_hz=50.0,
-        attitude_hz=250.0,
-        rate_hz=250.0,
+        position_hz=position_hz,
+        attitude_hz=inner_hz,
+        rate_hz=inner_hz,
         output=output,
         name=name,
         hover_thrust_n=model.hover_thrust_n,

@@ -241,10 +241,18 @@ def _in_process_reference(
     wind_path: Path,
     seed: int,
     mission_start_s: float,
+    *,
+    from_rest: bool = True,
 ) -> np.ndarray:
     """Position RMSE (N, E, D) of the same controller flying the same helix in-process, in
     the same wind file with its gusts shifted by the mission start the flight measured (the
-    bridge's clock starts at boot, the in-process one at the mission start)."""
+    bridge's clock starts at boot, the in-process one at the mission start).
+
+    ``from_rest``: start where the flight's mission starts, hovering at the helix's first
+    point at its first yaw -- not on the path at the path's speed (`simulate`'s default,
+    ``from_rest=False``), which scores the flight's start-up transient (about 30 mm in its
+    first 5 s) as a cost of the link.
+    """
     from hmmpc_offboard.controllers import build_controller
     from hmmpc_offboard.model import NominalModel
     from hmmpc_offboard.simulate import simulate
@@ -261,6 +269,8 @@ def _in_process_reference(
             gusts.append({**g, "t_start_s": t})
     table["gusts"] = gusts
     ctrl = build_controller(controller, NominalModel.from_params(params))
+    start = mission.reference.at(0.0)
+    half_yaw = 0.5 * start.yaw_rad
     res = simulate(
         ctrl,
         params,
@@ -268,6 +278,10 @@ def _in_process_reference(
         duration_s=mission.duration_s,
         rng=np.random.default_rng(seed),
         wind=build_wind(table),
+        initial_vel_ned=np.zeros(3) if from_rest else None,
+        initial_q_ned_frd=(
+            np.array([np.cos(half_yaw), 0.0, 0.0, np.sin(half_yaw)]) if from_rest else None
+        ),
     )
     return res.position_rmse_m()
 
@@ -381,11 +395,13 @@ def demo(
         return 1
     t0 = float(res.stats.get("mission_start_s") or 0.0)
     ref = _in_process_reference(vehicle, controller, mission, wind, seed, t0)
+    on_path = _in_process_reference(vehicle, controller, mission, wind, seed, t0, from_rest=False)
     ref_norm = max(float(np.linalg.norm(ref)), 1e-9)
     est_ratio = float(np.linalg.norm(res.mission_rmse_m)) / ref_norm
     stream.write(
-        f"  in-process {controller} on the same helix, wind file and seed: RMSE "
+        f"  in-process {controller}, same helix, wind file and seed, from the same hover: RMSE "
         f"N {ref[0]:.3f}  E {ref[1]:.3f}  D {ref[2]:.3f} m (norm {np.linalg.norm(ref):.3f} m)\n"
+        f"  (started on the path at its speed instead: norm {np.linalg.norm(on_path):.3f} m)\n"
     )
     if res.truth_rmse_m:
         ratio = float(np.linalg.norm(res.truth_rmse_m)) / ref_norm

@@ -14,11 +14,19 @@ from pathlib import Path
 
 import numpy as np
 
+from hmmpc_offboard.control.attitude import AngleLoopConfig
 from hmmpc_offboard.controllers import CONTROLLERS
 from hmmpc_offboard.errors import ConfigError
 from sim_bridge.configschema import from_table, load_toml, param
 
-__all__ = ["FailsafeConfig", "Geofence", "LimitsConfig", "RunnerConfig", "load_runner_config"]
+__all__ = [
+    "AngleTuning",
+    "FailsafeConfig",
+    "Geofence",
+    "LimitsConfig",
+    "RunnerConfig",
+    "load_runner_config",
+]
 
 
 @dataclass(frozen=True)
@@ -86,6 +94,40 @@ class FailsafeConfig:
     prearm_timeout_s: float = param(120.0, lo=5.0, hi=3600.0, unit="s")
 
 
+_ANGLE = AngleLoopConfig()
+
+
+@dataclass(frozen=True)
+class AngleTuning:
+    """The angle loop's design over MAVLink (H-infinity / H-MMPC / LQR / MPC controllers).
+
+    It runs at ``runner.rate_hz`` and is designed (discretised, DARE, MPC model) at that
+    rate. ``rate_tau_s`` is the lag of the rate loop it sits on -- the autopilot's: the
+    defaults fit the bundled SITL's PX4-like rate PID; a heavy or softly tuned airframe
+    wants its own (from a rate step in a flight log: time to 63 %).
+    """
+
+    rate_tau_s: tuple[float, ...] = param(
+        _ANGLE.rate_tau_s, lo=0.001, hi=1.0, length=3, unit="s", doc="roll, pitch, yaw"
+    )
+    q_angle: tuple[float, ...] = param(_ANGLE.q_angle, lo=0.0, hi=1e6, length=3)
+    q_rate: tuple[float, ...] = param(_ANGLE.q_rate, lo=0.0, hi=1e6, length=3)
+    r_rate_sp: tuple[float, ...] = param(_ANGLE.r_rate_sp, lo=1e-9, hi=1e9, length=3)
+    gamma_margin: float = param(_ANGLE.gamma_margin, lo=1.0, lo_open=True, hi=10.0)
+    horizon: int = param(_ANGLE.horizon, lo=1, hi=200)
+
+    def angle_config(self, rate_hz: float) -> AngleLoopConfig:
+        return AngleLoopConfig(
+            rate_hz=rate_hz,
+            rate_tau_s=self.rate_tau_s,
+            q_angle=self.q_angle,
+            q_rate=self.q_rate,
+            r_rate_sp=self.r_rate_sp,
+            gamma_margin=self.gamma_margin,
+            horizon=self.horizon,
+        )
+
+
 @dataclass(frozen=True)
 class RunnerConfig:
     """How the runner flies: the controller stack, its fallback, rate, limits, failsafes."""
@@ -104,6 +146,7 @@ class RunnerConfig:
     # GROUND_TRUTH stream) to log it and score the true trajectory. Never used for control.
     ground_truth: bool = param(False)
     ardupilot_thrust: str = param("require-thrust", choices=("require-thrust", "climb-rate"))
+    angle: AngleTuning = field(default_factory=AngleTuning)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     geofence: Geofence = field(default_factory=Geofence)

@@ -147,7 +147,13 @@ class MavsdkFlight:
             from hmmpc_offboard.controllers import build_controller
 
             def controller_factory(name: str) -> Cascade:
-                return build_controller(name, model, output="rate")
+                return build_controller(
+                    name,
+                    model,
+                    output="rate",
+                    inner_hz=self.cfg.rate_hz,
+                    angle=self.cfg.angle.angle_config(self.cfg.rate_hz),
+                )
 
         self._factory = controller_factory
         self.clock = RunnerClock(wall, time_scale)

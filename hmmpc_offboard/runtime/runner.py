@@ -196,7 +196,13 @@ class Runner:
             from hmmpc_offboard.controllers import build_controller
 
             def controller_factory(name: str) -> Cascade:
-                return build_controller(name, model, output=self.cfg.output)  # type: ignore[arg-type]
+                return build_controller(
+                    name,
+                    model,
+                    output=self.cfg.output,  # type: ignore[arg-type]
+                    inner_hz=self.cfg.rate_hz,
+                    angle=self.cfg.angle.angle_config(self.cfg.rate_hz),
+                )
 
         self._factory = controller_factory
         self.clock = RunnerClock(wall, time_scale)

@@ -125,8 +125,14 @@ def test_unknown_controller_lists_allowed_names(tmp_path):
 
 def test_mismatched_plant_runs_and_is_recorded():
     s = run_comparison(
-        "paper", controllers=PAIR[:1], seeds=1, duration_s=1.0, jobs=1, progress=False,
-        mass_scale=1.2, inertia_scale=1.3,
+        "paper",
+        controllers=PAIR[:1],
+        seeds=1,
+        duration_s=1.0,
+        jobs=1,
+        progress=False,
+        mass_scale=1.2,
+        inertia_scale=1.3,
     )
     assert s["mass_scale"] == 1.2 and s["inertia_scale"] == 1.3
     assert s["results"][PAIR[0]]["per_seed"]["1"]["non_finite_outputs"] == 0
@@ -135,8 +141,10 @@ def test_mismatched_plant_runs_and_is_recorded():
 
 
 def test_aggregate_and_paired_statistics():
-    a = [{"x": float(v), "settle_s": s} for v, s in zip(range(1, 6), [1.0, 2.0, math.nan, 3.0,
-                                                                     math.nan], strict=True)]
+    a = [
+        {"x": float(v), "settle_s": s}
+        for v, s in zip(range(1, 6), [1.0, 2.0, math.nan, 3.0, math.nan], strict=True)
+    ]
     agg = aggregate(a)
     assert agg["median"]["x"] == 3.0
     assert agg["ci95"]["x"] == pytest.approx([1.1, 4.9])
