@@ -18,7 +18,9 @@ every number is reproducible. ``--link udp``: the bridge as a subprocess on 127.
 ``--ideal-sensors``: the SITL's estimate equals the truth, which isolates the link and the
 autopilot's rate loop from the emulated EKF error (memory link only).
 
-Measured (2-core VM, seeds 1-5, memory link): see the README's demo section.
+Measured (2-core VM, seeds 1-5, memory link, 2026-12-15): true RMSE norm over MAVLink
+14.8-16.1 mm, in-process from hover 12.4-12.6 mm, ratio median 1.21, max 1.30; against the
+on-path start median 2.04, max 2.17. ``--ideal-sensors`` (seeds 1-2): 1.05-1.06.
 
     PYTHONPATH=. python benchmarks/demo_ratio.py [--seeds 1,2,3,4,5] [--link memory|udp]
 """
