@@ -140,6 +140,8 @@ class MavutilTransport:
                 self.f = mavutil.mavlink_connection(spec.to_pymavlink())
         except OSError as exc:
             raise LinkError(f"cannot open {spec}: {exc}") from exc
+        except ImportError as exc:  # pyserial, imported by pymavlink only for serial links
+            raise LinkError(f"cannot open {spec}: {exc} (pip install pyserial)") from exc
 
     def write(self, data: bytes) -> None:
         try:
