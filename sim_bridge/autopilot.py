@@ -107,6 +107,13 @@ LANDED_IN_AIR = 2
 LANDED_TAKEOFF = 3
 LANDED_LANDING = 4
 
+# events::Log levels of PX4's libevents (px4_platform_common/events.h); the EVENT message
+# packs them as (internal << 4) | external.
+LOG_CRITICAL = 2
+LOG_ERROR = 3
+LOG_WARNING = 4
+LOG_INFO = 6
+
 SEV_CRITICAL = 2
 SEV_WARNING = 4
 SEV_NOTICE = 5
@@ -552,9 +559,19 @@ class SetpointVerdict(Enum):
 
 @dataclass(frozen=True)
 class Event:
+    """Something the autopilot tells its links: a STATUSTEXT, a PX4 event, or both.
+
+    ``event``: the libevents name of PX4's EVENT twin (None: STATUSTEXT only);
+    ``log_levels``: its (internal << 4) | external levels; ``statustext``: False for PX4
+    reports that exist only as events (health checks, failsafes).
+    """
+
     t_s: float
     severity: int
     text: str
+    event: str | None = None
+    log_levels: int = 0
+    statustext: bool = True
 
 
 @dataclass
@@ -711,8 +728,17 @@ class Autopilot:
     def _on_param(self, name: str, value: float) -> None:
         self._apply_params()
 
-    def emit(self, t_s: float, text: str, severity: int = SEV_INFO) -> None:
-        self.events.append(Event(t_s, severity, text))
+    def emit(
+        self,
+        t_s: float,
+        text: str,
+        severity: int = SEV_INFO,
+        *,
+        event: str | None = None,
+        log_levels: int = 0,
+        statustext: bool = True,
+    ) -> None:
+        self.events.append(Event(t_s, severity, text, event, log_levels, statustext))
 
     def _reject(self, t_s: float, result: int, text: str) -> CommandResult:
         """A refused command: the ACK result plus the STATUSTEXT event explaining it."""
@@ -1066,14 +1092,21 @@ class Px4Autopilot(Autopilot):
         return MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base, self.nav_mode.custom_mode, status
 
     def arming_check(self, t_s: float) -> str | None:
+        f = self._arming_failure(t_s)
+        return None if f is None else f[0]
+
+    def _arming_failure(self, t_s: float) -> tuple[str, str, int, str | None] | None:
+        """The first failing health check as PX4 reports it: (message, event name, log
+        level, "Preflight Fail" text twin or None), from HealthAndArmingChecks."""
         if not self.booted(t_s):
-            return "Arming denied: system not ready (estimator not converged)"
+            return ("No valid local position estimate", "check_modes_local_pos", LOG_ERROR, None)
         if self.params["NAV_DLL_ACT"] > 0 and t_s - self.last_gcs_heartbeat_t > 5.0:
-            return "Arming denied: no connection to the ground control station"
+            text = "No connection to the ground control station"
+            return (text, "check_rc_dl_no_dllink", LOG_ERROR, f"Preflight Fail: {text}")
         if self.user_mode == Px4Mode.OFFBOARD and not self.offboard_available(t_s):
-            return "Arming denied: Resolve system health failures first"
+            return ("No offboard signal", "check_modes_offboard_signal", LOG_ERROR, None)
         if self.nav_mode in (Px4Mode.LAND, Px4Mode.RTL):
-            return "Arming denied: not possible in this flight mode"
+            return ("Mode not suitable for arming", "check_modes_cannot_takeoff", LOG_INFO, None)
         return None
 
     # -- commands ----------------------------------------------------------------------------------
@@ -1107,10 +1140,30 @@ class Px4Autopilot(Autopilot):
         if self.flight.armed:
             return CommandResult(MAV_RESULT_ACCEPTED)
         # External force-arm still runs the checks in PX4 (MAVLINK.md): force is not a bypass.
-        why = self.arming_check(t_s)
-        if why is not None:
-            self.emit(t_s, why, SEV_CRITICAL)
-            return CommandResult(MAV_RESULT_TEMPORARILY_REJECTED, why, SEV_CRITICAL)
+        fail = self._arming_failure(t_s)
+        if fail is not None:
+            detail, name, level, preflight = fail
+            # The health report (events only; some checks add a tab-marked text twin), then
+            # Commander's refusal, which is both an event and a tab-marked STATUSTEXT.
+            self.emit(
+                t_s,
+                detail,
+                SEV_WARNING,
+                event=name,
+                log_levels=level << 4 | level,
+                statustext=False,
+            )
+            if preflight is not None:
+                self.emit(t_s, preflight + "\t", SEV_WARNING)
+            why = "Arming denied: Resolve system health failures first"
+            self.emit(
+                t_s,
+                why + "\t",
+                SEV_CRITICAL,
+                event="commander_arm_denied_resolve_failures",
+                log_levels=LOG_INFO << 4 | LOG_CRITICAL,
+            )
+            return CommandResult(MAV_RESULT_TEMPORARILY_REJECTED, f"{why} ({detail})", SEV_CRITICAL)
         self._arm(t_s, self._last_est)
         return CommandResult(MAV_RESULT_ACCEPTED)
 
@@ -1294,10 +1347,28 @@ class Px4Autopilot(Autopilot):
                 if self._loss_since is None:
                     lost_at = self.last_sp_t + p["COM_OF_LOSS_T"]
                     self._loss_since = max(lost_at, f.t_armed, self._mode_t)
-                    self.emit(t_s, "Failsafe: no offboard signal", SEV_CRITICAL)
+                    self.emit(
+                        t_s,
+                        "Failsafe activated: no offboard signal, holding",
+                        SEV_CRITICAL,
+                        event="commander_failsafe_enter_generic_hold",
+                        log_levels=LOG_WARNING << 4 | LOG_CRITICAL,
+                        statustext=False,
+                    )
                     self._capture_hold(est)
                 if t_s - self._loss_since >= _PX4_FAILSAFE_ACTION_DELAY_S:
                     self._failsafe_action(t_s, est)
+
+    def _failsafe_event(self, t_s: float, action: str) -> None:
+        # PX4's failsafe framework reports with events only, no STATUSTEXT.
+        self.emit(
+            t_s,
+            f"Failsafe activated: {action}",
+            SEV_CRITICAL,
+            event="commander_failsafe_enter_generic",
+            log_levels=LOG_CRITICAL << 4 | LOG_CRITICAL,
+            statustext=False,
+        )
 
     def _failsafe_action(self, t_s: float, est: Estimate) -> None:
         act = int(self.params["COM_OBL_RC_ACT"])
@@ -1307,19 +1378,19 @@ class Px4Autopilot(Autopilot):
             self.nav_mode = Px4Mode.RTL
             self._rtl_phase = "climb"
             self.failsafe = "offboard_loss_rtl"
-            self.emit(t_s, "Failsafe activated: Return", SEV_CRITICAL)
+            self._failsafe_event(t_s, "Return")
         elif act == 4:
             self.nav_mode = Px4Mode.LAND
             self.flight.landing = self.flight.in_air
             self.failsafe = "offboard_loss_land"
-            self.emit(t_s, "Failsafe activated: Land", SEV_CRITICAL)
+            self._failsafe_event(t_s, "Land")
         elif act == 5:
             self.nav_mode = Px4Mode.HOLD
             self.failsafe = "offboard_loss_hold"
-            self.emit(t_s, "Failsafe activated: Hold", SEV_CRITICAL)
+            self._failsafe_event(t_s, "Hold")
         elif act == 6:
             self.failsafe = "terminate"
-            self.emit(t_s, "Failsafe activated: Flight termination", SEV_CRITICAL)
+            self._failsafe_event(t_s, "Flight termination")
             self._disarm(t_s, "Flight termination")
         else:
             self.failsafe = "disarm"

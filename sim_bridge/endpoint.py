@@ -24,7 +24,9 @@ Owns everything that touches bytes and sockets:
   the loop is paced, see `Endpoint.service`), PX4 SITL's ground-truth stream
   (HIL_STATE_QUATERNION, off until requested), commands with COMMAND_ACK addressed to the
   requester (PX4's duplicate DO_SET_MODE ACK included), REQUEST_MESSAGE, PING, TIMESYNC,
-  the PARAM protocol, an empty mission, STATUSTEXT for autopilot events.
+  the PARAM protocol, an empty mission, autopilot reports as STATUSTEXT (chunked as PX4 /
+  ArduPilot chunk them; PX4 only to links with a GCS or onboard-controller heartbeat) and,
+  for PX4, EVENT / CURRENT_EVENT_SEQUENCE (`sim_bridge.px4events`).
 
 pymavlink's common dialect predates SET_ATTITUDE_TARGET.thrust_body (no dialect shipped with
 pymavlink 2.4.50 has it). The extension is read from the raw payload (bytes 39..50, zero
@@ -60,6 +62,12 @@ from pymavlink.generator.mavcrc import x25crc
 from sim_bridge import autopilot as ap_mod
 from sim_bridge.autopilot import Autopilot, SetpointVerdict
 from sim_bridge.errors import ConfigError
+from sim_bridge.px4events import (
+    CurrentEventSequenceMessage,
+    EventMessage,
+    px4_event_id,
+    statustext_chunks,
+)
 from sim_bridge.quat import euler_from_quat
 
 __all__ = [
@@ -106,6 +114,12 @@ CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
 MAV_TYPE_GCS = 6
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+# PX4's mavlink module sends STATUSTEXT on a link only while a GCS or an onboard controller
+# heartbeats on it (is_gcs_connected / is_onboard_controller_connected); this bounds "while".
+_PEER_HEARTBEAT_TIMEOUT_S = 5.0
+# events::initial_event_sequence: PX4 starts high so the 16-bit sequence wraps early.
+_PX4_FIRST_EVENT_SEQUENCE = 65535 - 10
 
 # PX4's onboard-link defaults (MAVLINK.md), Hz. GPS_RAW_INT and SYSTEM_TIME are not in the
 # table; PX4's onboard mode streams them at a low rate.
@@ -732,6 +746,8 @@ class _LinkState:
     next_due: dict[int, float] = field(default_factory=dict)
     next_heartbeat: float = 0.0
     index: int = 0
+    statustext_id: int = 0
+    peer_heartbeat_t: float = -math.inf  # last GCS / onboard-controller HEARTBEAT (sim s)
 
 
 class Endpoint:
@@ -778,6 +794,8 @@ class Endpoint:
             self.set_signing_key(signing_key)
         self._tick_cache: dict[int, Any] = {}
         self._tick_t = -1.0
+        self._px4 = autopilot.personality == "px4"
+        self._event_seq = _PX4_FIRST_EVENT_SEQUENCE - 1  # last sequence sent
         self._handlers: dict[int, Callable[[_LinkState, Any, bytes], None]] = {
             HEARTBEAT: self._on_heartbeat,
             COMMAND_LONG: self._on_command_long,
@@ -942,6 +960,8 @@ class Endpoint:
     def _on_heartbeat(self, st: _LinkState, msg: Any, frame: bytes) -> None:
         if msg.type == MAV_TYPE_GCS:
             self.ap.gcs_heartbeat(self._now())
+        if msg.type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER):
+            st.peer_heartbeat_t = self._now()
 
     def _ack(self, st: _LinkState, msg: Any, command: int, result: int) -> None:
         ack = self.ml.MAVLink_command_ack_message(
@@ -1174,10 +1194,44 @@ class Endpoint:
 
     # -- telemetry -----------------------------------------------------------------------------
     def _flush_events(self) -> None:
+        now = self._now()
         for ev in self.ap.drain_events():
             level = logging.WARNING if ev.severity <= ap_mod.SEV_WARNING else logging.INFO
             log.log(level, "[t=%.2f] %s", ev.t_s, ev.text)
-            self.broadcast(self.ml.MAVLink_statustext_message(ev.severity, ev.text[:50].encode()))
+            if self._px4 and ev.event is not None:
+                self._event_seq = (self._event_seq + 1) & 0xFFFF
+                self.broadcast(
+                    EventMessage(
+                        0,
+                        0,
+                        px4_event_id(ev.event),
+                        round(ev.t_s * 1000),
+                        self._event_seq,
+                        ev.log_levels,
+                    )
+                )
+            if not ev.statustext:
+                continue
+            for st in self.links:
+                if not st.link.connected:
+                    continue
+                if self._px4 and now - st.peer_heartbeat_t > _PEER_HEARTBEAT_TIMEOUT_S:
+                    continue
+                self._send_statustext(st, ev.severity, ev.text)
+
+    def _send_statustext(self, st: _LinkState, severity: int, text: str) -> None:
+        # PX4 numbers every message (first id 0); ArduPilot marks only chunked ones (id 0 =
+        # a single, complete message) and skips 0 when numbering.
+        chunks = statustext_chunks(text, st.statustext_id)
+        if self._px4:
+            st.statustext_id = (st.statustext_id + 1) & 0xFFFF
+        elif len(chunks) == 1:
+            chunks = [(0, 0, chunks[0][2])]
+        else:
+            st.statustext_id = st.statustext_id % 0xFFFF + 1
+            chunks = statustext_chunks(text, st.statustext_id)
+        for cid, seq, raw in chunks:
+            self.send(st, self.ml.MAVLink_statustext_message(severity, raw, cid, seq))
 
     def _heartbeat(self, t: float) -> Any:
         typ, autopilot, base, custom, status = self.ap.heartbeat(t)
@@ -1214,6 +1268,8 @@ class Endpoint:
                 wait_until(due)
             if mid < 0:
                 self.send(st, self._heartbeat(t_s))
+                if self._px4:
+                    self.send(st, CurrentEventSequenceMessage(self._event_seq))
                 st.next_heartbeat = max(st.next_heartbeat + 1.0, t_s - 0.5)
                 continue
             iv = st.intervals[mid]

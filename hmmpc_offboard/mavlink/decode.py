@@ -4,8 +4,13 @@ Owns the message -> value map: telemetry -> `TelemetrySample` (NED/FRD, ``[w, x,
 SI, autopilot time in s since its boot), HEARTBEAT -> `Heartbeat`, COMMAND_ACK -> `Ack`,
 PARAM_VALUE -> `ParamValue`, EXTENDED_SYS_STATE -> `LandedState`, STATUSTEXT -> `StatusText`,
 HOME_POSITION -> `HomePosition`, and HIL_STATE_QUATERNION (a SITL's ground truth, PX4's
-GROUND_TRUTH stream) -> `GroundTruth`. The truth is deliberately a different type from
-`TelemetrySample`: nothing that feeds the estimator or the controller accepts it.
+GROUND_TRUTH stream) -> `GroundTruth`. Two stateful helpers for what PX4 says: a
+`StatusTextAssembler` joins chunked STATUSTEXTs (50-character chunks sharing an ``id``) and
+drops the trailing TAB with which PX4 marks the text twin of an event; `decode_px4_event`
+reads PX4's EVENT (410, libevents), which pymavlink's dialects do not have, from the raw
+frame (CRC checked here) and names the events we know. The truth is deliberately a
+different type from `TelemetrySample`: nothing that feeds the estimator or the controller
+accepts it.
 Works on any object with pymavlink's message interface (``get_type()``, fields as
 attributes, ``get_srcSystem()``); no I/O.
 
@@ -18,6 +23,7 @@ ODOMETRY's velocity is in ``child_frame_id`` (PX4 sends BODY_FRD): rotated to NE
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,8 +40,12 @@ __all__ = [
     "HomePosition",
     "LandedState",
     "ParamValue",
+    "Px4Event",
     "StatusText",
+    "StatusTextAssembler",
     "decode",
+    "decode_px4_event",
+    "px4_event_id",
 ]
 
 MAV_FRAME_LOCAL_NED = 1
@@ -99,6 +109,130 @@ class Health:
 class StatusText:
     severity: int
     text: str
+    chunk_id: int = 0
+    chunk_seq: int = 0
+    complete: bool = True  # False: exactly 50 characters, a continuation may follow
+
+
+class StatusTextAssembler:
+    """Joins STATUSTEXT chunks (MAVLink 2 ``id`` / ``chunk_seq``) per source into one text.
+
+    A text is complete when a chunk is shorter than 50 characters (NUL-terminated). A
+    50-character chunk may continue, so it waits for its next chunk, for a chunk of another
+    ``id`` from the same source, or `flush` after ``timeout_s``. ``id`` 0 is not trusted to
+    mean "single chunk": PX4 numbers every message from 0, so its first one may be chunked.
+    """
+
+    def __init__(self, timeout_s: float = 0.5) -> None:
+        self.timeout_s = timeout_s
+        self._open: dict[tuple[int, int], tuple[float, int, int, list[str]]] = {}
+
+    def feed(self, src: tuple[int, int], st: StatusText, now: float) -> list[StatusText]:
+        out: list[StatusText] = []
+        pending = self._open.pop(src, None)
+        if pending is not None:
+            _, sev, cid, parts = pending
+            if cid == st.chunk_id and st.chunk_seq == len(parts):
+                parts.append(st.text)
+                if st.complete:
+                    return [self._joined(sev, parts)]
+                self._open[src] = (now, sev, cid, parts)
+                return []
+            out.append(self._joined(sev, parts))
+        if st.complete:
+            out.append(self._joined(st.severity, [st.text]))
+        else:
+            self._open[src] = (now, st.severity, st.chunk_id, [st.text])
+        return out
+
+    def flush(self, now: float) -> list[StatusText]:
+        """Texts whose continuation did not come within ``timeout_s``."""
+        out = []
+        for src, (t0, sev, _, parts) in list(self._open.items()):
+            if now - t0 >= self.timeout_s:
+                del self._open[src]
+                out.append(self._joined(sev, parts))
+        return out
+
+    @staticmethod
+    def _joined(severity: int, parts: list[str]) -> StatusText:
+        # PX4 ends the text twin of an event with a TAB (QGroundControl hides those).
+        return StatusText(severity, "".join(parts).rstrip("\t"))
+
+
+@dataclass(frozen=True, slots=True)
+class Px4Event:
+    """PX4's EVENT (410): the libevents id, its name and message where we know them."""
+
+    event_id: int
+    name: str | None
+    text: str
+    log_level: int  # external level, 0 emergency .. 7 debug (as MAV_SEVERITY)
+    sequence: int
+    t_boot_s: float
+
+
+def px4_event_id(name: str) -> int:
+    """PX4's ``events::ID(name)``: FNV-1a, low 24 bits, autopilot component in the top byte."""
+    h = 0x811C9DC5
+    for c in name.encode():
+        h = ((h ^ c) * 0x01000193) & 0xFFFFFFFF
+    return (1 << 24) | (h & 0xFFFFFF)
+
+
+# The PX4 events the runtime can name (PX4 Commander and HealthAndArmingChecks sources).
+# Others are reported by id: their text lives in the vehicle's component metadata.
+_PX4_EVENT_TEXT = {
+    "commander_arm_denied_resolve_failures": "Arming denied: Resolve system health failures first",
+    "commander_arm_denied_calibrating": "Arming denied: calibrating",
+    "commander_failsafe_enter_generic": "Failsafe activated",
+    "commander_failsafe_enter_generic_hold": "Failsafe activated: holding first",
+    "check_modes_offboard_signal": "No offboard signal",
+    "check_modes_local_pos": "No valid local position estimate",
+    "check_modes_global_pos": "No valid global position estimate",
+    "check_modes_attitude": "No valid attitude estimate",
+    "check_modes_angular_velocity": "Angular velocity not valid",
+    "check_modes_local_alt": "No valid altitude estimate",
+    "check_modes_mission": "No mission available",
+    "check_modes_home_position": "Home position not set",
+    "check_modes_cannot_takeoff": "Mode not suitable for arming",
+    "check_rc_dl_no_dllink": "No connection to the ground control station",
+}
+_PX4_EVENTS = {px4_event_id(n): (n, t) for n, t in _PX4_EVENT_TEXT.items()}
+_EVENT_MSGID, _EVENT_CRC_EXTRA, _EVENT_LEN = 410, 160, 53
+_EVENT_PAYLOAD = struct.Struct("<IIHBBB40s")
+
+
+def _x25(data: bytes) -> int:
+    crc = 0xFFFF
+    for b in data:
+        tmp = b ^ (crc & 0xFF)
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+def decode_px4_event(frame: bytes) -> Px4Event | None:
+    """A whole MAVLink 2 EVENT frame -> `Px4Event`; None if it is not one or its CRC fails.
+
+    Signing is not checked here (pymavlink stops at an unknown id before verifying it):
+    events are for reporting only, nothing acts on them.
+    """
+    if len(frame) < 12 or frame[0] != 0xFD:
+        return None
+    plen, incompat = frame[1], frame[2]
+    if int.from_bytes(frame[7:10], "little") != _EVENT_MSGID:
+        return None
+    sig = 13 if incompat & 0x01 else 0
+    if len(frame) != 10 + plen + 2 + sig or plen > _EVENT_LEN:
+        return None
+    crc = int.from_bytes(frame[10 + plen : 12 + plen], "little")
+    if _x25(bytes(frame[1 : 10 + plen]) + bytes([_EVENT_CRC_EXTRA])) != crc:
+        return None
+    payload = bytes(frame[10 : 10 + plen]).ljust(_EVENT_LEN, b"\x00")  # MAVLink 2 truncation
+    eid, t_ms, seq, _dc, _ds, levels, _args = _EVENT_PAYLOAD.unpack(payload)
+    name, text = _PX4_EVENTS.get(eid, (None, f"PX4 event 0x{eid:08x}"))
+    return Px4Event(eid, name, text, levels & 0x0F, seq, t_ms * 1e-3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -309,10 +443,20 @@ def _hil_state_quaternion(m: Any) -> GroundTruth | None:
 
 
 def _statustext(m: Any) -> StatusText:
+    raw = getattr(m, "_text_raw", None)
     text = m.text
     if isinstance(text, bytes):
         text = text.decode("utf-8", "replace")
-    return StatusText(severity=int(m.severity), text=text.rstrip("\x00"))
+    text = text.rstrip("\x00")
+    # 50 characters without a NUL: the text may go on in the next chunk.
+    full = len(raw.rstrip(b"\x00")) if isinstance(raw, bytes | bytearray) else len(text)
+    return StatusText(
+        severity=int(m.severity),
+        text=text,
+        chunk_id=int(getattr(m, "id", 0) or 0),
+        chunk_seq=int(getattr(m, "chunk_seq", 0) or 0),
+        complete=full < 50,
+    )
 
 
 _DECODERS = {

@@ -18,10 +18,11 @@ Owns one MAVLink 2 conversation with one autopilot:
 - MAVLink 2 signing: outgoing signed, incoming unsigned messages rejected except PX4's
   allow-list (HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION).
 
-Undecodable messages (PX4's EVENT 410 and friends are not in pymavlink's common dialect) are
-counted by id, never raised. Time: a wall clock (``wall``, injectable) for transport
-timeouts; ``time_scale`` (the SITL's speed-up) shortens the heartbeat period so the
-autopilot sees 1 Hz in its own time.
+STATUSTEXT chunks are joined (`StatusTextAssembler`); PX4's EVENT (410), which no pymavlink
+dialect has, is decoded from the raw frame into a `Px4Event`; other undecodable messages
+(PX4's 8, 380, 411, 436 ...) are counted by id, never raised. Time: a wall clock (``wall``,
+injectable) for transport timeouts; ``time_scale`` (the SITL's speed-up) shortens the
+heartbeat period so the autopilot sees 1 Hz in its own time.
 """
 
 from __future__ import annotations
@@ -46,7 +47,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from hmmpc_offboard.errors import ConfigError, LinkError
 from hmmpc_offboard.mavlink.connection import ConnectionSpec
-from hmmpc_offboard.mavlink.decode import Ack, Heartbeat, ParamValue, StatusText, decode
+from hmmpc_offboard.mavlink.decode import (
+    Ack,
+    Heartbeat,
+    ParamValue,
+    Px4Event,
+    StatusText,
+    StatusTextAssembler,
+    decode,
+    decode_px4_event,
+)
 from hmmpc_offboard.mavlink.encode import AttitudeTarget
 from hmmpc_offboard.mavlink.profiles import AutopilotProfile, make_profile
 
@@ -286,6 +296,8 @@ class Link:
         self._params: dict[str, ParamValue] = {}
         self._backlog: list[Any] = []
         self.status_texts: deque[StatusText] = collections.deque(maxlen=50)
+        self.px4_events: deque[Px4Event] = collections.deque(maxlen=50)
+        self._texts = StatusTextAssembler()
         self.stats = LinkStats()
         self.signing = signing_key is not None
         if signing_key is not None:
@@ -326,8 +338,13 @@ class Link:
             msgs = []
         for m in msgs:
             d = self._handle(m, now)
-            if d is not None:
+            if isinstance(d, list):
+                out.extend(d)
+            elif d is not None:
                 out.append(d)
+        for st in self._texts.flush(now):
+            self.status_texts.append(st)
+            out.append(st)
         return out
 
     def _handle(self, m: Any, now: float) -> Any:
@@ -336,8 +353,17 @@ class Link:
             self.stats.bad_data += 1
             return None
         if t.startswith("UNKNOWN_"):
-            self.stats.undecodable[int(t[8:])] += 1
-            return None
+            mid = int(t[8:])
+            ev = decode_px4_event(m.data) if mid == 410 else None
+            if ev is None:
+                self.stats.undecodable[mid] += 1
+                return None
+            self.stats.rx["EVENT"] += 1
+            if self.target_system is None or m.get_srcSystem() != self.target_system:
+                self.stats.foreign += 1
+                return None
+            self.px4_events.append(ev)
+            return ev
         self.stats.rx[t] += 1
         src = m.get_srcSystem()
         if t == "HEARTBEAT":
@@ -362,7 +388,9 @@ class Link:
         elif isinstance(d, ParamValue):
             self._params[d.name] = d
         elif isinstance(d, StatusText):
-            self.status_texts.append(d)
+            done = self._texts.feed((src, m.get_srcComponent()), d, now)
+            self.status_texts.extend(done)
+            return done
         return d
 
     def _is_autopilot(self, hb: Heartbeat) -> bool:

@@ -41,6 +41,16 @@ class LockstepClient:
         self.bridge: Bridge = None  # type: ignore[assignment]
         self.m = mavutil.mavlink_connection(conn, source_system=sysid, source_component=compid)
         self.log: list[tuple[float, Any]] = []
+        # Once `gcs_heartbeat` is called the client keeps heartbeating at 1 Hz of simulated
+        # time, as a GCS does (PX4 drops a GCS that falls silent).
+        self._next_gcs_hb: float | None = None
+
+    def _advance(self, step: float) -> None:
+        t = self.bridge.t_s
+        if self._next_gcs_hb is not None and t >= self._next_gcs_hb:
+            self.m.mav.heartbeat_send(6, 8, 0, 0, 0)
+            self._next_gcs_hb = t + 1.0
+        self.bridge.advance(step)
 
     def drain(self) -> list[Any]:
         out = []
@@ -67,7 +77,7 @@ class LockstepClient:
         while self.bridge.t_s < t_end:
             if each is not None:
                 each(self.bridge.t_s)
-            self.bridge.advance(step)
+            self._advance(step)
             # Loopback delivery is synchronous, but give the kernel a breath.
             got.extend(self.drain())
         return got
@@ -79,7 +89,7 @@ class LockstepClient:
         while self.bridge.t_s < t_end:
             if each is not None:
                 each(self.bridge.t_s)
-            self.bridge.advance(step)
+            self._advance(step)
             for msg in self.drain():
                 if pred(msg):
                     return msg
@@ -90,6 +100,7 @@ class LockstepClient:
 
     def gcs_heartbeat(self) -> None:
         self.m.mav.heartbeat_send(6, 8, 0, 0, 0)
+        self._next_gcs_hb = self.bridge.t_s + 1.0
 
     def command(self, cmd: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))

@@ -8,6 +8,8 @@ from __future__ import annotations
 import pytest
 from sitl_helpers import HOLD, OFFBOARD, RTL, lockstep_px4
 
+from hmmpc_offboard.mavlink.decode import decode_px4_event
+
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_ARM = 400
 MAV_CMD_REQUEST_MESSAGE = 512
@@ -211,3 +213,32 @@ def test_px4_thrust_body_extension_is_read_from_the_wire(px4):
     sp = bridge.autopilot.setpoint
     assert sp is not None and sp.kind == "attitude"
     assert sp.thrust_n == pytest.approx(bridge.autopilot.thrust_map.to_newton(0.6), rel=1e-6)
+
+
+def test_arming_refusal_is_an_event_pair_and_a_chunked_text_only_a_gcs_gets(px4):
+    """PX4's Commander: the health report (events only) then "Arming denied: Resolve system
+    health failures first" as an event and as a TAB-marked STATUSTEXT in two chunks, which
+    PX4 sends only while a GCS (or onboard controller) heartbeats on the link."""
+    _, c = px4
+    c.run(5.0)  # booted, no GCS heartbeat yet (NAV_DLL_ACT = 0 on this airframe)
+    c.command(MAV_CMD_DO_SET_MODE, 1, 6)
+    c.run(0.2)
+    c.command(MAV_CMD_ARM, 1)
+    msgs = c.run(0.2)
+    assert [a.result for a in c.acks(msgs, MAV_CMD_ARM)] == [1]  # TEMPORARILY_REJECTED
+    assert not [m for m in msgs if m.get_type() == "STATUSTEXT"]
+    events = [decode_px4_event(bytes(m.data)) for m in msgs if m.get_type() == "UNKNOWN_410"]
+    assert [e.name for e in events] == [
+        "check_modes_offboard_signal",
+        "commander_arm_denied_resolve_failures",
+    ]
+    assert events[1].sequence == (events[0].sequence + 1) % 65536
+    assert events[1].log_level == 2  # critical
+    c.gcs_heartbeat()
+    c.command(MAV_CMD_ARM, 1)
+    msgs = c.run(0.2)
+    texts = [m for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert [(t.id, t.chunk_seq) for t in texts] == [(texts[0].id, 0), (texts[0].id, 1)]
+    assert "".join(t.text for t in texts) == "Arming denied: Resolve system health failures first\t"
+    # CURRENT_EVENT_SEQUENCE (411, also not in pymavlink's dialects) rides with the heartbeat.
+    assert sum(m.get_type() == "UNKNOWN_411" for _, m in c.log) >= 5
