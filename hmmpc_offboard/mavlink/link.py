@@ -188,7 +188,11 @@ class MavutilTransport:
     def has_peer(self) -> bool:
         f = self.f
         if isinstance(f, mavutil.mavudp) and f.udp_server:
-            return f.last_address is not None
+            # pymavlink >= 2.4.4x keeps a udpin server's peers in ``clients`` (it used to
+            # be ``last_address``). Checking only the old attribute meant no HEARTBEAT ever
+            # left a udpin link: PX4 with NAV_DLL_ACT > 0 then refuses to arm ("No
+            # connection to the ground control station") and sends us no STATUSTEXT.
+            return bool(getattr(f, "clients", None)) or getattr(f, "last_address", None) is not None
         return True
 
     def close(self) -> None:

@@ -32,6 +32,7 @@ from hmmpc_offboard.runtime.config import RunnerConfig, load_runner_config
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission, load_mission
 from hmmpc_offboard.runtime.runner import LOG_COLUMNS, Phase, Runner, RunResult
+from hmmpc_offboard.runtime.supervisor import FlightSupervisor
 
 __all__ = ["FlyOptions", "ProgressPrinter", "demo", "fly"]
 
@@ -134,20 +135,7 @@ def _fly(
     model = NominalModel.from_params(params)
     cfg = _runner_config(opts.controller)
     key = load_signing_key(opts.signing_key) if opts.signing_key else None
-    log = None
-    if opts.log is not None:
-        meta = {
-            "connect": str(spec),
-            "vehicle": str(opts.vehicle),
-            "controller": cfg.controller,
-            "runner_config": repr(cfg),
-            "mission": mission.name,
-            "mission_duration_s": mission.duration_s,
-            "time_scale": opts.time_scale,
-            "started_unix_s": time.time(),
-            "phase_codes": {p.name: int(p) for p in Phase},
-        }
-        log = FlightLog(opts.log, LOG_COLUMNS, meta=meta)
+    log = _flight_log(opts, cfg, mission, str(spec))
     link = open_link(
         spec,
         source_system=opts.source_system,
@@ -171,16 +159,7 @@ def _fly(
         connect_timeout_s=opts.connect_timeout_s,
     )
     previous = signal.getsignal(signal.SIGINT)
-
-    def on_sigint(_sig: int, _frame: Any) -> None:
-        runner.interrupt()
-        stream.write(
-            "\n  Ctrl-C: landing (again: hold and exit)\n"
-            if runner.interrupts == 1
-            else "\n  Ctrl-C: hold and exit\n"
-        )
-
-    signal.signal(signal.SIGINT, on_sigint)
+    signal.signal(signal.SIGINT, _sigint_handler(runner, stream))
     try:
         if not opts.quiet:
             stream.write(
@@ -193,6 +172,47 @@ def _fly(
         link.close()
         if latencies_out is not None:
             latencies_out.extend(runner.latencies_s)
+
+
+def _sigint_handler(flight: FlightSupervisor, stream: TextIO) -> Callable[[int, Any], None]:
+    """SIGINT -> ``flight.interrupt()`` (first: land, second: hold and exit), said on ``stream``."""
+
+    def on_sigint(_sig: int, _frame: Any) -> None:
+        flight.interrupt()
+        stream.write(
+            "\n  Ctrl-C: landing (again: hold and exit)\n"
+            if flight.interrupts == 1
+            else "\n  Ctrl-C: hold and exit\n"
+        )
+
+    return on_sigint
+
+
+def _flight_log(
+    opts: FlyOptions,
+    cfg: RunnerConfig,
+    mission: Mission,
+    connect: str,
+    *,
+    backend: str | None = None,
+) -> FlightLog | None:
+    """The unopened `FlightLog` for ``opts.log`` (None: no log) with the run's metadata;
+    ``backend`` leads the metadata when given (the MAVSDK backend's logs say so)."""
+    if opts.log is None:
+        return None
+    meta = {
+        **({"backend": backend} if backend is not None else {}),
+        "connect": connect,
+        "vehicle": str(opts.vehicle),
+        "controller": cfg.controller,
+        "runner_config": repr(cfg),
+        "mission": mission.name,
+        "mission_duration_s": mission.duration_s,
+        "time_scale": opts.time_scale,
+        "started_unix_s": time.time(),
+        "phase_codes": {p.name: int(p) for p in Phase},
+    }
+    return FlightLog(opts.log, LOG_COLUMNS, meta=meta)
 
 
 def summary_lines(res: RunResult) -> list[str]:

@@ -4,7 +4,9 @@ Owns the MAVSDK user flow, written the way MAVSDK's own offboard examples are (o
 program), around the same pieces the pymavlink `Runner` uses: `StateEstimator`, the
 `Cascade` from `build_controller`, `encode_setpoint` + `ThrustMap` +
 `HoverThrustEstimator`, `Mission` / `Transition`, `TickGrid`, `FlightLog` with the runner's
-`LOG_COLUMNS` and `Phase` codes, and `RunResult`::
+`LOG_COLUMNS` and `Phase` codes, and `RunResult`; what does not depend on the link
+(controller health, limits, references, schedule, result, log rows) is the base class
+`supervisor.FlightSupervisor`, shared with the `Runner`::
 
     connect (first autopilot) -> telemetry rates + subscriptions
       -> health: is_local_position_ok and is_armable, vehicle disarmed
@@ -68,13 +70,10 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any, TextIO
 
-import numpy as np
-
 from hmmpc_offboard.control.cascade import Cascade
 from hmmpc_offboard.errors import ConfigError, LinkError
-from hmmpc_offboard.estimation import EstimatorConfig, StateEstimator, TelemetrySample
-from hmmpc_offboard.frames import euler_from_quat
-from hmmpc_offboard.mavlink.encode import AttitudeTarget, encode_setpoint, level_hover_target
+from hmmpc_offboard.estimation import TelemetrySample
+from hmmpc_offboard.mavlink.encode import AttitudeTarget, encode_setpoint
 from hmmpc_offboard.mavlink.mavsdk_link import (
     PX4,
     MavsdkCommandError,
@@ -82,21 +81,21 @@ from hmmpc_offboard.mavlink.mavsdk_link import (
     px4_custom_mode,
 )
 from hmmpc_offboard.mavlink.profiles import MASK_RATES_THRUST
-from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, ThrustMap
+from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator
 from hmmpc_offboard.model import NominalModel
-from hmmpc_offboard.runtime.clock import RunnerClock, TickGrid
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
-from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Transition
-from hmmpc_offboard.runtime.runner import LOG_COLUMNS, Phase, RunResult
-from hmmpc_offboard.trajectory import Hover
-from hmmpc_offboard.types import Reference, VehicleState
+from hmmpc_offboard.runtime.missions import Mission
+from hmmpc_offboard.runtime.supervisor import (
+    FLYING,
+    FlightSupervisor,
+    Phase,
+    RunResult,
+)
+from hmmpc_offboard.types import Reference
 
 __all__ = ["MavsdkFlight", "fly_mavsdk"]
 
-FLYING = (Phase.TAKEOFF, Phase.MISSION)
-IN_AIR = 2
-ON_GROUND = 1
 POLL_S = 0.002  # wall seconds between watchdog / wait polls
 IDLE = AttitudeTarget(MASK_RATES_THRUST, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)
 
@@ -112,12 +111,16 @@ class _Stopped(Exception):
     """Raised inside the flow's waits when the watchdog or the tick decided to stop."""
 
 
-class MavsdkFlight:
+class MavsdkFlight(FlightSupervisor):
     """Flies ``mission`` with ``config.controller`` through MAVSDK (see the module doc).
 
     Parameters as `Runner`'s; ``link`` defaults to a new `MavsdkLink` (tests may pass one
     configured differently). `run` blocks; `run_async` is the coroutine.
     """
+
+    backend_name = "mavsdk"
+    _result_has_truth = False
+    _progress_t_finite = True
 
     def __init__(
         self,
@@ -133,78 +136,32 @@ class MavsdkFlight:
         connect_timeout_s: float = 30.0,
         link: MavsdkLink | None = None,
     ) -> None:
-        self.model = model
-        self.mission = mission
-        self.cfg = config or RunnerConfig()
-        if self.cfg.output != "rate":
+        cfg = config or RunnerConfig()
+        if cfg.output != "rate":
             raise ConfigError(
-                f"runner.output = {self.cfg.output!r}: the MAVSDK backend flies body-rate "
+                f"runner.output = {cfg.output!r}: the MAVSDK backend flies body-rate "
                 "setpoints only (Offboard.set_attitude_rate); use output = 'rate' or "
                 "--backend pymavlink"
             )
-        self.log = log
-        if controller_factory is None:
-            from hmmpc_offboard.controllers import build_controller
-
-            def controller_factory(name: str) -> Cascade:
-                return build_controller(
-                    name,
-                    model,
-                    output="rate",
-                    inner_hz=self.cfg.rate_hz,
-                    angle=self.cfg.angle.angle_config(self.cfg.rate_hz),
-                )
-
-        self._factory = controller_factory
-        self.clock = RunnerClock(wall, time_scale)
-        self.wall = wall
-        self.progress = progress
-        self.connect_timeout_s = connect_timeout_s
+        super().__init__(
+            model,
+            mission,
+            cfg,
+            log=log,
+            controller_factory=controller_factory,
+            time_scale=time_scale,
+            wall=wall,
+            progress=progress,
+            connect_timeout_s=connect_timeout_s,
+        )
         self.link = link or MavsdkLink(wall=wall)
         self.tel = self.link.adapter
-        fs = self.cfg.failsafe
-        self.est = StateEstimator(
-            EstimatorConfig(
-                attitude_max_age_s=fs.attitude_max_age_s,
-                position_max_age_s=fs.position_max_age_s,
-            )
-        )
-        self.grid = TickGrid(self.cfg.rate_hz)
-        self.phase = Phase.SETUP
-        self.result: RunResult | None = None
-        self.events: list[tuple[float, str]] = []
-        self.thrust_map = ThrustMap(model.hover_thrust_n, 0.5)
-        self.hte: HoverThrustEstimator | None = None
-        self.ctrl: Cascade | None = None
-        self.fallback: Cascade | None = None
-        self.using_fallback = False
-        self._bad_ticks = 0
-        self._nonfinite_seen = 0
-        self._rejected_seen = 0
-        self.streaming = False
-        self._stream_kind = "idle"  # idle | control | level
-        self._hold_ref: Hover | None = None
-        self._phase_w = 0.0
-        self._phase_t: float | None = None
-        self._origin = np.zeros(3)
-        self._takeoff: Transition | None = None
-        self._placed: PlacedMission | None = None
-        self._t_mission0: float | None = None
         self._mission_done = False
-        self._sq_err = np.zeros(3)
-        self._n_err = 0
-        self.latencies_s: list[float] = []
-        self._last_state: VehicleState | None = None
-        self._last_ref: Reference | None = None
-        self._last_progress = -math.inf
         self._offboard_started = False
-        self.interrupts = 0
         self._stop: _Stop | None = None
         self._handling: _Stop | None = None
         self._stop_event: asyncio.Event | None = None
         self._att_event: asyncio.Event | None = None
-        self._ground_since: float | None = None
-        self._disarm_sent = False
         self._text_mark = 0
         self._bg: set[asyncio.Future[None]] = set()
         # Serialises setpoints and Offboard.stop(): MAVSDK calls run on executor threads, and
@@ -221,10 +178,6 @@ class MavsdkFlight:
     def run(self, url: str) -> RunResult:
         """Fly (blocking). ``url``: a MAVSDK connection string (`ConnectionSpec.to_mavsdk`)."""
         return asyncio.run(self.run_async(url))
-
-    def interrupt(self) -> None:
-        """Ctrl-C: first -> land; second -> hold and exit. Safe from a signal handler."""
-        self.interrupts += 1
 
     async def run_async(self, url: str) -> RunResult:
         self._stop_event = asyncio.Event()
@@ -411,25 +364,10 @@ class MavsdkFlight:
         self._finish(outcome, why)
         raise _Stopped  # ends the flow; nothing left to handle
 
-    def _begin_takeoff(self) -> None:
-        s = self.est.state() or self._last_state
-        assert s is not None and self.ctrl is not None
-        self._origin = s.pos_ned.copy()
-        self._placed = self.mission.placed(self._origin)
-        start = self._placed.at(0.0)
-        yaw0 = float(euler_from_quat(s.q_ned_frd)[2])
-        self._takeoff = Transition.for_speed(
-            s.pos_ned, start.pos_ned, yaw0, start.yaw_rad, self.cfg.takeoff_speed_m_s
-        )
-        self.ctrl.reset()
-        self._stream_kind = "control"
-        self._enter(Phase.TAKEOFF)
-        self._phase_t = None  # set by the next tick (autopilot time)
-
     async def _land(self, outcome: str, why: str) -> None:
         s = self._last_state
         if s is not None and self._hold_ref is None:
-            self._hold_ref = Hover(tuple(float(x) for x in s.pos_ned))  # type: ignore[arg-type]
+            self._hold_at(s)
         if self.phase != Phase.LAND:
             self._enter(Phase.LAND)
         fs = self.cfg.failsafe
@@ -493,14 +431,7 @@ class MavsdkFlight:
         if not self.tel.armed:
             self._event("disarmed: landed")
             return True
-        now = self.clock.watchdog_s()
-        if self.tel.landed_state == ON_GROUND:
-            if self._ground_since is None:
-                self._ground_since = now
-            elif now - self._ground_since > 5.0 and not self._disarm_sent:
-                self._disarm_sent = True
-                self._event("on the ground but armed: disarming")
-                self._bg.add(asyncio.ensure_future(self._quiet(self.link.disarm())))
+        self._disarm_if_grounded(self.clock.watchdog_s(), self.tel.landed_state)
         return False
 
     async def _quiet(self, aw: Awaitable[Any]) -> None:
@@ -667,12 +598,7 @@ class MavsdkFlight:
             assert self._att_event is not None
             self._att_event.set()
         elif s.kind == "imu" and self.hte is not None and s.accel_frd is not None:
-            airborne = (
-                self.phase == Phase.MISSION
-                or (self.phase == Phase.TAKEOFF and self._phase_age_t() > 3.0)
-            ) and self.tel.landed_state in (IN_AIR, 0)
-            if self.hte.update(-float(s.accel_frd[2]), s.t_s, airborne=airborne):
-                self.thrust_map.set_hover_norm(self.hte.h)
+            self._feed_hover_estimator(s, self._phase_age_t(), self.tel.landed_state)
 
     def _on_mode(self, mode: str) -> None:
         if self._guard_fired is not None:  # the Hold is the stall guard's, not a pilot's
@@ -698,10 +624,7 @@ class MavsdkFlight:
         return 0.0 if self._phase_t is None or not math.isfinite(t) else t - self._phase_t
 
     async def _tick(self, t: float) -> None:
-        state = self.est.state()
-        if self._phase_t is None:
-            self._phase_t = t
-        self._last_state = state
+        state = self._tick_state(t)
         target: AttitudeTarget | None = None
         ref: Reference | None = None
         ctrl_s = math.nan
@@ -709,23 +632,14 @@ class MavsdkFlight:
         if self.phase in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM):
             target = IDLE
         elif self.streaming and self._stream_kind == "control" and state is not None:
-            ref = self._reference(t, state)
-            c0 = time.perf_counter()
-            ctrl = self.fallback if self.using_fallback else self.ctrl
-            assert ctrl is not None
-            out = ctrl.update(state, ref, t)
-            ctrl_s = time.perf_counter() - c0
-            infos = ctrl.solve_infos()
+            ref, ctrl, out, infos, ctrl_s = self._run_controller(t, state)
             target = encode_setpoint(out, self.thrust_map)
             if self.phase in FLYING:
                 self._controller_health(ctrl, infos, target)
                 self._flight_checks(state)
         elif self.streaming:
             target = self._level_target(state)
-        if self.phase == Phase.MISSION and ref is not None and state is not None:
-            e = state.pos_ned - ref.pos_ned
-            self._sq_err += e * e
-            self._n_err += 1
+        self._score(state, ref)
         sent = None
         if target is not None and self.streaming and self.result is None:
             if not target.finite():
@@ -753,97 +667,6 @@ class MavsdkFlight:
                 self._event(f"{exc} ({self.link.send_errors} so far)")
             return False
 
-    def _reference(self, t: float, state: VehicleState) -> Reference:
-        if self._hold_ref is not None:
-            return self._hold_ref.at(t)
-        if self.phase == Phase.MISSION and self._placed is not None:
-            assert self._t_mission0 is not None
-            return self._placed.at(t - self._t_mission0)
-        if self._takeoff is not None and self._phase_t is not None:
-            return self._takeoff.at(t - self._phase_t)
-        return Hover(tuple(state.pos_ned)).at(t)  # type: ignore[arg-type]
-
-    def _level_target(self, state: VehicleState | None) -> AttitudeTarget:
-        s = state or self._last_state
-        yaw = float(euler_from_quat(s.q_ned_frd)[2]) if s is not None else 0.0
-        return level_hover_target(yaw, self.thrust_map.hover_norm)
-
-    def _schedule(self, t: float) -> None:
-        if self.phase == Phase.TAKEOFF and self._takeoff is not None and self._phase_t is not None:
-            if t - self._phase_t >= self._takeoff.T + self.cfg.settle_s:
-                self._t_mission0 = t
-                self._enter(Phase.MISSION)
-                self._phase_t = t
-        elif self.phase == Phase.MISSION and self._t_mission0 is not None:
-            if t - self._t_mission0 >= self.mission.duration_s and not self._mission_done:
-                self._event("mission complete")
-                s = self._last_state
-                if s is not None:
-                    self._hold_ref = Hover(tuple(float(x) for x in s.pos_ned))  # type: ignore[arg-type]
-                self._mission_done = True
-                self._enter(Phase.LAND)
-
-    # -- health and limits (as the runner's) ----------------------------------------------------
-    def _controller_health(self, ctrl: Cascade, infos: dict[str, Any], tgt: AttitudeTarget) -> None:
-        bad = not all(getattr(i, "ok", True) for i in infos.values())
-        if ctrl.non_finite_count > self._nonfinite_seen:
-            self._nonfinite_seen = ctrl.non_finite_count
-            bad = True
-        if ctrl.rejected_input_count > self._rejected_seen:
-            self._rejected_seen = ctrl.rejected_input_count
-            bad = True
-        if not tgt.finite():
-            bad = True
-        self._bad_ticks = self._bad_ticks + 1 if bad else 0
-        if self._bad_ticks < self.cfg.failsafe.solver_failures:
-            return
-        self._bad_ticks = 0
-        if not self.using_fallback and self.fallback is not None:
-            self._event(
-                f"controller {self.cfg.controller} failing: switching to {self.cfg.fallback}"
-            )
-            self.fallback.reset()
-            self.using_fallback = True
-            self._nonfinite_seen = self.fallback.non_finite_count
-            self._rejected_seen = self.fallback.rejected_input_count
-            return
-        self._stream_kind = "level"
-        self._request_stop(
-            _Stop("failsafe", "controller failing (non-finite output or solver failures)")
-        )
-
-    def _flight_checks(self, s: VehicleState) -> None:
-        lim = self.cfg.limits
-        q = s.q_ned_frd
-        tilt = math.acos(min(1.0, max(-1.0, 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))))
-        if tilt > math.radians(lim.max_tilt_deg):
-            self._stream_kind = "level"
-            self._request_stop(
-                _Stop("failsafe", f"tilt {math.degrees(tilt):.0f} deg beyond {lim.max_tilt_deg:g}")
-            )
-            return
-        rate = float(np.max(np.abs(s.omega_frd)))
-        if rate > lim.max_rate_rad_s:
-            self._stream_kind = "level"
-            self._request_stop(
-                _Stop("failsafe", f"body rate {rate:.1f} rad/s beyond {lim.max_rate_rad_s:g}")
-            )
-            return
-        why = self.cfg.geofence.breach(s.pos_ned - self._origin)
-        if why is not None:
-            self._hold_ref = Hover(tuple(float(x) for x in s.pos_ned))  # type: ignore[arg-type]
-            self._request_stop(_Stop("failsafe", f"geofence: {why}", stream="control"))
-
-    def _check_mission_in_fence(self) -> None:
-        fence = self.cfg.geofence
-        m = self.mission
-        if m.origin != "takeoff":
-            return
-        for t in np.arange(0.0, m.duration_s + 1e-9, 0.1):
-            why = fence.breach(m.reference.at(float(t)).pos_ned)
-            if why is not None:
-                raise ConfigError(f"mission {m.name!r} leaves the geofence at t = {t:.1f} s: {why}")
-
     # -- watchdog (wall time x time_scale) ------------------------------------------------------
     async def _watchdog(self) -> None:
         while self.result is None:
@@ -867,7 +690,7 @@ class MavsdkFlight:
                 )
             if self.log is not None:
                 self.log.tick()
-            self._report_progress()
+            self._report_progress(self.clock.watchdog_s())
 
     def _stall_guard(self) -> None:
         """Thread: no setpoint for 2 x ``telemetry_timeout_s`` (autopilot seconds) while
@@ -893,33 +716,58 @@ class MavsdkFlight:
                 self._guard_result = f"stall guard: {exc}"
             return
 
-    def _telemetry_stale(self) -> bool:
-        if self.est.stale_sources():
-            return True
-        age = (self.wall() - self.tel.att_rx_wall) * self.clock.time_scale
-        return age > self.cfg.failsafe.telemetry_timeout_s
+    # -- the supervisor's hooks -----------------------------------------------------------------
+    def _failsafe(self, reason: str, stream: str) -> None:
+        # A level failsafe judged the controller's output unfit: the ticks until the stop is
+        # handled stream level. A geofence failsafe keeps the controller (holding).
+        if stream == "level":
+            self._stream_kind = "level"
+        self._request_stop(_Stop("failsafe", reason, stream=stream))
 
-    def _stale_text(self) -> str:
-        ages = self.est.ages()
-        age = (self.wall() - self.tel.att_rx_wall) * self.clock.time_scale
-        return (
-            f"attitude {ages['attitude']:.2f} s, position {ages['position']:.2f} s old "
-            f"(last attitude {age:.2f} s ago)"
-        )
+    def _mission_complete(self) -> None:
+        if self._mission_done:
+            return
+        self._event("mission complete")
+        s = self._last_state
+        if s is not None:
+            self._hold_at(s)
+        # The flow lands (it waits for _mission_done); the tick only marks the phase.
+        self._mission_done = True
+        self._enter(Phase.LAND)
+
+    def _disarm(self) -> None:
+        self._bg.add(asyncio.ensure_future(self._quiet(self.link.disarm())))
+
+    def _attitude_rx_wall(self) -> float:
+        return self.tel.att_rx_wall
+
+    def _mode_name(self) -> str:
+        return self.tel.flight_mode
+
+    def _armed(self) -> bool:
+        return bool(self.tel.armed)
+
+    def _status_row(self) -> dict[str, Any]:
+        # No rx_bytes: MAVSDK does not expose it.
+        return {
+            "custom_mode": px4_custom_mode(self.tel.flight_mode),
+            "armed": self.tel.armed,
+            "landed_state": self.tel.landed_state,
+        }
+
+    def _setpoints_total(self) -> int:
+        return self.link.setpoints_sent
+
+    def _send_stats(self) -> dict[str, Any]:
+        return {"send_errors": self.link.send_errors}
+
+    def _link_stats(self) -> dict[str, Any]:
+        return {"telemetry_counts": dict(self.tel.counts)}
 
     # -- bookkeeping ----------------------------------------------------------------------------
     def _enter(self, ph: Phase) -> None:
-        self.phase = ph
-        self._phase_w = self.clock.watchdog_s()
-        if ph != Phase.TAKEOFF:
-            t = self.est.t_newest_s
-            self._phase_t = t if math.isfinite(t) else None
         self._text_mark = self.tel.texts_total
-        self._event(f"phase {ph.name}")
-
-    def _event(self, text: str) -> None:
-        t = self.est.t_newest_s
-        self.events.append((t if math.isfinite(t) else 0.0, text))
+        super()._enter(ph)
 
     def _texts(self) -> str:
         texts = self.tel.texts_since(self._text_mark)[-3:]
@@ -931,135 +779,9 @@ class MavsdkFlight:
         if self.result is not None:
             return
         self.streaming = False
-        rmse = np.sqrt(self._sq_err / self._n_err).tolist() if self._n_err else None
-        lat = np.array(self.latencies_s) if self.latencies_s else np.array([np.nan])
-        self.result = RunResult(
-            outcome=outcome,
-            reason=reason,
-            phase=self.phase.name,
-            safe_mode=safe,
-            confirmed=confirmed,
-            final_mode=self.tel.flight_mode,
-            mission_rmse_m=rmse,
-            stats={
-                "backend": "mavsdk",
-                "ticks": self.grid.ticks,
-                "missed_ticks": self.grid.missed,
-                "max_tick_interval_s": self.grid.max_interval_s,
-                "setpoints_sent": self.link.setpoints_sent,
-                "send_errors": self.link.send_errors,
-                "latency_median_s": float(np.median(lat)),
-                "latency_p99_s": float(np.percentile(lat, 99)),
-                "hover_thrust": self.thrust_map.hover_norm,
-                "fallback_used": self.using_fallback,
-                "telemetry_counts": dict(self.tel.counts),
-                "mission_samples": self._n_err,
-                "mission_start_s": self._t_mission0,
-            },
-        )
-        self._event(f"end: {outcome}: {reason}")
-        self.phase = Phase.DONE
+        super()._finish(outcome, reason, safe=safe, confirmed=confirmed)
         if self._att_event is not None:
             self._att_event.set()  # let the control loop see the end
-
-    def _close_log(self) -> None:
-        if self.log is None:
-            return
-        r = self.result
-        res = None
-        if r is not None:
-            res = {
-                "outcome": r.outcome, "reason": r.reason, "phase": r.phase,
-                "safe_mode": r.safe_mode, "confirmed": r.confirmed, "final_mode": r.final_mode,
-                "mission_rmse_m": r.mission_rmse_m, "stats": r.stats,
-            }  # fmt: skip
-        self.log.update_meta(events=self.events, result=res, backend="mavsdk")
-        self.log.close()
-
-    def _report_progress(self) -> None:
-        now = self.clock.watchdog_s()
-        if self.progress is None or now - self._last_progress < 1.0:
-            return
-        self._last_progress = now
-        s, r = self._last_state, self._last_ref
-        err = float(np.linalg.norm(s.pos_ned - r.pos_ned)) if (s is not None and r) else None
-        t = self.est.t_newest_s
-        self.progress(
-            {
-                "phase": self.phase.name,
-                "t_s": t if math.isfinite(t) else 0.0,
-                "t_mission_s": (t - self._t_mission0) if self._t_mission0 is not None else None,
-                "mission_s": self.mission.duration_s,
-                "err_m": err,
-                "alt_m": -float(s.pos_ned[2] - self._origin[2]) if s is not None else None,
-                "mode": self.tel.flight_mode,
-                "armed": bool(self.tel.armed),
-                "hover": self.thrust_map.hover_norm,
-            }
-        )
-
-    def _log_row(
-        self,
-        t: float,
-        s: VehicleState | None,
-        ref: Reference | None,
-        tgt: AttitudeTarget | None,
-        infos: dict[str, Any],
-        ctrl_s: float,
-    ) -> None:
-        self._last_ref = ref
-        if self.log is None:
-            return
-        ages = self.est.ages()
-        row: dict[str, Any] = {
-            "t_s": t,
-            "wall_s": self.wall(),
-            "phase": int(self.phase),
-            "custom_mode": px4_custom_mode(self.tel.flight_mode),
-            "armed": self.tel.armed,
-            "landed_state": self.tel.landed_state,
-            "hover_thrust": self.thrust_map.hover_norm,
-            "controller_fallback": self.using_fallback,
-            "ctrl_s": ctrl_s,
-            "latency_s": self.wall() - self.tel.att_rx_wall if tgt is not None else None,
-            "tick_interval_s": self.grid.max_interval_s,
-            "missed_ticks": self.grid.missed,
-            "setpoints_sent": self.link.setpoints_sent,
-            "att_age_s": ages["attitude"],
-            "pos_age_s": ages["position"],
-        }
-        if s is not None:
-            rpy = euler_from_quat(s.q_ned_frd)
-            for k, v in zip(("pos_n_m", "pos_e_m", "pos_d_m"), s.pos_ned, strict=True):
-                row[k] = v
-            for k, v in zip(("vel_n_m_s", "vel_e_m_s", "vel_d_m_s"), s.vel_ned, strict=True):
-                row[k] = v
-            for k, v in zip(("q_w", "q_x", "q_y", "q_z"), s.q_ned_frd, strict=True):
-                row[k] = v
-            for k, v in zip(
-                ("omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s"), s.omega_frd, strict=True
-            ):
-                row[k] = v
-            row["roll_rad"], row["pitch_rad"], row["yaw_rad"] = (float(x) for x in rpy)
-        if ref is not None:
-            row["ref_n_m"], row["ref_e_m"], row["ref_d_m"] = (float(x) for x in ref.pos_ned)
-            row["ref_yaw_rad"] = ref.yaw_rad
-            if s is not None:
-                row["err_m"] = float(np.linalg.norm(s.pos_ned - ref.pos_ned))
-        if tgt is not None:
-            row["sp_type_mask"] = tgt.type_mask
-            row["sp_q_w"], row["sp_q_x"], row["sp_q_y"], row["sp_q_z"] = tgt.q
-            row["sp_rate_x_rad_s"] = tgt.body_roll_rate
-            row["sp_rate_y_rad_s"] = tgt.body_pitch_rate
-            row["sp_rate_z_rad_s"] = tgt.body_yaw_rate
-            row["sp_thrust"] = tgt.thrust
-            row["sp_thrust_n"] = self.thrust_map.to_newtons(tgt.thrust)
-        for key in ("position", "attitude"):
-            info = infos.get(key)
-            if info is not None:
-                row[f"solve_{key}_ok"] = bool(info.ok)
-                row[f"solve_{key}_s"] = info.solve_time_s
-        self.log.append(row)
 
 
 # -- what `hmmpc fly --backend mavsdk` calls -------------------------------------------------------
@@ -1078,7 +800,12 @@ def fly_mavsdk(
     ``add_any_connection``; an autopilot started from the hook is heard from its next
     packet on, as PX4 keeps sending to its configured remote port)."""
     from hmmpc_offboard.mavlink.connection import parse_connection
-    from hmmpc_offboard.runtime.app import ProgressPrinter, _runner_config
+    from hmmpc_offboard.runtime.app import (
+        ProgressPrinter,
+        _flight_log,
+        _runner_config,
+        _sigint_handler,
+    )
     from sim_bridge.params import load_vehicle
 
     if opts.signing_key:
@@ -1096,21 +823,7 @@ def fly_mavsdk(
     params = load_vehicle(opts.vehicle)
     model = NominalModel.from_params(params)
     cfg = _runner_config(opts.controller)
-    log = None
-    if opts.log is not None:
-        meta = {
-            "backend": "mavsdk",
-            "connect": url,
-            "vehicle": str(opts.vehicle),
-            "controller": cfg.controller,
-            "runner_config": repr(cfg),
-            "mission": mission.name,
-            "mission_duration_s": mission.duration_s,
-            "time_scale": opts.time_scale,
-            "started_unix_s": time.time(),
-            "phase_codes": {p.name: int(p) for p in Phase},
-        }
-        log = FlightLog(opts.log, LOG_COLUMNS, meta=meta)
+    log = _flight_log(opts, cfg, mission, url, backend=MavsdkFlight.backend_name)
     link = MavsdkLink(
         heartbeat=opts.heartbeat,
         source_system=opts.source_system,
@@ -1127,18 +840,9 @@ def fly_mavsdk(
         link=link,
     )
     previous = signal.getsignal(signal.SIGINT)
-
-    def on_sigint(_sig: int, _frame: Any) -> None:
-        flight.interrupt()
-        stream.write(
-            "\n  Ctrl-C: landing (again: hold and exit)\n"
-            if flight.interrupts == 1
-            else "\n  Ctrl-C: hold and exit\n"
-        )
-
     in_main = _is_main_thread()
     if in_main:
-        signal.signal(signal.SIGINT, on_sigint)
+        signal.signal(signal.SIGINT, _sigint_handler(flight, stream))
     try:
         if not opts.quiet:
             stream.write(

@@ -30,6 +30,10 @@ the estimator, the controller or any failsafe.
 Time: the loop is driven by telemetry. Setpoints go out on a fixed-rate grid of autopilot
 time (`TickGrid`), computed as soon as the telemetry that completes a tick arrives;
 watchdog timeouts run on wall time x ``time_scale`` (see `runtime.clock`).
+
+What does not depend on the link (controller health and fallback, tilt / rate / geofence
+limits, references, the take-off -> mission schedule, the result, progress and log rows) is
+`supervisor.FlightSupervisor`'s, shared with the MAVSDK backend.
 """
 
 from __future__ import annotations
@@ -39,32 +43,23 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Any
 
 import numpy as np
 
 from hmmpc_offboard.control.cascade import Cascade
-from hmmpc_offboard.errors import ConfigError
-from hmmpc_offboard.estimation import EstimatorConfig, StateEstimator, TelemetrySample
-from hmmpc_offboard.frames import euler_from_quat
+from hmmpc_offboard.estimation import TelemetrySample
 from hmmpc_offboard.mavlink.decode import (
-    IN_AIR,
-    ON_GROUND,
     Ack,
     GroundTruth,
     Health,
     Heartbeat,
     HomePosition,
     LandedState,
+    Px4Event,
     StatusText,
 )
-from hmmpc_offboard.mavlink.encode import (
-    AttitudeTarget,
-    climb_rate_thrust,
-    encode_setpoint,
-    level_hover_target,
-)
+from hmmpc_offboard.mavlink.encode import AttitudeTarget, climb_rate_thrust, encode_setpoint
 from hmmpc_offboard.mavlink.link import Link, PendingCommand
 from hmmpc_offboard.mavlink.profiles import (
     GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST,
@@ -72,15 +67,22 @@ from hmmpc_offboard.mavlink.profiles import (
     AutopilotProfile,
     make_profile,
 )
-from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, ThrustMap
+from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator
 from hmmpc_offboard.model import NominalModel
-from hmmpc_offboard.runtime.clock import RunnerClock, TickGrid
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
-from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Transition
-from hmmpc_offboard.trajectory import Hover
+from hmmpc_offboard.runtime.missions import Mission
+from hmmpc_offboard.runtime.supervisor import (
+    FLYING,
+    LOG_COLUMNS,
+    FlightSupervisor,
+    Phase,
+    RunResult,
+)
 from hmmpc_offboard.types import Reference, VehicleState
 
+# LOG_COLUMNS, Phase and RunResult live in `supervisor` (shared with the MAVSDK backend);
+# this module keeps exporting them: it is where callers have always imported them from.
 __all__ = ["LOG_COLUMNS", "Phase", "RunResult", "Runner"]
 
 MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED, MSG_HIGHRES_IMU = 31, 32, 105
@@ -89,59 +91,6 @@ MSG_HIL_STATE_QUATERNION, MSG_HOME_POSITION = 115, 242
 PROBE_ARM_S = 5.0
 BOOT_WAIT_S = 30.0
 RETRY_INTERVAL_S = 1.0
-
-
-class Phase(IntEnum):
-    SETUP = 0
-    WAIT_ESTIMATE = 1
-    PRESTREAM = 2
-    SET_MODE = 3
-    ARM = 4
-    TAKEOFF = 5
-    MISSION = 6
-    LAND = 7
-    FAILSAFE = 8
-    LINK_LOST = 9
-    DONE = 10
-
-
-FLYING = (Phase.TAKEOFF, Phase.MISSION)
-
-LOG_COLUMNS = [
-    "t_s", "wall_s", "phase", "custom_mode", "armed", "landed_state",
-    "pos_n_m", "pos_e_m", "pos_d_m", "vel_n_m_s", "vel_e_m_s", "vel_d_m_s",
-    "q_w", "q_x", "q_y", "q_z", "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s",
-    "roll_rad", "pitch_rad", "yaw_rad",
-    "ref_n_m", "ref_e_m", "ref_d_m", "ref_yaw_rad", "err_m",
-    "sp_type_mask", "sp_q_w", "sp_q_x", "sp_q_y", "sp_q_z",
-    "sp_rate_x_rad_s", "sp_rate_y_rad_s", "sp_rate_z_rad_s", "sp_thrust", "sp_thrust_n",
-    "hover_thrust", "controller_fallback", "solve_position_ok", "solve_position_s",
-    "solve_attitude_ok", "solve_attitude_s", "ctrl_s", "latency_s", "tick_interval_s",
-    "missed_ticks", "rx_bytes", "setpoints_sent", "att_age_s", "pos_age_s",
-    "truth_pos_n_m", "truth_pos_e_m", "truth_pos_d_m",
-    "truth_vel_n_m_s", "truth_vel_e_m_s", "truth_vel_d_m_s", "truth_err_m",
-]  # fmt: skip
-
-
-@dataclass
-class RunResult:
-    """How a run ended. ``outcome``: completed, failsafe, link_lost, pilot, refused,
-    interrupted, aborted."""
-
-    outcome: str
-    reason: str
-    phase: str
-    safe_mode: str | None = None
-    confirmed: bool = False
-    final_mode: str = ""
-    mission_rmse_m: list[float] | None = None
-    stats: dict[str, Any] = field(default_factory=dict)
-    # Ground truth (SITL): the true trajectory's RMSE vs the reference (N, E, D), or None.
-    truth_rmse_m: list[float] | None = None
-
-    @property
-    def ok(self) -> bool:
-        return self.outcome == "completed"
 
 
 @dataclass
@@ -155,7 +104,7 @@ class _ModeRequest:
     acks: list[str] = field(default_factory=list)
 
 
-class Runner:
+class Runner(FlightSupervisor):
     """Flies ``mission`` with ``config.controller`` over ``link``.
 
     Parameters
@@ -188,91 +137,44 @@ class Runner:
         connect_timeout_s: float = 30.0,
     ) -> None:
         self.link = link
-        self.model = model
-        self.mission = mission
-        self.cfg = config or RunnerConfig()
-        self.log = log
-        if controller_factory is None:
-            from hmmpc_offboard.controllers import build_controller
-
-            def controller_factory(name: str) -> Cascade:
-                return build_controller(
-                    name,
-                    model,
-                    output=self.cfg.output,  # type: ignore[arg-type]
-                    inner_hz=self.cfg.rate_hz,
-                    angle=self.cfg.angle.angle_config(self.cfg.rate_hz),
-                )
-
-        self._factory = controller_factory
-        self.clock = RunnerClock(wall, time_scale)
-        self.wall = wall
-        self.ardupilot_gps = ardupilot_gps
-        self.progress = progress
-        self.connect_timeout_s = connect_timeout_s
-        fs = self.cfg.failsafe
-        self.est = StateEstimator(
-            EstimatorConfig(
-                attitude_max_age_s=fs.attitude_max_age_s,
-                position_max_age_s=fs.position_max_age_s,
-            )
+        super().__init__(
+            model,
+            mission,
+            config,
+            log=log,
+            controller_factory=controller_factory,
+            time_scale=time_scale,
+            wall=wall,
+            progress=progress,
+            connect_timeout_s=connect_timeout_s,
         )
-        self.grid = TickGrid(self.cfg.rate_hz)
-        self.phase = Phase.SETUP
-        self.result: RunResult | None = None
-        self.events: list[tuple[float, str]] = []
+        self.ardupilot_gps = ardupilot_gps
         self.profile: AutopilotProfile | None = None
-        self.thrust_map = ThrustMap(model.hover_thrust_n, 0.5)
-        self.hte: HoverThrustEstimator | None = None
-        self.climb_rate_mode = False
         self._speed_up_m_s, self._speed_dn_m_s = 2.5, 1.5
-        self.ctrl: Cascade | None = None
-        self.fallback: Cascade | None = None
-        self.using_fallback = False
-        self._bad_ticks = 0
-        self._nonfinite_seen = 0
-        self._rejected_seen = 0
-        self.streaming = False
-        self._stream_kind = "idle"  # idle | control | level
-        self._hold_ref: Hover | None = None
         self._mode_req: _ModeRequest | None = None
         self._arm_pending: PendingCommand | None = None
         self._arm_attempts = 0
         self._arm_sent_at = -math.inf
         self._arm_acks: list[str] = []
-        self._phase_w = 0.0
-        self._phase_t: float | None = None
         self._new_attitude = False
         self._last_att_wall = -math.inf
         self._att_rx_wall = 0.0
         self.landed_state = 0
         self.health: Health | None = None
-        self.interrupts = 0
-        self._origin = np.zeros(3)
-        self._takeoff: Transition | None = None
-        self._placed: PlacedMission | None = None
-        self._t_mission0: float | None = None
-        self._sq_err = np.zeros(3)
-        self._n_err = 0
         self.home: HomePosition | None = None
         self.truth: GroundTruth | None = None  # newest sample (never fed to control)
         self._truth_ned: np.ndarray | None = None
         self._truth_sq_err = np.zeros(3)
         self._truth_n = 0
         self.truth_samples = 0
-        self._last_progress = -math.inf
         self._last_tick_wall = -math.inf
         self.setpoints_sent = 0
-        self.latencies_s: list[float] = []
         self._statustext_mark = 0
+        self._said: dict[str, float] = {}  # autopilot text -> wall time last logged
         self._failsafe_reason = ""
         self._outcome_pending = ""
         self._link_lost_at = 0.0
-        self._disarm_sent = False
-        self._ground_since: float | None = None
         self._last_target: AttitudeTarget | None = None
-        self._last_state: VehicleState | None = None
-        self._last_ref: Reference | None = None
 
     # -- public ---------------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -290,14 +192,8 @@ class Runner:
         assert self.result is not None
         return self.result
 
-    def interrupt(self) -> None:
-        """Ctrl-C: first -> land; second -> hold and exit."""
-        self.interrupts += 1
-
     def close(self) -> None:
-        if self.log is not None:
-            self.log.update_meta(events=self.events, result=self._result_dict())
-            self.log.close()
+        self._close_log()
 
     # -- setup (blocking; nothing streams yet) ------------------------------------------------
     def setup(self) -> None:
@@ -369,17 +265,6 @@ class Runner:
             link.command(512, float(MSG_HOME_POSITION), timeout_s=0.5)  # origin of the frame
         self._enter(Phase.WAIT_ESTIMATE)
 
-    def _check_mission_in_fence(self) -> None:
-        # Only take-off-relative missions can be checked before the origin is known.
-        fence = self.cfg.geofence
-        m = self.mission
-        if m.origin != "takeoff":
-            return
-        for t in np.arange(0.0, m.duration_s + 1e-9, 0.1):
-            why = fence.breach(m.reference.at(float(t)).pos_ned)
-            if why is not None:
-                raise ConfigError(f"mission {m.name!r} leaves the geofence at t = {t:.1f} s: {why}")
-
     # -- loop -----------------------------------------------------------------------------------
     def step(self, timeout_s: float = 0.0) -> bool:
         """One loop iteration. Returns False once the run has ended."""
@@ -409,12 +294,8 @@ class Runner:
                 self._last_att_wall = self.wall()
                 self._att_rx_wall = self._last_att_wall
             elif d.kind == "imu" and self.hte is not None and d.accel_frd is not None:
-                airborne = (
-                    self.phase == Phase.MISSION
-                    or (self.phase == Phase.TAKEOFF and self._phase_age_t(d.t_s) > 3.0)
-                ) and self.landed_state in (IN_AIR, 0)  # 0: no EXTENDED_SYS_STATE
-                if self.hte.update(-float(d.accel_frd[2]), d.t_s, airborne=airborne):
-                    self.thrust_map.set_hover_norm(self.hte.h)
+                # landed_state 0: no EXTENDED_SYS_STATE
+                self._feed_hover_estimator(d, self._phase_age_t(d.t_s), self.landed_state)
         elif isinstance(d, GroundTruth):
             self._on_truth(d)
         elif isinstance(d, HomePosition):
@@ -423,8 +304,13 @@ class Runner:
             self.landed_state = d.landed_state
         elif isinstance(d, Health):
             self.health = d
-        elif isinstance(d, StatusText):
-            self._event(f"autopilot: {d.text}")
+        elif isinstance(d, StatusText | Px4Event):
+            # PX4 says many things twice (an EVENT and its STATUSTEXT twin): log each once.
+            now = self.wall()
+            last = self._said.get(d.text)
+            self._said[d.text] = now
+            if last is None or now - last > 2.0:
+                self._event(f"autopilot: {d.text}")
         elif isinstance(d, Heartbeat):
             # The pilot (or a GCS, or the autopilot's failsafe) took over: stop before the
             # next tick can send another setpoint.
@@ -456,10 +342,7 @@ class Runner:
 
     # -- the tick: state -> setpoint ------------------------------------------------------------
     def _tick(self, t: float) -> None:
-        state = self.est.state()
-        if self._phase_t is None:
-            self._phase_t = t
-        self._last_state = state
+        state = self._tick_state(t)
         target: AttitudeTarget | None = None
         ref: Reference | None = None
         ctrl_s = math.nan
@@ -471,13 +354,7 @@ class Runner:
                 self._request_mode(self.profile.offboard_mode, "offboard")  # type: ignore[union-attr]
                 self._enter(Phase.SET_MODE)
         elif self.streaming and self._stream_kind == "control" and state is not None:
-            ref = self._reference(t, state)
-            c0 = time.perf_counter()
-            ctrl = self.fallback if self.using_fallback else self.ctrl
-            assert ctrl is not None
-            out = ctrl.update(state, ref, t)
-            ctrl_s = time.perf_counter() - c0
-            infos = ctrl.solve_infos()
+            ref, ctrl, out, infos, ctrl_s = self._run_controller(t, state)
             override = self._climb_rate(state, ref) if self.climb_rate_mode else None
             target = encode_setpoint(out, self.thrust_map, thrust_override=override)
             if self.phase in FLYING:
@@ -488,10 +365,7 @@ class Runner:
                 target = self._level_target(state)
         elif self.streaming and (self._stream_kind == "level" or state is None):
             target = self._level_target(state)
-        if self.phase == Phase.MISSION and ref is not None and state is not None:
-            e = state.pos_ned - ref.pos_ned
-            self._sq_err += e * e
-            self._n_err += 1
+        self._score(state, ref)
         if target is not None and self.streaming and self.result is None:
             if not target.finite():
                 target = self._level_target(state)
@@ -505,86 +379,11 @@ class Runner:
         self._schedule(t)
         self._log_row(t, state, ref, target if self.streaming else None, infos, ctrl_s)
 
-    def _reference(self, t: float, state: VehicleState) -> Reference:
-        if self._hold_ref is not None:
-            return self._hold_ref.at(t)
-        if self.phase == Phase.MISSION and self._placed is not None:
-            assert self._t_mission0 is not None
-            return self._placed.at(t - self._t_mission0)
-        if self._takeoff is not None and self._phase_t is not None:
-            return self._takeoff.at(t - self._phase_t)
-        return Hover(tuple(state.pos_ned)).at(t)  # type: ignore[arg-type]
-
     def _climb_rate(self, state: VehicleState, ref: Reference) -> float:
         # ArduCopter climb-rate mode: its own altitude controller closes the loop, we feed it
         # the reference climb rate plus a proportional altitude correction.
         climb = -float(ref.vel_ned[2]) + 1.0 * float(state.pos_ned[2] - ref.pos_ned[2])
         return climb_rate_thrust(climb, self._speed_up_m_s, self._speed_dn_m_s)
-
-    def _level_target(self, state: VehicleState | None) -> AttitudeTarget:
-        yaw = 0.0
-        if state is not None:
-            yaw = float(euler_from_quat(state.q_ned_frd)[2])
-        elif self._last_state is not None:
-            yaw = float(euler_from_quat(self._last_state.q_ned_frd)[2])
-        hover = 0.5 if self.climb_rate_mode else self.thrust_map.hover_norm
-        return level_hover_target(yaw, hover)
-
-    def _schedule(self, t: float) -> None:
-        """Phase changes that follow autopilot time."""
-        if self.phase == Phase.TAKEOFF and self._takeoff is not None and self._phase_t is not None:
-            if t - self._phase_t >= self._takeoff.T + self.cfg.settle_s:
-                self._t_mission0 = t
-                self._enter(Phase.MISSION)
-                self._phase_t = t
-        elif self.phase == Phase.MISSION and self._t_mission0 is not None:
-            if t - self._t_mission0 >= self.mission.duration_s:
-                self._event("mission complete")
-                self._begin_land("completed", "mission complete")
-
-    # -- health and limits ----------------------------------------------------------------------
-    def _controller_health(self, ctrl: Cascade, infos: dict[str, Any], tgt: AttitudeTarget) -> None:
-        bad = not all(getattr(i, "ok", True) for i in infos.values())
-        if ctrl.non_finite_count > self._nonfinite_seen:
-            self._nonfinite_seen = ctrl.non_finite_count
-            bad = True
-        if ctrl.rejected_input_count > self._rejected_seen:
-            self._rejected_seen = ctrl.rejected_input_count
-            bad = True
-        if not tgt.finite():
-            bad = True
-        self._bad_ticks = self._bad_ticks + 1 if bad else 0
-        if self._bad_ticks < self.cfg.failsafe.solver_failures:
-            return
-        self._bad_ticks = 0
-        if not self.using_fallback and self.fallback is not None:
-            self._event(
-                f"controller {self.cfg.controller} failing: switching to {self.cfg.fallback}"
-            )
-            self.fallback.reset()
-            self.using_fallback = True
-            self._nonfinite_seen = self.fallback.non_finite_count
-            self._rejected_seen = self.fallback.rejected_input_count
-            return
-        self._failsafe("controller failing (non-finite output or solver failures)", "level")
-
-    def _flight_checks(self, s: VehicleState) -> None:
-        lim = self.cfg.limits
-        q = s.q_ned_frd
-        tilt = math.acos(min(1.0, max(-1.0, 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))))
-        if tilt > math.radians(lim.max_tilt_deg):
-            self._failsafe(
-                f"tilt {math.degrees(tilt):.0f} deg beyond {lim.max_tilt_deg:g}", "level"
-            )
-            return
-        rate = float(np.max(np.abs(s.omega_frd)))
-        if rate > lim.max_rate_rad_s:
-            self._failsafe(f"body rate {rate:.1f} rad/s beyond {lim.max_rate_rad_s:g}", "level")
-            return
-        why = self.cfg.geofence.breach(s.pos_ned - self._origin)
-        if why is not None:
-            self._hold_ref = Hover(tuple(float(x) for x in s.pos_ned))  # type: ignore[arg-type]
-            self._failsafe(f"geofence: {why}", "control")
 
     # -- state machine outside ticks ----------------------------------------------------------
     def _manage(self, now: float) -> None:
@@ -633,12 +432,12 @@ class Runner:
                 )
             return
         if ph in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM, *FLYING, Phase.LAND):
-            if self.streaming and self._telemetry_stale(now):
+            if self.streaming and self._telemetry_stale():
                 if ph in FLYING or ph == Phase.LAND:
-                    self._failsafe(f"telemetry stale: {self._stale_text(now)}", "level")
+                    self._failsafe(f"telemetry stale: {self._stale_text()}", "level")
                 else:
                     self._finish(
-                        "aborted", f"telemetry stale before take-off: {self._stale_text(now)}"
+                        "aborted", f"telemetry stale before take-off: {self._stale_text()}"
                     )
                 return
         assert hb is not None and self.profile is not None
@@ -691,21 +490,6 @@ class Runner:
         """SYS_STATUS reports PREARM_CHECK and it does not pass yet (MAVSDK's is_armable).
         Checked in the offboard mode: ArduCopter's checks depend on the mode."""
         return self.health is not None and self.health.prearm_ok is False
-
-    def _telemetry_stale(self, now: float) -> bool:
-        fs = self.cfg.failsafe
-        if self.est.stale_sources():
-            return True
-        age_w = (self.wall() - self._last_att_wall) * self.clock.time_scale
-        return age_w > fs.telemetry_timeout_s
-
-    def _stale_text(self, now: float) -> str:
-        ages = self.est.ages()
-        age_w = (self.wall() - self._last_att_wall) * self.clock.time_scale
-        return (
-            f"attitude {ages['attitude']:.2f} s, position {ages['position']:.2f} s old "
-            f"(last attitude {age_w:.2f} s ago)"
-        )
 
     def _untimed_stream(self, now: float) -> None:
         """Keep the level setpoint flowing when telemetry (which drives ticks) has stopped."""
@@ -846,26 +630,11 @@ class Runner:
                     f"{', '.join(self._arm_acks) or 'none'}){self._autopilot_texts()}",
                 )
 
-    def _begin_takeoff(self) -> None:
-        s = self.est.state() or self._last_state
-        assert s is not None and self.ctrl is not None
-        self._origin = s.pos_ned.copy()
-        self._placed = self.mission.placed(self._origin)
-        start = self._placed.at(0.0)
-        yaw0 = float(euler_from_quat(s.q_ned_frd)[2])
-        self._takeoff = Transition.for_speed(
-            s.pos_ned, start.pos_ned, yaw0, start.yaw_rad, self.cfg.takeoff_speed_m_s
-        )
-        self.ctrl.reset()
-        self._stream_kind = "control"
-        self._enter(Phase.TAKEOFF)
-        self._phase_t = None  # set by the next tick (autopilot time)
-
     # -- landing --------------------------------------------------------------------------------
     def _begin_land(self, outcome: str, why: str) -> None:
         s = self._last_state
         if s is not None:
-            self._hold_ref = Hover(tuple(float(x) for x in s.pos_ned))  # type: ignore[arg-type]
+            self._hold_at(s)
         self._outcome_pending = outcome
         self._failsafe_reason = why
         self._enter(Phase.LAND)
@@ -891,13 +660,7 @@ class Runner:
                 confirmed=True,
             )
             return
-        if self.landed_state == ON_GROUND:
-            if self._ground_since is None:
-                self._ground_since = now
-            elif now - self._ground_since > 5.0 and not self._disarm_sent:
-                self._event("on the ground but armed: disarming")
-                self.link.arm(False)
-                self._disarm_sent = True
+        self._disarm_if_grounded(now, self.landed_state)
         if now - self._phase_w > self.cfg.land_timeout_s:
             self._finish(
                 self._outcome_pending,
@@ -1047,151 +810,52 @@ class Runner:
             self.streaming = False
             self._finish("interrupted", f"Ctrl-C during {ph.name.lower()}: nothing flown")
 
-    # -- bookkeeping ----------------------------------------------------------------------------
-    def _enter(self, ph: Phase) -> None:
-        self.phase = ph
-        self._phase_w = self.clock.watchdog_s()
-        if ph not in (Phase.TAKEOFF,):
-            self._phase_t = self.est.t_newest_s if math.isfinite(self.est.t_newest_s) else None
-        self._event(f"phase {ph.name}")
+    # -- the supervisor's hooks -----------------------------------------------------------------
+    def _mission_complete(self) -> None:
+        self._event("mission complete")
+        self._begin_land("completed", "mission complete")
 
-    def _event(self, text: str) -> None:
-        t = self.est.t_newest_s
-        self.events.append((t if math.isfinite(t) else 0.0, text))
+    def _disarm(self) -> None:
+        self.link.arm(False)
 
-    def _finish(
-        self,
-        outcome: str,
-        reason: str,
-        *,
-        safe: str | None = None,
-        confirmed: bool = False,
-    ) -> None:
-        if self.result is not None:
-            return
+    def _attitude_rx_wall(self) -> float:
+        return self._last_att_wall
+
+    def _mode_name(self) -> str:
         hb = self.link.heartbeat
-        final = self.profile.mode_name(hb.custom_mode) if (hb and self.profile) else ""
-        rmse = None
-        if self._n_err:
-            rmse = np.sqrt(self._sq_err / self._n_err).tolist()
-        lat = np.array(self.latencies_s) if self.latencies_s else np.array([np.nan])
-        truth_rmse = None
-        if self._truth_n:
-            truth_rmse = np.sqrt(self._truth_sq_err / self._truth_n).tolist()
-        self.result = RunResult(
-            outcome=outcome,
-            reason=reason,
-            phase=self.phase.name,
-            safe_mode=safe,
-            confirmed=confirmed,
-            final_mode=final,
-            mission_rmse_m=rmse,
-            stats={
-                "ticks": self.grid.ticks,
-                "missed_ticks": self.grid.missed,
-                "max_tick_interval_s": self.grid.max_interval_s,
-                "setpoints_sent": self.setpoints_sent,
-                "latency_median_s": float(np.median(lat)),
-                "latency_p99_s": float(np.percentile(lat, 99)),
-                "hover_thrust": self.thrust_map.hover_norm,
-                "fallback_used": self.using_fallback,
-                "duplicate_acks": self.link.stats.duplicate_acks,
-                "undecodable": dict(self.link.stats.undecodable),
-                "mission_samples": self._n_err,
-                "mission_start_s": self._t_mission0,
-                "truth_samples": self.truth_samples,
-                "truth_mission_samples": self._truth_n,
-            },
-            truth_rmse_m=truth_rmse,
-        )
-        self._event(f"end: {outcome}: {reason}")
-        self.phase = Phase.DONE
+        return self.profile.mode_name(hb.custom_mode) if (hb and self.profile) else ""
 
-    def _result_dict(self) -> dict[str, Any] | None:
-        r = self.result
-        if r is None:
-            return None
+    def _armed(self) -> bool:
+        hb = self.link.heartbeat
+        return bool(hb.armed) if hb else False
+
+    def _status_row(self) -> dict[str, Any]:
+        hb = self.link.heartbeat
         return {
-            "outcome": r.outcome, "reason": r.reason, "phase": r.phase,
-            "safe_mode": r.safe_mode, "confirmed": r.confirmed, "final_mode": r.final_mode,
-            "mission_rmse_m": r.mission_rmse_m, "truth_rmse_m": r.truth_rmse_m,
-            "stats": r.stats,
-        }  # fmt: skip
-
-    def _report_progress(self, now: float) -> None:
-        if self.progress is None or now - self._last_progress < 1.0:
-            return
-        self._last_progress = now
-        s, r = self._last_state, self._last_ref
-        err = float(np.linalg.norm(s.pos_ned - r.pos_ned)) if (s is not None and r) else None
-        hb = self.link.heartbeat
-        self.progress(
-            {
-                "phase": self.phase.name,
-                "t_s": self.est.t_newest_s,
-                "t_mission_s": (self.est.t_newest_s - self._t_mission0)
-                if self._t_mission0 is not None
-                else None,
-                "mission_s": self.mission.duration_s,
-                "err_m": err,
-                "alt_m": -float(s.pos_ned[2] - self._origin[2]) if s is not None else None,
-                "mode": self.profile.mode_name(hb.custom_mode) if (hb and self.profile) else "",
-                "armed": bool(hb.armed) if hb else False,
-                "hover": self.thrust_map.hover_norm,
-            }
-        )
-
-    def _log_row(
-        self,
-        t: float,
-        s: VehicleState | None,
-        ref: Reference | None,
-        tgt: AttitudeTarget | None,
-        infos: dict[str, Any],
-        ctrl_s: float,
-    ) -> None:
-        self._last_ref = ref
-        if self.log is None:
-            return
-        hb = self.link.heartbeat
-        ages = self.est.ages()
-        row: dict[str, Any] = {
-            "t_s": t,
-            "wall_s": self.wall(),
-            "phase": int(self.phase),
             "custom_mode": hb.custom_mode if hb else None,
             "armed": hb.armed if hb else None,
             "landed_state": self.landed_state,
-            "hover_thrust": self.thrust_map.hover_norm,
-            "controller_fallback": self.using_fallback,
-            "ctrl_s": ctrl_s,
-            "latency_s": self.wall() - self._att_rx_wall if tgt is not None else None,
-            "tick_interval_s": self.grid.max_interval_s,
-            "missed_ticks": self.grid.missed,
             "rx_bytes": self.link.stats.rx_bytes,
-            "setpoints_sent": self.setpoints_sent,
-            "att_age_s": ages["attitude"],
-            "pos_age_s": ages["position"],
         }
-        if s is not None:
-            rpy = euler_from_quat(s.q_ned_frd)
-            for k, v in zip(("pos_n_m", "pos_e_m", "pos_d_m"), s.pos_ned, strict=True):
-                row[k] = v
-            for k, v in zip(("vel_n_m_s", "vel_e_m_s", "vel_d_m_s"), s.vel_ned, strict=True):
-                row[k] = v
-            for k, v in zip(("q_w", "q_x", "q_y", "q_z"), s.q_ned_frd, strict=True):
-                row[k] = v
-            for k, v in zip(
-                ("omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s"), s.omega_frd, strict=True
-            ):
-                row[k] = v
-            row["roll_rad"], row["pitch_rad"], row["yaw_rad"] = (float(x) for x in rpy)
-        if ref is not None:
-            row["ref_n_m"], row["ref_e_m"], row["ref_d_m"] = (float(x) for x in ref.pos_ned)
-            row["ref_yaw_rad"] = ref.yaw_rad
-            if s is not None:
-                row["err_m"] = float(np.linalg.norm(s.pos_ned - ref.pos_ned))
+
+    def _setpoints_total(self) -> int:
+        return self.setpoints_sent
+
+    def _link_stats(self) -> dict[str, Any]:
+        return {
+            "duplicate_acks": self.link.stats.duplicate_acks,
+            "undecodable": dict(self.link.stats.undecodable),
+        }
+
+    def _truth_stats(self) -> dict[str, Any]:
+        return {"truth_samples": self.truth_samples, "truth_mission_samples": self._truth_n}
+
+    def _truth_rmse_m(self) -> list[float] | None:
+        return np.sqrt(self._truth_sq_err / self._truth_n).tolist() if self._truth_n else None
+
+    def _truth_cells(self, row: dict[str, Any], t: float, ref: Reference | None) -> None:
         g, g_ned = self.truth, self._truth_ned
+        # A sample more than 1.5 ticks from this tick's time would score a different state.
         if g is not None and g_ned is not None and abs(g.t_s - t) <= 1.5 / self.cfg.rate_hz:
             row["truth_pos_n_m"], row["truth_pos_e_m"], row["truth_pos_d_m"] = (
                 float(x) for x in g_ned
@@ -1201,18 +865,3 @@ class Runner:
             )
             if ref is not None:
                 row["truth_err_m"] = float(np.linalg.norm(g_ned - ref.pos_ned))
-        if tgt is not None:
-            row["sp_type_mask"] = tgt.type_mask
-            row["sp_q_w"], row["sp_q_x"], row["sp_q_y"], row["sp_q_z"] = tgt.q
-            row["sp_rate_x_rad_s"] = tgt.body_roll_rate
-            row["sp_rate_y_rad_s"] = tgt.body_pitch_rate
-            row["sp_rate_z_rad_s"] = tgt.body_yaw_rate
-            row["sp_thrust"] = tgt.thrust
-            if not self.climb_rate_mode:
-                row["sp_thrust_n"] = self.thrust_map.to_newtons(tgt.thrust)
-        for key in ("position", "attitude"):
-            info = infos.get(key)
-            if info is not None:
-                row[f"solve_{key}_ok"] = bool(info.ok)
-                row[f"solve_{key}_s"] = info.solve_time_s
-        self.log.append(row)

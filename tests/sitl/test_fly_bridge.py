@@ -162,6 +162,18 @@ def test_refused_arm_is_reported_and_bounded_over_udp():
     res, _ = fly(rig, cfg=cfg, link_kw={"heartbeat_type": "onboard"})
     assert res.outcome == "refused", res
     assert "pre-arm" in res.reason and "ground control" in res.reason
+    # PX4's words, joined from two STATUSTEXT chunks, its TAB mark dropped.
+    assert "Arming denied: Resolve system health failures first" in res.reason
+    assert "\t" not in res.reason
+
+
+def test_px4_that_needs_a_gcs_arms_because_our_heartbeat_reaches_it_over_udpin():
+    # PX4's x500 airframe sets NAV_DLL_ACT = 2: no GCS heartbeat, no arming. Our udpin link
+    # once sent none (it looked for pymavlink's old peer attribute) and nothing noticed.
+    rig = Rig(params={"NAV_DLL_ACT": 2}, boot_time_s=1.0)
+    res, runner = fly(rig)
+    assert res.ok, res
+    assert runner.link.stats.tx["HEARTBEAT"] >= 5
 
 
 def test_gcs_mode_change_hands_over_over_udp():

@@ -1,0 +1,589 @@
+"""What both flight backends share: the supervision around the pure controller.
+
+Owns the run's vocabulary (`Phase`, `LOG_COLUMNS`, `RunResult`) and `FlightSupervisor`, the
+base of the pymavlink `runner.Runner` and the MAVSDK `mavsdk_flight.MavsdkFlight`:
+
+- state set-up: estimator, tick grid, thrust map, controller and fallback, event list;
+- controller health (non-finite output, solver failures, rejected input -> the fallback
+  controller, then a failsafe) and the flight limits (tilt, body rate, geofence), plus the
+  pre-flight check that a take-off-relative mission stays inside the geofence;
+- the reference (hold, mission, take-off transition, hover) and the phase schedule on
+  autopilot time (take-off -> mission -> mission complete);
+- bookkeeping: phase entry, events, the `RunResult`, progress reports and log rows.
+
+The backends keep what differs: link I/O, and how a mode change, arming, landing and a
+failsafe are requested and confirmed. They plug in through the hooks below (``_failsafe``,
+``_mission_complete``, ``_disarm``, ``_mode_name``, ...), which read the backend's own view
+of the autopilot (HEARTBEAT for pymavlink, MAVSDK telemetry).
+
+Units SI; positions NED (``*_ned``), attitudes NED -> FRD (``q_ned_frd``); flight time is
+autopilot time, watchdog time is scaled wall time (`runtime.clock`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any, ClassVar
+
+import numpy as np
+
+from hmmpc_offboard.control.cascade import Cascade
+from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.estimation import EstimatorConfig, StateEstimator, TelemetrySample
+from hmmpc_offboard.frames import euler_from_quat
+from hmmpc_offboard.mavlink.decode import IN_AIR, ON_GROUND
+from hmmpc_offboard.mavlink.encode import AttitudeTarget, level_hover_target
+from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, ThrustMap
+from hmmpc_offboard.model import NominalModel
+from hmmpc_offboard.runtime.clock import RunnerClock, TickGrid
+from hmmpc_offboard.runtime.config import RunnerConfig
+from hmmpc_offboard.runtime.flightlog import FlightLog
+from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Transition
+from hmmpc_offboard.trajectory import Hover
+from hmmpc_offboard.types import Reference, VehicleState
+
+__all__ = ["FLYING", "LOG_COLUMNS", "FlightSupervisor", "Phase", "RunResult"]
+
+
+class Phase(IntEnum):
+    SETUP = 0
+    WAIT_ESTIMATE = 1
+    PRESTREAM = 2
+    SET_MODE = 3
+    ARM = 4
+    TAKEOFF = 5
+    MISSION = 6
+    LAND = 7
+    FAILSAFE = 8
+    LINK_LOST = 9
+    DONE = 10
+
+
+FLYING = (Phase.TAKEOFF, Phase.MISSION)
+
+LOG_COLUMNS = [
+    "t_s", "wall_s", "phase", "custom_mode", "armed", "landed_state",
+    "pos_n_m", "pos_e_m", "pos_d_m", "vel_n_m_s", "vel_e_m_s", "vel_d_m_s",
+    "q_w", "q_x", "q_y", "q_z", "omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s",
+    "roll_rad", "pitch_rad", "yaw_rad",
+    "ref_n_m", "ref_e_m", "ref_d_m", "ref_yaw_rad", "err_m",
+    "sp_type_mask", "sp_q_w", "sp_q_x", "sp_q_y", "sp_q_z",
+    "sp_rate_x_rad_s", "sp_rate_y_rad_s", "sp_rate_z_rad_s", "sp_thrust", "sp_thrust_n",
+    "hover_thrust", "controller_fallback", "solve_position_ok", "solve_position_s",
+    "solve_attitude_ok", "solve_attitude_s", "ctrl_s", "latency_s", "tick_interval_s",
+    "missed_ticks", "rx_bytes", "setpoints_sent", "att_age_s", "pos_age_s",
+    "truth_pos_n_m", "truth_pos_e_m", "truth_pos_d_m",
+    "truth_vel_n_m_s", "truth_vel_e_m_s", "truth_vel_d_m_s", "truth_err_m",
+]  # fmt: skip
+
+
+@dataclass
+class RunResult:
+    """How a run ended. ``outcome``: completed, failsafe, link_lost, pilot, refused,
+    interrupted, aborted."""
+
+    outcome: str
+    reason: str
+    phase: str
+    safe_mode: str | None = None
+    confirmed: bool = False
+    final_mode: str = ""
+    mission_rmse_m: list[float] | None = None
+    stats: dict[str, Any] = field(default_factory=dict)
+    # Ground truth (SITL): the true trajectory's RMSE vs the reference (N, E, D), or None.
+    truth_rmse_m: list[float] | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.outcome == "completed"
+
+
+class FlightSupervisor(ABC):
+    """The backend-independent part of a flight (see the module doc).
+
+    Parameters as `runner.Runner`'s, without the link: each backend opens and owns its own.
+    """
+
+    # Written into the result stats and the log's metadata when set.
+    backend_name: ClassVar[str | None] = None
+    # The log's result record carries ``truth_rmse_m`` (only the pymavlink backend has
+    # ground truth; the MAVSDK log never had the key).
+    _result_has_truth: ClassVar[bool] = True
+    # Progress reports ``t_s`` = 0 before the first telemetry (MAVSDK) instead of -inf.
+    _progress_t_finite: ClassVar[bool] = False
+
+    def __init__(
+        self,
+        model: NominalModel,
+        mission: Mission,
+        config: RunnerConfig | None = None,
+        *,
+        log: FlightLog | None = None,
+        controller_factory: Callable[[str], Cascade] | None = None,
+        time_scale: float = 1.0,
+        wall: Callable[[], float] = time.monotonic,
+        progress: Callable[[dict[str, Any]], None] | None = None,
+        connect_timeout_s: float = 30.0,
+    ) -> None:
+        self.model = model
+        self.mission = mission
+        self.cfg = config or RunnerConfig()
+        self.log = log
+        if controller_factory is None:
+            from hmmpc_offboard.controllers import build_controller
+
+            def controller_factory(name: str) -> Cascade:
+                return build_controller(
+                    name,
+                    model,
+                    output=self._controller_output(),  # type: ignore[arg-type]
+                    inner_hz=self.cfg.rate_hz,
+                    angle=self.cfg.angle.angle_config(self.cfg.rate_hz),
+                )
+
+        self._factory = controller_factory
+        self.clock = RunnerClock(wall, time_scale)
+        self.wall = wall
+        self.progress = progress
+        self.connect_timeout_s = connect_timeout_s
+        fs = self.cfg.failsafe
+        self.est = StateEstimator(
+            EstimatorConfig(
+                attitude_max_age_s=fs.attitude_max_age_s,
+                position_max_age_s=fs.position_max_age_s,
+            )
+        )
+        self.grid = TickGrid(self.cfg.rate_hz)
+        self.phase = Phase.SETUP
+        self.result: RunResult | None = None
+        self.events: list[tuple[float, str]] = []
+        self.thrust_map = ThrustMap(model.hover_thrust_n, 0.5)
+        self.hte: HoverThrustEstimator | None = None
+        self.climb_rate_mode = False  # ArduCopter's climb-rate thrust (pymavlink only)
+        self.ctrl: Cascade | None = None
+        self.fallback: Cascade | None = None
+        self.using_fallback = False
+        self._bad_ticks = 0
+        self._nonfinite_seen = 0
+        self._rejected_seen = 0
+        self.streaming = False
+        self._stream_kind = "idle"  # idle | control | level
+        self._hold_ref: Hover | None = None
+        self._phase_w = 0.0
+        self._phase_t: float | None = None
+        self.interrupts = 0
+        self._origin = np.zeros(3)
+        self._takeoff: Transition | None = None
+        self._placed: PlacedMission | None = None
+        self._t_mission0: float | None = None
+        self._sq_err = np.zeros(3)
+        self._n_err = 0
+        self._last_progress = -math.inf
+        self.latencies_s: list[float] = []
+        self._disarm_sent = False
+        self._ground_since: float | None = None
+        self._last_state: VehicleState | None = None
+        self._last_ref: Reference | None = None
+
+    def interrupt(self) -> None:
+        """Ctrl-C: first -> land; second -> hold and exit. Safe from a signal handler."""
+        self.interrupts += 1
+
+    # -- backend hooks --------------------------------------------------------------------------
+    def _controller_output(self) -> str:
+        """The output level the default controller factory builds."""
+        return self.cfg.output
+
+    @abstractmethod
+    def _failsafe(self, reason: str, stream: str) -> None:
+        """A health or limit check failed in flight; ``stream``: level | control until the
+        safe mode is confirmed."""
+
+    @abstractmethod
+    def _mission_complete(self) -> None:
+        """The mission's duration has elapsed (called from the tick, on autopilot time)."""
+
+    @abstractmethod
+    def _disarm(self) -> None:
+        """Send a disarm command without waiting for it."""
+
+    @abstractmethod
+    def _attitude_rx_wall(self) -> float:
+        """Wall time the newest attitude sample arrived (-inf before the first)."""
+
+    @abstractmethod
+    def _mode_name(self) -> str:
+        """The autopilot's current mode name ("" while unknown, where the backend has none)."""
+
+    @abstractmethod
+    def _armed(self) -> bool:
+        """The autopilot reports armed (False while unknown)."""
+
+    @abstractmethod
+    def _status_row(self) -> dict[str, Any]:
+        """The log row's autopilot cells: custom_mode, armed, landed_state (and link cells)."""
+
+    @abstractmethod
+    def _setpoints_total(self) -> int:
+        """Setpoints sent so far."""
+
+    def _send_stats(self) -> dict[str, Any]:
+        """Result stats beside ``setpoints_sent``."""
+        return {}
+
+    def _link_stats(self) -> dict[str, Any]:
+        """Result stats about the link, beside ``fallback_used``."""
+        return {}
+
+    def _truth_stats(self) -> dict[str, Any]:
+        """Result stats about ground truth, last."""
+        return {}
+
+    def _truth_rmse_m(self) -> list[float] | None:
+        return None
+
+    def _truth_cells(self, row: dict[str, Any], t: float, ref: Reference | None) -> None:
+        """Add ground-truth cells to a log row (where the backend has ground truth)."""
+        return
+
+    # -- checks before flight -------------------------------------------------------------------
+    def _check_mission_in_fence(self) -> None:
+        # Only take-off-relative missions can be checked before the origin is known.
+        fence = self.cfg.geofence
+        m = self.mission
+        if m.origin != "takeoff":
+            return
+        for t in np.arange(0.0, m.duration_s + 1e-9, 0.1):
+            why = fence.breach(m.reference.at(float(t)).pos_ned)
+            if why is not None:
+                raise ConfigError(f"mission {m.name!r} leaves the geofence at t = {t:.1f} s: {why}")
+
+    # -- telemetry --------------------------------------------------------------------------------
+    def _feed_hover_estimator(
+        self, s: TelemetrySample, phase_age_s: float, landed_state: int
+    ) -> None:
+        """One IMU sample into the hover-thrust estimator (learning only while airborne)."""
+        assert self.hte is not None and s.accel_frd is not None
+        airborne = (
+            self.phase == Phase.MISSION or (self.phase == Phase.TAKEOFF and phase_age_s > 3.0)
+        ) and landed_state in (IN_AIR, 0)  # 0: no landed state reported
+        if self.hte.update(-float(s.accel_frd[2]), s.t_s, airborne=airborne):
+            self.thrust_map.set_hover_norm(self.hte.h)
+
+    def _telemetry_stale(self) -> bool:
+        if self.est.stale_sources():
+            return True
+        age_w = (self.wall() - self._attitude_rx_wall()) * self.clock.time_scale
+        return age_w > self.cfg.failsafe.telemetry_timeout_s
+
+    def _stale_text(self) -> str:
+        ages = self.est.ages()
+        age_w = (self.wall() - self._attitude_rx_wall()) * self.clock.time_scale
+        return (
+            f"attitude {ages['attitude']:.2f} s, position {ages['position']:.2f} s old "
+            f"(last attitude {age_w:.2f} s ago)"
+        )
+
+    # -- the tick: state -> setpoint ------------------------------------------------------------
+    def _tick_state(self, t: float) -> VehicleState | None:
+        """This tick's state estimate (None: not healthy); the first tick of a phase whose
+        start had no autopilot time yet (take-off) starts its clock."""
+        state = self.est.state()
+        if self._phase_t is None:
+            self._phase_t = t
+        self._last_state = state
+        return state
+
+    def _run_controller(
+        self, t: float, state: VehicleState
+    ) -> tuple[Reference, Cascade, Any, dict[str, Any], float]:
+        """The active controller (fallback once switched) on this tick's reference.
+        Returns (reference, controller, output, solve infos, compute time in s)."""
+        ref = self._reference(t, state)
+        c0 = time.perf_counter()
+        ctrl = self.fallback if self.using_fallback else self.ctrl
+        assert ctrl is not None
+        out = ctrl.update(state, ref, t)
+        ctrl_s = time.perf_counter() - c0
+        return ref, ctrl, out, ctrl.solve_infos(), ctrl_s
+
+    def _score(self, state: VehicleState | None, ref: Reference | None) -> None:
+        """Accumulate the mission's tracking error (estimate vs reference)."""
+        if self.phase == Phase.MISSION and ref is not None and state is not None:
+            e = state.pos_ned - ref.pos_ned
+            self._sq_err += e * e
+            self._n_err += 1
+
+    def _reference(self, t: float, state: VehicleState) -> Reference:
+        if self._hold_ref is not None:
+            return self._hold_ref.at(t)
+        if self.phase == Phase.MISSION and self._placed is not None:
+            assert self._t_mission0 is not None
+            return self._placed.at(t - self._t_mission0)
+        if self._takeoff is not None and self._phase_t is not None:
+            return self._takeoff.at(t - self._phase_t)
+        return Hover(tuple(state.pos_ned)).at(t)  # type: ignore[arg-type]
+
+    def _hold_at(self, s: VehicleState) -> None:
+        """From now on the reference is a hover where ``s`` is."""
+        self._hold_ref = Hover(tuple(float(x) for x in s.pos_ned))  # type: ignore[arg-type]
+
+    def _level_target(self, state: VehicleState | None) -> AttitudeTarget:
+        s = state if state is not None else self._last_state
+        yaw = float(euler_from_quat(s.q_ned_frd)[2]) if s is not None else 0.0
+        # Climb-rate mode reads thrust 0.5 as "hold altitude", whatever the hover thrust.
+        hover = 0.5 if self.climb_rate_mode else self.thrust_map.hover_norm
+        return level_hover_target(yaw, hover)
+
+    def _schedule(self, t: float) -> None:
+        """Phase changes that follow autopilot time."""
+        if self.phase == Phase.TAKEOFF and self._takeoff is not None and self._phase_t is not None:
+            if t - self._phase_t >= self._takeoff.T + self.cfg.settle_s:
+                self._t_mission0 = t
+                self._enter(Phase.MISSION)
+                self._phase_t = t
+        elif self.phase == Phase.MISSION and self._t_mission0 is not None:
+            if t - self._t_mission0 >= self.mission.duration_s:
+                self._mission_complete()
+
+    def _begin_takeoff(self) -> None:
+        s = self.est.state() or self._last_state
+        assert s is not None and self.ctrl is not None
+        self._origin = s.pos_ned.copy()
+        self._placed = self.mission.placed(self._origin)
+        start = self._placed.at(0.0)
+        yaw0 = float(euler_from_quat(s.q_ned_frd)[2])
+        self._takeoff = Transition.for_speed(
+            s.pos_ned, start.pos_ned, yaw0, start.yaw_rad, self.cfg.takeoff_speed_m_s
+        )
+        self.ctrl.reset()
+        self._stream_kind = "control"
+        self._enter(Phase.TAKEOFF)
+        self._phase_t = None  # set by the next tick (autopilot time)
+
+    # -- health and limits ----------------------------------------------------------------------
+    def _controller_health(self, ctrl: Cascade, infos: dict[str, Any], tgt: AttitudeTarget) -> None:
+        bad = not all(getattr(i, "ok", True) for i in infos.values())
+        if ctrl.non_finite_count > self._nonfinite_seen:
+            self._nonfinite_seen = ctrl.non_finite_count
+            bad = True
+        if ctrl.rejected_input_count > self._rejected_seen:
+            self._rejected_seen = ctrl.rejected_input_count
+            bad = True
+        if not tgt.finite():
+            bad = True
+        self._bad_ticks = self._bad_ticks + 1 if bad else 0
+        if self._bad_ticks < self.cfg.failsafe.solver_failures:
+            return
+        self._bad_ticks = 0
+        if not self.using_fallback and self.fallback is not None:
+            self._event(
+                f"controller {self.cfg.controller} failing: switching to {self.cfg.fallback}"
+            )
+            self.fallback.reset()
+            self.using_fallback = True
+            self._nonfinite_seen = self.fallback.non_finite_count
+            self._rejected_seen = self.fallback.rejected_input_count
+            return
+        self._failsafe("controller failing (non-finite output or solver failures)", "level")
+
+    def _flight_checks(self, s: VehicleState) -> None:
+        lim = self.cfg.limits
+        q = s.q_ned_frd
+        tilt = math.acos(min(1.0, max(-1.0, 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))))
+        if tilt > math.radians(lim.max_tilt_deg):
+            self._failsafe(
+                f"tilt {math.degrees(tilt):.0f} deg beyond {lim.max_tilt_deg:g}", "level"
+            )
+            return
+        rate = float(np.max(np.abs(s.omega_frd)))
+        if rate > lim.max_rate_rad_s:
+            self._failsafe(f"body rate {rate:.1f} rad/s beyond {lim.max_rate_rad_s:g}", "level")
+            return
+        why = self.cfg.geofence.breach(s.pos_ned - self._origin)
+        if why is not None:
+            # The attitude is fine, only the position is not: keep the controller, holding.
+            self._hold_at(s)
+            self._failsafe(f"geofence: {why}", "control")
+
+    def _disarm_if_grounded(self, now: float, landed_state: int) -> None:
+        """Landing: disarm once the autopilot has reported on-ground for 5 s and is still
+        armed (its own auto-disarm may be off)."""
+        if landed_state == ON_GROUND:
+            if self._ground_since is None:
+                self._ground_since = now
+            elif now - self._ground_since > 5.0 and not self._disarm_sent:
+                self._event("on the ground but armed: disarming")
+                self._disarm()
+                self._disarm_sent = True
+
+    # -- bookkeeping ----------------------------------------------------------------------------
+    def _enter(self, ph: Phase) -> None:
+        self.phase = ph
+        self._phase_w = self.clock.watchdog_s()
+        if ph != Phase.TAKEOFF:
+            t = self.est.t_newest_s
+            self._phase_t = t if math.isfinite(t) else None
+        self._event(f"phase {ph.name}")
+
+    def _event(self, text: str) -> None:
+        t = self.est.t_newest_s
+        self.events.append((t if math.isfinite(t) else 0.0, text))
+
+    def _finish(
+        self,
+        outcome: str,
+        reason: str,
+        *,
+        safe: str | None = None,
+        confirmed: bool = False,
+    ) -> None:
+        if self.result is not None:
+            return
+        final = self._mode_name()
+        rmse = np.sqrt(self._sq_err / self._n_err).tolist() if self._n_err else None
+        lat = np.array(self.latencies_s) if self.latencies_s else np.array([np.nan])
+        self.result = RunResult(
+            outcome=outcome,
+            reason=reason,
+            phase=self.phase.name,
+            safe_mode=safe,
+            confirmed=confirmed,
+            final_mode=final,
+            mission_rmse_m=rmse,
+            stats=self._stats(lat),
+            truth_rmse_m=self._truth_rmse_m(),
+        )
+        self._event(f"end: {outcome}: {reason}")
+        self.phase = Phase.DONE
+
+    def _stats(self, lat: np.ndarray) -> dict[str, Any]:
+        # Key order is the logs' (the meta JSON keeps it): backend keys slot in between.
+        return {
+            **({"backend": self.backend_name} if self.backend_name else {}),
+            "ticks": self.grid.ticks,
+            "missed_ticks": self.grid.missed,
+            "max_tick_interval_s": self.grid.max_interval_s,
+            "setpoints_sent": self._setpoints_total(),
+            **self._send_stats(),
+            "latency_median_s": float(np.median(lat)),
+            "latency_p99_s": float(np.percentile(lat, 99)),
+            "hover_thrust": self.thrust_map.hover_norm,
+            "fallback_used": self.using_fallback,
+            **self._link_stats(),
+            "mission_samples": self._n_err,
+            "mission_start_s": self._t_mission0,
+            **self._truth_stats(),
+        }
+
+    def _result_dict(self) -> dict[str, Any] | None:
+        r = self.result
+        if r is None:
+            return None
+        d: dict[str, Any] = {
+            "outcome": r.outcome, "reason": r.reason, "phase": r.phase,
+            "safe_mode": r.safe_mode, "confirmed": r.confirmed, "final_mode": r.final_mode,
+            "mission_rmse_m": r.mission_rmse_m,
+        }  # fmt: skip
+        if self._result_has_truth:
+            d["truth_rmse_m"] = r.truth_rmse_m
+        d["stats"] = r.stats
+        return d
+
+    def _close_log(self) -> None:
+        """Events and result into the log's metadata, then close it."""
+        if self.log is None:
+            return
+        extra = {"backend": self.backend_name} if self.backend_name else {}
+        self.log.update_meta(events=self.events, result=self._result_dict(), **extra)
+        self.log.close()
+
+    def _report_progress(self, now: float) -> None:
+        if self.progress is None or now - self._last_progress < 1.0:
+            return
+        self._last_progress = now
+        s, r = self._last_state, self._last_ref
+        err = float(np.linalg.norm(s.pos_ned - r.pos_ned)) if (s is not None and r) else None
+        t = self.est.t_newest_s
+        self.progress(
+            {
+                "phase": self.phase.name,
+                "t_s": 0.0 if self._progress_t_finite and not math.isfinite(t) else t,
+                "t_mission_s": (t - self._t_mission0) if self._t_mission0 is not None else None,
+                "mission_s": self.mission.duration_s,
+                "err_m": err,
+                "alt_m": -float(s.pos_ned[2] - self._origin[2]) if s is not None else None,
+                "mode": self._mode_name(),
+                "armed": self._armed(),
+                "hover": self.thrust_map.hover_norm,
+            }
+        )
+
+    def _log_row(
+        self,
+        t: float,
+        s: VehicleState | None,
+        ref: Reference | None,
+        tgt: AttitudeTarget | None,
+        infos: dict[str, Any],
+        ctrl_s: float,
+    ) -> None:
+        self._last_ref = ref
+        if self.log is None:
+            return
+        ages = self.est.ages()
+        row: dict[str, Any] = {
+            "t_s": t,
+            "wall_s": self.wall(),
+            "phase": int(self.phase),
+            **self._status_row(),
+            "hover_thrust": self.thrust_map.hover_norm,
+            "controller_fallback": self.using_fallback,
+            "ctrl_s": ctrl_s,
+            "latency_s": self.wall() - self._attitude_rx_wall() if tgt is not None else None,
+            "tick_interval_s": self.grid.max_interval_s,
+            "missed_ticks": self.grid.missed,
+            "setpoints_sent": self._setpoints_total(),
+            "att_age_s": ages["attitude"],
+            "pos_age_s": ages["position"],
+        }
+        if s is not None:
+            rpy = euler_from_quat(s.q_ned_frd)
+            for k, v in zip(("pos_n_m", "pos_e_m", "pos_d_m"), s.pos_ned, strict=True):
+                row[k] = v
+            for k, v in zip(("vel_n_m_s", "vel_e_m_s", "vel_d_m_s"), s.vel_ned, strict=True):
+                row[k] = v
+            for k, v in zip(("q_w", "q_x", "q_y", "q_z"), s.q_ned_frd, strict=True):
+                row[k] = v
+            for k, v in zip(
+                ("omega_x_rad_s", "omega_y_rad_s", "omega_z_rad_s"), s.omega_frd, strict=True
+            ):
+                row[k] = v
+            row["roll_rad"], row["pitch_rad"], row["yaw_rad"] = (float(x) for x in rpy)
+        if ref is not None:
+            row["ref_n_m"], row["ref_e_m"], row["ref_d_m"] = (float(x) for x in ref.pos_ned)
+            row["ref_yaw_rad"] = ref.yaw_rad
+            if s is not None:
+                row["err_m"] = float(np.linalg.norm(s.pos_ned - ref.pos_ned))
+        self._truth_cells(row, t, ref)
+        if tgt is not None:
+            row["sp_type_mask"] = tgt.type_mask
+            row["sp_q_w"], row["sp_q_x"], row["sp_q_y"], row["sp_q_z"] = tgt.q
+            row["sp_rate_x_rad_s"] = tgt.body_roll_rate
+            row["sp_rate_y_rad_s"] = tgt.body_pitch_rate
+            row["sp_rate_z_rad_s"] = tgt.body_yaw_rate
+            row["sp_thrust"] = tgt.thrust
+            # Climb-rate mode's thrust is a climb-rate command, not a force.
+            if not self.climb_rate_mode:
+                row["sp_thrust_n"] = self.thrust_map.to_newtons(tgt.thrust)
+        for key in ("position", "attitude"):
+            info = infos.get(key)
+            if info is not None:
+                row[f"solve_{key}_ok"] = bool(info.ok)
+                row[f"solve_{key}_s"] = info.solve_time_s
+        self.log.append(row)
