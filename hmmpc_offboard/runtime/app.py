@@ -18,6 +18,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -159,7 +160,11 @@ def _fly(
         connect_timeout_s=opts.connect_timeout_s,
     )
     previous = signal.getsignal(signal.SIGINT)
-    signal.signal(signal.SIGINT, _sigint_handler(runner, stream))
+    # Python only lets the main thread install signal handlers (a flight run from a worker
+    # thread, e.g. a test or a GUI, keeps the caller's Ctrl-C behaviour).
+    in_main = threading.current_thread() is threading.main_thread()
+    if in_main:
+        signal.signal(signal.SIGINT, _sigint_handler(runner, stream))
     try:
         if not opts.quiet:
             stream.write(
@@ -168,7 +173,8 @@ def _fly(
             )
         return runner.run()
     finally:
-        signal.signal(signal.SIGINT, previous)
+        if in_main:
+            signal.signal(signal.SIGINT, previous)
         link.close()
         if latencies_out is not None:
             latencies_out.extend(runner.latencies_s)

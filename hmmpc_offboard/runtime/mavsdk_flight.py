@@ -637,6 +637,8 @@ class MavsdkFlight(FlightSupervisor):
             if self.phase in FLYING:
                 self._controller_health(ctrl, infos, target)
                 self._flight_checks(state)
+            if self._stream_kind == "level":  # a check above just judged the output unfit
+                target = self._level_target(state)
         elif self.streaming:
             target = self._level_target(state)
         self._score(state, ref)
@@ -840,7 +842,7 @@ def fly_mavsdk(
         link=link,
     )
     previous = signal.getsignal(signal.SIGINT)
-    in_main = _is_main_thread()
+    in_main = threading.current_thread() is threading.main_thread()
     if in_main:
         signal.signal(signal.SIGINT, _sigint_handler(flight, stream))
     try:
@@ -857,9 +859,3 @@ def fly_mavsdk(
             signal.signal(signal.SIGINT, previous)
         if latencies_out is not None:
             latencies_out.extend(flight.latencies_s)
-
-
-def _is_main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
