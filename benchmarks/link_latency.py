@@ -11,10 +11,11 @@ Measured (2-core VM, hmmpc, 15 s hover, 2026-12-15, eight 100 Hz runs on a quiet
 100 Hz median 0.29-0.37 ms, p99 0.62-0.91 ms, missed 0 of ~3348 ticks in seven runs and 2
 in the one run right after two demo flights; 250 Hz (four runs) median 0.21-0.26 ms, p99
 0.57-0.65 ms, missed 5-12 of ~8360. Earlier, with the VM under other load: 100 Hz median
-0.35-0.47 ms, p99 1.2-1.6 ms, missed 1-13; 250 Hz p99 0.7-1.1 ms, missed 51-98. Before the bridge paced each message to its own due time and stopped
-flushing catch-up bursts (same VM, same load): 100 Hz missed 38-151, 250 Hz 188-557. What is
-left comes from the VM's scheduling (benchmarks/telemetry_jitter.py measures its floor: a bare
-4 ms sleep loop is woken 10-50 ms late at p99): a client stalled that long reads two ticks'
+0.35-0.47 ms, p99 1.2-1.6 ms, missed 1-13; 250 Hz p99 0.7-1.1 ms, missed 51-98. Before
+the bridge paced each message to its own due time and stopped flushing catch-up bursts
+(same VM, same load): 100 Hz missed 38-151, 250 Hz 188-557. What is left comes from the
+VM's scheduling (benchmarks/telemetry_jitter.py measures its floor: under load a bare 4 ms
+sleep loop is woken 10-50 ms late at p99): a client stalled that long reads two ticks'
 telemetry in one go and counts the older as missed rather than bursting.
 
     PYTHONPATH=. python benchmarks/link_latency.py [--hover-s 15] [--rates 100,250]

@@ -120,7 +120,6 @@ class MavsdkFlight(FlightSupervisor):
 
     backend_name = "mavsdk"
     _result_has_truth = False
-    _progress_t_finite = True
 
     def __init__(
         self,

@@ -114,8 +114,6 @@ class FlightSupervisor(ABC):
     # The log's result record carries ``truth_rmse_m`` (only the pymavlink backend has
     # ground truth; the MAVSDK log never had the key).
     _result_has_truth: ClassVar[bool] = True
-    # Progress reports ``t_s`` = 0 before the first telemetry (MAVSDK) instead of -inf.
-    _progress_t_finite: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -513,7 +511,7 @@ class FlightSupervisor(ABC):
         self.progress(
             {
                 "phase": self.phase.name,
-                "t_s": 0.0 if self._progress_t_finite and not math.isfinite(t) else t,
+                "t_s": t if math.isfinite(t) else 0.0,  # no telemetry yet: not "t -inf s"
                 "t_mission_s": (t - self._t_mission0) if self._t_mission0 is not None else None,
                 "mission_s": self.mission.duration_s,
                 "err_m": err,

@@ -321,3 +321,16 @@ def test_tick_grid_is_100_hz_of_autopilot_time():
     assert res.stats["max_tick_interval_s"] == pytest.approx(0.01, abs=0.0011)
     assert runner.grid.period_s == 0.01
     assert not math.isnan(res.stats["latency_median_s"])
+
+
+def test_progress_is_finite_even_before_any_telemetry_arrives():
+    reports: list[dict] = []
+    ap = FakeAutopilot("px4", Script(drop_all_telemetry_after_s=0.0))  # heartbeats only
+    runner = Runner(ap.make_link(), MODEL, HOVER, CFG, wall=ap.wall, progress=reports.append)
+    runner.setup()
+    while runner.step(0.002):
+        assert ap.t < 120.0
+    runner.close()
+    assert runner.result.outcome == "aborted", runner.result
+    assert len(reports) > 5 and {r["phase"] for r in reports} == {"WAIT_ESTIMATE"}
+    assert all(math.isfinite(r["t_s"]) for r in reports)  # was "t -inf s"
