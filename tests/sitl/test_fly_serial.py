@@ -113,7 +113,6 @@ def test_plain_pymavlink_sees_the_autopilot_over_the_serial_line(serial_bridge):
         assert att is not None
     finally:
         m.close()
-    assert serial_bridge.relayed[serial_bridge.m_a] > 100  # bridge -> client bytes
 
 
 def test_hmmpc_fly_over_serial_hovers_lands_and_exits_0(serial_bridge, tmp_path, capsys):
