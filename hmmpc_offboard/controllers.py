@@ -19,6 +19,9 @@ hmmpc    position MPC            pre-stabilised MPC       rate MPC
                                  around the H-inf law
                                  (law = fallback)
 ======== ====================== ======================== =======================
+
+The rates are the simulator's; ``inner_hz`` moves the angle and rate loops (and their
+designs) to the caller's tick, e.g. the runner's 100 Hz setpoint stream.
 """
 
 from __future__ import annotations
