@@ -363,7 +363,8 @@ class Link:
                 self.stats.undecodable[mid] += 1
                 return None
             self.stats.rx["EVENT"] += 1
-            if self.target_system is None or m.get_srcSystem() != self.target_system:
+            # pymavlink's MAVLink_unknown carries no header: the source is in the frame.
+            if self.target_system is None or m.data[5] != self.target_system:
                 self.stats.foreign += 1
                 return None
             self.px4_events.append(ev)

@@ -201,3 +201,35 @@ def test_signing_outgoing_signed_and_unsigned_telemetry_rejected():
     times = [d.t_s for d in out if getattr(d, "kind", "") == "attitude"]
     assert times == [pytest.approx(0.01)]
     assert link.stats.bad_data >= 1
+
+
+def test_px4_events_and_chunked_texts_arrive_whole_and_garbage_is_only_counted(pair):
+    import random
+
+    from hmmpc_offboard.mavlink.decode import Px4Event, StatusText
+    from sim_bridge.px4events import EventMessage, px4_event_id, statustext_chunks
+
+    link, peer, _, b = pair
+    peer.heartbeat()
+    link.poll()
+    ev = EventMessage(0, 0, px4_event_id("check_rc_dl_no_dllink"), 5_000, 65_526, 3 << 4 | 3)
+    frame = ev.pack(peer.mav)
+    b.write(frame)
+    bad = bytearray(ev.pack(peer.mav))
+    bad[-3] ^= 0xFF  # payload byte: the CRC no longer matches
+    b.write(bytes(bad))
+    for cid, seq, raw in statustext_chunks(
+        "Preflight Fail: No connection to the ground control station\t", 4
+    ):
+        peer.mav.send(peer.mav.statustext_encode(4, raw, cid, seq))
+    rng = random.Random(5)
+    b.write(bytes(rng.randrange(256) for _ in range(3000)))  # line noise
+    out = link.poll()
+    events = [d for d in out if isinstance(d, Px4Event)]
+    texts = [d for d in out if isinstance(d, StatusText)]
+    assert [e.text for e in events] == ["No connection to the ground control station"]
+    assert [t.text for t in texts] == [
+        "Preflight Fail: No connection to the ground control station"
+    ]
+    assert link.stats.undecodable[410] == 1 and link.stats.rx["EVENT"] == 1
+    assert list(link.px4_events) == events and list(link.status_texts) == texts

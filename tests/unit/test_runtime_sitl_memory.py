@@ -86,8 +86,14 @@ def test_px4_refused_arm_without_gcs_heartbeat_is_reported_not_retried_forever()
     assert res.outcome == "refused", res
     assert "pre-arm checks did not pass within 15 s" in res.reason
     assert "TEMPORARILY_REJECTED" in res.reason  # the one probe ARM
-    assert "ground control" in res.reason  # ... and what the autopilot said (50-char text)
+    assert "ground control" in res.reason  # ... and what the autopilot said
     assert sitl.t_s < 60  # bounded: boot + 15 s, then it gives up
+    # PX4 said it three ways: the health-check EVENT, its "Preflight Fail" text twin and
+    # Commander's refusal (EVENT + chunked STATUSTEXT); each text is logged once.
+    said = [e for _, e in runner.events if e.startswith("autopilot: ")]
+    assert said.count("autopilot: No connection to the ground control station") == 1
+    assert said.count("autopilot: Preflight Fail: No connection to the ground control station") == 1
+    assert said.count("autopilot: Arming denied: Resolve system health failures first") == 1
 
 
 def test_pilot_mode_switch_hands_over_at_once():
