@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pymavlink.generator.mavcrc import x25crc
 
 from hmmpc_offboard.estimation import TelemetrySample
 from hmmpc_offboard.frames import quat_from_euler, rot_from_quat
@@ -203,15 +204,6 @@ _EVENT_MSGID, _EVENT_CRC_EXTRA, _EVENT_LEN = 410, 160, 53
 _EVENT_PAYLOAD = struct.Struct("<IIHBBB40s")
 
 
-def _x25(data: bytes) -> int:
-    crc = 0xFFFF
-    for b in data:
-        tmp = b ^ (crc & 0xFF)
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc
-
-
 def decode_px4_event(frame: bytes) -> Px4Event | None:
     """A whole MAVLink 2 EVENT frame -> `Px4Event`; None if it is not one or its CRC fails.
 
@@ -227,7 +219,7 @@ def decode_px4_event(frame: bytes) -> Px4Event | None:
     if len(frame) != 10 + plen + 2 + sig or plen > _EVENT_LEN:
         return None
     crc = int.from_bytes(frame[10 + plen : 12 + plen], "little")
-    if _x25(bytes(frame[1 : 10 + plen]) + bytes([_EVENT_CRC_EXTRA])) != crc:
+    if x25crc(bytes(frame[1 : 10 + plen]) + bytes([_EVENT_CRC_EXTRA])).crc != crc:
         return None
     payload = bytes(frame[10 : 10 + plen]).ljust(_EVENT_LEN, b"\x00")  # MAVLink 2 truncation
     eid, t_ms, seq, _dc, _ds, levels, _args = _EVENT_PAYLOAD.unpack(payload)
