@@ -1222,16 +1222,15 @@ class Endpoint:
     def _send_statustext(self, st: _LinkState, severity: int, text: str) -> None:
         # PX4 numbers every message (first id 0); ArduPilot marks only chunked ones (id 0 =
         # a single, complete message) and skips 0 when numbering.
-        chunks = statustext_chunks(text, st.statustext_id)
         if self._px4:
-            st.statustext_id = (st.statustext_id + 1) & 0xFFFF
-        elif len(chunks) == 1:
-            chunks = [(0, 0, chunks[0][2])]
+            cid, st.statustext_id = st.statustext_id, (st.statustext_id + 1) & 0xFFFF
+        elif len(text.encode("utf-8", "replace")) <= 50:
+            cid = 0
         else:
             st.statustext_id = st.statustext_id % 0xFFFF + 1
-            chunks = statustext_chunks(text, st.statustext_id)
-        for cid, seq, raw in chunks:
-            self.send(st, self.ml.MAVLink_statustext_message(severity, raw, cid, seq))
+            cid = st.statustext_id
+        for cid_, seq, raw in statustext_chunks(text, cid):
+            self.send(st, self.ml.MAVLink_statustext_message(severity, raw, cid_, seq))
 
     def _heartbeat(self, t: float) -> Any:
         typ, autopilot, base, custom, status = self.ap.heartbeat(t)
