@@ -20,6 +20,7 @@ import numpy as np
 
 from hmmpc_offboard.types import Reference, TorqueCommand, VehicleState
 from sim_bridge.dynamics import N_STATE, OMEGA, POS, QUAT, ROTOR, VEL, Quadrotor
+from sim_bridge.jit import precompile
 from sim_bridge.params import VehicleParams
 
 if TYPE_CHECKING:
@@ -160,6 +161,8 @@ def simulate(
             f"plant_dt_s = {plant_dt_s!r}"
         )
     n = round(duration_s / control_dt_s)
+    # Every kernel compiled (or loaded) before the loop, so no run pays a mid-flight JIT.
+    precompile()
     plant = Quadrotor(params)
     ref0 = reference.at(0.0)
     p0 = ref0.pos_ned if initial_pos_ned is None else np.asarray(initial_pos_ned, float)

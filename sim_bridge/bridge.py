@@ -44,10 +44,15 @@ from sim_bridge.endpoint import (
     parse_connection,
 )
 from sim_bridge.errors import ConfigError
+from sim_bridge.jit import CompileReport, precompile
 from sim_bridge.params import VehicleParams, load_vehicle
 from sim_bridge.sensors import Estimate, GroundTruth, ImuSample, SensorConfig, Sensors
 
-__all__ = ["Bridge", "BridgeConfig", "SimCore", "load_wind_model"]
+__all__ = ["READY_LINE", "Bridge", "BridgeConfig", "SimCore", "load_wind_model"]
+
+# Logged by `sim-bridge run` once every link is open and the loop is about to start: what
+# a supervisor (``hmmpc demo``) waits for before it starts its own timeouts.
+READY_LINE = "ready: serving MAVLink"
 
 log = logging.getLogger("sim_bridge")
 
@@ -166,18 +171,21 @@ class SimCore(TelemetrySource):
         for _ in range(round(seconds / self.dt_s)):
             self.step()
 
-    def warm_up(self, seconds: float = 0.1) -> None:
-        """Pay the first-call costs (numba cache loads, wind filter set-up, message packing:
-        ~150 ms) on a scratch core before any client is served. Otherwise the first real
-        step stalls right after the first heartbeat: a telemetry gap and, at 4x, a quarter
-        of a client's lost-link timeout. The scratch shares only the wind model, which the
-        next `reset` re-seeds; call it before `reset`."""
+    def warm_up(self, seconds: float = 0.1) -> CompileReport:
+        """Pay every first-call cost before any client is served: compile (or load) all
+        numba kernels for every path a flight takes (`sim_bridge.jit`; 5-10 s on a cold
+        cache, ~0.5 s from it), then the Python-side ones (wind filter set-up, message
+        packing: ~150 ms) on a scratch core. Otherwise a step stalls mid-flight: a
+        telemetry gap that a client reads as a lost link. The scratch shares only the wind
+        model, which the next `reset` re-seeds; call it before `reset`."""
+        report = precompile()
         scratch = SimCore(self.vehicle, wind=self.wind, config=self.config)
         scratch.reset()
         scratch.run_for(seconds)
         ep = Endpoint(scratch.autopilot, scratch, [])
         for mid in (*DEFAULT_RATES_HZ, HIL_STATE_QUATERNION):
             ep._build(mid, scratch.t_s)
+        return report
 
     # TelemetrySource
     def now_s(self) -> float:
@@ -246,12 +254,13 @@ class Bridge:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self.ticks = 0
+        self.compile_report: CompileReport | None = None
 
     # -- lifecycle ------------------------------------------------------------------------------
     def open(self) -> None:
         """Reset the simulation and open the links (raises on a busy port)."""
         c = self.config
-        self.core.warm_up()
+        self.compile_report = self.core.warm_up()
         self.core.reset()
         self.clock.t_s = 0.0
         links: list[Link] = []
@@ -436,8 +445,24 @@ def run_from_args(args: Any) -> int:
     )
     speed = math.inf if args.speed == 0 else args.speed
     bridge = Bridge(args.vehicle, wind=args.wind, config=cfg, speed=speed)
+    # Ctrl-C / SIGTERM set the stop flag instead of raising KeyboardInterrupt: raised inside
+    # numba's compiler (start-up) it is swallowed by llvmlite's callbacks and the process
+    # never exits; raised mid-step it could leave a half-written datagram. A second Ctrl-C
+    # raises as usual, for a loop that does not stop.
+    stop_reason: list[str] = []
+
+    def _on_signal(signum: int, frame: Any) -> None:
+        if stop_reason and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        stop_reason.append("Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name)
+        bridge._stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    log.info("preparing the plant kernels (numba: compiled on the first run, then cached)")
     bridge.open()
-    assert bridge.endpoint is not None
+    assert bridge.endpoint is not None and bridge.compile_report is not None
+    log.info("%s", bridge.compile_report.describe())
     desc = ", ".join(
         f"{st.link.name}={getattr(st.link, 'local', ('?', 0))[1]}"
         + (f"->{st.link.remote[1]}" if getattr(st.link, "remote", None) else "")
@@ -453,18 +478,20 @@ def run_from_args(args: Any) -> int:
         desc,
         ", signing on" if key else "",
     )
-
-    def _term(signum: int, frame: Any) -> None:
-        bridge._stop.set()
-
-    signal.signal(signal.SIGTERM, _term)
+    if stop_reason:
+        log.info("%s during start-up: stopped before serving", stop_reason[0])
+        bridge._close()
+        return 0
+    log.info("%s", READY_LINE)
     try:
         bridge.run()
     except KeyboardInterrupt:
-        log.info("Ctrl-C: shutting down")
+        stop_reason.append("Ctrl-C")
     finally:
         bridge._stop.set()
         bridge._close()
+    if stop_reason:
+        log.info("%s: shutting down", stop_reason[0])
     drops = bridge.drop_counters()
     log.info("stopped at t=%.1f s simulated; dropped packets: %s", bridge.t_s, drops or "none")
     return 0

@@ -230,18 +230,25 @@ def state_derivative(
 ) -> np.ndarray:
     """x' for a packed parameter vector (`pack_params`); for tests and linearisation."""
     out = np.empty(N_STATE)
-    z3 = np.zeros(3)
     grounded = bool(x[2] >= -1e-9 and x[5] >= -1e-9)
     _deriv(
-        np.asarray(x, float),
-        np.asarray(rotor_cmd_rad_s, float),
-        z3 if wind_ned is None else np.asarray(wind_ned, float),
-        z3 if f_ext_ned is None else np.asarray(f_ext_ned, float),
-        z3 if tau_ext_frd is None else np.asarray(tau_ext_frd, float),
-        params,
+        _vec(x, N_STATE),
+        _vec(rotor_cmd_rad_s, 4),
+        _vec(wind_ned, 3),
+        _vec(f_ext_ned, 3),
+        _vec(tau_ext_frd, 3),
+        _vec(params, _P_LEN),
         grounded,
         out,
     )
+    return out
+
+
+def _vec(a: np.ndarray | None, n: int) -> np.ndarray:
+    """A fresh writeable contiguous float64 copy (zeros for None): the kernels' one type."""
+    out = np.zeros(n)
+    if a is not None:
+        out[:] = a
     return out
 
 
@@ -297,6 +304,7 @@ class Mixer:
         self.w2_min = params.rotor_speed_min_rad_s**2
         self.w2_max = params.rotor_speed_max_rad_s**2
         self._params = params
+        self._tau = np.zeros(3)
 
     def wrench(self, rotor_speed_rad_s: np.ndarray) -> np.ndarray:
         """[T, tau_x, tau_y, tau_z] produced by the given rotor speeds."""
@@ -306,7 +314,8 @@ class Mixer:
     def allocate(self, thrust_n: float, tau_frd: np.ndarray) -> np.ndarray:
         """Rotor speed commands (rad/s) realising thrust and torques as closely as the limits
         allow. Non-finite inputs give the idle command, never NaN."""
-        tau = np.asarray(tau_frd, float)
+        tau = self._tau
+        tau[:] = tau_frd  # an owned float64 buffer: one kernel signature whatever is passed
         if not math.isfinite(thrust_n + float(tau.sum())):
             return np.full(4, math.sqrt(self.w2_min))
         return _allocate(self.inverse, float(thrust_n), tau, self.w2_min, self.w2_max)
@@ -342,7 +351,14 @@ class Quadrotor:
         self.mixer = Mixer(params)
         self.x = np.zeros(N_STATE)
         self.x[6] = 1.0
-        self._z3 = np.zeros(3)
+        # Inputs are copied into these owned, writeable, contiguous float64 buffers: the
+        # kernels then always see one signature (the one `sim_bridge.jit` precompiles). A
+        # caller's read-only wind sample or int array would otherwise compile a new
+        # specialisation mid-flight.
+        self._cmd = np.zeros(4)
+        self._wind = np.zeros(3)
+        self._f_ext = np.zeros(3)
+        self._tau_ext = np.zeros(3)
 
     def reset(
         self,
@@ -375,17 +391,12 @@ class Quadrotor:
         tau_ext_frd: np.ndarray | None = None,
     ) -> np.ndarray:
         """Advance ``n_steps`` RK4 steps of ``dt_s`` holding the inputs; returns the state."""
-        z = self._z3
-        _integrate(
-            self.x,
-            np.asarray(rotor_cmd_rad_s, float),
-            z if wind_ned is None else np.asarray(wind_ned, float),
-            z if f_ext_ned is None else np.asarray(f_ext_ned, float),
-            z if tau_ext_frd is None else np.asarray(tau_ext_frd, float),
-            self.p,
-            float(dt_s),
-            int(n_steps),
-        )
+        self._cmd[:] = rotor_cmd_rad_s
+        wind, f_ext, tau_ext = self._wind, self._f_ext, self._tau_ext
+        wind[:] = 0.0 if wind_ned is None else wind_ned
+        f_ext[:] = 0.0 if f_ext_ned is None else f_ext_ned
+        tau_ext[:] = 0.0 if tau_ext_frd is None else tau_ext_frd
+        _integrate(self.x, self._cmd, wind, f_ext, tau_ext, self.p, float(dt_s), int(n_steps))
         return self.x
 
     def accel_ned(self, wind_ned: np.ndarray | None = None) -> np.ndarray:

@@ -147,7 +147,11 @@ def _fly(
         time_scale=opts.time_scale,
     )
     if on_open is not None:
-        on_open()
+        try:
+            on_open()
+        except BaseException:
+            link.close()
+            raise
     runner = Runner(
         link,
         model,
@@ -312,6 +316,41 @@ def _in_process_reference(
     return res.position_rmse_m()
 
 
+def _wait_for_bridge(
+    proc: subprocess.Popen[bytes], log_path: Path, stream: TextIO, timeout_s: float = 300.0
+) -> None:
+    """Block until the bridge subprocess logs `READY_LINE` (its kernels compiled, its links
+    open), so no timeout of the flight starts while it compiles. Raises `LinkError` naming
+    the bridge's last words if it exits first or never gets ready."""
+    from sim_bridge.bridge import READY_LINE
+
+    stream.write("  waiting for the bundled SITL (the first run compiles the plant: ~10 s)\n")
+    stream.flush()
+    t_end = time.monotonic() + timeout_s
+    said: set[str] = set()
+    while True:
+        text = log_path.read_text(errors="replace") if log_path.exists() else ""
+        for line in text.splitlines():
+            if ("compil" in line or "loaded from the numba cache" in line) and line not in said:
+                said.add(line)
+                stream.write(f"  sim-bridge: {line.split(' INFO ', 1)[-1]}\n")
+                stream.flush()
+        if READY_LINE in text:
+            return
+        code = proc.poll()
+        if code is not None:
+            last = text.strip().splitlines()[-1:] or ["(no output)"]
+            raise LinkError(
+                f"the bundled SITL exited with code {code} before it was ready; its last "
+                f"line: {last[0]} (full log: {log_path})"
+            )
+        if time.monotonic() > t_end:
+            raise LinkError(
+                f"the bundled SITL was not ready within {timeout_s:g} s (log: {log_path})"
+            )
+        time.sleep(0.05)
+
+
 def bridge_command(
     bridge_port: int,
     client_port: int,
@@ -397,6 +436,7 @@ def demo(
     def start_bridge() -> None:
         nonlocal proc
         proc = subprocess.Popen(cmd, stdout=bridge_log, stderr=subprocess.STDOUT, env=env)
+        _wait_for_bridge(proc, out_dir / "bridge.log", stream)
 
     try:
         res = _fly(opts, mission, stream, on_open=start_bridge)
@@ -405,9 +445,11 @@ def demo(
         return 1
     finally:
         if proc is not None:
+            # The bridge stops at its next step; one still compiling finishes first (killed
+            # mid-compile it would leave no cache and the next run would compile again).
             proc.send_signal(signal.SIGINT)
             try:
-                proc.wait(10)
+                proc.wait(60)
             except subprocess.TimeoutExpired:
                 proc.kill()
         bridge_log.close()

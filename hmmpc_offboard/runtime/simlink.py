@@ -73,6 +73,7 @@ class InProcessSitl:
     ) -> None:
         cfg = replace(config or BridgeConfig(), onboard_port=None, gcs_port=None, tcp_port=None)
         self.core = SimCore(vehicle, wind=wind, config=cfg)
+        self.compile_report = self.core.warm_up()
         self.core.reset()
         for k, v in (params or {}).items():
             if not self.core.autopilot.params.set(k, v):
