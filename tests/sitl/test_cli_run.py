@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import subprocess
 import sys
 
+import pytest
 from sitl_helpers import free_port
+
+from sim_bridge.bridge import READY_LINE
 
 
 def test_cli_run_speaks_first_and_exits_cleanly_on_ctrl_c():
@@ -43,6 +47,35 @@ def test_cli_run_speaks_first_and_exits_cleanly_on_ctrl_c():
     assert proc.returncode == 0, err
     assert "Ctrl-C" in err and "stopped at t=" in err
     assert "sim-bridge px4" in err
+    # It says what start-up cost (compiled now, or loaded from the numba cache) and that it
+    # is ready.
+    assert "plant" in err and READY_LINE in err
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_the_plant_compiles_exits_cleanly(tmp_path):
+    """GIVEN an empty numba cache (the newcomer's first run), WHEN Ctrl-C arrives while the
+    bridge compiles its kernels, THEN it finishes compiling (the cache is written, the
+    next start loads it) and exits 0 without serving. Before: the KeyboardInterrupt was
+    swallowed inside numba's compiler and the process never exited."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    cmd = [sys.executable, "-m", "sim_bridge.cli", "run", "--onboard-port", str(free_port()),
+           "--onboard-remote", f"127.0.0.1:{free_port()}", "--no-gcs"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        assert "preparing the plant" in line, line
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "compiling the plant (first run only)" in err, err
+    assert "Ctrl-C during start-up: stopped before serving" in err, err
+    assert READY_LINE not in err
+    assert any((tmp_path / "numba").rglob("*.nbi"))  # the cache was written
 
 
 def test_cli_run_rejects_bad_personality():
