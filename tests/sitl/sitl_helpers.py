@@ -15,6 +15,8 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink
 
 from pymavlink import mavutil
 
+from hmmpc_offboard.mavlink.connection import ConnectionSpec
+from hmmpc_offboard.mavlink.link import MavutilTransport
 from sim_bridge.bridge import Bridge, BridgeConfig
 from sim_bridge.sensors import SensorConfig
 
@@ -30,6 +32,23 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
     port = s.getsockname()[1]
     s.close()
     return port
+
+
+class LockstepUdpTransport(MavutilTransport):
+    """hmmpc's pymavlink transport (real UDP sockets) whose `wait` advances a lockstep
+    `Bridge` by the waited time instead of sleeping: a `Runner` on it, with the bridge's
+    simulated time as its wall clock, flies over the real network stack and MAVLink framing
+    but cannot be starved by a busy machine. The bridge sends each step's datagrams before
+    `advance` returns, so loopback has them queued when the runner reads; a datagram the
+    kernel delivers late is read at the next wait, one step later."""
+
+    def __init__(self, spec: ConnectionSpec, bridge: Bridge) -> None:
+        super().__init__(spec)
+        self.bridge = bridge
+
+    def wait(self, timeout_s: float) -> None:
+        if timeout_s > 0:
+            self.bridge.advance(timeout_s)
 
 
 class LockstepClient:

@@ -1,7 +1,10 @@
 """End to end over loopback UDP: `Runner` + pymavlink `Link` against the bundled bridge.
 
-The bridge runs free (speed x real time) on its own thread with PX4 SITL's port layout
-(it speaks first to our udpin port); the runner uses wall time x ``time_scale``. A tiny UDP
+The bridge runs in lockstep on its own thread with PX4 SITL's port layout (it speaks first
+to our udpin port); the client's transport advances it instead of sleeping and the runner's
+clock is the bridge's simulated time, so every byte crosses real sockets and MAVLink
+framing, yet the outcome does not depend on how busy the machine is. (The wall-clock path,
+two processes at N x real time, is `hmmpc demo` in tests/sitl/test_fly_cli.py.) A tiny UDP
 relay between the two can cut the link. A second client on the bridge's GCS link plays the
 pilot / GCS that changes the mode. Everything binds 127.0.0.1.
 """
@@ -19,10 +22,10 @@ os.environ["MAVLINK20"] = "1"
 
 import pytest
 from pymavlink import mavutil
-from sitl_helpers import free_port
+from sitl_helpers import LockstepUdpTransport, free_port
 
 from hmmpc_offboard.mavlink.connection import parse_connection
-from hmmpc_offboard.mavlink.link import open_link
+from hmmpc_offboard.mavlink.link import Link
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import Geofence, LimitsConfig, RunnerConfig
 from hmmpc_offboard.runtime.missions import Mission
@@ -34,7 +37,6 @@ from sim_bridge.params import load_vehicle
 ROOT = Path(__file__).resolve().parents[2]
 VEHICLE = load_vehicle(ROOT / "configs/vehicles/paper_quad.toml")
 MODEL = NominalModel.from_params(VEHICLE)
-SPEED = 4.0
 CFG = RunnerConfig(controller="hmmpc", settle_s=1.0, takeoff_speed_m_s=1.5)
 HOVER = Mission("hover", Hover((0.0, 0.0, -3.0)), 3.0)
 
@@ -84,7 +86,7 @@ class Rig:
             gcs_remote=("127.0.0.1", gcs_client) if gcs else None,
             **bridge_kw,
         )
-        self.bridge = Bridge(VEHICLE, config=cfg, speed=SPEED)
+        self.bridge = Bridge(VEHICLE, config=cfg, lockstep=True)
         self.bridge.open()
         for k, v in (params or {}).items():
             assert self.bridge.autopilot.params.set(k, v)
@@ -97,11 +99,15 @@ class Rig:
     def link(self, **kw):
         # Open our udpin port before the bridge starts: the autopilot speaks first.
         spec = parse_connection(f"udpin://127.0.0.1:{self.client_port}")
-        link = open_link(spec, time_scale=SPEED, **kw)
+        transport = LockstepUdpTransport(spec, self.bridge)
+        link = Link(transport, wall=self.sim_time, **kw)
         if self.relay:
             self.relay.thread.start()
         self.bridge.start()
         return link
+
+    def sim_time(self) -> float:
+        return self.bridge.t_s
 
     def close(self):
         self.bridge.stop()
@@ -111,28 +117,19 @@ class Rig:
             self.gcs.close()
 
 
-def fly(rig, cfg=CFG, mission=HOVER, each=None, link_kw=None, wall_max_s=120.0):
-    import sys
-    import time
-
-    # Bridge thread and runner share one GIL: hand it over often (default 5 ms is two ticks
-    # of wall time at 4x real time).
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
+def fly(rig, cfg=CFG, mission=HOVER, each=None, link_kw=None, sim_max_s=300.0):
     link = rig.link(**(link_kw or {}))
     try:
-        runner = Runner(link, MODEL, mission, cfg, time_scale=SPEED)
+        runner = Runner(link, MODEL, mission, cfg, wall=rig.sim_time)
         runner.setup()
-        t_end = time.monotonic() + wall_max_s
         while runner.step(0.002):
             if each is not None:
                 each(runner, rig)
             rig.bridge.check()
-            assert time.monotonic() < t_end, runner.events[-5:]
+            assert rig.bridge.t_s < sim_max_s, runner.events[-5:]
         runner.close()
         return runner.result, runner
     finally:
-        sys.setswitchinterval(old)
         link.close()
         rig.close()
 
@@ -146,9 +143,9 @@ def test_px4_full_helix_mission_over_udp_completes():
     res, _runner = fly(rig, mission=Mission("helix", Helix(), 10.0))
     assert res.ok, res
     assert max(res.mission_rmse_m) < 0.15
-    # In one process with the bridge thread at 4x real time (a tick every 2.5 ms of wall
-    # time) a few ticks merge; benchmarks/link_latency.py measures separate processes.
-    assert res.stats["missed_ticks"] < 0.2 * res.stats["ticks"]
+    # Lockstep: no tick can be starved by the machine's load (wall-clock missed ticks are
+    # measured by benchmarks/link_latency.py, separate processes).
+    assert res.stats["missed_ticks"] <= 0.01 * res.stats["ticks"]
 
 
 def test_ardupilot_full_mission_over_udp_completes():
