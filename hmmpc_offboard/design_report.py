@@ -92,5 +92,7 @@ def design_report(params: VehicleParams, cfg: AngleLoopConfig | None = None) -> 
             "rate_hz": pos.cfg.rate_hz,
             "accel_bounds_m_s2": {"min": _m(pos.u_min), "max": _m(pos.u_max)},
             "K_lqr_fallback": _m(pos.k_lqr),
+            "thrust_to_weight": model.thrust_to_weight,
+            "design_notes": list(pos.design_notes),
         },
     }

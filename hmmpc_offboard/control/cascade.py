@@ -131,6 +131,10 @@ class Cascade:
             if not (0.0 < hz <= 10_000.0):
                 raise ValueError(f"{key} = {hz!r}: allowed (0, 10000] Hz")
         self.position, self.attitude, self.rate = position, attitude, rate
+        # What the loops adapted at design time (e.g. a thrust floor lowered under hover).
+        self.design_notes: tuple[str, ...] = tuple(
+            n for loop in (position, attitude, rate) for n in getattr(loop, "design_notes", ())
+        )
         self.periods = (1.0 / position_hz, 1.0 / attitude_hz, 1.0 / rate_hz)
         self.output: OutputLevel = output
         self.name = name

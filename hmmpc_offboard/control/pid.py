@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hmmpc_offboard.frames import cross3, quat_error_rotvec, quat_from_rot
-from hmmpc_offboard.model import NominalModel
+from hmmpc_offboard.model import NominalModel, thrust_bounds
 from hmmpc_offboard.types import (
     AttitudeSetpoint,
     RateSetpoint,
@@ -99,6 +99,11 @@ class PositionPID:
         self._kiv = np.array([g.xy_vel_i, g.xy_vel_i, g.z_vel_i])
         self._kdv = np.array([g.xy_vel_d, g.xy_vel_d, g.z_vel_d])
         self._g_ned = np.array([0.0, 0.0, model.gravity_m_s2])
+        bounds = thrust_bounds(
+            model, g.thrust_min_frac, None, keys=("position_pid.thrust_min_frac", "")
+        )
+        self._thrust_min_n = bounds.min_n
+        self.design_notes = bounds.notes
         self.reset()
 
     def reset(self) -> None:
@@ -125,7 +130,7 @@ class PositionPID:
         acc_sp = ref.acc_ned + self._kpv * err + self._int - self._kdv * self._acc_f
         f = self.model.mass_kg * (acc_sp - self._g_ned)
         t_max = self.model.max_thrust_n
-        f[2] = min(f[2], -g.thrust_min_frac * t_max)
+        f[2] = min(f[2], -self._thrust_min_n)
         q_sp, thrust = attitude_from_thrust_vector(f, ref.yaw_rad, g.tilt_max_rad)
         saturated = thrust >= t_max
         thrust = min(thrust, t_max)

@@ -7,7 +7,8 @@ confounds position and attitude control; we do not). Model (`model.translational
 gravity) and ``d`` an acceleration-disturbance estimate (wind drag, mass error, thrust
 mapping error) from a first-order observer, used as the MPC's affine term: offset-free
 tracking without an integrator that winds up on constraints. Constraints: box on ``a``
-(vertical from the thrust range, horizontal from the tilt limit) and on its increments.
+(vertical from the thrust range, checked against hover for any thrust-to-weight ratio by
+`model.thrust_bounds`; horizontal from the tilt limit) and on its increments.
 Output: thrust vector ``f = m (a - g e_z)`` -> attitude (yaw from the reference) and
 collective thrust in newtons via `pid.attitude_from_thrust_vector`.
 
@@ -24,7 +25,7 @@ import numpy as np
 from hmmpc_offboard.control.hinf import lqr
 from hmmpc_offboard.control.mpc import IncrementalMPC
 from hmmpc_offboard.control.pid import attitude_from_thrust_vector
-from hmmpc_offboard.model import NominalModel, translational_model, zoh
+from hmmpc_offboard.model import NominalModel, thrust_bounds, translational_model, zoh
 from hmmpc_offboard.types import AttitudeSetpoint, Reference, SolveInfo, VehicleState
 from sim_bridge.configschema import param
 
@@ -61,8 +62,15 @@ class PositionMPC:
         r = np.diag(cfg.r_acc)
         self.k_lqr, p = lqr(self.ad, self.bd, q, r, dt_s=self.dt)
         g = model.gravity_m_s2
-        t_max = model.max_thrust_n * cfg.thrust_max_frac / model.mass_kg
-        t_min = model.max_thrust_n * cfg.thrust_min_frac / model.mass_kg
+        bounds = thrust_bounds(
+            model,
+            cfg.thrust_min_frac,
+            cfg.thrust_max_frac,
+            keys=("position.thrust_min_frac", "position.thrust_max_frac"),
+        )
+        self.design_notes = bounds.notes
+        t_max = bounds.max_n / model.mass_kg
+        t_min = bounds.min_n / model.mass_kg
         a_xy = g * math.tan(cfg.tilt_max_rad)
         self.u_min = np.array([-a_xy, -a_xy, g - t_max])
         self.u_max = np.array([a_xy, a_xy, g - t_min])

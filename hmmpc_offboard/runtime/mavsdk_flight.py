@@ -188,6 +188,8 @@ class MavsdkFlight(FlightSupervisor):
         try:
             # Build (design, OSQP set-up) before talking: a stall on a live link reads as a loss.
             self.ctrl = self._factory(self.cfg.controller)
+            for note in getattr(self.ctrl, "design_notes", ()):
+                self._event(f"controller design: {note}")
             if self.cfg.fallback not in ("none", self.cfg.controller):
                 self.fallback = self._factory(self.cfg.fallback)
             self._check_mission_in_fence()

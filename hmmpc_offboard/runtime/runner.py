@@ -202,6 +202,8 @@ class Runner(FlightSupervisor):
             self.log.open()
         # Build (design, OSQP set-up) before talking: a stall on a live link reads as a loss.
         self.ctrl = self._factory(self.cfg.controller)
+        for note in getattr(self.ctrl, "design_notes", ()):
+            self._event(f"controller design: {note}")
         if self.cfg.fallback != "none" and self.cfg.fallback != self.cfg.controller:
             self.fallback = self._factory(self.cfg.fallback)
         self._check_mission_in_fence()
