@@ -91,21 +91,33 @@ def test_catchup_rate_must_exceed_one():
         ScaledClock(1.0, catchup_rate=1.0)
 
 
-def paced_bridge_sends(speed: float, sim_s: float) -> dict[int, np.ndarray]:
-    """Run the real bridge loop on the fake wall; wall send times per message id."""
+def paced_bridge_sends(
+    speed: float, sim_s: float, stall: tuple[float, float] | None = None
+) -> dict[int, np.ndarray]:
+    """Run the real bridge loop on the fake wall; wall send times per message id.
+    ``stall`` = (simulated time, wall seconds): one step at that time takes that long (a
+    GC pause, a slow disk, the OS not running us)."""
     w = FakeWall()
     clk = ScaledClock(speed, wall=w, sleep=w.sleep, event_wait=w.event_wait)
     cfg = BridgeConfig(onboard_port=0, onboard_remote=("127.0.0.1", 9), gcs_port=None)
     bridge = Bridge(X500, config=cfg, clock=clk)
     bridge.open()
+    if stall is not None:
+        step, pending = bridge.core.step, [stall]
+
+        def stalling_step() -> None:
+            if pending and bridge.core.t_s >= pending[0][0]:
+                w.now += pending.pop()[1]
+            step()
+
+        bridge.core.step = stalling_step  # type: ignore[method-assign]
     sent: dict[int, list[float]] = {}
     link = bridge.endpoint.links[0].link
-    t_end = w.now + sim_s / speed
 
     def send(data: bytes) -> None:
         mid = data[7] | (data[8] << 8) | (data[9] << 16)
         sent.setdefault(mid, []).append(w.now)
-        if w.now >= t_end:
+        if bridge.core.t_s >= sim_s:
             bridge._stop.set()
 
     link.send = send
@@ -125,3 +137,28 @@ def test_paced_streams_leave_at_their_nominal_wall_spacing(speed):
     assert lpos == pytest.approx((1 / 30) / speed, abs=1e-6)
     hb = np.diff(sends[0])
     assert hb == pytest.approx(1.0 / speed, abs=1e-6)
+
+
+@pytest.mark.parametrize("speed", [1.0, 4.0])
+@pytest.mark.parametrize("stall_s", [0.05, 0.15, 0.5, 2.0])
+def test_a_stalled_loop_looks_dead_for_no_longer_than_the_stall(speed, stall_s):
+    """GIVEN one step of the bridge's loop takes ``stall_s`` of wall time, THEN no stream
+    is silent for longer than the stall plus its own period, it resumes without a burst,
+    and within a second the stream is back at its nominal spacing (worked off at 2x the
+    pace below ``max_lag_s``, re-anchored above it: simulated time stretches, it never jumps,
+    so the autopilot's own timers see no gap)."""
+    sends = paced_bridge_sends(speed, 4.0, stall=(1.0, stall_s))
+    for mid, period_s in ((30, 0.010), (32, 1 / 30), (0, 1.0)):  # ATTITUDE, LOCAL_POS, HB
+        gaps = np.diff(sends[mid])
+        nominal = period_s / speed
+        assert gaps.max() <= stall_s + nominal + 1e-6, (mid, gaps.max())
+        # No burst (benchmarks/telemetry_jitter.py's definition: closer than a quarter of
+        # nominal). Working a lag off at 2x, on the 4 ms step grid, brings a 100 Hz stream
+        # down to 0.4 of nominal at worst (2 steps instead of 2.5).
+        assert gaps.min() >= 0.25 * nominal - 1e-6, (mid, gaps.min())
+    att = sends[30]
+    i = int(np.argmax(np.diff(att)))
+    after = np.diff(att[i + 1 :])
+    settled = np.flatnonzero(np.abs(after - 0.010 / speed) > 1e-6)
+    t_settle = 0.0 if settled.size == 0 else att[i + 1 + settled[-1] + 1] - att[i + 1]
+    assert t_settle < 1.0, t_settle
