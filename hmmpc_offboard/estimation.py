@@ -10,6 +10,14 @@ latest sample of each source:
   are missing or older;
 - imu (HIGHRES_IMU / SCALED_IMU): specific force, for the hover-thrust estimator.
 
+One validity rule for every sample, applied before anything is fused: every field finite,
+the quaternion of unit norm (within `EstimatorConfig.quat_norm_tol`: autopilots send unit
+quaternions, and a norm of 0.1 or 3 means a corrupt or hostile source, not one to
+normalise), positions, velocities, rates and specific forces within what a multicopter and
+its sensors can report. A rejected sample is counted (`rejected`, `last_rejection`) and
+does not refresh its source, so garbage makes the source stale -- and the runner's stale
+failsafe fires (airborne) or it never arms (on the ground) -- instead of being flown on.
+
 The state's time is the newest attitude sample's; the position is carried forward to it with
 its velocity (sources run at different rates: attitude 100 Hz, position 30-50 Hz). A source
 whose newest sample is older than its ``max_age`` (in autopilot time, relative to the newest
@@ -28,7 +36,7 @@ import numpy as np
 
 from hmmpc_offboard.types import VehicleState
 
-__all__ = ["EstimatorConfig", "StateEstimator", "TelemetrySample"]
+__all__ = ["EstimatorConfig", "StateEstimator", "TelemetrySample", "sample_problem"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,11 +54,44 @@ class TelemetrySample:
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """Maximum ages (s of autopilot time) before a source counts as stale."""
+    """Maximum ages (s of autopilot time) before a source counts as stale, and the bounds of
+    a plausible sample (beyond them it is rejected, never clipped)."""
 
     attitude_max_age_s: float = 0.1
     position_max_age_s: float = 0.25
     reboot_jump_s: float = 1.0
+    quat_norm_tol: float = 0.02
+    pos_max_m: float = 1e5  # from the EKF origin
+    vel_max_m_s: float = 150.0
+    omega_max_rad_s: float = 60.0  # MEMS gyros clip near 2000 deg/s = 35 rad/s
+    accel_max_m_s2: float = 400.0  # 16 g accelerometers clip at 157 m/s^2
+
+
+def sample_problem(s: TelemetrySample, c: EstimatorConfig) -> str | None:
+    """Why ``s`` is not a plausible sample (None: it is)."""
+    if not math.isfinite(s.t_s):
+        return f"time {s.t_s!r}"
+    for name, v, lim in (
+        ("pos_ned", s.pos_ned, c.pos_max_m),
+        ("vel_ned", s.vel_ned, c.vel_max_m_s),
+        ("omega_frd", s.omega_frd, c.omega_max_rad_s),
+        ("accel_frd", s.accel_frd, c.accel_max_m_s2),
+    ):
+        if v is None:
+            continue
+        a = np.asarray(v, float)
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            return f"{name} = {np.round(a, 3).tolist()} (not 3 finite numbers)"
+        if float(np.max(np.abs(a))) > lim:
+            return f"{name} = {np.round(a, 3).tolist()} beyond +-{lim:g}"
+    if s.q_ned_frd is not None:
+        q = np.asarray(s.q_ned_frd, float)
+        if q.shape != (4,) or not np.all(np.isfinite(q)):
+            return f"q_ned_frd = {q.tolist()} (not 4 finite numbers)"
+        n = float(np.linalg.norm(q))
+        if abs(n - 1.0) > c.quat_norm_tol:
+            return f"|q_ned_frd| = {n:.3g}, not a unit quaternion"
+    return None
 
 
 @dataclass
@@ -74,11 +115,17 @@ class StateEstimator:
         self.samples = 0
         self.reboots = 0
         self.out_of_order = 0
+        self.rejected: dict[str, int] = {}
+        self.last_rejection = ""
 
-    def update(self, s: TelemetrySample) -> None:
-        """Fuse one sample (arrival order). Out-of-order samples of a source are dropped."""
-        if not math.isfinite(s.t_s):
-            return
+    def update(self, s: TelemetrySample) -> bool:
+        """Fuse one sample (arrival order); False if it was rejected as implausible (counted
+        in `rejected`, reason in `last_rejection`). Out-of-order samples are dropped."""
+        why = sample_problem(s, self.config)
+        if why is not None:
+            self.rejected[s.kind] = self.rejected.get(s.kind, 0) + 1
+            self.last_rejection = f"{s.kind} rejected: {why}"
+            return False
         if s.t_s < self.t_newest_s - self.config.reboot_jump_s:
             self.reset()
             self.reboots += 1
@@ -90,6 +137,7 @@ class StateEstimator:
             self._put(self._pos, s)
         if s.kind == "imu":
             self._put(self._imu, s)
+        return True
 
     def _put(self, slot: _Latest, s: TelemetrySample) -> None:
         if s.t_s < slot.t_s:
@@ -130,9 +178,7 @@ class StateEstimator:
         dt = min(max(t - pos.t_s, -0.1), 0.25)
         vel = pos.vel_ned if pos.vel_ned is not None else np.zeros(3)
         q = np.asarray(att.q_ned_frd, float)
-        n = float(np.linalg.norm(q))
-        if not (n > 0.5 and math.isfinite(n)):
-            return None
+        n = float(np.linalg.norm(q))  # within quat_norm_tol of 1: validated at update
         omega = att.omega_frd if att.omega_frd is not None else np.zeros(3)
         return VehicleState(
             t_s=t,

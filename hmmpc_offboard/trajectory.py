@@ -83,6 +83,25 @@ class Helix:
         )
 
 
+def _waypoint_row(row: dict, cols: tuple[str, ...], where: str, max_t_s: float) -> list[float]:
+    out = []
+    for c in cols:
+        cell = row.get(c)
+        try:
+            v = float(cell)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: {c} = {cell!r}: expected a number") from None
+        if not math.isfinite(v):
+            raise ConfigError(f"{where}: {c} = {cell!r}: must be finite")
+        lo, hi = (0.0, max_t_s) if c == "t_s" else (-1e4, 1e4)
+        if not lo <= v <= hi:
+            raise ConfigError(f"{where}: {c} = {v!r}: out of range, allowed [{lo:g}, {hi:g}]")
+        out.append(v)
+    if len(out) == 4:
+        out.append(0.0)
+    return out
+
+
 class WaypointTrajectory:
     """Piecewise-linear trajectory from a CSV with columns ``t_s,n_m,e_m,d_m[,yaw_rad]``.
 
@@ -97,26 +116,33 @@ class WaypointTrajectory:
         self.t_s, self.pos_ned, self.yaw_rad = t_s, pos_ned, yaw_rad
 
     @classmethod
-    def from_csv(cls, path: str | Path) -> WaypointTrajectory:
+    def from_csv(
+        cls, path: str | Path, *, max_t_s: float = 3600.0, max_rows: int = 1_000_000
+    ) -> WaypointTrajectory:
+        """Read and validate a waypoint CSV: every cell a finite number, ``t_s`` in
+        [0, ``max_t_s``] and strictly increasing, positions within 10 km. Any problem is a
+        `ConfigError` naming the file and line."""
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"{p}: waypoint file not found (or not a regular file)")
         rows = []
-        with Path(path).open(newline="") as fh:
-            reader = csv.DictReader(fh)
-            need = {"t_s", "n_m", "e_m", "d_m"}
-            if reader.fieldnames is None or not need <= set(reader.fieldnames):
-                raise ConfigError(f"{path}: header must contain {sorted(need)} (optional yaw_rad)")
-            for i, row in enumerate(reader, start=2):
-                try:
-                    rows.append(
-                        [
-                            float(row["t_s"]),
-                            float(row["n_m"]),
-                            float(row["e_m"]),
-                            float(row["d_m"]),
-                            float(row.get("yaw_rad") or 0.0),
-                        ]
+        try:
+            with p.open(newline="") as fh:
+                reader = csv.DictReader(fh)
+                need = ("t_s", "n_m", "e_m", "d_m")
+                if reader.fieldnames is None or not set(need) <= set(reader.fieldnames):
+                    raise ConfigError(
+                        f"{p}: header must contain {', '.join(need)} (optional yaw_rad)"
                     )
-                except ValueError as exc:
-                    raise ConfigError(f"{path}:{i}: {exc}") from exc
+                cols = (*need, "yaw_rad") if "yaw_rad" in reader.fieldnames else need
+                for i, row in enumerate(reader, start=2):
+                    if len(rows) >= max_rows:
+                        raise ConfigError(f"{p}: more than {max_rows} rows")
+                    rows.append(_waypoint_row(row, cols, f"{p}:{i}", max_t_s))
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{p}: not a text CSV file ({exc.reason})") from None
+        if not rows:
+            raise ConfigError(f"{p}: no waypoint rows")
         a = np.array(rows, float).reshape(-1, 5)
         return cls(a[:, 0], a[:, 1:4], a[:, 4])
 

@@ -274,7 +274,8 @@ class MavsdkFlight(FlightSupervisor):
             self._finish(
                 "aborted",
                 "no healthy estimate within 30 s: stale "
-                f"{', '.join(self.est.stale_sources()) or 'attitude'}",
+                f"{', '.join(self.est.stale_sources()) or 'attitude'}"
+                + (f" ({self.est.last_rejection})" if self.est.last_rejection else ""),
             )
             return False
         return True
@@ -594,7 +595,8 @@ class MavsdkFlight(FlightSupervisor):
 
     # -- telemetry in ---------------------------------------------------------------------------
     def _ingest(self, s: TelemetrySample) -> None:
-        self.est.update(s)
+        if not self.est.update(s):
+            return  # implausible: its source goes stale, the stale failsafe acts
         if s.kind == "attitude":
             assert self._att_event is not None
             self._att_event.set()

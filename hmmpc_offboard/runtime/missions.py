@@ -22,7 +22,7 @@ from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.frames import wrap_pi
 from hmmpc_offboard.trajectory import Helix, Hover, Step, WaypointTrajectory
 from hmmpc_offboard.types import Reference
-from sim_bridge.configschema import load_toml
+from sim_bridge.configschema import from_table, load_toml, param
 
 __all__ = ["Mission", "Transition", "load_mission"]
 
@@ -98,85 +98,108 @@ class Transition:
         )
 
 
-def _floats(table: dict, key: str, n: int, default: tuple[float, ...], where: str) -> tuple:
-    v = table.get(key, default)
-    if not (isinstance(v, list | tuple) and len(v) == n):
-        raise ConfigError(f"{where}.{key} = {v!r}: expected {n} numbers")
-    try:
-        return tuple(float(x) for x in v)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}.{key} = {v!r}: expected numbers") from exc
+# Bounds every mission value must meet, whatever its kind: finite (TOML has nan and inf),
+# positions within 10 km of the origin, at most an hour (the runner samples a mission's whole
+# path for the geofence check before take-off).
+_POS = {"lo": -1e4, "hi": 1e4, "unit": "m", "length": 3}
+MAX_DURATION_S = 3600.0
+MIN_DURATION_S = 0.1
 
 
-_KEYS = {
-    "hover": {"pos_ned", "yaw_rad"},
-    "step": {"start_ned", "end_ned", "t_step_s", "yaw_rad"},
-    "helix": {
-        "radius_m",
-        "freq_hz",
-        "alt_start_m",
-        "alt_end_m",
-        "helix_duration_s",
-        "yaw_from_velocity",
-    },
-    "waypoints": {"file"},
+@dataclass(frozen=True, kw_only=True)
+class _Common:
+    kind: str = param("hover", choices=("hover", "step", "helix", "waypoints"))
+    name: str = param("")
+    duration_s: float | None = param(
+        None, lo=MIN_DURATION_S, hi=MAX_DURATION_S, unit="s", doc="default: the kind's own"
+    )
+    origin: str = param("takeoff", choices=("takeoff", "local"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class HoverSpec(_Common):
+    pos_ned: tuple[float, ...] = param((0.0, 0.0, -5.0), **_POS)
+    yaw_rad: float = param(0.0, lo=-2 * math.pi, hi=2 * math.pi, unit="rad")
+
+
+@dataclass(frozen=True, kw_only=True)
+class StepSpec(_Common):
+    start_ned: tuple[float, ...] = param((0.0, 0.0, -5.0), **_POS)
+    end_ned: tuple[float, ...] = param((1.0, 0.0, -5.0), **_POS)
+    t_step_s: float = param(5.0, lo=0.0, hi=MAX_DURATION_S, unit="s")
+    yaw_rad: float = param(0.0, lo=-2 * math.pi, hi=2 * math.pi, unit="rad")
+
+
+@dataclass(frozen=True, kw_only=True)
+class HelixSpec(_Common):
+    radius_m: float = param(2.0, lo=0.0, hi=1000.0, unit="m")
+    freq_hz: float = param(0.025, lo=0.0, hi=2.0, unit="Hz")
+    alt_start_m: float = param(5.0, lo=-1e4, hi=1e4, unit="m")
+    alt_end_m: float = param(25.0, lo=-1e4, hi=1e4, unit="m")
+    helix_duration_s: float = param(100.0, lo=MIN_DURATION_S, hi=MAX_DURATION_S, unit="s")
+    yaw_from_velocity: bool = param(True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class WaypointsSpec(_Common):
+    file: str = param()
+
+
+_SPECS: dict[str, type[_Common]] = {
+    "hover": HoverSpec,
+    "step": StepSpec,
+    "helix": HelixSpec,
+    "waypoints": WaypointsSpec,
 }
 
 
 def load_mission(path: str | Path) -> Mission:
-    """A mission file (see ``configs/missions/``), or a bare waypoint CSV."""
+    """A mission file (see ``configs/missions/``), or a bare waypoint CSV. Every value is
+    validated (type, finite, range) with a `ConfigError` naming the file and the key."""
     p = Path(path)
     if p.suffix.lower() == ".csv":
-        wp = WaypointTrajectory.from_csv(p)
-        return Mission(p.stem, wp, float(wp.t_s[-1]), "takeoff")
+        wp = WaypointTrajectory.from_csv(p, max_t_s=MAX_DURATION_S)
+        return Mission(p.stem, wp, _csv_duration(wp, p), "takeoff")
     t = load_toml(p)
-    where = str(p)
     kind = t.get("kind")
-    if kind not in _KEYS:
-        raise ConfigError(f"{where}: kind = {kind!r}: allowed {', '.join(_KEYS)}")
-    common = {"kind", "name", "duration_s", "origin"}
-    unknown = sorted(set(t) - common - _KEYS[kind])
-    if unknown:
-        raise ConfigError(
-            f"{where}: unknown key {unknown[0]!r} for kind {kind!r}; allowed: "
-            f"{', '.join(sorted(common | _KEYS[kind]))}"
-        )
-    origin = t.get("origin", "takeoff")
-    if origin not in ("takeoff", "local"):
-        raise ConfigError(f"{where}: origin = {origin!r}: allowed 'takeoff', 'local'")
+    spec_cls = _SPECS.get(kind) if isinstance(kind, str) else None
+    if spec_cls is None:
+        raise ConfigError(f"{p}: kind = {kind!r}: allowed {', '.join(_SPECS)}")
+    try:
+        spec = from_table(spec_cls, t)
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
     ref: ReferenceSource
-    if kind == "hover":
-        ref = Hover(_floats(t, "pos_ned", 3, (0.0, 0.0, -5.0), where), float(t.get("yaw_rad", 0)))
-        default_T = 20.0
-    elif kind == "step":
-        ref = Step(
-            _floats(t, "start_ned", 3, (0.0, 0.0, -5.0), where),
-            _floats(t, "end_ned", 3, (1.0, 0.0, -5.0), where),
-            float(t.get("t_step_s", 5.0)),
-            float(t.get("yaw_rad", 0.0)),
-        )
-        default_T = 15.0
-    elif kind == "helix":
-        h = Helix()
+    if isinstance(spec, HoverSpec):
+        ref = Hover(spec.pos_ned, spec.yaw_rad)  # type: ignore[arg-type]
+        default_t = 20.0
+    elif isinstance(spec, StepSpec):
+        ref = Step(spec.start_ned, spec.end_ned, spec.t_step_s, spec.yaw_rad)  # type: ignore[arg-type]
+        default_t = 15.0
+    elif isinstance(spec, HelixSpec):
         ref = Helix(
-            radius_m=float(t.get("radius_m", h.radius_m)),
-            freq_hz=float(t.get("freq_hz", h.freq_hz)),
-            alt_start_m=float(t.get("alt_start_m", h.alt_start_m)),
-            alt_end_m=float(t.get("alt_end_m", h.alt_end_m)),
-            duration_s=float(t.get("helix_duration_s", h.duration_s)),
-            yaw_from_velocity=bool(t.get("yaw_from_velocity", True)),
+            radius_m=spec.radius_m,
+            freq_hz=spec.freq_hz,
+            alt_start_m=spec.alt_start_m,
+            alt_end_m=spec.alt_end_m,
+            duration_s=spec.helix_duration_s,
+            yaw_from_velocity=spec.yaw_from_velocity,
         )
-        default_T = ref.duration_s
+        default_t = ref.duration_s
     else:
-        f = t.get("file")
-        if not isinstance(f, str):
-            raise ConfigError(f"{where}: file = {f!r}: expected a CSV path")
-        fp = Path(f) if Path(f).is_absolute() else p.parent / f
-        ref = WaypointTrajectory.from_csv(fp)
-        default_T = float(ref.t_s[-1])
-    dur = t.get("duration_s", default_T)
-    if isinstance(dur, bool) or not isinstance(dur, int | float) or not 0 < dur <= 3600:
-        raise ConfigError(f"{where}: duration_s = {dur!r}: allowed (0, 3600] s")
-    if not math.isfinite(float(dur)):
-        raise ConfigError(f"{where}: duration_s must be finite")
-    return Mission(str(t.get("name", p.stem)), ref, float(dur), origin)
+        assert isinstance(spec, WaypointsSpec)
+        fp = Path(spec.file) if Path(spec.file).is_absolute() else p.parent / spec.file
+        ref = WaypointTrajectory.from_csv(fp, max_t_s=MAX_DURATION_S)
+        default_t = _csv_duration(ref, fp)
+    dur = default_t if spec.duration_s is None else spec.duration_s
+    return Mission(spec.name or p.stem, ref, float(dur), spec.origin)
+
+
+def _csv_duration(wp: WaypointTrajectory, path: Path) -> float:
+    dur = float(wp.t_s[-1])
+    if dur < MIN_DURATION_S:
+        raise ConfigError(
+            f"{path}: last t_s = {dur!r}: a mission lasts at least {MIN_DURATION_S:g} s "
+            "(add a row, or a duration_s in a waypoints mission file)"
+        )
+    return dur

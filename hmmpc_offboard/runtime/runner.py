@@ -290,7 +290,8 @@ class Runner(FlightSupervisor):
 
     def _ingest(self, d: Any) -> None:
         if isinstance(d, TelemetrySample):
-            self.est.update(d)
+            if not self.est.update(d):
+                return  # implausible: its source goes stale, the stale failsafe acts
             if d.kind in ("attitude", "odometry"):
                 self._new_attitude = True
                 self._last_att_wall = self.wall()
@@ -430,7 +431,8 @@ class Runner(FlightSupervisor):
                 self._finish(
                     "aborted",
                     f"no healthy estimate within {self._estimate_wait_s():g} s: stale "
-                    f"{', '.join(self.est.stale_sources()) or 'heartbeat'}",
+                    f"{', '.join(self.est.stale_sources()) or 'heartbeat'}"
+                    + (f" ({self.est.last_rejection})" if self.est.last_rejection else ""),
                 )
             return
         if ph in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM, *FLYING, Phase.LAND):

@@ -282,9 +282,10 @@ class FlightSupervisor(ABC):
     def _stale_text(self) -> str:
         ages = self.est.ages()
         age_w = (self.wall() - self._attitude_rx_wall()) * self.clock.time_scale
+        why = f"; {self.est.last_rejection}" if self.est.last_rejection else ""
         return (
             f"attitude {ages['attitude']:.2f} s, position {ages['position']:.2f} s old "
-            f"(last attitude {age_w:.2f} s ago)"
+            f"(last valid attitude {age_w:.2f} s ago){why}"
         )
 
     # -- the tick: state -> setpoint ------------------------------------------------------------
