@@ -386,6 +386,12 @@ class Link:
             self.stats.foreign += 1
             return None
         d = decode(m)
+        if m.get_srcComponent() != self.target_component and not isinstance(d, StatusText):
+            # Another component of the vehicle (a camera, a companion, a rogue script) is
+            # not the autopilot: its attitude, position or ACKs must never be fused or
+            # believed. Its texts are still logged.
+            self.stats.foreign += 1
+            return None
         if isinstance(d, Ack):
             if d.target_system not in (0, self.source_system):
                 return None

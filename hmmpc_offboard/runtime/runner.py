@@ -156,6 +156,9 @@ class Runner(FlightSupervisor):
         self._arm_attempts = 0
         self._arm_sent_at = -math.inf
         self._arm_acks: list[str] = []
+        self._disarm_attempts = 0
+        self._disarm_sent_at = -math.inf
+        self._disarm_first_wall = math.inf
         self._new_attitude = False
         self._last_att_wall = -math.inf
         self._att_rx_wall = 0.0
@@ -413,6 +416,9 @@ class Runner(FlightSupervisor):
         if ph == Phase.LINK_LOST:
             self._manage_link_lost(now)
             return
+        if ph == Phase.DISARM:
+            self._manage_disarm(now, hb)
+            return
         if ph == Phase.WAIT_ESTIMATE:
             if self.est.state() is not None and hb is not None:
                 if hb.armed:
@@ -440,7 +446,7 @@ class Runner(FlightSupervisor):
                 if ph in FLYING or ph == Phase.LAND:
                     self._failsafe(f"telemetry stale: {self._stale_text()}", "level")
                 else:
-                    self._finish(
+                    self._ground_abort(
                         "aborted", f"telemetry stale before take-off: {self._stale_text()}"
                     )
                 return
@@ -598,9 +604,8 @@ class Runner(FlightSupervisor):
             if not self._prearm_pending():
                 self._send_arm(now)
             elif wait_s > self.cfg.failsafe.prearm_timeout_s:
-                self.streaming = False
                 acks = f" (probe ARM: {', '.join(self._arm_acks)})" if self._arm_acks else ""
-                self._finish(
+                self._ground_abort(
                     "refused",
                     "the autopilot's pre-arm checks did not pass within "
                     f"{self.cfg.failsafe.prearm_timeout_s:g} s in "
@@ -627,12 +632,63 @@ class Runner(FlightSupervisor):
                 if now - self._arm_sent_at >= RETRY_INTERVAL_S:
                     self._send_arm(now)
             elif now - self._arm_sent_at >= (RETRY_INTERVAL_S if rejected else 0.0):
-                self.streaming = False
-                self._finish(
+                self._ground_abort(
                     "refused",
                     f"arming refused after {self._arm_attempts} attempts (ACK: "
                     f"{', '.join(self._arm_acks) or 'none'}){self._autopilot_texts()}",
                 )
+
+    # -- abort on the ground ---------------------------------------------------------------------
+    def _ground_abort(self, outcome: str, reason: str) -> None:
+        """End a run that stops before take-off. Once an arm command has gone out the vehicle
+        may be armed (a late ACK, a slow heartbeat): then it is disarmed, and the disarm
+        confirmed from the heartbeat, before the run reports; an autopilot that will not
+        disarm is sent to its land mode. Nothing is streamed meanwhile: a level setpoint
+        carries hover thrust, which on the ground is a take-off."""
+        self.streaming = False
+        hb = self.link.heartbeat
+        arm_sent = self._arm_attempts > 0 or self._arm_pending is not None
+        if not (arm_sent or (hb is not None and hb.armed)):
+            self._finish(outcome, reason)
+            return
+        self._outcome_pending, self._failsafe_reason = outcome, reason
+        self._disarm_attempts = 0
+        self._disarm_sent_at = -math.inf
+        self._disarm_first_wall = math.inf
+        self._event(f"abort after an arm command ({reason}): disarming")
+        self._enter(Phase.DISARM)
+
+    def _manage_disarm(self, now: float, hb: Heartbeat | None) -> None:
+        assert self.profile is not None
+        # Only a heartbeat that left after our first DISARM counts: an older one showing
+        # "disarmed" may predate an ARM that is about to take effect.
+        fresh = (
+            hb is not None
+            and self._disarm_attempts > 0
+            and (self.link.heartbeat_wall or -math.inf) > self._disarm_first_wall
+        )
+        if fresh and not hb.armed:  # type: ignore[union-attr]
+            self._finish(
+                self._outcome_pending,
+                f"{self._failsafe_reason}; disarmed (confirmed by heartbeat)",
+                safe="disarm",
+                confirmed=True,
+            )
+            return
+        if now - self._disarm_sent_at < RETRY_INTERVAL_S:
+            return
+        if self._disarm_attempts < self.cfg.failsafe.arm_attempts:
+            if self._disarm_attempts == 0:
+                self._disarm_first_wall = self.link.wall()
+            self._disarm_attempts += 1
+            self._disarm_sent_at = now
+            self.link.arm(False)
+            self._event(f"disarm, attempt {self._disarm_attempts}")
+            return
+        # It will not disarm: its own land mode brings it down and disarms it.
+        self._failsafe_reason += f"; disarm refused {self._disarm_attempts} times"
+        self._enter(Phase.FAILSAFE)
+        self._request_mode(self.profile.land_mode, "safe")
 
     # -- landing --------------------------------------------------------------------------------
     def _begin_land(self, outcome: str, why: str) -> None:
@@ -743,6 +799,15 @@ class Runner(FlightSupervisor):
         # the autopilot's own offboard-loss failsafe (COM_OBL_RC_ACT / GUID_TIMEOUT) applies,
         # and wait for the link to come back to request and confirm the safe mode.
         self._event(f"LINK LOST: no heartbeat for {hb_age:.1f} s")
+        if self.phase == Phase.DISARM:
+            self._finish(
+                self._outcome_pending,
+                f"{self._failsafe_reason}; link lost ({hb_age:.1f} s without heartbeat) "
+                "before the disarm was confirmed: the vehicle may still be armed",
+                safe="disarm",
+                confirmed=False,
+            )
+            return
         was_flying = self.phase in (*FLYING, Phase.LAND, Phase.FAILSAFE, Phase.ARM)
         self.streaming = False
         if not was_flying:
@@ -810,9 +875,8 @@ class Runner(FlightSupervisor):
             self._begin_land("interrupted", "Ctrl-C")
         elif ph in (Phase.LAND, Phase.FAILSAFE):
             pass  # already on the way to a safe mode
-        else:
-            self.streaming = False
-            self._finish("interrupted", f"Ctrl-C during {ph.name.lower()}: nothing flown")
+        elif ph != Phase.DISARM:
+            self._ground_abort("interrupted", f"Ctrl-C during {ph.name.lower()}: nothing flown")
 
     # -- the supervisor's hooks -----------------------------------------------------------------
     def _mission_complete(self) -> None:

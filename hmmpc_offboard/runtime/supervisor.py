@@ -62,6 +62,7 @@ class Phase(IntEnum):
     FAILSAFE = 8
     LINK_LOST = 9
     DONE = 10
+    DISARM = 11  # an abort on the ground after an arm command: disarm, confirmed
 
 
 FLYING = (Phase.TAKEOFF, Phase.MISSION)

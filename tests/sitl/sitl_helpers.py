@@ -42,13 +42,20 @@ class LockstepUdpTransport(MavutilTransport):
     `advance` returns, so loopback has them queued when the runner reads; a datagram the
     kernel delivers late is read at the next wait, one step later."""
 
-    def __init__(self, spec: ConnectionSpec, bridge: Bridge) -> None:
+    def __init__(
+        self, spec: ConnectionSpec, bridge: Bridge, pump: Callable[[], None] | None = None
+    ) -> None:
         super().__init__(spec)
         self.bridge = bridge
+        self.pump = pump  # e.g. a relay between us and the bridge, run in step with both
 
     def wait(self, timeout_s: float) -> None:
         if timeout_s > 0:
+            if self.pump is not None:
+                self.pump()
             self.bridge.advance(timeout_s)
+            if self.pump is not None:
+                self.pump()
 
 
 class LockstepClient:

@@ -12,9 +12,7 @@ pilot / GCS that changes the mode. Everything binds 127.0.0.1.
 from __future__ import annotations
 
 import os
-import select
 import socket
-import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -42,31 +40,30 @@ HOVER = Mission("hover", Hover((0.0, 0.0, -3.0)), 3.0)
 
 
 class Relay:
-    """UDP relay bridge <-> client that can drop everything (``cut``)."""
+    """UDP relay bridge <-> client that can drop everything (``cut``). Pumped from the
+    lockstep transport's wait (before and after each advance), not from a thread of its
+    own: a thread would add wall-clock delay, which at lockstep speed is an unbounded
+    simulated delay on a busy machine."""
 
     def __init__(self, bridge_port: int, client_port: int) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
         self.bridge = ("127.0.0.1", bridge_port)
         self.client = ("127.0.0.1", client_port)
         self.cut = False
-        self._stop = False
-        self.thread = threading.Thread(target=self._run, daemon=True)
 
-    def _run(self) -> None:
-        while not self._stop:
-            r, _, _ = select.select([self.sock], [], [], 0.05)
-            if not r:
-                continue
-            data, addr = self.sock.recvfrom(65536)
-            if self.cut:
-                continue
-            self.sock.sendto(data, self.client if addr == self.bridge else self.bridge)
+    def pump(self) -> None:
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except BlockingIOError:
+                return
+            if not self.cut:
+                self.sock.sendto(data, self.client if addr == self.bridge else self.bridge)
 
     def close(self) -> None:
-        self._stop = True
-        self.thread.join(1.0)
         self.sock.close()
 
 
@@ -99,10 +96,9 @@ class Rig:
     def link(self, **kw):
         # Open our udpin port before the bridge starts: the autopilot speaks first.
         spec = parse_connection(f"udpin://127.0.0.1:{self.client_port}")
-        transport = LockstepUdpTransport(spec, self.bridge)
+        pump = self.relay.pump if self.relay else None
+        transport = LockstepUdpTransport(spec, self.bridge, pump=pump)
         link = Link(transport, wall=self.sim_time, **kw)
-        if self.relay:
-            self.relay.thread.start()
         self.bridge.start()
         return link
 

@@ -138,8 +138,10 @@ def test_refused_arm_is_reported_with_the_autopilot_text():
     assert res.outcome == "refused"
     assert "arming refused after 3 attempts" in res.reason
     assert "Resolve system health failures first" in res.reason
-    assert commands(ap, 400) == [1, 1, 1]
-    assert not ap.armed
+    # Three ARMs, then one DISARM whose heartbeat confirms it is disarmed (an ARM may take
+    # effect late: after any arm command the runner checks rather than assumes).
+    assert commands(ap, 400) == [1, 1, 1, 0]
+    assert not ap.armed and res.confirmed and res.safe_mode == "disarm"
 
 
 def _assert_safe(res, ap, mode_cm, name):
