@@ -425,7 +425,7 @@ def run_from_args(args: Any) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
-    key = load_signing_key(args.signing_key) if args.signing_key else None
+    key = load_signing_key(args.signing_key) if args.signing_key is not None else None
     tcp_port = args.tcp_port
     if tcp_port is None and args.personality == "ardupilot":
         tcp_port = 5760  # ArduPilot SITL's default endpoint

@@ -69,6 +69,7 @@ from sim_bridge.px4events import (
     statustext_chunks,
 )
 from sim_bridge.quat import euler_from_quat
+from sim_bridge.signing import parse_signing_key
 
 __all__ = [
     "DEFAULT_RATES_HZ",
@@ -632,25 +633,10 @@ def _payload(frame: bytes) -> bytes:
     return frame[6:-2]
 
 
-def load_signing_key(path: str) -> bytes:
-    """A 32-byte signing key from a file: 64 hex digits, 32 raw bytes, or a passphrase
-    (SHA-256 of the stripped text, as MAVProxy's ``signing setup`` does)."""
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except OSError as exc:
-        raise ConfigError(f"--signing-key {path}: {exc.strerror}") from exc
-    text = raw.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(raw) == 32:
-        return raw
-    if not text:
-        raise ConfigError(f"--signing-key {path}: file is empty")
-    return hashlib.sha256(text).digest()
+def load_signing_key(text: str) -> bytes:
+    """The key for ``sim-bridge run --signing-key`` (`sim_bridge.signing`: the same parser
+    as ``hmmpc fly``'s)."""
+    return parse_signing_key(text)
 
 
 def signing_timestamp_now(wall: float | None = None) -> int:

@@ -28,16 +28,13 @@ heartbeat period so the autopilot sees 1 Hz in its own time.
 from __future__ import annotations
 
 import collections
-import hashlib
 import math
 import os
-import re
 import select
 import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 os.environ["MAVLINK20"] = "1"  # pymavlink picks the wire version at import time
@@ -59,6 +56,7 @@ from hmmpc_offboard.mavlink.decode import (
 )
 from hmmpc_offboard.mavlink.encode import AttitudeTarget
 from hmmpc_offboard.mavlink.profiles import AutopilotProfile, make_profile
+from sim_bridge.signing import parse_signing_key
 
 __all__ = [
     "Link",
@@ -200,17 +198,9 @@ class MavutilTransport:
 
 
 def load_signing_key(text: str) -> bytes:
-    """A 32-byte signing key from 64 hex digits, a file holding them, or a passphrase
-    (SHA-256 of it, MAVProxy's ``signing setup PASSPHRASE`` convention)."""
-    s = text.strip()
-    p = Path(s)
-    if len(s) < 4096 and p.is_file():
-        s = p.read_text().strip()
-    if re.fullmatch(r"[0-9a-fA-F]{64}", s):
-        return bytes.fromhex(s)
-    if not s:
-        raise ConfigError("signing key: empty")
-    return hashlib.sha256(s.encode()).digest()
+    """The 32-byte signing key for ``--signing-key``: the bridge's parser, so one text or
+    file means the same key on both ends (`sim_bridge.signing`)."""
+    return parse_signing_key(text)
 
 
 def _signing_timestamp(wall_unix_s: float) -> int:
@@ -252,6 +242,7 @@ class LinkStats:
     undecodable: Counter[int] = field(default_factory=Counter)
     duplicate_acks: int = 0
     foreign: int = 0
+    signed_rx: int = 0  # signed frames from the autopilot (counted while we do not sign)
     rx_bytes: int = 0
 
 
@@ -371,6 +362,8 @@ class Link:
             return ev
         self.stats.rx[t] += 1
         src = m.get_srcSystem()
+        if not self.signing and m._header.incompat_flags & 1:
+            self.stats.signed_rx += 1
         if t == "HEARTBEAT":
             hb = decode(m)
             assert isinstance(hb, Heartbeat)
@@ -512,7 +505,7 @@ class Link:
             who = f"system {self._want_target}" if self._want_target else "any autopilot"
             raise LinkError(
                 f"no HEARTBEAT from {who} within {timeout_s:g} s (check the connection string, "
-                "that the autopilot sends to this port, and the firewall)"
+                f"that the autopilot sends to this port, and the firewall){self.signing_hint()}"
             )
         assert self.heartbeat is not None
         return self.heartbeat
@@ -538,6 +531,29 @@ class Link:
                 pv = self._params[name]
                 return self.profile.decode_param(pv.value, pv.param_type)
         return None
+
+    def signing_hint(self) -> str:
+        """ "; <why>" when signing explains missing answers (a key mismatch, one side not
+        signing), else "". Appended to refusals and timeouts, which otherwise say only
+        "ACK: none" or "no HEARTBEAT"."""
+        s = self.mav.signing
+        if self.signing:
+            if s.badsig_count:
+                return (
+                    f"; {s.badsig_count} frames failed signature verification with our key: "
+                    "the autopilot has a different signing key (--signing-key)"
+                )
+            if s.unsigned_count:
+                return (
+                    f"; {s.unsigned_count} unsigned frames were dropped: the autopilot does "
+                    "not sign (is signing set up on it?)"
+                )
+        elif self.stats.signed_rx:
+            return (
+                "; the autopilot signs its messages and this link does not: it ignores our "
+                "unsigned commands (give --signing-key)"
+            )
+        return ""
 
     # -- health -------------------------------------------------------------------------------
     def heartbeat_age_s(self) -> float:

@@ -135,7 +135,7 @@ def _fly(
     params = load_vehicle(opts.vehicle)
     model = NominalModel.from_params(params)
     cfg = _runner_config(opts.controller)
-    key = load_signing_key(opts.signing_key) if opts.signing_key else None
+    key = load_signing_key(opts.signing_key) if opts.signing_key is not None else None
     log = _flight_log(opts, cfg, mission, str(spec))
     link = open_link(
         spec,

@@ -813,7 +813,7 @@ def fly_mavsdk(
     )
     from sim_bridge.params import load_vehicle
 
-    if opts.signing_key:
+    if opts.signing_key is not None:
         raise ConfigError(
             "--signing-key: MAVSDK has no MAVLink signing; use --backend pymavlink to fly "
             "a signed link"

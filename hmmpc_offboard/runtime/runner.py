@@ -438,7 +438,8 @@ class Runner(FlightSupervisor):
                     "aborted",
                     f"no healthy estimate within {self._estimate_wait_s():g} s: stale "
                     f"{', '.join(self.est.stale_sources()) or 'heartbeat'}"
-                    + (f" ({self.est.last_rejection})" if self.est.last_rejection else ""),
+                    + (f" ({self.est.last_rejection})" if self.est.last_rejection else "")
+                    + self.link.signing_hint(),
                 )
             return
         if ph in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM, *FLYING, Phase.LAND):
@@ -577,7 +578,8 @@ class Runner(FlightSupervisor):
 
     def _autopilot_texts(self) -> str:
         texts = [e for _, e in self.events[self._statustext_mark :] if e.startswith("autopilot:")]
-        return ("; " + " | ".join(texts[-3:])) if texts else ""
+        # A refusal that is really a signing mismatch says so (otherwise it reads "ACK: none").
+        return (("; " + " | ".join(texts[-3:])) if texts else "") + self.link.signing_hint()
 
     # -- arming ---------------------------------------------------------------------------------
     def _begin_arm(self, now: float) -> None:

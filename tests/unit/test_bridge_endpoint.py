@@ -145,6 +145,8 @@ def test_signing_key_file_forms(tmp_path):
     assert load_signing_key(str(raw)) == bytes(range(32))
     phrase = tmp_path / "phrase"
     phrase.write_text("correct horse battery staple\n")
-    assert len(load_signing_key(str(phrase))) == 32
+    with pytest.raises(ConfigError, match="64 hex digits or exactly 32 raw bytes"):
+        load_signing_key(str(phrase))  # a passphrase goes on the command line
+    assert len(load_signing_key("correct horse battery staple")) == 32
     with pytest.raises(ConfigError):
         load_signing_key(str(tmp_path / "missing"))
