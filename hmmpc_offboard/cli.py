@@ -16,6 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from hmmpc_offboard.errors import ConfigError, DesignError, LinkError
+from sim_bridge.cliargs import SEED, SYSID, OneLineParser, UsageError, number
+
+DURATION = number(0.1, 3600.0, unit="s")
 
 __all__ = ["main"]
 
@@ -166,16 +169,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hmmpc", description=__doc__.splitlines()[0])
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    ap = OneLineParser(prog="hmmpc", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True, parser_class=OneLineParser)
 
     def sim_args(p: argparse.ArgumentParser, duration: float) -> None:
         p.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
         p.add_argument("--controller", default="px4", help="controller name (default px4)")
-        p.add_argument("--duration-s", type=float, default=duration)
-        p.add_argument("--seed", type=int, default=1)
-        p.add_argument("--w20-m-s", type=float, default=7.71666, help="Dryden W20 (15 kt)")
-        p.add_argument("--gust-m-s", type=float, default=3.0, help="1-cosine gust peak")
+        p.add_argument("--duration-s", type=DURATION, default=duration)
+        p.add_argument("--seed", type=SEED, default=1)
+        p.add_argument("--w20-m-s", type=number(0.0, 50.0), default=7.71666, help="Dryden W20")
+        p.add_argument("--gust-m-s", type=number(0.0, 50.0), default=3.0, help="gust peak, m/s")
         p.add_argument("--out", default=None, help="write the time history CSV here")
         p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -185,9 +188,11 @@ def _build_parser() -> argparse.ArgumentParser:
         help="start the bundled SITL on loopback and fly the paper's helix in Dryden wind "
         "with H-MMPC over MAVLink",
     )
-    dm.add_argument("--speed", type=float, default=4.0, help="SITL x real time (default 4)")
-    dm.add_argument("--seed", type=int, default=1)
-    dm.add_argument("--duration-s", type=float, default=None, help="mission length (50 s)")
+    dm.add_argument(
+        "--speed", type=number(0.1, 50.0), default=4.0, help="SITL x real time (default 4)"
+    )
+    dm.add_argument("--seed", type=SEED, default=1)
+    dm.add_argument("--duration-s", type=number(1.0, 3600.0), default=None, help="mission (50 s)")
     dm.add_argument("--controller", default="hmmpc", help="controller name (default hmmpc)")
     dm.add_argument("--out", default="demo_out", help="log + plots directory")
     dm.add_argument(
@@ -214,16 +219,20 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     f.add_argument("--log", default=None, help="flight log CSV (default logs/fly-DATE.csv)")
     f.add_argument("--plots", action="store_true", help="write the standard plots afterwards")
-    f.add_argument("--time-scale", type=float, default=1.0, help="SITL speed-up (1 on hardware)")
-    f.add_argument("--target-system", type=int, default=None, help="autopilot sysid to fly")
-    f.add_argument("--source-system", type=int, default=245)
-    f.add_argument("--source-component", type=int, default=190)
+    f.add_argument(
+        "--time-scale", type=number(0.01, 1000.0), default=1.0, help="SITL speed-up (1 on hardware)"
+    )
+    f.add_argument("--target-system", type=SYSID, default=None, help="autopilot sysid to fly")
+    f.add_argument("--source-system", type=SYSID, default=245)
+    f.add_argument("--source-component", type=SYSID, default=190)
     f.add_argument("--heartbeat", choices=("gcs", "onboard"), default="gcs")
     f.add_argument("--signing-key", default=None, help="64 hex digits, a key file, or passphrase")
-    f.add_argument("--baud", type=int, default=None, help="baud for a bare serial device")
+    f.add_argument(
+        "--baud", type=number(50, 20_000_000, integer=True), default=None, help="serial baud"
+    )
     f.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
     f.add_argument("--no-gps", action="store_true", help="ArduCopter: GUIDED_NOGPS")
-    f.add_argument("--connect-timeout-s", type=float, default=30.0)
+    f.add_argument("--connect-timeout-s", type=number(0.1, 3600.0), default=30.0)
 
     pl = sub.add_parser("plot", help="standard PNG plots of a flight log")
     pl.add_argument("log", help="flight log CSV written by hmmpc fly / demo")
@@ -234,14 +243,14 @@ def _build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare", help="controllers x seeds on a scenario (the paper's Table 3)")
     p.add_argument("--scenario", default="paper", help="name in configs/scenarios or a path")
-    p.add_argument("--seeds", type=int, default=10, help="number of seeds (1..N)")
+    p.add_argument("--seeds", type=number(1, 10_000, integer=True), default=10, help="N seeds")
     p.add_argument("--controllers", default="pid,adrc,hinf,mpc,hmmpc", help="comma-separated")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--variant", default=None, help="clean | faithful (default: the scenario's)")
-    p.add_argument("--mass-scale", type=float, default=1.0, help="plant mass x (mismatch)")
-    p.add_argument("--inertia-scale", type=float, default=1.0, help="plant inertia x")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes")
-    p.add_argument("--duration-s", type=float, default=None, help="override the scenario's")
+    p.add_argument("--mass-scale", type=number(0.1, 10.0), default=1.0, help="plant mass x")
+    p.add_argument("--inertia-scale", type=number(0.1, 10.0), default=1.0, help="plant inertia x")
+    p.add_argument("--jobs", type=number(1, 256, integer=True), default=2, help="processes")
+    p.add_argument("--duration-s", type=DURATION, default=None, help="override the scenario's")
     return ap
 
 
@@ -249,7 +258,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = _build_parser()
     try:
         args = ap.parse_args(argv)
-    except SystemExit as exc:  # argparse already printed the message
+    except UsageError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help
         return int(exc.code or 0)
     try:
         if args.cmd == "simulate":
@@ -266,6 +278,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_design(args)
     except (ConfigError, DesignError, ValueError) as exc:
         print(f"hmmpc {args.cmd}: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a directory, /dev/full, a file used as a folder, a full disk
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"hmmpc {args.cmd}: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except LinkError as exc:
         print(f"hmmpc {args.cmd}: {exc}", file=sys.stderr)

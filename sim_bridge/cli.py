@@ -28,52 +28,25 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from sim_bridge.cliargs import PORT, SEED, OneLineParser, UsageError, number
 from sim_bridge.errors import ConfigError
 
 __all__ = ["SUBCOMMANDS", "UsageError", "build_parser", "main"]
 
 PROG = "sim-bridge"
-
-
-class UsageError(Exception):
-    """Bad command-line input; main() prints the message and returns 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    # argparse would print the usage block and sys.exit(2); we want one line and a return
-    # value so main() is callable in-process.
-    def error(self, message: str) -> Any:
-        raise UsageError(f"{self.prog}: error: {message}")
+MAX_WIND_SAMPLES = 20_000_000
 
 
 def _number(kind: str) -> Callable[[str], float]:
-    """argparse type: a finite float, checked against ``kind`` ("any", ">=0", ">0")."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{text!r} is not finite")
-        if kind == ">=0" and value < 0.0:
-            raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-        if kind == ">0" and value <= 0.0:
-            raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
-        return value
-
-    parse.__name__ = "number"
-    return parse
+    """A finite number: ``kind`` "any", ">=0" or ">0"."""
+    if kind == ">=0":
+        return number(0.0)
+    if kind == ">0":
+        return number(0.0, lo_open=True)
+    return number()
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return value
+_seed = SEED
 
 
 # --------------------------------------------------------------------------------------
@@ -88,11 +61,12 @@ def _add_wind(subparsers: Any) -> None:
         description="Sample Dryden turbulence (MIL-HDBK-1797 low altitude) at a fixed "
         "altitude and airspeed; write t_s,wn_m_s,we_m_s,wd_m_s (NED) to CSV.",
     )
-    p.add_argument("--altitude-m", type=_number(">=0"), required=True, help="h above ground, m")
-    p.add_argument("--w20-m-s", type=_number(">=0"), required=True, help="wind at 6.096 m, m/s")
-    p.add_argument("--airspeed-m-s", type=_number(">0"), required=True, help="airspeed V, m/s")
-    p.add_argument("--dt-s", type=_number(">0"), default=0.01, help="sample time (0.01)")
-    p.add_argument("--duration-s", type=_number(">=0"), default=60.0, help="length (60)")
+    p.add_argument("--altitude-m", type=number(0.0, 1e4), required=True, help="h above ground, m")
+    p.add_argument("--w20-m-s", type=number(0.0, 100.0), required=True, help="wind at 6.096 m")
+    p.add_argument("--airspeed-m-s", type=number(0.0, 200.0, lo_open=True), required=True,
+                   help="airspeed V, m/s")  # fmt: skip
+    p.add_argument("--dt-s", type=number(1e-4, 10.0), default=0.01, help="sample time (0.01)")
+    p.add_argument("--duration-s", type=number(0.0, 1e6), default=60.0, help="length (60)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (0)")
     p.add_argument(
         "--direction-from-deg",
@@ -140,6 +114,12 @@ def _run_wind(args: argparse.Namespace) -> int:
     if args.config is not None:
         extra = {f"config.{k}": v for k, v in load_wind(args.config).layers.items()}
 
+    n = math.floor(args.duration_s / cfg.dt_s + 1e-9) + 1
+    if args.out is not None and n > MAX_WIND_SAMPLES:
+        raise UsageError(
+            f"{prog}: error: --duration-s / --dt-s = {n} samples; at most {MAX_WIND_SAMPLES} "
+            "(about 0.5 GB in memory): shorten it or write several files"
+        )
     fh = None
     if args.out is not None:
         try:  # open first so a bad path fails before any work
@@ -151,7 +131,6 @@ def _run_wind(args: argparse.Namespace) -> int:
             print(json.dumps(dryden.stats(), indent=2))
         if fh is None:
             return 0
-        n = math.floor(args.duration_s / cfg.dt_s + 1e-9) + 1
         # One WindSum owns the seeding, so the Dryden stream is named "dryden" whether or
         # not --config adds layers.
         total = WindSum({"dryden": dryden, **extra})
@@ -196,16 +175,16 @@ def _add_run(subparsers: Any) -> None:
     p.add_argument("--vehicle", default="configs/vehicles/x500.toml", help="vehicle TOML")
     p.add_argument("--wind", default=None, help="wind TOML (default: calm)")
     p.add_argument("--personality", choices=("px4", "ardupilot"), default="px4")
-    p.add_argument("--speed", type=_number(">=0"), default=1.0, help="x real time (0 = max)")
+    p.add_argument("--speed", type=number(0.0, 1000.0), default=1.0, help="x real time (0 = max)")
     p.add_argument("--seed", type=_seed, default=0)
-    p.add_argument("--boot-time", type=_number(">=0"), default=None, help="s until ready")
+    p.add_argument("--boot-time", type=number(0.0, 3600.0), default=None, help="s until ready")
     p.add_argument("--host", default="127.0.0.1", help="local address to bind")
-    p.add_argument("--onboard-port", type=int, default=14580, help="0 disables the link")
+    p.add_argument("--onboard-port", type=PORT, default=14580, help="0 disables the link")
     p.add_argument("--onboard-remote", default="127.0.0.1:14540")
-    p.add_argument("--gcs-port", type=int, default=18570)
+    p.add_argument("--gcs-port", type=PORT, default=18570)
     p.add_argument("--gcs-remote", default="127.0.0.1:14550")
     p.add_argument("--no-gcs", action="store_true", help="no GCS link")
-    p.add_argument("--tcp-port", type=int, default=None, help="TCP server port")
+    p.add_argument("--tcp-port", type=PORT, default=None, help="TCP server port")
     p.add_argument(
         "--connect",
         action="append",
@@ -234,8 +213,8 @@ SUBCOMMANDS: tuple[Callable[[Any], None], ...] = (_add_wind, _add_run)
 
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every registered subcommand."""
-    parser = _Parser(prog=PROG, description="Bundled SITL tools for hmmpc-offboard.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parser = OneLineParser(prog=PROG, description="Bundled SITL tools for hmmpc-offboard.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     sub.required = True
     for add in SUBCOMMANDS:
         add(sub)

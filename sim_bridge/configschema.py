@@ -21,6 +21,8 @@ T = TypeVar("T")
 
 __all__ = ["from_table", "load_toml", "param"]
 
+MAX_TOML_BYTES = 1 << 20
+
 
 def param(
     default: Any = dataclasses.MISSING,
@@ -53,10 +55,20 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file, turning syntax errors into `ConfigError` with the file name."""
     p = Path(path)
     try:
+        if not p.exists():
+            raise ConfigError(f"{p}: file not found")
+        if not p.is_file():  # a directory, /dev/full (endless zeros), a FIFO
+            raise ConfigError(f"{p}: not a regular file")
         with p.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError as exc:
-        raise ConfigError(f"{p}: file not found") from exc
+            raw = fh.read(MAX_TOML_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(f"{p}: {exc.strerror or exc}") from None
+    if len(raw) > MAX_TOML_BYTES:
+        raise ConfigError(f"{p}: larger than {MAX_TOML_BYTES // 1024} KiB: not a config file")
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text ({exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: invalid TOML: {exc}") from exc
 

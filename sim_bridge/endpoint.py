@@ -306,7 +306,8 @@ class UdpLink(Link):
         self.remote = remote
         self._latched = False
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        # No SO_REUSEADDR: on UDP it lets a second bridge bind the same port silently (the
+        # kernel then splits the client's datagrams between them). A busy port must fail.
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         self.sock.bind(bind)
         self.sock.setblocking(False)

@@ -30,7 +30,7 @@ class VehicleParams:
 
     name: str = param("quad", doc="human-readable airframe name")
     mass_kg: float = param(lo=0.0, lo_open=True, hi=100.0, unit="kg")
-    gravity_m_s2: float = param(9.80665, lo=0.0, hi=20.0, unit="m/s^2")
+    gravity_m_s2: float = param(9.80665, lo=1.0, hi=30.0, unit="m/s^2")
     inertia_kg_m2: tuple[float, ...] = param(
         lo=0.0, lo_open=True, hi=100.0, unit="kg m^2", length=3, doc="diag(Jxx, Jyy, Jzz)"
     )

@@ -43,8 +43,9 @@ ROOT = Path(__file__).resolve().parents[2]
 class ProgressPrinter:
     """One status line per ``interval_s`` of wall time: phase, time, error, mode."""
 
-    def __init__(self, stream: TextIO = sys.stdout, interval_s: float = 1.0) -> None:
-        self.stream = stream
+    def __init__(self, stream: TextIO | None = None, interval_s: float = 1.0) -> None:
+        # Resolved at call time, not import time: sys.stdout may have been replaced since.
+        self.stream = stream if stream is not None else sys.stdout
         self.interval_s = interval_s
         self._last = -math.inf
         self._phase = ""
@@ -107,9 +108,9 @@ def _mission(spec: str | None) -> Mission:
     return load_mission(spec)
 
 
-def fly(opts: FlyOptions, *, stream: TextIO = sys.stdout) -> tuple[RunResult, Path | None]:
+def fly(opts: FlyOptions, *, stream: TextIO | None = None) -> tuple[RunResult, Path | None]:
     """Fly one mission; returns the result and the log path."""
-    return _fly(opts, _mission(opts.mission), stream), opts.log
+    return _fly(opts, _mission(opts.mission), stream or sys.stdout), opts.log
 
 
 def _fly(
@@ -387,9 +388,10 @@ def demo(
     vehicle: Path | None = None,
     controller: str = "hmmpc",
     ideal_sensors: bool = False,
-    stream: TextIO = sys.stdout,
+    stream: TextIO | None = None,
 ) -> int:
     """The README's main command. Returns the process exit code."""
+    stream = stream or sys.stdout
     from dataclasses import replace
 
     from hmmpc_offboard.runtime.logplots import plot_log

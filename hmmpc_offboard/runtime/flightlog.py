@@ -20,6 +20,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from hmmpc_offboard.errors import ConfigError
+
 __all__ = ["FlightLog", "read_log"]
 
 
@@ -74,10 +76,19 @@ class FlightLog:
         self.rows_written = 0
 
     def open(self) -> FlightLog:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = self.path.open("w", newline="", buffering=1 << 20)
-        self._fh.write(",".join(self.columns) + "\n")
-        self._fh.flush()
+        """Create the file (and its folder). A path that cannot be a log is a `ConfigError`
+        naming it, raised before anything is flown."""
+        p = self.path
+        if p.is_dir():
+            raise ConfigError(f"{p}: is a directory; the flight log needs a file name")
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            fh = p.open("w", newline="", buffering=1 << 20)
+            fh.write(",".join(self.columns) + "\n")
+            fh.flush()
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot write the flight log: {exc.strerror or exc}") from None
+        self._fh = fh
         self._last_flush = self.wall()
         self.update_meta()
         return self
@@ -133,12 +144,22 @@ def read_log(path: str | Path) -> dict[str, Any]:
     SIGKILL may leave, is dropped."""
     import numpy as np
 
-    lines = Path(path).read_text().splitlines()
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: no such flight log")
+    try:
+        lines = p.read_text().splitlines()
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a text CSV flight log") from None
+    if not lines or not lines[0].strip():
+        raise ConfigError(f"{p}: empty (no header line)")
     header = lines[0].split(",")
     rows = [ln.split(",") for ln in lines[1:] if ln]
     if rows and len(rows[-1]) != len(header):
         rows.pop()
-    data = np.array([[float(c) if c else np.nan for c in r] for r in rows], dtype=float).reshape(
-        -1, len(header)
-    )
+    try:
+        cells = [[float(c) if c else np.nan for c in r] for r in rows]
+        data = np.array(cells, dtype=float).reshape(-1, len(header))
+    except ValueError as exc:
+        raise ConfigError(f"{p}: not a flight log of numbers ({exc})") from None
     return {h: data[:, i] for i, h in enumerate(header)}

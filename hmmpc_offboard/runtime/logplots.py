@@ -17,6 +17,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.frames import enu_from_ned
 from hmmpc_offboard.runtime.flightlog import read_log
 from hmmpc_offboard.runtime.runner import Phase
@@ -53,6 +54,15 @@ def _save(fig: plt.Figure, path: Path) -> Path:
 def plot_log(log_path: str | Path, out_dir: str | Path | None = None) -> list[Path]:
     """Write the standard plots of ``log_path`` next to it (or into ``out_dir``)."""
     c = read_log(log_path)
+    need = ("t_s", "phase", "pos_n_m", "pos_e_m", "pos_d_m", "ref_n_m", "ref_e_m", "ref_d_m")
+    missing = [k for k in need if k not in c]
+    if missing:
+        raise ConfigError(
+            f"{log_path}: not an hmmpc flight log (no column {', '.join(missing[:3])}"
+            f"{', ...' if len(missing) > 3 else ''})"
+        )
+    if len(c["t_s"]) == 0:
+        raise ConfigError(f"{log_path}: the log has no rows")
     lp = Path(log_path)
     out = Path(out_dir) if out_dir is not None else lp.parent
     out.mkdir(parents=True, exist_ok=True)
