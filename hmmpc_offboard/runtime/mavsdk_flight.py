@@ -157,6 +157,7 @@ class MavsdkFlight(FlightSupervisor):
         self.tel = self.link.adapter
         self._mission_done = False
         self._offboard_started = False
+        self._arm_sent = False
         self._stop: _Stop | None = None
         self._handling: _Stop | None = None
         self._stop_event: asyncio.Event | None = None
@@ -339,6 +340,7 @@ class MavsdkFlight(FlightSupervisor):
         for attempt in range(1, fs.arm_attempts + 1):
             try:
                 self._event(f"Action.arm, attempt {attempt}")
+                self._arm_sent = True
                 await self._cmd(self.link.arm())
             except MavsdkCommandError as exc:
                 why = str(exc)
@@ -357,13 +359,22 @@ class MavsdkFlight(FlightSupervisor):
         self._begin_takeoff()
 
     async def _abort_preflight(self, outcome: str, why: str) -> None:
+        """End before take-off. Once an arm command went out the vehicle may be armed (a
+        late ACK): disarm, and confirm it from telemetry, before reporting (as the pymavlink
+        backend's DISARM phase)."""
         self.streaming = False
         if self._offboard_started:
             await self._stop_offboard()
-        if self.tel.armed:
+        if self._arm_sent or self.tel.armed:
             with contextlib.suppress(MavsdkCommandError):
                 await self.link.disarm()
-        self._finish(outcome, why)
+            ok = await self._until(
+                lambda: self.tel.armed is False, self.cfg.failsafe.mode_confirm_s
+            )
+            why += "; disarmed (confirmed by telemetry)" if ok else "; disarm NOT confirmed"
+            self._finish(outcome, why, safe="disarm", confirmed=ok)
+        else:
+            self._finish(outcome, why)
         raise _Stopped  # ends the flow; nothing left to handle
 
     async def _land(self, outcome: str, why: str) -> None:
