@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.controllers import build_controller
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.scenarios import hover_gust_wind
 from hmmpc_offboard.simulate import TorquePulses, simulate
 from hmmpc_offboard.trajectory import Helix
-from sim_bridge.params import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -40,20 +40,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from hmmpc_common.vehicle import load_vehicle  # noqa: E402
 from hmmpc_offboard.model import NominalModel  # noqa: E402
-from hmmpc_offboard.runtime.app import (  # noqa: E402
-    FlyOptions,
-    _fly,
+from hmmpc_offboard.runtime.app import FlyOptions, _fly  # noqa: E402
+from hmmpc_offboard.runtime.config import RunnerConfig  # noqa: E402
+from hmmpc_offboard.runtime.demo import (  # noqa: E402
     _free_udp_port,
     _in_process_reference,
     bridge_command,
 )
-from hmmpc_offboard.runtime.config import RunnerConfig  # noqa: E402
 from hmmpc_offboard.runtime.missions import Mission, load_mission  # noqa: E402
 from hmmpc_offboard.runtime.runner import Runner, RunResult  # noqa: E402
 from hmmpc_offboard.runtime.simlink import InProcessSitl  # noqa: E402
 from sim_bridge.bridge import BridgeConfig  # noqa: E402
-from sim_bridge.params import load_vehicle  # noqa: E402
 from sim_bridge.sensors import SensorConfig  # noqa: E402
 from sim_bridge.wind import load_wind  # noqa: E402
 

@@ -34,8 +34,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hmmpc_offboard.runtime.app import FlyOptions, _fly, _free_udp_port, bridge_command  # noqa: E402
+from hmmpc_offboard.runtime.app import FlyOptions, _fly  # noqa: E402
 from hmmpc_offboard.runtime.config import RunnerConfig  # noqa: E402
+from hmmpc_offboard.runtime.demo import _free_udp_port, bridge_command  # noqa: E402
 from hmmpc_offboard.runtime.missions import Mission  # noqa: E402
 from hmmpc_offboard.trajectory import Hover  # noqa: E402
 

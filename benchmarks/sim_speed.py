@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.compare import (
     build_disturbance,
     build_reference,
@@ -28,7 +29,6 @@ from hmmpc_offboard.controllers import build_controller
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.scenarios import hover_gust_run
 from hmmpc_offboard.simulate import simulate
-from sim_bridge.params import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hmmpc_common.cliargs import SEED, SYSID, OneLineParser, UsageError, number
 from hmmpc_offboard.errors import ConfigError, DesignError, LinkError
-from sim_bridge.cliargs import SEED, SYSID, OneLineParser, UsageError, number
 
 DURATION = number(0.1, 3600.0, unit="s")
 
@@ -70,8 +70,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
+    from hmmpc_common.vehicle import load_vehicle
     from hmmpc_offboard.design_report import design_report
-    from sim_bridge.params import load_vehicle
 
     rep = design_report(load_vehicle(args.vehicle))
     if args.json:
@@ -156,7 +156,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from hmmpc_offboard.runtime.app import demo
+    from hmmpc_offboard.runtime.demo import demo
 
     return demo(
         out_dir=Path(args.out),

@@ -35,6 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from hmmpc_common.configschema import from_table, load_toml, param
+from hmmpc_common.vehicle import VehicleParams, load_vehicle
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.frames import quat_from_euler, wrap_pi
 from hmmpc_offboard.metrics import (
@@ -47,8 +49,6 @@ from hmmpc_offboard.metrics import (
 from hmmpc_offboard.simulate import SimResult, TorquePulses
 from hmmpc_offboard.trajectory import Helix
 from hmmpc_offboard.types import Reference
-from sim_bridge.configschema import from_table, load_toml, param
-from sim_bridge.params import VehicleParams, load_vehicle
 from sim_bridge.wind import DrydenConfig, GustConfig, WindConfig, WindSum, build_wind
 
 __all__ = [

@@ -13,12 +13,12 @@ from typing import Any
 
 import numpy as np
 
+from hmmpc_common.vehicle import VehicleParams
 from hmmpc_offboard.control.attitude import AngleLoopConfig, design_angle_loop
 from hmmpc_offboard.control.hinf import hinf_norm_sweep
 from hmmpc_offboard.control.position import PositionMPC
 from hmmpc_offboard.control.rate import RateMPC
 from hmmpc_offboard.model import NominalModel, angle_model
-from sim_bridge.params import VehicleParams
 
 __all__ = ["design_report"]
 

@@ -4,7 +4,7 @@
 vehicle file whichever package loaded it.
 """
 
-from sim_bridge.errors import ConfigError
+from hmmpc_common.errors import ConfigError
 
 __all__ = ["ConfigError", "DesignError", "LinkError"]
 

@@ -13,9 +13,9 @@ import numpy as np
 
 # The scalar quaternion maths lives once, in the bridge's dependency-free module (the bridge
 # may not import this package); this module is still the one place the product imports it from.
-from sim_bridge.quat import cross3, quat_conj, quat_from_euler, quat_mul, rot_from_quat
-from sim_bridge.quat import euler_from_quat as _euler_tuple
-from sim_bridge.quat import quat_from_rot as _quat_from_rot_any_sign
+from hmmpc_common.quat import cross3, quat_conj, quat_from_euler, quat_mul, rot_from_quat
+from hmmpc_common.quat import euler_from_quat as _euler_tuple
+from hmmpc_common.quat import quat_from_rot as _quat_from_rot_any_sign
 
 __all__ = [
     "cross3",

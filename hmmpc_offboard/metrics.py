@@ -48,12 +48,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hmmpc_common.configschema import param
 from hmmpc_offboard.frames import euler_from_quat_array, wrap_pi
-from sim_bridge.configschema import param
 
 if TYPE_CHECKING:
+    from hmmpc_common.vehicle import VehicleParams
     from hmmpc_offboard.simulate import SimResult
-    from sim_bridge.params import VehicleParams
 
 __all__ = [
     "AXES",

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
+from hmmpc_common.mixer import MixerGeometry
+from hmmpc_common.vehicle import VehicleParams
 from hmmpc_offboard.errors import ConfigError
-from sim_bridge.dynamics import Mixer
-from sim_bridge.params import VehicleParams
 
 __all__ = [
     "NominalModel",
@@ -41,7 +41,7 @@ class NominalModel:
 
     @classmethod
     def from_params(cls, p: VehicleParams) -> NominalModel:
-        mixer = Mixer(p)
+        mixer = MixerGeometry(p)
         return cls(
             mass_kg=p.mass_kg,
             gravity_m_s2=p.gravity_m_s2,

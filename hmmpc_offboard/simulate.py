@@ -18,10 +18,10 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from hmmpc_common.vehicle import VehicleParams
 from hmmpc_offboard.types import Reference, TorqueCommand, VehicleState
 from sim_bridge.dynamics import N_STATE, OMEGA, POS, QUAT, ROTOR, VEL, Quadrotor
 from sim_bridge.jit import precompile
-from sim_bridge.params import VehicleParams
 
 if TYPE_CHECKING:
     from sim_bridge.wind import WindModel

@@ -49,16 +49,16 @@ from typing import Protocol
 
 import numpy as np
 
+from hmmpc_common.errors import ConfigError
+from hmmpc_common.quat import cross3 as _cross
+from hmmpc_common.quat import quat_conj as _qconj
+from hmmpc_common.quat import quat_from_euler as _quat_from_euler
+from hmmpc_common.quat import quat_from_rot as _quat_from_rotmat
+from hmmpc_common.quat import quat_mul as _qmul
+from hmmpc_common.quat import rot_from_quat as _rotmat
+from hmmpc_common.quat import yaw_from_quat as _yaw
+from hmmpc_common.vehicle import VehicleParams
 from sim_bridge.dynamics import Mixer
-from sim_bridge.errors import ConfigError
-from sim_bridge.params import VehicleParams
-from sim_bridge.quat import cross3 as _cross
-from sim_bridge.quat import quat_conj as _qconj
-from sim_bridge.quat import quat_from_euler as _quat_from_euler
-from sim_bridge.quat import quat_from_rot as _quat_from_rotmat
-from sim_bridge.quat import quat_mul as _qmul
-from sim_bridge.quat import rot_from_quat as _rotmat
-from sim_bridge.quat import yaw_from_quat as _yaw
 from sim_bridge.sensors import Estimate
 
 __all__ = [

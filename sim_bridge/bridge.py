@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from hmmpc_common.errors import ConfigError
+from hmmpc_common.vehicle import VehicleParams, load_vehicle
 from sim_bridge.autopilot import Autopilot, RateController, make_autopilot
 from sim_bridge.clock import Clock, LockstepClock, ScaledClock
 from sim_bridge.dynamics import Quadrotor
@@ -43,9 +45,7 @@ from sim_bridge.endpoint import (
     open_link,
     parse_connection,
 )
-from sim_bridge.errors import ConfigError
 from sim_bridge.jit import CompileReport, precompile
-from sim_bridge.params import VehicleParams, load_vehicle
 from sim_bridge.sensors import Estimate, GroundTruth, ImuSample, SensorConfig, Sensors
 
 __all__ = ["READY_LINE", "Bridge", "BridgeConfig", "SimCore", "load_wind_model"]

@@ -28,8 +28,8 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from sim_bridge.cliargs import PORT, SEED, OneLineParser, UsageError, number
-from sim_bridge.errors import ConfigError
+from hmmpc_common.cliargs import PORT, SEED, OneLineParser, UsageError, number
+from hmmpc_common.errors import ConfigError
 
 __all__ = ["SUBCOMMANDS", "UsageError", "build_parser", "main"]
 
@@ -83,7 +83,7 @@ def _add_wind(subparsers: Any) -> None:
 def _run_wind(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from sim_bridge.configschema import from_table
+    from hmmpc_common.configschema import from_table
     from sim_bridge.wind import DrydenConfig, DrydenWind, WindModel, WindSum, load_wind
 
     prog = f"{PROG} wind"

@@ -6,7 +6,7 @@ Conventions
 -----------
 World frame NED (z down, ground plane z = 0), body frame FRD, quaternion ``[w, x, y, z]``
 rotating body -> world (``q_ned_frd``). SI units. Rotor speeds in rad/s, spin direction and
-azimuth as in `sim_bridge.params`. The state vector (length 17) is::
+azimuth as in `hmmpc_common.vehicle`. The state vector (length 17) is::
 
     x = [pos_ned(3), vel_ned(3), q_ned_frd(4), omega_frd(3), rotor_speed_rad_s(4)]
 
@@ -34,7 +34,8 @@ import math
 import numpy as np
 from numba import njit
 
-from sim_bridge.params import VehicleParams
+from hmmpc_common.mixer import MixerGeometry
+from hmmpc_common.vehicle import VehicleParams
 
 __all__ = ["N_STATE", "Mixer", "Quadrotor", "pack_params", "state_derivative"]
 
@@ -286,30 +287,14 @@ def _allocate(inv, thrust, tau, lo, hi):  # pragma: no cover - compiled
     return out
 
 
-class Mixer:
-    """X-layout allocation between rotor speeds and [collective thrust, body torques].
-
-    ``wrench = M @ Omega^2`` with rows [T; tau_x; tau_y; tau_z] (N, N m; FRD), built from
-    C_T, C_m, the rotor positions and spin directions. `allocate` inverts it with
-    saturation handling that protects roll/pitch first, then collective thrust, and gives up
-    yaw authority first (what PX4's mixer does without airmode).
-    """
+class Mixer(MixerGeometry):
+    """The plant's mixer: `MixerGeometry` plus `allocate`, the compiled inversion with
+    saturation handling that protects roll/pitch first, then collective thrust, and gives
+    up yaw authority first (what PX4's mixer does without airmode)."""
 
     def __init__(self, params: VehicleParams) -> None:
-        pos = params.rotor_positions_frd_m
-        ct, cm = params.thrust_coeff_n_s2, params.torque_coeff_nm_s2
-        s = np.asarray(params.rotor_direction, float)
-        self.matrix = np.vstack([ct * np.ones(4), -pos[:, 1] * ct, pos[:, 0] * ct, -s * cm])
-        self.inverse = np.linalg.inv(self.matrix)
-        self.w2_min = params.rotor_speed_min_rad_s**2
-        self.w2_max = params.rotor_speed_max_rad_s**2
-        self._params = params
+        super().__init__(params)
         self._tau = np.zeros(3)
-
-    def wrench(self, rotor_speed_rad_s: np.ndarray) -> np.ndarray:
-        """[T, tau_x, tau_y, tau_z] produced by the given rotor speeds."""
-        w = np.asarray(rotor_speed_rad_s, float)
-        return self.matrix @ (w * w)
 
     def allocate(self, thrust_n: float, tau_frd: np.ndarray) -> np.ndarray:
         """Rotor speed commands (rad/s) realising thrust and torques as closely as the limits
@@ -319,23 +304,6 @@ class Mixer:
         if not math.isfinite(thrust_n + float(tau.sum())):
             return np.full(4, math.sqrt(self.w2_min))
         return _allocate(self.inverse, float(thrust_n), tau, self.w2_min, self.w2_max)
-
-    def torque_limits_nm(self, thrust_n: float | None = None) -> np.ndarray:
-        """Largest symmetric |tau| per axis achievable at the given collective (default:
-        hover), each axis alone: the bounds a rate MPC may use."""
-        t = self._params.weight_n if thrust_n is None else thrust_n
-        w2_t = self.inverse[:, 0] * t
-        out = np.empty(3)
-        for k in range(3):
-            col = self.inverse[:, k + 1]
-            room = []
-            for b, c in zip(w2_t, col, strict=True):
-                if abs(c) < 1e-15:
-                    continue
-                room.append((self.w2_max - b) / abs(c))
-                room.append((b - self.w2_min) / abs(c))
-            out[k] = max(0.0, min(room))
-        return out
 
 
 class Quadrotor:

@@ -59,17 +59,17 @@ from pymavlink.dialects.v20 import ardupilotmega as _apm
 from pymavlink.dialects.v20 import common as _common
 from pymavlink.generator.mavcrc import x25crc
 
+from hmmpc_common.errors import ConfigError
+from hmmpc_common.quat import euler_from_quat
+from hmmpc_common.signing import parse_signing_key
 from sim_bridge import autopilot as ap_mod
 from sim_bridge.autopilot import Autopilot, SetpointVerdict
-from sim_bridge.errors import ConfigError
 from sim_bridge.px4events import (
     CurrentEventSequenceMessage,
     EventMessage,
     px4_event_id,
     statustext_chunks,
 )
-from sim_bridge.quat import euler_from_quat
-from sim_bridge.signing import parse_signing_key
 
 __all__ = [
     "DEFAULT_RATES_HZ",
@@ -635,7 +635,7 @@ def _payload(frame: bytes) -> bytes:
 
 
 def load_signing_key(text: str) -> bytes:
-    """The key for ``sim-bridge run --signing-key`` (`sim_bridge.signing`: the same parser
+    """The key for ``sim-bridge run --signing-key`` (`hmmpc_common.signing`: the same parser
     as ``hmmpc fly``'s)."""
     return parse_signing_key(text)
 

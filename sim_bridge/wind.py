@@ -50,8 +50,8 @@ import numpy as np
 from numba import njit
 from scipy.linalg import expm, solve_continuous_lyapunov
 
-from sim_bridge.configschema import from_table, load_toml, param
-from sim_bridge.errors import ConfigError
+from hmmpc_common.configschema import from_table, load_toml, param
+from hmmpc_common.errors import ConfigError
 
 __all__ = [
     "FT_M",

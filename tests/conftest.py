@@ -14,13 +14,13 @@ CONFIGS = ROOT / "configs"
 
 @pytest.fixture(scope="session")
 def paper_params():
-    from sim_bridge.params import load_vehicle
+    from hmmpc_common.vehicle import load_vehicle
 
     return load_vehicle(CONFIGS / "vehicles" / "paper_quad.toml")
 
 
 @pytest.fixture(scope="session")
 def x500_params():
-    from sim_bridge.params import load_vehicle
+    from hmmpc_common.vehicle import load_vehicle
 
     return load_vehicle(CONFIGS / "vehicles" / "x500.toml")

@@ -20,10 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmmpc_common.configschema import param
 from hmmpc_offboard.frames import euler_from_quat, wrap_pi
 from hmmpc_offboard.model import NominalModel, zoh
 from hmmpc_offboard.types import AttitudeSetpoint, TorqueCommand, VehicleState
-from sim_bridge.configschema import param
 
 __all__ = ["ADRCAttitude", "ADRCConfig"]
 

@@ -36,13 +36,13 @@ from typing import Literal
 
 import numpy as np
 
+from hmmpc_common.configschema import param
 from hmmpc_offboard.control.hinf import HinfDesign, lqr, synthesize
 from hmmpc_offboard.control.mpc import IncrementalMPC
 from hmmpc_offboard.control.prestab import PrestabilisedMPC
 from hmmpc_offboard.frames import quat_error_rotvec
 from hmmpc_offboard.model import angle_model, zoh
 from hmmpc_offboard.types import AttitudeSetpoint, RateSetpoint, SolveInfo, VehicleState
-from sim_bridge.configschema import param
 
 __all__ = ["AngleLoop", "AngleLoopConfig", "design_angle_loop"]
 

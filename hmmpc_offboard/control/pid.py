@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmmpc_common.configschema import param
 from hmmpc_offboard.frames import cross3, quat_error_rotvec, quat_from_rot
 from hmmpc_offboard.model import NominalModel, thrust_bounds
 from hmmpc_offboard.types import (
@@ -25,7 +26,6 @@ from hmmpc_offboard.types import (
     TorqueCommand,
     VehicleState,
 )
-from sim_bridge.configschema import param
 
 __all__ = [
     "AttitudeP",

@@ -22,12 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmmpc_common.configschema import param
 from hmmpc_offboard.control.hinf import lqr
 from hmmpc_offboard.control.mpc import IncrementalMPC
 from hmmpc_offboard.control.pid import attitude_from_thrust_vector
 from hmmpc_offboard.model import NominalModel, thrust_bounds, translational_model, zoh
 from hmmpc_offboard.types import AttitudeSetpoint, Reference, SolveInfo, VehicleState
-from sim_bridge.configschema import param
 
 __all__ = ["PositionMPC", "PositionMPCConfig"]
 

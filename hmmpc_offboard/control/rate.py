@@ -17,12 +17,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmmpc_common.configschema import param
 from hmmpc_offboard.control.hinf import lqr
 from hmmpc_offboard.control.mpc import IncrementalMPC
 from hmmpc_offboard.frames import cross3
 from hmmpc_offboard.model import NominalModel, rate_model, zoh
 from hmmpc_offboard.types import RateSetpoint, SolveInfo, TorqueCommand, VehicleState
-from sim_bridge.configschema import param
 
 __all__ = ["RateMPC", "RateMPCConfig"]
 

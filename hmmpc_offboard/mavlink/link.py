@@ -42,6 +42,7 @@ os.environ["MAVLINK20"] = "1"  # pymavlink picks the wire version at import time
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from hmmpc_common.signing import parse_signing_key
 from hmmpc_offboard.errors import ConfigError, LinkError
 from hmmpc_offboard.mavlink.connection import ConnectionSpec
 from hmmpc_offboard.mavlink.decode import (
@@ -56,7 +57,6 @@ from hmmpc_offboard.mavlink.decode import (
 )
 from hmmpc_offboard.mavlink.encode import AttitudeTarget
 from hmmpc_offboard.mavlink.profiles import AutopilotProfile, make_profile
-from sim_bridge.signing import parse_signing_key
 
 __all__ = [
     "Link",
@@ -199,7 +199,7 @@ class MavutilTransport:
 
 def load_signing_key(text: str) -> bytes:
     """The 32-byte signing key for ``--signing-key``: the bridge's parser, so one text or
-    file means the same key on both ends (`sim_bridge.signing`)."""
+    file means the same key on both ends (`hmmpc_common.signing`)."""
     return parse_signing_key(text)
 
 

@@ -2,7 +2,7 @@
 
 Owns `RunnerConfig` (``configs/controllers/*.toml``, table ``[runner]`` plus sub-tables) and
 `Geofence`. Every value is validated at load with the key, the value and the allowed range
-(`sim_bridge.configschema`). SI units in the key names; angles in degrees only where the
+(`hmmpc_common.configschema`). SI units in the key names; angles in degrees only where the
 key says so (they are converted once, here).
 """
 
@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_offboard.control.attitude import AngleLoopConfig
 from hmmpc_offboard.controllers import CONTROLLERS
 from hmmpc_offboard.errors import ConfigError
-from sim_bridge.configschema import from_table, load_toml, param
 
 __all__ = [
     "AngleTuning",

@@ -815,6 +815,7 @@ def fly_mavsdk(
     ``on_open`` runs just before MAVSDK opens the connection (MAVSDK binds its port inside
     ``add_any_connection``; an autopilot started from the hook is heard from its next
     packet on, as PX4 keeps sending to its configured remote port)."""
+    from hmmpc_common.vehicle import load_vehicle
     from hmmpc_offboard.mavlink.connection import parse_connection
     from hmmpc_offboard.runtime.app import (
         ProgressPrinter,
@@ -822,7 +823,6 @@ def fly_mavsdk(
         _runner_config,
         _sigint_handler,
     )
-    from sim_bridge.params import load_vehicle
 
     if opts.signing_key is not None:
         raise ConfigError(

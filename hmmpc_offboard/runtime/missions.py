@@ -18,11 +18,11 @@ from typing import Protocol
 
 import numpy as np
 
+from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.frames import wrap_pi
 from hmmpc_offboard.trajectory import Helix, Hover, Step, WaypointTrajectory
 from hmmpc_offboard.types import Reference
-from sim_bridge.configschema import from_table, load_toml, param
 
 __all__ = ["Mission", "Transition", "load_mission"]
 

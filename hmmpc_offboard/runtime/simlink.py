@@ -17,11 +17,11 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
+from hmmpc_common.vehicle import VehicleParams
 from hmmpc_offboard.mavlink.link import Link, MemoryTransport, memory_pair
 from sim_bridge.bridge import BridgeConfig, SimCore
 from sim_bridge.endpoint import Endpoint
 from sim_bridge.endpoint import Link as BridgeLink
-from sim_bridge.params import VehicleParams
 
 __all__ = ["InProcessSitl"]
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.controllers import build_controller
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.model import NominalModel
@@ -27,7 +28,6 @@ from hmmpc_offboard.runtime.simlink import InProcessSitl
 from hmmpc_offboard.simulate import simulate
 from hmmpc_offboard.trajectory import Hover
 from sim_bridge.bridge import BridgeConfig
-from sim_bridge.params import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[2]
 HUMMINGBIRD = load_vehicle(ROOT / "configs/vehicles/hummingbird.toml")

@@ -22,6 +22,7 @@ import pytest
 from pymavlink import mavutil
 from sitl_helpers import LockstepUdpTransport, free_port
 
+from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.mavlink.connection import parse_connection
 from hmmpc_offboard.mavlink.link import Link
 from hmmpc_offboard.model import NominalModel
@@ -30,7 +31,6 @@ from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.runner import Phase, Runner
 from hmmpc_offboard.trajectory import Helix, Hover, Step
 from sim_bridge.bridge import Bridge, BridgeConfig
-from sim_bridge.params import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[2]
 VEHICLE = load_vehicle(ROOT / "configs/vehicles/paper_quad.toml")

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from hmmpc_offboard.cli import main
-from hmmpc_offboard.runtime.app import _free_udp_port, bridge_command
+from hmmpc_offboard.runtime.demo import _free_udp_port, bridge_command
 from hmmpc_offboard.runtime.flightlog import read_log
 
 ROOT = Path(__file__).resolve().parents[2]

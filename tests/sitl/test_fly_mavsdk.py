@@ -28,6 +28,7 @@ import pytest
 from pymavlink import mavutil
 from sitl_helpers import free_port
 
+from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.cli import main
 from hmmpc_offboard.controllers import build_controller
 from hmmpc_offboard.model import NominalModel
@@ -39,7 +40,6 @@ from hmmpc_offboard.runtime.runner import Phase
 from hmmpc_offboard.trajectory import Hover
 from hmmpc_offboard.types import SolveInfo
 from sim_bridge.bridge import Bridge, BridgeConfig
-from sim_bridge.params import load_vehicle
 
 pytest.importorskip("mavsdk.asyncio")
 

@@ -1,6 +1,16 @@
-"""Dependency rules of DESIGN.md section 1, checked on the source (AST), not by convention."""
+"""Dependency rules of DESIGN.md section 1, checked on the source (AST), not by convention.
+
+Three packages: `hmmpc_common` (the leaf both sides import: quaternions, typed config,
+errors, vehicle parameters, mixer geometry, signing keys, CLI argument types), the flight
+controller `hmmpc_offboard`, and the bundled SITL `sim_bridge`. `sim_bridge` never imports
+the controller; the controller imports the simulator only in its evaluation / simulation
+code (in-process simulator, comparison, scenarios, the demo, the in-memory SITL link), so
+``hmmpc fly`` on a real vehicle loads neither the simulator nor numba.
+"""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -40,5 +50,43 @@ def test_control_code_is_pure(path):
     assert not bad, f"{path.relative_to(ROOT)} imports {bad}"
 
 
+# Evaluation / simulation code of the controller package: the only modules allowed to
+# import the simulator.
+SIM_ALLOWED = {
+    "hmmpc_offboard/compare.py",
+    "hmmpc_offboard/scenarios.py",
+    "hmmpc_offboard/simulate.py",
+    "hmmpc_offboard/runtime/demo.py",
+    "hmmpc_offboard/runtime/simlink.py",
+}
+
+
+@pytest.mark.parametrize("path", files("hmmpc_offboard"), ids=lambda p: p.name)
+def test_the_flight_controller_imports_the_simulator_only_where_it_simulates(path):
+    rel = str(path.relative_to(ROOT))
+    bad = {m for m in imports_of(path) if m.split(".")[0] in ("sim_bridge", "numba")}
+    assert rel in SIM_ALLOWED or not bad, f"{rel} imports {bad}"
+
+
+@pytest.mark.parametrize("path", files("hmmpc_common"), ids=lambda p: p.name)
+def test_the_leaf_package_imports_neither_side(path):
+    heavy = ("hmmpc_offboard", "sim_bridge", "numba", "scipy", "pymavlink", "mavsdk")
+    bad = {m for m in imports_of(path) if m.split(".")[0] in heavy}
+    assert not bad, f"{path.relative_to(ROOT)} imports {bad}"
+
+
+def test_the_runner_and_the_fly_command_load_no_simulator_and_no_numba():
+    code = (
+        "import sys, hmmpc_offboard.runtime.runner, hmmpc_offboard.runtime.app, "
+        "hmmpc_offboard.runtime.mavsdk_flight, hmmpc_offboard.cli; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('sim_bridge', 'numba')))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]", r.stdout
+
+
 def test_rules_see_real_files():
     assert len(files("sim_bridge")) >= 8 and len(files("hmmpc_offboard/control")) >= 8
+    assert len(files("hmmpc_common")) >= 7
+    assert all((ROOT / p).is_file() for p in SIM_ALLOWED)

@@ -18,15 +18,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from hmmpc_common.errors import ConfigError
+from hmmpc_common.signing import parse_signing_key
+from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.cli import main as hmmpc
 from hmmpc_offboard.runtime.config import load_runner_config
 from hmmpc_offboard.runtime.missions import load_mission
 from hmmpc_offboard.trajectory import WaypointTrajectory
 from sim_bridge.bridge import Bridge, BridgeConfig
 from sim_bridge.cli import main as sim_bridge
-from sim_bridge.errors import ConfigError
-from sim_bridge.params import load_vehicle
-from sim_bridge.signing import parse_signing_key
 from sim_bridge.wind import load_wind
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from hmmpc_common.vehicle import load_vehicle
 from sim_bridge.autopilot import (
     CMD_COMPONENT_ARM_DISARM,
     CMD_DO_SET_MODE,
@@ -30,7 +31,6 @@ from sim_bridge.autopilot import (
     px4_custom_mode,
 )
 from sim_bridge.bridge import BridgeConfig, SimCore
-from sim_bridge.params import load_vehicle
 from sim_bridge.sensors import SensorConfig
 
 NAN = math.nan

@@ -12,6 +12,7 @@ from collections import Counter
 
 from pymavlink.dialects.v20 import common as ml
 
+from hmmpc_common.errors import ConfigError
 from sim_bridge.clock import LockstepClock, ScaledClock
 from sim_bridge.endpoint import (
     _Framer,
@@ -19,7 +20,6 @@ from sim_bridge.endpoint import (
     load_signing_key,
     parse_connection,
 )
-from sim_bridge.errors import ConfigError
 
 
 @pytest.mark.parametrize(

@@ -175,12 +175,12 @@ def test_mavsdk_errors_become_clear_link_errors_with_the_autopilots_texts():
 def test_mavsdk_flight_refuses_attitude_output():
     from dataclasses import replace
 
+    from hmmpc_common.vehicle import load_vehicle
     from hmmpc_offboard.model import NominalModel
     from hmmpc_offboard.runtime.config import RunnerConfig
     from hmmpc_offboard.runtime.mavsdk_flight import MavsdkFlight
     from hmmpc_offboard.runtime.missions import Mission
     from hmmpc_offboard.trajectory import Hover
-    from sim_bridge.params import load_vehicle
     from tests.conftest import CONFIGS
 
     model = NominalModel.from_params(load_vehicle(CONFIGS / "vehicles" / "paper_quad.toml"))

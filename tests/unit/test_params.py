@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from sim_bridge.errors import ConfigError
-from sim_bridge.params import load_vehicle
+from hmmpc_common.errors import ConfigError
+from hmmpc_common.vehicle import load_vehicle
 
 GOOD = """
 [vehicle]

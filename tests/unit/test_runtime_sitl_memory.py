@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import Geofence, LimitsConfig, RunnerConfig
 from hmmpc_offboard.runtime.missions import Mission
@@ -20,7 +21,6 @@ from hmmpc_offboard.runtime.runner import Phase, Runner
 from hmmpc_offboard.runtime.simlink import InProcessSitl
 from hmmpc_offboard.trajectory import Helix, Hover, Step
 from sim_bridge.bridge import BridgeConfig
-from sim_bridge.params import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[2]
 VEHICLE = load_vehicle(ROOT / "configs/vehicles/paper_quad.toml")

@@ -19,6 +19,7 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as ml
 
+from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.mavlink.decode import GroundTruth, HomePosition, decode
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import RunnerConfig
@@ -29,7 +30,6 @@ from hmmpc_offboard.runtime.simlink import InProcessSitl
 from hmmpc_offboard.trajectory import Helix
 from sim_bridge.bridge import BridgeConfig
 from sim_bridge.endpoint import _ned_to_geo
-from sim_bridge.params import load_vehicle
 
 ROOT = Path(__file__).resolve().parents[2]
 VEHICLE = load_vehicle(ROOT / "configs/vehicles/paper_quad.toml")

@@ -1,4 +1,4 @@
-"""One signing-key format, one parser, both sides (`sim_bridge.signing`).
+"""One signing-key format, one parser, both sides (`hmmpc_common.signing`).
 
 Before: the bridge and ``hmmpc fly`` parsed ``--signing-key`` differently (a 32-byte raw
 file was a UnicodeDecodeError in hmmpc; 32 ASCII characters were a raw key to one and a
@@ -12,11 +12,11 @@ import hashlib
 
 import pytest
 
+from hmmpc_common.errors import ConfigError
+from hmmpc_common.signing import parse_signing_key
 from hmmpc_offboard.cli import main as hmmpc_main
 from hmmpc_offboard.mavlink.link import load_signing_key as client_key
 from sim_bridge.endpoint import load_signing_key as bridge_key
-from sim_bridge.errors import ConfigError
-from sim_bridge.signing import parse_signing_key
 
 
 @pytest.mark.parametrize(
@@ -78,6 +78,7 @@ def test_hmmpc_fly_with_an_empty_signing_key_exits_2_instead_of_flying_unsigned(
 def _fly_against_signed_sitl(client_key_bytes):
     from pathlib import Path
 
+    from hmmpc_common.vehicle import load_vehicle
     from hmmpc_offboard.model import NominalModel
     from hmmpc_offboard.runtime.config import RunnerConfig
     from hmmpc_offboard.runtime.missions import Mission
@@ -85,7 +86,6 @@ def _fly_against_signed_sitl(client_key_bytes):
     from hmmpc_offboard.runtime.simlink import InProcessSitl
     from hmmpc_offboard.trajectory import Hover
     from sim_bridge.bridge import BridgeConfig
-    from sim_bridge.params import load_vehicle
 
     vehicle = load_vehicle(Path(__file__).resolve().parents[2] / "configs/vehicles/x500.toml")
     sitl = InProcessSitl(vehicle, config=BridgeConfig(signing_key=parse_signing_key("bridge")))

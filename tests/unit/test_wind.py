@@ -13,7 +13,7 @@ import pytest
 from scipy import integrate, signal
 from scipy.linalg import solve_discrete_lyapunov
 
-from sim_bridge.errors import ConfigError
+from hmmpc_common.errors import ConfigError
 from sim_bridge.wind import (
     H20_M,
     DrydenDiscretisation,

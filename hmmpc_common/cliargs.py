@@ -1,7 +1,7 @@
 """Command-line argument types and the parser class both CLIs (``hmmpc``, ``sim-bridge``) use.
 
 Owns the one validation of flags: every numeric flag declares its allowed range here, the
-way config keys do (`sim_bridge.configschema`), and a bad value is one line naming the flag,
+way config keys do (`hmmpc_common.configschema`), and a bad value is one line naming the flag,
 the value and the range, with exit code 2 -- never a traceback later (a NaN timeout that
 hangs, a port of 99999 that overflows, a sysid of 300 that breaks struct packing).
 """

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from sim_bridge.configschema import from_table, load_toml, param
-from sim_bridge.errors import ConfigError
+from hmmpc_common.configschema import from_table, load_toml, param
+from hmmpc_common.errors import ConfigError
 
 __all__ = ["VehicleParams", "load_vehicle"]
 

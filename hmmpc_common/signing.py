@@ -24,7 +24,7 @@ import os
 import re
 from pathlib import Path
 
-from sim_bridge.errors import ConfigError
+from hmmpc_common.errors import ConfigError
 
 __all__ = ["KEY_FORMS", "parse_signing_key"]
 

@@ -15,7 +15,7 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-from sim_bridge.errors import ConfigError
+from hmmpc_common.errors import ConfigError
 
 T = TypeVar("T")
 

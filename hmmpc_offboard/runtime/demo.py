@@ -1,0 +1,266 @@
+"""``hmmpc demo``: the bundled SITL on loopback, the paper's helix over MAVLink, compared.
+
+Owns the README's main command: the bridge started as a subprocess on loopback (PX4 SITL's
+port layout, ``--speed`` x real time) and waited for until it is ready (its kernels
+compiled), the helix flown over MAVLink in Dryden wind by `app._fly`, the log and its plots
+written, and the tracking compared with the in-process simulation of the same controller,
+helix, wind file and seed. The demo requests the SITL's ground truth: the comparison uses the
+TRUE trajectory's RMSE (what the in-process simulation measures), the estimate-based one is
+printed beside it. Simulation code: allowed to import `sim_bridge`.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from hmmpc_offboard.errors import ConfigError, LinkError
+from hmmpc_offboard.runtime.app import ROOT, FlyOptions, _fly, summary_lines
+from hmmpc_offboard.runtime.config import RunnerConfig
+from hmmpc_offboard.runtime.missions import Mission, load_mission
+
+__all__ = ["bridge_command", "demo"]
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _in_process_reference(
+    vehicle: Path,
+    controller: str,
+    mission: Mission,
+    wind_path: Path,
+    seed: int,
+    mission_start_s: float,
+    *,
+    from_rest: bool = True,
+) -> np.ndarray:
+    """Position RMSE (N, E, D) of the same controller flying the same helix in-process, in
+    the same wind file with its gusts shifted by the mission start the flight measured (the
+    bridge's clock starts at boot, the in-process one at the mission start).
+
+    ``from_rest``: start where the flight's mission starts, hovering at the helix's first
+    point at its first yaw -- not on the path at the path's speed (`simulate`'s default,
+    ``from_rest=False``), which scores the flight's start-up transient (about 30 mm in its
+    first 5 s) as a cost of the link.
+    """
+    from hmmpc_common.configschema import load_toml
+    from hmmpc_common.vehicle import load_vehicle
+    from hmmpc_offboard.controllers import build_controller
+    from hmmpc_offboard.model import NominalModel
+    from hmmpc_offboard.simulate import simulate
+    from sim_bridge.wind import build_wind
+
+    params = load_vehicle(vehicle)
+    table = load_toml(wind_path)
+    gusts = []
+    for g in table.get("gusts", []):
+        t = float(g["t_start_s"]) - mission_start_s
+        if t >= 0:
+            gusts.append({**g, "t_start_s": t})
+    table["gusts"] = gusts
+    ctrl = build_controller(controller, NominalModel.from_params(params))
+    start = mission.reference.at(0.0)
+    half_yaw = 0.5 * start.yaw_rad
+    res = simulate(
+        ctrl,
+        params,
+        mission.reference,
+        duration_s=mission.duration_s,
+        rng=np.random.default_rng(seed),
+        wind=build_wind(table),
+        initial_vel_ned=np.zeros(3) if from_rest else None,
+        initial_q_ned_frd=(
+            np.array([np.cos(half_yaw), 0.0, 0.0, np.sin(half_yaw)]) if from_rest else None
+        ),
+    )
+    return res.position_rmse_m()
+
+
+def _wait_for_bridge(
+    proc: subprocess.Popen[bytes], log_path: Path, stream: TextIO, timeout_s: float = 300.0
+) -> None:
+    """Block until the bridge subprocess logs `READY_LINE` (its kernels compiled, its links
+    open), so no timeout of the flight starts while it compiles. Raises `LinkError` naming
+    the bridge's last words if it exits first or never gets ready."""
+    from sim_bridge.bridge import READY_LINE
+
+    stream.write("  waiting for the bundled SITL (the first run compiles the plant: ~10 s)\n")
+    stream.flush()
+    t_end = time.monotonic() + timeout_s
+    said: set[str] = set()
+    while True:
+        text = log_path.read_text(errors="replace") if log_path.exists() else ""
+        for line in text.splitlines():
+            if ("compil" in line or "loaded from the numba cache" in line) and line not in said:
+                said.add(line)
+                stream.write(f"  sim-bridge: {line.split(' INFO ', 1)[-1]}\n")
+                stream.flush()
+        if READY_LINE in text:
+            return
+        code = proc.poll()
+        if code is not None:
+            last = text.strip().splitlines()[-1:] or ["(no output)"]
+            raise LinkError(
+                f"the bundled SITL exited with code {code} before it was ready; its last "
+                f"line: {last[0]} (full log: {log_path})"
+            )
+        if time.monotonic() > t_end:
+            raise LinkError(
+                f"the bundled SITL was not ready within {timeout_s:g} s (log: {log_path})"
+            )
+        time.sleep(0.05)
+
+
+def bridge_command(
+    bridge_port: int,
+    client_port: int,
+    *,
+    vehicle: Path,
+    wind: Path | None,
+    speed: float,
+    seed: int,
+    ideal_sensors: bool = False,
+) -> tuple[list[str], dict[str, str]]:
+    """argv + environment of a ``sim-bridge run`` subprocess on loopback (PX4 layout)."""
+    cmd = [
+        sys.executable, "-m", "sim_bridge.cli", "run", "--vehicle", str(vehicle),
+        "--personality", "px4", "--speed", f"{speed:g}", "--seed", str(seed),
+        "--host", "127.0.0.1", "--onboard-port", str(bridge_port),
+        "--onboard-remote", f"127.0.0.1:{client_port}", "--no-gcs",
+    ]  # fmt: skip
+    if wind is not None:
+        cmd += ["--wind", str(wind)]
+    if ideal_sensors:
+        cmd.append("--ideal-sensors")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH", "")) if p)
+    return cmd, env
+
+
+def demo(
+    *,
+    out_dir: Path,
+    speed: float = 4.0,
+    seed: int = 1,
+    mission_path: Path | None = None,
+    duration_s: float | None = None,
+    vehicle: Path | None = None,
+    controller: str = "hmmpc",
+    ideal_sensors: bool = False,
+    stream: TextIO | None = None,
+) -> int:
+    """The README's main command. Returns the process exit code."""
+    stream = stream or sys.stdout
+    from dataclasses import replace
+
+    from hmmpc_offboard.runtime.logplots import plot_log
+
+    vehicle = vehicle or ROOT / "configs/vehicles/paper_quad.toml"
+    mission_path = mission_path or ROOT / "configs/missions/helix_demo.toml"
+    wind = ROOT / "configs/missions/demo_wind.toml"
+    mission = load_mission(mission_path)
+    if duration_s is not None:
+        mission = replace(mission, duration_s=duration_s)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log_path = out_dir / "flight.csv"
+    bridge_port, client_port = _free_udp_port(), _free_udp_port()
+    cmd, env = bridge_command(
+        bridge_port,
+        client_port,
+        vehicle=vehicle,
+        wind=wind,
+        speed=speed,
+        seed=seed,
+        ideal_sensors=ideal_sensors,
+    )
+    stream.write(
+        f"hmmpc demo: bundled SITL (PX4 personality, {speed:g}x real time, seed {seed}) on "
+        f"127.0.0.1:{bridge_port} -> :{client_port}; {controller} flies "
+        f"{mission.name} ({mission.duration_s:g} s) in Dryden wind over MAVLink\n"
+    )
+    stream.flush()
+    opts = FlyOptions(
+        connect=f"udpin://127.0.0.1:{client_port}",
+        vehicle=vehicle,
+        controller=RunnerConfig(controller=controller, ground_truth=True),
+        mission=None,
+        log=log_path,
+        time_scale=speed,
+        connect_timeout_s=30.0,
+    )
+    t0 = time.monotonic()
+    bridge_log = (out_dir / "bridge.log").open("w")
+    # Our udpin port must exist before the bridge speaks: the bridge starts from the hook
+    # `_fly` runs once the link's socket is bound.
+    proc: subprocess.Popen[bytes] | None = None
+
+    def start_bridge() -> None:
+        nonlocal proc
+        proc = subprocess.Popen(cmd, stdout=bridge_log, stderr=subprocess.STDOUT, env=env)
+        _wait_for_bridge(proc, out_dir / "bridge.log", stream)
+
+    try:
+        res = _fly(opts, mission, stream, on_open=start_bridge)
+    except (LinkError, ConfigError) as exc:
+        stream.write(f"hmmpc demo: {exc}\n")
+        return 1
+    finally:
+        if proc is not None:
+            # The bridge stops at its next step; one still compiling finishes first (killed
+            # mid-compile it would leave no cache and the next run would compile again).
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        bridge_log.close()
+    wall = time.monotonic() - t0
+    for line in summary_lines(res):
+        stream.write(line + "\n")
+    plots = plot_log(log_path, out_dir)
+    stream.write(f"  log: {log_path}\n  plots: {', '.join(p.name for p in plots)} in {out_dir}\n")
+    stream.write(f"  flown in {wall:.1f} s wall\n")
+    if not res.ok:
+        return 1
+    t0 = float(res.stats.get("mission_start_s") or 0.0)
+    ref = _in_process_reference(vehicle, controller, mission, wind, seed, t0)
+    on_path = _in_process_reference(vehicle, controller, mission, wind, seed, t0, from_rest=False)
+    ref_norm = max(float(np.linalg.norm(ref)), 1e-9)
+    est_ratio = float(np.linalg.norm(res.mission_rmse_m)) / ref_norm
+    stream.write(
+        f"  in-process {controller}, same helix, wind file and seed, from the same hover: RMSE "
+        f"N {ref[0]:.3f}  E {ref[1]:.3f}  D {ref[2]:.3f} m (norm {np.linalg.norm(ref):.3f} m)\n"
+        f"  (started on the path at its speed instead: norm {np.linalg.norm(on_path):.3f} m)\n"
+    )
+    if res.truth_rmse_m:
+        ratio = float(np.linalg.norm(res.truth_rmse_m)) / ref_norm
+        stream.write(
+            f"  over MAVLink / in-process (true trajectory) = {ratio:.2f} (target <= 2); "
+            f"estimate-based {est_ratio:.2f}\n"
+        )
+    else:
+        ratio = est_ratio
+        stream.write(
+            f"  over MAVLink / in-process (estimate-based: no ground truth) = {ratio:.2f} "
+            "(target <= 2)\n"
+        )
+    if ratio > 2.0 and not ideal_sensors:
+        stream.write(
+            "  (the SITL's estimator error counts as tracking error over MAVLink; "
+            "--ideal-sensors isolates the link itself)\n"
+        )
+    return 0
