@@ -20,7 +20,15 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))
 
 from sitl_helpers import free_port
-from test_hostile_autopilot import CFG, HOVER, MODEL, NAN, Garbage, HostileAutopilot
+from test_hostile_autopilot import (
+    CFG,
+    HOVER,
+    MODEL,
+    NAN,
+    Garbage,
+    HostileAutopilot,
+    QuietAfterArm,
+)
 from test_runtime_fakeap import PX4_HOLD, Script
 
 from hmmpc_offboard.mavlink.connection import parse_connection
@@ -95,13 +103,7 @@ def test_nan_position_before_take_off_over_udp_never_arms():
 
 
 def test_telemetry_lost_while_arming_over_udp_disarms():
-    class Quiet(HostileAutopilot):
-        def _telemetry(self) -> None:
-            if self.armed and self.script.drop_all_telemetry_after_s is None:
-                self.script.drop_all_telemetry_after_s = self.t
-            super()._telemetry()
-
-    ap = Quiet(Garbage(), Script())
+    ap = QuietAfterArm(Garbage(), Script())
     res, _ = fly_udp(ap, t_max=60.0)
     assert ap.ever_armed and not ap.armed
     assert res.outcome == "aborted" and res.safe_mode == "disarm" and res.confirmed, res

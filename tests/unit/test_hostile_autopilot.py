@@ -104,6 +104,15 @@ class HostileAutopilot(FakeAutopilot):
             assert 0.0 <= sp[3] <= 0.9, sp
 
 
+class QuietAfterArm(HostileAutopilot):
+    """All telemetry stops (heartbeats go on) the moment the vehicle arms."""
+
+    def _telemetry(self) -> None:
+        if self.armed and self.script.drop_all_telemetry_after_s is None:
+            self.script.drop_all_telemetry_after_s = self.t
+        super()._telemetry()
+
+
 def fly(garbage: Garbage, cfg=CFG, mission=HOVER, script=None, t_max=120.0):
     ap = HostileAutopilot(garbage, script)
     runner = Runner(ap.make_link(), MODEL, mission, cfg, wall=ap.wall)
@@ -163,13 +172,7 @@ def test_garbage_before_take_off_never_arms(garbage):
 def test_telemetry_lost_while_arming_disarms_and_confirms_it():
     # The first-run stall of `hmmpc demo`: telemetry stopped right after the arm. Before:
     # hmmpc exited, the vehicle stayed armed in OFFBOARD (PX4 fell back to Hold, then RTL).
-    class Quiet(HostileAutopilot):
-        def _telemetry(self) -> None:
-            if self.armed and self.script.drop_all_telemetry_after_s is None:
-                self.script.drop_all_telemetry_after_s = self.t
-            super()._telemetry()
-
-    ap = Quiet(Garbage(), Script())
+    ap = QuietAfterArm(Garbage(), Script())
     runner = Runner(ap.make_link(), MODEL, HOVER, CFG, wall=ap.wall)
     runner.setup()
     while runner.step(0.002):
