@@ -1,7 +1,9 @@
 """MAVLink I/O side of the offboard runtime.
 
-``connection`` (connection strings), ``profiles`` (PX4 / ArduPilot semantics and the thrust
-map), ``encode`` / ``decode`` (pure message <-> value conversions), ``link`` (the pymavlink
-link: transports, heartbeat, commands, params, signing), ``mavsdk_link`` (optional backend).
+``connection`` (connection strings), ``profiles`` (PX4 / ArduPilot semantics: modes, arming,
+type masks, parameters), ``thrust`` (newtons <-> normalised thrust and the online
+hover-thrust estimator), ``encode`` / ``decode`` (pure message <-> value conversions),
+``link`` (the pymavlink link: transports, heartbeat, commands, params, signing, only the
+autopilot component believed), ``mavsdk_link`` (optional MAVSDK backend).
 Importing this package does not import pymavlink; ``link`` does (with MAVLink 2 forced).
 """
