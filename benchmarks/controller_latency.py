@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from hmmpc_common.vehicle import load_vehicle
-from hmmpc_offboard.controllers import build_controller
+from hmmpc_offboard.control.factory import build_controller
+from hmmpc_offboard.evaluation.scenarios import hover_gust_wind
+from hmmpc_offboard.evaluation.simulate import TorquePulses, simulate
 from hmmpc_offboard.model import NominalModel
-from hmmpc_offboard.scenarios import hover_gust_wind
-from hmmpc_offboard.simulate import TorquePulses, simulate
 from hmmpc_offboard.trajectory import Helix
 
 ROOT = Path(__file__).resolve().parents[1]

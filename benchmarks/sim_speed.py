@@ -19,16 +19,16 @@ from pathlib import Path
 import numpy as np
 
 from hmmpc_common.vehicle import load_vehicle
-from hmmpc_offboard.compare import (
+from hmmpc_offboard.control.factory import build_controller
+from hmmpc_offboard.evaluation.compare import (
     build_disturbance,
     build_reference,
     build_wind_layers,
     load_scenario,
 )
-from hmmpc_offboard.controllers import build_controller
+from hmmpc_offboard.evaluation.scenarios import hover_gust_run
+from hmmpc_offboard.evaluation.simulate import simulate
 from hmmpc_offboard.model import NominalModel
-from hmmpc_offboard.scenarios import hover_gust_run
-from hmmpc_offboard.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -30,7 +30,7 @@ def _default_vehicle() -> Path:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from hmmpc_offboard.scenarios import hover_gust_run
+    from hmmpc_offboard.evaluation.scenarios import hover_gust_run
 
     res, summary = hover_gust_run(
         vehicle_path=Path(args.vehicle),
@@ -71,7 +71,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_design(args: argparse.Namespace) -> int:
     from hmmpc_common.vehicle import load_vehicle
-    from hmmpc_offboard.design_report import design_report
+    from hmmpc_offboard.evaluation.design_report import design_report
 
     rep = design_report(load_vehicle(args.vehicle))
     if args.json:
@@ -95,7 +95,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from hmmpc_offboard.compare import format_table, run_comparison
+    from hmmpc_offboard.evaluation.compare import format_table, run_comparison
 
     summary = run_comparison(
         args.scenario,

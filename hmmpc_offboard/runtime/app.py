@@ -83,7 +83,7 @@ class FlyOptions:
 
 
 def _runner_config(spec: str | RunnerConfig | None) -> RunnerConfig:
-    from hmmpc_offboard.controllers import CONTROLLERS
+    from hmmpc_offboard.control.factory import CONTROLLERS
 
     if isinstance(spec, RunnerConfig):
         return spec

@@ -16,7 +16,7 @@ import numpy as np
 
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_offboard.control.attitude import AngleLoopConfig
-from hmmpc_offboard.controllers import CONTROLLERS
+from hmmpc_offboard.control.factory import CONTROLLERS
 from hmmpc_offboard.errors import ConfigError
 
 __all__ = [

@@ -59,9 +59,9 @@ def _in_process_reference(
     """
     from hmmpc_common.configschema import load_toml
     from hmmpc_common.vehicle import load_vehicle
-    from hmmpc_offboard.controllers import build_controller
+    from hmmpc_offboard.control.factory import build_controller
+    from hmmpc_offboard.evaluation.simulate import simulate
     from hmmpc_offboard.model import NominalModel
-    from hmmpc_offboard.simulate import simulate
     from sim_bridge.wind import build_wind
 
     params = load_vehicle(vehicle)

@@ -134,7 +134,7 @@ class FlightSupervisor(ABC):
         self.cfg = config or RunnerConfig()
         self.log = log
         if controller_factory is None:
-            from hmmpc_offboard.controllers import build_controller
+            from hmmpc_offboard.control.factory import build_controller
 
             def controller_factory(name: str) -> Cascade:
                 return build_controller(

@@ -18,14 +18,14 @@ import numpy as np
 import pytest
 
 from hmmpc_common.vehicle import load_vehicle
-from hmmpc_offboard.controllers import build_controller
+from hmmpc_offboard.control.factory import build_controller
 from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.evaluation.simulate import simulate
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.missions import load_mission
 from hmmpc_offboard.runtime.runner import Runner
 from hmmpc_offboard.runtime.simlink import InProcessSitl
-from hmmpc_offboard.simulate import simulate
 from hmmpc_offboard.trajectory import Hover
 from sim_bridge.bridge import BridgeConfig
 

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from hmmpc_offboard.cli import main
-from hmmpc_offboard.compare import (
+from hmmpc_offboard.control.factory import CONTROLLERS
+from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.evaluation.compare import (
     aggregate,
     build_reference,
     load_scenario,
     paired,
     run_comparison,
 )
-from hmmpc_offboard.controllers import CONTROLLERS
-from hmmpc_offboard.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_TOML = ROOT / "configs" / "scenarios" / "paper.toml"

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from hmmpc_offboard.controllers import build_controller
+from hmmpc_offboard.control.factory import build_controller
+from hmmpc_offboard.evaluation.scenarios import hover_gust_run
+from hmmpc_offboard.evaluation.simulate import simulate
 from hmmpc_offboard.model import NominalModel
-from hmmpc_offboard.scenarios import hover_gust_run
-from hmmpc_offboard.simulate import simulate
 from hmmpc_offboard.trajectory import Step
 
 

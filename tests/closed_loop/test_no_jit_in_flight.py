@@ -19,13 +19,13 @@ import numpy as np
 from numba.core.registry import CPUDispatcher
 
 import sim_bridge
-from hmmpc_offboard.controllers import build_controller
+from hmmpc_offboard.control.factory import build_controller
+from hmmpc_offboard.evaluation.simulate import simulate
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.missions import load_mission
 from hmmpc_offboard.runtime.runner import Runner
 from hmmpc_offboard.runtime.simlink import InProcessSitl
-from hmmpc_offboard.simulate import simulate
 from hmmpc_offboard.trajectory import Hover
 from sim_bridge import jit
 from sim_bridge.bridge import BridgeConfig

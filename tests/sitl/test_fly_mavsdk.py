@@ -30,7 +30,7 @@ from sitl_helpers import free_port
 
 from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.cli import main
-from hmmpc_offboard.controllers import build_controller
+from hmmpc_offboard.control.factory import build_controller
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import read_log

@@ -4,7 +4,7 @@ Three packages: `hmmpc_common` (the leaf both sides import: quaternions, typed c
 errors, vehicle parameters, mixer geometry, signing keys, CLI argument types), the flight
 controller `hmmpc_offboard`, and the bundled SITL `sim_bridge`. `sim_bridge` never imports
 the controller; the controller imports the simulator only in its evaluation / simulation
-code (in-process simulator, comparison, scenarios, the demo, the in-memory SITL link), so
+code (`hmmpc_offboard.evaluation`, the demo, the in-memory SITL link), so
 ``hmmpc fly`` on a real vehicle loads neither the simulator nor numba.
 """
 
@@ -53,9 +53,7 @@ def test_control_code_is_pure(path):
 # Evaluation / simulation code of the controller package: the only modules allowed to
 # import the simulator.
 SIM_ALLOWED = {
-    "hmmpc_offboard/compare.py",
-    "hmmpc_offboard/scenarios.py",
-    "hmmpc_offboard/simulate.py",
+    *(str(p.relative_to(ROOT)) for p in files("hmmpc_offboard/evaluation")),
     "hmmpc_offboard/runtime/demo.py",
     "hmmpc_offboard/runtime/simlink.py",
 }
@@ -89,4 +87,4 @@ def test_the_runner_and_the_fly_command_load_no_simulator_and_no_numba():
 def test_rules_see_real_files():
     assert len(files("sim_bridge")) >= 8 and len(files("hmmpc_offboard/control")) >= 8
     assert len(files("hmmpc_common")) >= 7
-    assert all((ROOT / p).is_file() for p in SIM_ALLOWED)
+    assert all((ROOT / p).is_file() for p in SIM_ALLOWED) and len(SIM_ALLOWED) >= 8

@@ -6,7 +6,7 @@ import numpy as np
 
 from hmmpc_offboard.cli import main
 from hmmpc_offboard.control.attitude import AngleLoop
-from hmmpc_offboard.design_report import design_report
+from hmmpc_offboard.evaluation.design_report import design_report
 
 
 def test_report_matches_the_flying_angle_loop_and_norms_agree(paper_params):

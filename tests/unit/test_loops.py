@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from hmmpc_offboard.control.attitude import AngleLoop, AngleLoopConfig
+from hmmpc_offboard.control.factory import CONTROLLERS, build_controller
 from hmmpc_offboard.control.rate import RateMPC, RateMPCConfig
-from hmmpc_offboard.controllers import CONTROLLERS, build_controller
 from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.evaluation.simulate import TorquePulses, simulate
 from hmmpc_offboard.frames import quat_from_euler
 from hmmpc_offboard.model import NominalModel
-from hmmpc_offboard.simulate import TorquePulses, simulate
 from hmmpc_offboard.trajectory import Helix, Step
 from hmmpc_offboard.types import (
     AttitudeSetpoint,

@@ -5,8 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from hmmpc_offboard.frames import quat_from_euler
-from hmmpc_offboard.metrics import (
+from hmmpc_offboard.evaluation.metrics import (
     Event,
     MetricsConfig,
     attitude_errors,
@@ -21,7 +20,8 @@ from hmmpc_offboard.metrics import (
     settle_time,
     solve_time_stats,
 )
-from hmmpc_offboard.simulate import SimResult
+from hmmpc_offboard.evaluation.simulate import SimResult
+from hmmpc_offboard.frames import quat_from_euler
 
 DT = 0.004
 

@@ -17,7 +17,7 @@ import pytest
 from test_runtime_fakeap import FakeAutopilot, Script
 
 from hmmpc_offboard.control.attitude import AngleLoopConfig, design_angle_loop
-from hmmpc_offboard.controllers import build_controller
+from hmmpc_offboard.control.factory import build_controller
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import AngleTuning, RunnerConfig, load_runner_config

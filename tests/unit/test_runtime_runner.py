@@ -27,7 +27,7 @@ from test_runtime_fakeap import (
     Script,
 )
 
-from hmmpc_offboard.controllers import build_controller
+from hmmpc_offboard.control.factory import build_controller
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import FailsafeConfig, Geofence, LimitsConfig, RunnerConfig

@@ -38,15 +38,15 @@ import numpy as np
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_common.vehicle import VehicleParams, load_vehicle
 from hmmpc_offboard.errors import ConfigError
-from hmmpc_offboard.frames import quat_from_euler, wrap_pi
-from hmmpc_offboard.metrics import (
+from hmmpc_offboard.evaluation.metrics import (
     Event,
     MetricsConfig,
     merge_events,
     run_metrics,
     running_rmse,
 )
-from hmmpc_offboard.simulate import SimResult, TorquePulses
+from hmmpc_offboard.evaluation.simulate import SimResult, TorquePulses
+from hmmpc_offboard.frames import quat_from_euler, wrap_pi
 from hmmpc_offboard.trajectory import Helix
 from hmmpc_offboard.types import Reference
 from sim_bridge.wind import DrydenConfig, GustConfig, WindConfig, WindSum, build_wind
@@ -66,7 +66,7 @@ __all__ = [
     "scenario_events",
 ]
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SCENARIO_DIR = REPO / "configs" / "scenarios"
 VARIANTS = ("clean", "faithful", "faithful_jump")
 RMSE_DECIMATE = 25  # running-RMSE curves kept at 10 Hz for the plots (250 Hz / 25)
@@ -460,9 +460,9 @@ class RunOutput:
 def _warm_up(cfg: ScenarioConfig, nominal: VehicleParams, controllers: Sequence[str]) -> None:
     """Fly each controller for a few ticks so one-off costs (numba compilation or cache
     loading, first solver calls) do not land in the first run's wall and solve times."""
-    from hmmpc_offboard.controllers import build_controller
+    from hmmpc_offboard.control.factory import build_controller
+    from hmmpc_offboard.evaluation.simulate import simulate
     from hmmpc_offboard.model import NominalModel
-    from hmmpc_offboard.simulate import simulate
 
     for name in controllers:
         ctrl = build_controller(name, NominalModel.from_params(nominal))
@@ -480,9 +480,9 @@ def _warm_up(cfg: ScenarioConfig, nominal: VehicleParams, controllers: Sequence[
 
 def _run_task(task: RunTask) -> RunOutput:
     # Imported here so a worker builds controllers from the same factory as the parent.
-    from hmmpc_offboard.controllers import build_controller
+    from hmmpc_offboard.control.factory import build_controller
+    from hmmpc_offboard.evaluation.simulate import simulate
     from hmmpc_offboard.model import NominalModel
-    from hmmpc_offboard.simulate import simulate
 
     cfg = task.cfg
     start = cfg.start(task.variant)
@@ -626,7 +626,7 @@ def _json_safe(x: Any) -> Any:
 
 
 def _check_controllers(controllers: Sequence[str]) -> list[str]:
-    from hmmpc_offboard.controllers import CONTROLLERS
+    from hmmpc_offboard.control.factory import CONTROLLERS
 
     names = [c.strip() for c in controllers if c.strip()]
     if not names:
@@ -775,7 +775,7 @@ def run_comparison(
         if csv:
             files += [f"history_{c}_seed{seed_list[0]}.csv" for c in names]
         if plots:
-            from hmmpc_offboard import plots as P
+            from hmmpc_offboard.evaluation import plots as P
 
             hist = {c: by[(c, seed_list[0])].history for c in names}
             hist = {c: h for c, h in hist.items() if h is not None}

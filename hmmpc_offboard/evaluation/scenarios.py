@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 
 from hmmpc_common.vehicle import VehicleParams, load_vehicle
-from hmmpc_offboard.controllers import build_controller
+from hmmpc_offboard.control.factory import build_controller
+from hmmpc_offboard.evaluation.simulate import SimResult, simulate
 from hmmpc_offboard.model import NominalModel
-from hmmpc_offboard.simulate import SimResult, simulate
 from hmmpc_offboard.trajectory import Hover
 from sim_bridge.wind import DrydenWind, OneMinusCosineGust, WindSum
 

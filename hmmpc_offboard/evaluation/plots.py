@@ -2,9 +2,9 @@
 position RMSE, wind.
 
 Owns figure layout only; the numbers come from `SimResult` histories and the running-RMSE
-curves computed by `hmmpc_offboard.compare`. Matplotlib runs headless (Agg). Positions are
-drawn in ENU (x east, y north, z up) via `frames.enu_from_ned`; angles in rad, times in
-simulated seconds. Disturbance onsets are drawn as thin grey vertical lines.
+curves computed by `hmmpc_offboard.evaluation.compare`. Matplotlib runs headless (Agg).
+Positions are drawn in ENU (x east, y north, z up) via `frames.enu_from_ned`; angles in rad,
+times in simulated seconds. Disturbance onsets are drawn as thin grey vertical lines.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ matplotlib.use("Agg")  # headless: runs in CI and worker processes without a dis
 import matplotlib.pyplot as plt
 import numpy as np
 
+from hmmpc_offboard.evaluation.metrics import AXES, attitude_errors
+from hmmpc_offboard.evaluation.simulate import SimResult
 from hmmpc_offboard.frames import enu_from_ned
-from hmmpc_offboard.metrics import AXES, attitude_errors
-from hmmpc_offboard.simulate import SimResult
 
 __all__ = [
     "all_plots",

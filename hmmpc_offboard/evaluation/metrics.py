@@ -53,7 +53,7 @@ from hmmpc_offboard.frames import euler_from_quat_array, wrap_pi
 
 if TYPE_CHECKING:
     from hmmpc_common.vehicle import VehicleParams
-    from hmmpc_offboard.simulate import SimResult
+    from hmmpc_offboard.evaluation.simulate import SimResult
 
 __all__ = [
     "AXES",
