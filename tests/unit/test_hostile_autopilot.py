@@ -205,6 +205,7 @@ def test_ctrl_c_while_arming_disarms():
     # TAKEOFF: then it lands instead; either way it ends disarmed)
     assert res.outcome == "interrupted", res
     assert not ap.armed and res.confirmed, res
+    ap.assert_every_setpoint_was_sane()
 
 
 # -- only the autopilot component is believed ----------------------------------------------------
