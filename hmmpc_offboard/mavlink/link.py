@@ -243,6 +243,7 @@ class LinkStats:
     duplicate_acks: int = 0
     foreign: int = 0
     signed_rx: int = 0  # signed frames from the autopilot (counted while we do not sign)
+    signed_ok: int = 0  # frames whose signature verified with our key
     rx_bytes: int = 0
 
 
@@ -364,6 +365,8 @@ class Link:
         src = m.get_srcSystem()
         if not self.signing and m._header.incompat_flags & 1:
             self.stats.signed_rx += 1
+        elif self.signing and getattr(m, "_signed", False):
+            self.stats.signed_ok += 1
         if t == "HEARTBEAT":
             hb = decode(m)
             assert isinstance(hb, Heartbeat)

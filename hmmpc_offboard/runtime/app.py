@@ -43,6 +43,10 @@ class ProgressPrinter:
         self._phase = ""
 
     def __call__(self, d: dict[str, Any]) -> None:
+        if "note" in d:  # a one-off remark (e.g. what the controller design adapted)
+            self.stream.write(f"  note: {d['note']}\n")
+            self.stream.flush()
+            return
         now = time.monotonic()
         if now - self._last < self.interval_s and d["phase"] == self._phase:
             return

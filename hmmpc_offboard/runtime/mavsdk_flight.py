@@ -191,6 +191,8 @@ class MavsdkFlight(FlightSupervisor):
             self.ctrl = self._factory(self.cfg.controller)
             for note in getattr(self.ctrl, "design_notes", ()):
                 self._event(f"controller design: {note}")
+                if self.progress is not None:
+                    self.progress({"note": f"controller design: {note}"})
             if self.cfg.fallback not in ("none", self.cfg.controller):
                 self.fallback = self._factory(self.cfg.fallback)
             self._check_mission_in_fence()

@@ -207,6 +207,8 @@ class Runner(FlightSupervisor):
         self.ctrl = self._factory(self.cfg.controller)
         for note in getattr(self.ctrl, "design_notes", ()):
             self._event(f"controller design: {note}")
+            if self.progress is not None:
+                self.progress({"note": f"controller design: {note}"})
         if self.cfg.fallback != "none" and self.cfg.fallback != self.cfg.controller:
             self.fallback = self._factory(self.cfg.fallback)
         self._check_mission_in_fence()
@@ -218,6 +220,13 @@ class Runner(FlightSupervisor):
             f"{self.profile.mode_name(hb.custom_mode)}"
         )
         hover = link.read_param(self.profile.hover_param)
+        if link.signing and link.stats.signed_ok == 0 and link.mav.signing.badsig_count > 0:
+            # Its heartbeats pass as "unsigned allowed", nothing else verifies: flying on
+            # would only end later in "no healthy estimate".
+            self._finish(
+                "refused", "signing: no frame from the autopilot verified" + link.signing_hint()
+            )
+            return
         if hover is None or not 0.05 <= hover <= 0.95:
             self._event(
                 f"{self.profile.hover_param} = {hover!r} unusable: seeding hover thrust 0.5"

@@ -108,7 +108,7 @@ def test_a_wrong_key_says_the_keys_differ():
     while runner.step(0.002):
         assert sitl.t_s < 120.0, runner.events[-5:]
     res = runner.result
-    assert res.outcome in ("aborted", "refused"), res
+    assert res.outcome == "refused" and res.phase == "SETUP", res  # refused before streaming
     assert "different signing key" in res.reason, res.reason
     assert not sitl.core.autopilot.armed
 
@@ -121,3 +121,12 @@ def test_an_unsigned_client_of_a_signing_autopilot_is_told_so():
     res = runner.result
     assert res.outcome == "refused", res
     assert "signs its messages and this link does not" in res.reason, res.reason
+
+
+def test_the_right_key_flies_the_whole_mission_signed():
+    runner, sitl = _fly_against_signed_sitl(parse_signing_key("bridge"))
+    runner.setup()
+    while runner.step(0.002):
+        assert sitl.t_s < 120.0, runner.events[-5:]
+    assert runner.result.outcome == "completed", runner.result
+    assert runner.link.stats.signed_ok > 1000 and runner.link.mav.signing.badsig_count == 0
