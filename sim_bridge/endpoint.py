@@ -60,7 +60,7 @@ from pymavlink.dialects.v20 import common as _common
 from pymavlink.generator.mavcrc import x25crc
 
 from hmmpc_common.errors import ConfigError
-from hmmpc_common.quat import euler_from_quat
+from hmmpc_common.quat import euler_from_quat, rot_from_quat, yaw_from_quat
 from hmmpc_common.signing import parse_signing_key
 from sim_bridge import autopilot as ap_mod
 from sim_bridge.autopilot import Autopilot, SetpointVerdict
@@ -1328,7 +1328,7 @@ class Endpoint:
         if mid == ODOMETRY:
             p, q, w = est.pos_ned, est.q_ned_frd, est.omega_frd
             # PX4 reports ODOMETRY velocity in the child frame (body FRD).
-            v = ap_mod._rotmat(q).T @ est.vel_ned
+            v = rot_from_quat(q).T @ est.vel_ned
             nan21 = [math.nan] + [0.0] * 20
             return ml.MAVLink_odometry_message(
                 us,
@@ -1354,7 +1354,7 @@ class Endpoint:
             lat, lon, alt = _ned_to_geo(est.pos_ned)
             rel = -(est.pos_ned[2] - self.ap.home_ned[2])
             v = est.vel_ned
-            hdg = int((math.degrees(ap_mod._yaw(est.q_ned_frd)) % 360.0) * 100) % 36000
+            hdg = int((math.degrees(yaw_from_quat(est.q_ned_frd)) % 360.0) * 100) % 36000
             return ml.MAVLink_global_position_int_message(
                 ms,
                 lat,

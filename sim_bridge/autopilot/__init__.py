@@ -1,0 +1,275 @@
+"""Emulated autopilot: modes, arming, offboard / guided rules, failsafes and inner loops.
+
+Owns everything an autopilot decides, as pure logic with time injected: no sockets, no
+clock reads, no randomness. The endpoint turns MAVLink messages into calls on an
+`Autopilot` (`command`, `set_attitude_target`, `set_position_target_local_ned`,
+`gcs_heartbeat`) and reads its observable state (`heartbeat`, `sys_status_sensors`,
+`landed_state`, `attitude_target`, `events`) for telemetry; the bridge calls `update`
+once per inner-loop step with the estimator output and applies the rotor commands.
+
+Two personalities, each with the rules of ``shared/MAVLINK.md`` (the "Observed" rows win):
+
+- `Px4Autopilot` (PX4 v1.17): custom_mode = main << 16 | sub << 24; DO_SET_MODE OFFBOARD is
+  accepted as a mode *intention* even without setpoints, but arming is then
+  TEMPORARILY_REJECTED until the stream is live; proof of life = any accepted setpoint in
+  any mode, applied only in OFFBOARD; losing it for COM_OF_LOSS_T triggers COM_OBL_RC_ACT
+  (no RC, so Position/Altitude/Stabilized fall back to Return), ~1.6 s after the last
+  setpoint as observed; after the failsafe lands and disarms, the heartbeat returns to the
+  user-intended mode. SET_ATTITUDE_TARGET follows ``mavlink_receiver.cpp``: attitude path
+  when bit 128 is clear (roll/pitch rates ignored, yaw rate as feed-forward, thrust_body with
+  bit 32, thrust 0 with bit 64 and not 32), otherwise the rate path when roll and pitch
+  rates are both given (an ignored yaw rate leaves yaw uncontrolled).
+- `ArduCopterAutopilot` (ArduCopter 4.7): GUIDED / GUIDED_NOGPS accept SET_ATTITUDE_TARGET
+  (silently ignored elsewhere); the quaternion must be unit length; partial rate masks are
+  rejected; all given rates are feed-forward; thrust is a climb-rate command
+  ((thrust - 0.5) x 2 x WPNAV_SPEED_UP/DN) unless GUID_OPTIONS bit 3; after GUID_TIMEOUT
+  without setpoints it levels and holds altitude, staying in GUIDED. Refused arming is
+  FAILED plus a STATUSTEXT "Arm: ...".
+
+Inner loops are PX4's: quaternion attitude P with reduced-attitude yaw weighting
+(`AttitudeControl`) and a rate PID with derivative on the measurement and a limited,
+landed-frozen integrator (`RateControl`), whose normalised output is scaled by the mixer's
+per-axis torque authority. A simple cascaded position / velocity controller serves HOLD,
+TAKEOFF, LAND, RTL, ArduPilot's climb-rate thrust and SET_POSITION_TARGET_LOCAL_NED.
+
+Conventions: NED / FRD, quaternion [w, x, y, z] body -> world, SI units inside. Normalised
+thrust u in [0, 1] maps to newtons through `ThrustMap` (PX4's THR_MDL_FAC curve); the hover
+parameters MPC_THR_HOVER / MOT_THST_HOVER are initialised from the vehicle so that a client
+seeding its thrust map from them starts right.
+"""
+
+from __future__ import annotations
+
+from hmmpc_common.errors import ConfigError
+from hmmpc_common.vehicle import VehicleParams
+from sim_bridge.autopilot.ardupilot import ArduCopterAutopilot
+from sim_bridge.autopilot.base import Autopilot, CommandResult, Event, SetpointVerdict
+from sim_bridge.autopilot.constants import (
+    ACC_IGNORE,
+    ARDUPILOT_FORCE_ARM_MAGIC,
+    ATT_ATTITUDE_IGNORE,
+    ATT_PITCH_RATE_IGNORE,
+    ATT_ROLL_RATE_IGNORE,
+    ATT_THROTTLE_IGNORE,
+    ATT_THRUST_BODY_SET,
+    ATT_YAW_RATE_IGNORE,
+    CMD_COMPONENT_ARM_DISARM,
+    CMD_DO_SET_MODE,
+    CMD_NAV_LAND,
+    CMD_NAV_RETURN_TO_LAUNCH,
+    CMD_NAV_TAKEOFF,
+    FLAG_AUTO_ENABLED,
+    FLAG_CUSTOM_MODE_ENABLED,
+    FLAG_GUIDED_ENABLED,
+    FLAG_MANUAL_INPUT_ENABLED,
+    FLAG_SAFETY_ARMED,
+    FLAG_STABILIZE_ENABLED,
+    LANDED_IN_AIR,
+    LANDED_LANDING,
+    LANDED_ON_GROUND,
+    LANDED_TAKEOFF,
+    LANDED_UNDEFINED,
+    LOG_CRITICAL,
+    LOG_ERROR,
+    LOG_INFO,
+    LOG_WARNING,
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_PX4,
+    MAV_FRAME_LOCAL_NED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_FAILED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
+    MAV_RESULT_UNSUPPORTED,
+    MAV_STATE_ACTIVE,
+    MAV_STATE_BOOT,
+    MAV_STATE_CRITICAL,
+    MAV_STATE_STANDBY,
+    MAV_STATE_UNINIT,
+    MAV_TYPE_QUADROTOR,
+    POS_FORCE_SET,
+    POS_IGNORE,
+    POS_YAW_IGNORE,
+    POS_YAW_RATE_IGNORE,
+    PX4_FORCE_MAGIC,
+    SENSOR_ACCEL,
+    SENSOR_AHRS,
+    SENSOR_ATTITUDE,
+    SENSOR_BARO,
+    SENSOR_BATTERY,
+    SENSOR_GPS,
+    SENSOR_GYRO,
+    SENSOR_MAG,
+    SENSOR_MOTORS,
+    SENSOR_PREARM,
+    SENSOR_RATE_CONTROL,
+    SENSOR_XY,
+    SENSOR_YAW,
+    SENSOR_Z,
+    SEV_CRITICAL,
+    SEV_INFO,
+    SEV_NOTICE,
+    SEV_WARNING,
+    VEL_IGNORE,
+)
+from sim_bridge.autopilot.loops import AttitudeControl, RateControl, RateController, ThrustMap
+from sim_bridge.autopilot.modes import (
+    PX4_MAIN_ACRO,
+    PX4_MAIN_ALTCTL,
+    PX4_MAIN_AUTO,
+    PX4_MAIN_MANUAL,
+    PX4_MAIN_OFFBOARD,
+    PX4_MAIN_POSCTL,
+    PX4_MAIN_STABILIZED,
+    PX4_SUB_LAND,
+    PX4_SUB_LOITER,
+    PX4_SUB_MISSION,
+    PX4_SUB_READY,
+    PX4_SUB_RTL,
+    PX4_SUB_TAKEOFF,
+    CopterMode,
+    Px4Mode,
+    px4_custom_mode,
+)
+from sim_bridge.autopilot.params import ParamSpec, ParamStore
+from sim_bridge.autopilot.px4 import Px4Autopilot
+from sim_bridge.dynamics import Mixer
+
+__all__ = [
+    "ACC_IGNORE",
+    "ARDUPILOT_FORCE_ARM_MAGIC",
+    "ATT_ATTITUDE_IGNORE",
+    "ATT_PITCH_RATE_IGNORE",
+    "ATT_ROLL_RATE_IGNORE",
+    "ATT_THROTTLE_IGNORE",
+    "ATT_THRUST_BODY_SET",
+    "ATT_YAW_RATE_IGNORE",
+    "CMD_COMPONENT_ARM_DISARM",
+    "CMD_DO_SET_MODE",
+    "CMD_NAV_LAND",
+    "CMD_NAV_RETURN_TO_LAUNCH",
+    "CMD_NAV_TAKEOFF",
+    "FLAG_AUTO_ENABLED",
+    "FLAG_CUSTOM_MODE_ENABLED",
+    "FLAG_GUIDED_ENABLED",
+    "FLAG_MANUAL_INPUT_ENABLED",
+    "FLAG_SAFETY_ARMED",
+    "FLAG_STABILIZE_ENABLED",
+    "LANDED_IN_AIR",
+    "LANDED_LANDING",
+    "LANDED_ON_GROUND",
+    "LANDED_TAKEOFF",
+    "LANDED_UNDEFINED",
+    "LOG_CRITICAL",
+    "LOG_ERROR",
+    "LOG_INFO",
+    "LOG_WARNING",
+    "MAV_AUTOPILOT_ARDUPILOTMEGA",
+    "MAV_AUTOPILOT_PX4",
+    "MAV_FRAME_LOCAL_NED",
+    "MAV_RESULT_ACCEPTED",
+    "MAV_RESULT_DENIED",
+    "MAV_RESULT_FAILED",
+    "MAV_RESULT_TEMPORARILY_REJECTED",
+    "MAV_RESULT_UNSUPPORTED",
+    "MAV_STATE_ACTIVE",
+    "MAV_STATE_BOOT",
+    "MAV_STATE_CRITICAL",
+    "MAV_STATE_STANDBY",
+    "MAV_STATE_UNINIT",
+    "MAV_TYPE_QUADROTOR",
+    "POS_FORCE_SET",
+    "POS_IGNORE",
+    "POS_YAW_IGNORE",
+    "POS_YAW_RATE_IGNORE",
+    "PX4_FORCE_MAGIC",
+    "PX4_MAIN_ACRO",
+    "PX4_MAIN_ALTCTL",
+    "PX4_MAIN_AUTO",
+    "PX4_MAIN_MANUAL",
+    "PX4_MAIN_OFFBOARD",
+    "PX4_MAIN_POSCTL",
+    "PX4_MAIN_STABILIZED",
+    "PX4_SUB_LAND",
+    "PX4_SUB_LOITER",
+    "PX4_SUB_MISSION",
+    "PX4_SUB_READY",
+    "PX4_SUB_RTL",
+    "PX4_SUB_TAKEOFF",
+    "SENSOR_ACCEL",
+    "SENSOR_AHRS",
+    "SENSOR_ATTITUDE",
+    "SENSOR_BARO",
+    "SENSOR_BATTERY",
+    "SENSOR_GPS",
+    "SENSOR_GYRO",
+    "SENSOR_MAG",
+    "SENSOR_MOTORS",
+    "SENSOR_PREARM",
+    "SENSOR_RATE_CONTROL",
+    "SENSOR_XY",
+    "SENSOR_YAW",
+    "SENSOR_Z",
+    "SEV_CRITICAL",
+    "SEV_INFO",
+    "SEV_NOTICE",
+    "SEV_WARNING",
+    "VEL_IGNORE",
+    "ArduCopterAutopilot",
+    "AttitudeControl",
+    "Autopilot",
+    "CommandResult",
+    "CopterMode",
+    "Event",
+    "ParamSpec",
+    "ParamStore",
+    "Px4Autopilot",
+    "Px4Mode",
+    "RateControl",
+    "RateController",
+    "SetpointVerdict",
+    "ThrustMap",
+    "make_autopilot",
+    "px4_custom_mode",
+]
+
+
+def make_autopilot(
+    personality: str,
+    vehicle: VehicleParams,
+    mixer: Mixer,
+    *,
+    boot_time_s: float | None = None,
+    rate_controller: str | RateController = "pid",
+) -> Autopilot:
+    """Build the autopilot for ``personality`` ("px4" | "ardupilot").
+
+    ``rate_controller``: "pid" (PX4 / ArduPilot style) or an object with `RateController`'s
+    methods (the paper's rate MPC lives in hmmpc_offboard, which this package never imports;
+    inject it from outside).
+    """
+    rc: RateController | None
+    if isinstance(rate_controller, str):
+        if rate_controller != "pid":
+            raise ConfigError(
+                f"rate_controller = {rate_controller!r}: allowed 'pid' or an injected "
+                "controller object (sim_bridge cannot import hmmpc_offboard's MPC itself)"
+            )
+        rc = None
+    else:
+        rc = rate_controller
+    if personality == "px4":
+        return Px4Autopilot(
+            vehicle,
+            mixer,
+            boot_time_s=4.5 if boot_time_s is None else boot_time_s,
+            rate_controller=rc,
+        )
+    if personality == "ardupilot":
+        return ArduCopterAutopilot(
+            vehicle,
+            mixer,
+            boot_time_s=10.0 if boot_time_s is None else boot_time_s,
+            rate_controller=rc,
+        )
+    raise ConfigError(f"personality = {personality!r}: allowed 'px4' or 'ardupilot'")

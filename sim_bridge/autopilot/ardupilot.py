@@ -1,0 +1,382 @@
+"""The ArduCopter 4.7 personality (its rules: the package docstring)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hmmpc_common.quat import quat_from_euler as _quat_from_euler
+from hmmpc_common.quat import quat_mul as _qmul
+from hmmpc_common.quat import yaw_from_quat as _yaw
+from hmmpc_common.vehicle import VehicleParams
+from sim_bridge.autopilot.base import (
+    Autopilot,
+    CommandResult,
+    SetpointVerdict,
+    _Demand,
+    _position_target,
+    _Setpoint,
+    _setpoint_demand,
+)
+from sim_bridge.autopilot.constants import (
+    ARDUPILOT_FORCE_ARM_MAGIC,
+    ATT_ATTITUDE_IGNORE,
+    ATT_PITCH_RATE_IGNORE,
+    ATT_ROLL_RATE_IGNORE,
+    ATT_THROTTLE_IGNORE,
+    ATT_YAW_RATE_IGNORE,
+    CMD_COMPONENT_ARM_DISARM,
+    CMD_DO_SET_MODE,
+    CMD_NAV_LAND,
+    CMD_NAV_RETURN_TO_LAUNCH,
+    CMD_NAV_TAKEOFF,
+    FLAG_CUSTOM_MODE_ENABLED,
+    FLAG_GUIDED_ENABLED,
+    FLAG_SAFETY_ARMED,
+    FLAG_STABILIZE_ENABLED,
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_FAILED,
+    MAV_RESULT_UNSUPPORTED,
+    MAV_STATE_ACTIVE,
+    MAV_STATE_BOOT,
+    MAV_STATE_STANDBY,
+    MAV_TYPE_QUADROTOR,
+    PX4_FORCE_MAGIC,
+    SEV_CRITICAL,
+    SEV_INFO,
+    SEV_WARNING,
+)
+from sim_bridge.autopilot.loops import RateControl, ThrustMap
+from sim_bridge.autopilot.modes import CopterMode
+from sim_bridge.autopilot.params import ParamStore, _ardupilot_params
+from sim_bridge.autopilot.px4 import _MAX_RATE_SP_RAD_S
+from sim_bridge.dynamics import Mixer
+from sim_bridge.sensors import Estimate
+
+# ==================================================================================================
+# ArduCopter
+# ==================================================================================================
+
+_COPTER_ARMABLE = {CopterMode.GUIDED, CopterMode.GUIDED_NOGPS, CopterMode.LOITER}
+# Modes whose requires_GPS() is true (ArduCopter mode.h): Copter::set_mode refuses them
+# until position_ok() (EKF origin set, absolute position valid). GUIDED_NOGPS, LAND,
+# STABILIZE and ALT_HOLD do not need it.
+_COPTER_NEEDS_POSITION = {CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE, CopterMode.RTL}
+
+
+class ArduCopterAutopilot(Autopilot):
+    """ArduCopter 4.7 personality (GUIDED / GUIDED_NOGPS offboard)."""
+
+    personality = "ardupilot"
+    autopilot_type = MAV_AUTOPILOT_ARDUPILOTMEGA
+    force_magic = ARDUPILOT_FORCE_ARM_MAGIC
+
+    def __init__(self, vehicle: VehicleParams, mixer: Mixer, **kw: object) -> None:
+        self.mode = CopterMode.STABILIZE
+        self._guided_timed_out = False
+        self._takeoff_target: float | None = None
+        self._aligned_announced = False
+        super().__init__(vehicle, mixer, **kw)  # type: ignore[arg-type]
+
+    def _ahrs_ready_t(self) -> float:
+        return min(self.boot_time_s, 2.0)
+
+    def position_ok(self, t_s: float) -> bool:
+        """EKF origin set and absolute position valid (ArduCopter's position_ok())."""
+        return self.booted(t_s)
+
+    def local_position_valid(self, t_s: float) -> bool:
+        # GCS_MAVLINK::send_local_position sends nothing without the EKF origin.
+        return self.position_ok(t_s)
+
+    def _ready_texts(self) -> tuple[str, ...]:
+        # What ArduCopter 4.x SITL says once GPS and the EKF origin are in (no PX4-style
+        # "Ready for takeoff"; "pre-arm good" is MAVProxy's own text, not the autopilot's).
+        return ("EKF3 IMU0 origin set", "EKF3 IMU0 is using GPS")
+
+    def update(self, t_s: float, dt_s: float, est: Estimate) -> np.ndarray:
+        if not self._aligned_announced and t_s >= self._ahrs_ready_t():
+            self._aligned_announced = True
+            self.emit(t_s, "EKF3 IMU0 tilt alignment complete", SEV_INFO)
+        return super().update(t_s, dt_s, est)
+
+    def _make_params(self) -> ParamStore:
+        hover = self.vehicle.weight_n / self.vehicle.max_thrust_n
+        return ParamStore(_ardupilot_params(self.vehicle, hover), encoding="c_cast")
+
+    def reset(self, t_s: float, est: Estimate) -> None:
+        super().reset(t_s, est)
+        self.mode = CopterMode.STABILIZE
+        self._guided_timed_out = False
+        self._takeoff_target = None
+
+    def _apply_params(self) -> None:
+        p = self.params
+        self.thrust_map = ThrustMap(self.vehicle.max_thrust_n, max(0.0, p["MOT_THST_EXPO"]))
+        self.att_ctrl.gain = np.array([p["ATC_ANG_RLL_P"], p["ATC_ANG_PIT_P"], p["ATC_ANG_YAW_P"]])
+        self.att_ctrl.yaw_weight = 1.0
+        rc = self.rate_ctrl
+        if isinstance(rc, RateControl):
+            rc.p = np.array([p["ATC_RAT_RLL_P"], p["ATC_RAT_PIT_P"], p["ATC_RAT_YAW_P"]])
+            rc.i = np.array([p["ATC_RAT_RLL_I"], p["ATC_RAT_PIT_I"], p["ATC_RAT_YAW_I"]])
+            rc.d = np.array([p["ATC_RAT_RLL_D"], p["ATC_RAT_PIT_D"], p["ATC_RAT_YAW_D"]])
+            rc.int_lim = np.array(
+                [p["ATC_RAT_RLL_IMAX"], p["ATC_RAT_PIT_IMAX"], p["ATC_RAT_YAW_IMAX"]]
+            )
+
+    def _tilt_max(self) -> float:
+        return math.radians(self.params["ANGLE_MAX"] / 100.0)
+
+    def _accepts_position_target(self) -> bool:
+        return self.in_guided()  # silently ignored outside GUIDED / GUIDED_NOGPS
+
+    def in_guided(self) -> bool:
+        return self.mode in (CopterMode.GUIDED, CopterMode.GUIDED_NOGPS)
+
+    def heartbeat(self, t_s: float) -> tuple[int, int, int, int, int]:
+        base = FLAG_CUSTOM_MODE_ENABLED | FLAG_STABILIZE_ENABLED
+        if self.in_guided():
+            base |= FLAG_GUIDED_ENABLED
+        if self.flight.armed:
+            base |= FLAG_SAFETY_ARMED
+            status = MAV_STATE_ACTIVE
+        else:
+            status = MAV_STATE_STANDBY if t_s >= 1.0 else MAV_STATE_BOOT
+        return MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode.value, status
+
+    def arming_check(self, t_s: float) -> str | None:
+        if self.mode not in _COPTER_ARMABLE:
+            if self.mode == CopterMode.STABILIZE:
+                return "Arm: Throttle not calibrated / no RC in STABILIZE"
+            return "Arm: Mode not armable"
+        if not self.position_ok(t_s) and self.mode != CopterMode.GUIDED_NOGPS:
+            return "PreArm: Need Position Estimate"
+        if t_s < self._ahrs_ready_t():
+            return "PreArm: AHRS not healthy"
+        return None
+
+    def command(self, t_s: float, command: int, p: tuple[float, ...]) -> CommandResult | None:
+        est = self._last_est
+        if command == CMD_COMPONENT_ARM_DISARM:
+            if not self._finite(p[0]) or p[0] not in (0.0, 1.0):
+                return CommandResult(MAV_RESULT_DENIED, invalid=True)
+            magic = int(p[1]) if math.isfinite(p[1]) else 0
+            if p[0] == 0.0:
+                if self.flight.in_air and magic != PX4_FORCE_MAGIC:
+                    return self._reject(t_s, MAV_RESULT_FAILED, "Disarm: vehicle in air")
+                self._disarm(t_s, "Disarming motors")
+                return CommandResult(MAV_RESULT_ACCEPTED)
+            if self.flight.armed:
+                return CommandResult(MAV_RESULT_ACCEPTED)
+            why = None if magic == ARDUPILOT_FORCE_ARM_MAGIC else self.arming_check(t_s)
+            if why is not None:
+                self.emit(t_s, why, SEV_CRITICAL)
+                return CommandResult(MAV_RESULT_FAILED, why, SEV_CRITICAL)
+            self._arm(t_s, est, "Arming motors")
+            return CommandResult(MAV_RESULT_ACCEPTED)
+        if command == CMD_DO_SET_MODE:
+            if not self._finite(p[0], p[1]) or not (0 <= p[0] <= 255 and 0 <= p[1] <= 255):
+                return CommandResult(MAV_RESULT_DENIED, invalid=True)
+            if not int(p[0]) & FLAG_CUSTOM_MODE_ENABLED:
+                return CommandResult(MAV_RESULT_DENIED)
+            try:
+                mode = CopterMode(int(p[1]))
+            except ValueError:
+                return self._reject(t_s, MAV_RESULT_UNSUPPORTED, "Mode change failed: unsupported")
+            return self._set_mode(t_s, mode)
+        if command == CMD_NAV_TAKEOFF:
+            if not self.in_guided() or not self.flight.armed or self.flight.in_air:
+                return self._reject(
+                    t_s, MAV_RESULT_FAILED, "Takeoff: not armed in GUIDED on ground"
+                )
+            alt = p[6] if math.isfinite(p[6]) and 0.5 <= p[6] <= 1000.0 else 2.5
+            self._takeoff_target = alt
+            self.setpoint = None
+            return CommandResult(MAV_RESULT_ACCEPTED)
+        if command == CMD_NAV_LAND:
+            return self._set_mode(t_s, CopterMode.LAND)
+        if command == CMD_NAV_RETURN_TO_LAUNCH:
+            return self._set_mode(t_s, CopterMode.RTL)
+        return None
+
+    def _set_mode(self, t_s: float, mode: CopterMode) -> CommandResult:
+        if mode == CopterMode.STABILIZE and self.flight.armed:
+            return self._reject(t_s, MAV_RESULT_FAILED, "Mode change failed: no RC for STABILIZE")
+        if mode in _COPTER_NEEDS_POSITION and not self.position_ok(t_s):
+            # Copter::mode_change_failed: a WARNING STATUSTEXT; the ACK is FAILED.
+            text = f"Mode change to {mode.name} failed: requires position"
+            self.emit(t_s, text, SEV_WARNING)
+            return CommandResult(MAV_RESULT_FAILED, text, SEV_WARNING)
+        if mode != self.mode:
+            self.emit(t_s, f"Mode {mode.name}", SEV_INFO)
+        self.mode = mode
+        self._capture_hold(self._last_est)
+        self.setpoint = None
+        self._guided_timed_out = False
+        self._takeoff_target = None
+        if mode == CopterMode.LAND and self.flight.in_air:
+            self.flight.landing = True
+        return CommandResult(MAV_RESULT_ACCEPTED)
+
+    def set_attitude_target(
+        self,
+        t_s: float,
+        type_mask: int,
+        q: tuple[float, float, float, float],
+        body_rates: tuple[float, float, float],
+        thrust: float,
+        thrust_body: tuple[float, float, float] | None = None,
+    ) -> tuple[SetpointVerdict, str]:
+        # Field validity first: a NaN packet is dropped and counted in any mode.
+        if not self._finite(*q, *body_rates) or not self._finite(thrust):
+            return SetpointVerdict.INVALID, "non-finite field"
+        if not self.in_guided():
+            return SetpointVerdict.IGNORED, "SET_ATTITUDE_TARGET outside GUIDED is ignored"
+        if type_mask & ATT_THROTTLE_IGNORE:
+            return SetpointVerdict.IGNORED, "throttle ignored: rejected by ArduCopter"
+        sp = _Setpoint(kind="climb_attitude", raw_type_mask=type_mask)
+        sp.raw_q, sp.raw_rates, sp.raw_thrust = tuple(q), tuple(body_rates), thrust  # type: ignore[assignment]
+        if type_mask & ATT_ATTITUDE_IGNORE:
+            sp.q_d = None
+        else:
+            qa = np.array(q, float)
+            if abs(float(qa @ qa) - 1.0) >= 1e-3:
+                return SetpointVerdict.INVALID, "quaternion not unit length"
+            sp.q_d = qa
+        ign = type_mask & (ATT_ROLL_RATE_IGNORE | ATT_PITCH_RATE_IGNORE | ATT_YAW_RATE_IGNORE)
+        if ign == 0:
+            if max(abs(v) for v in body_rates) > _MAX_RATE_SP_RAD_S:
+                return SetpointVerdict.INVALID, "body rate out of range"
+            sp.rates = np.array(body_rates, float)
+        elif ign != 7:
+            return SetpointVerdict.INVALID, "partial rate mask rejected by ArduCopter"
+        if sp.q_d is None and sp.rates is None:
+            return SetpointVerdict.INVALID, "neither attitude nor rates given"
+        if self.params["GUID_OPTIONS"] and int(self.params["GUID_OPTIONS"]) & 8:
+            if not -1.0 <= thrust <= 1.0:
+                return SetpointVerdict.INVALID, f"thrust {thrust!r} out of [-1, 1]"
+            sp.kind = "attitude" if sp.q_d is not None else "rates"
+            sp.thrust_n = self.thrust_map.to_newton(max(0.0, thrust))
+        else:
+            if not -1.0 <= thrust <= 1.0:
+                return SetpointVerdict.INVALID, f"thrust {thrust!r} out of range"
+            th = min(max(thrust, 0.0), 1.0)
+            up = self.params["WPNAV_SPEED_UP"] / 100.0
+            dn = self.params["WPNAV_SPEED_DN"] / 100.0
+            sp.climb_rate = (th - 0.5) * 2.0 * (up if th > 0.5 else dn)
+            if sp.q_d is None:
+                # Rates with a climb rate: integrate the rates into an attitude target.
+                est = self._last_est
+                sp.q_d = est.q_ned_frd.copy() if est is not None else np.array([1.0, 0, 0, 0])
+                sp.kind = "climb_rates"
+        self.setpoint = sp
+        self.last_sp_t = t_s
+        self._guided_timed_out = False
+        self._takeoff_target = None
+        return SetpointVerdict.ACCEPTED, ""
+
+    def set_position_target_local_ned(
+        self,
+        t_s: float,
+        type_mask: int,
+        frame: int,
+        pos: tuple[float, float, float],
+        vel: tuple[float, float, float],
+        acc: tuple[float, float, float],
+        yaw: float,
+        yaw_rate: float,
+    ) -> tuple[SetpointVerdict, str]:
+        verdict = _position_target(self, t_s, type_mask, frame, pos, vel, acc, yaw, yaw_rate)
+        if verdict[0] == SetpointVerdict.ACCEPTED:
+            self._takeoff_target = None
+        return verdict
+
+    def _supervise(self, t_s: float, est: Estimate) -> None:
+        f = self.flight
+        if not f.armed:
+            return
+        delay = self.params["DISARM_DELAY"]
+        if delay > 0 and not f.in_air and self._idle_since is not None:
+            # Auto-disarm after DISARM_DELAY on the ground at idle throttle.
+            if t_s - self._idle_since > delay:
+                self._disarm(t_s, "Disarming motors (auto disarm)")
+                return
+        if f.has_taken_off and not f.in_air and f.t_landed is not None:
+            if self.mode in (CopterMode.LAND, CopterMode.RTL) and t_s - f.t_landed > 1.0:
+                self._disarm(t_s, "Land complete: disarming")
+                return
+        sp = self.setpoint
+        if (
+            self.in_guided()
+            and sp is not None
+            and sp.kind in ("climb_attitude", "climb_rates", "attitude", "rates")
+            and not self._guided_timed_out
+            and t_s - self.last_sp_t > self.params["GUID_TIMEOUT"]
+        ):
+            # GUID_TIMEOUT: level out and hold altitude, stay in GUIDED (no mode failsafe).
+            self._guided_timed_out = True
+            self.emit(t_s, "Guided: attitude target timed out, levelling", SEV_WARNING)
+
+    def _demand(self, t_s: float, est: Estimate) -> _Demand:
+        f = self.flight
+        p = self.params
+        up, dn = p["WPNAV_SPEED_UP"] / 100.0, p["WPNAV_SPEED_DN"] / 100.0
+        if self.mode == CopterMode.LAND or self.mode == CopterMode.RTL:
+            if self.mode == CopterMode.RTL:
+                home = self.home_ned
+                if math.hypot(*(est.pos_ned[:2] - home[:2])) > 2.0:
+                    alt = max(-est.pos_ned[2], p["RTL_ALT"] / 100.0)
+                    return _Demand(
+                        "position", pos=np.array([home[0], home[1], home[2] - alt]), yaw=f.hold_yaw
+                    )
+            if not f.in_air:
+                return _Demand("idle")
+            f.landing = True
+            v = p["LAND_SPEED"] / 100.0
+            return _Demand(
+                "position",
+                pos=np.array([f.hold_pos[0], f.hold_pos[1], est.pos_ned[2]]),
+                vel=np.array([0.0, 0.0, v]),
+                yaw=f.hold_yaw,
+                vmax_dn=v,
+            )
+        if self.mode in (CopterMode.LOITER, CopterMode.BRAKE) or (
+            self.in_guided() and self.setpoint is None
+        ):
+            if self._takeoff_target is not None:
+                target = np.array(
+                    [f.hold_pos[0], f.hold_pos[1], self.home_ned[2] - self._takeoff_target]
+                )
+                return _Demand("position", pos=target, yaw=f.hold_yaw, vmax_up=up, vmax_dn=dn)
+            if not f.in_air:
+                return _Demand("idle")
+            return _Demand("position", pos=f.hold_pos, yaw=f.hold_yaw, vmax_up=up, vmax_dn=dn)
+        if self.in_guided() and self.setpoint is not None:
+            sp = self.setpoint
+            if self._guided_timed_out:
+                level = _quat_from_euler(0.0, 0.0, _yaw(est.q_ned_frd))
+                return _Demand("attitude", q_d=level, climb_rate=0.0, vmax_up=up, vmax_dn=dn)
+            if sp.kind == "climb_rates":
+                # Integrate the body rates into the attitude target (ArduPilot's rate input).
+                assert sp.q_d is not None and sp.rates is not None
+                dt = self._dt
+                dq = np.array([1.0, *(0.5 * sp.rates * dt)])
+                sp.q_d = _qmul(sp.q_d, dq)
+                sp.q_d /= np.linalg.norm(sp.q_d)
+                return _Demand(
+                    "attitude",
+                    q_d=sp.q_d,
+                    rates=sp.rates,
+                    climb_rate=sp.climb_rate,
+                    vmax_up=up,
+                    vmax_dn=dn,
+                )
+            if sp.kind == "climb_attitude":
+                if sp.climb_rate is not None and sp.climb_rate <= 0.0 and not f.in_air:
+                    return _Demand("idle")
+                return _setpoint_demand(sp, up, dn)
+            return _setpoint_demand(sp, up, dn)
+        return _Demand("idle")
