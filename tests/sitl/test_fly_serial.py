@@ -33,7 +33,10 @@ import tty  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 VEHICLE = ROOT / "configs/vehicles/paper_quad.toml"
-SPEED = 2.0
+# Real time: the relay thread and the runner share this process's GIL, and at 2x a busy
+# machine (benchmarks/loaded_suite.sh) starved them into a lost link (1.25 s of wall time
+# without a heartbeat, 1 run in 5). At 1x the runner's 2.5 s link timeout is 2.5 s of wall.
+SPEED = 1.0
 BAUD = 921600
 
 
