@@ -1,9 +1,11 @@
 """What ``hmmpc fly`` does, apart from argument parsing.
 
-Owns assembling a flight from user inputs (connection string, vehicle, controller config,
-mission) into a `Link` + `Runner` + `FlightLog`, Ctrl-C handling (first: land, second: hold
-and exit) and live progress lines. Product code: it imports nothing of `sim_bridge` (the
-demo, which starts the bundled SITL, is `runtime.demo`).
+Owns the one assembly of a flight from user inputs (connection string, vehicle, controller
+config, mission) for both backends: the pymavlink `Link` + `Runner` here, the MAVSDK link +
+flight from `mavsdk_flight.prepare_mavsdk` (which takes the same `assembly.FlightParts`);
+Ctrl-C handling (first: land, second: hold and exit) and live progress lines. Product
+code: it imports nothing of `sim_bridge` (the demo, which starts the bundled SITL, is
+`runtime.demo`).
 """
 
 from __future__ import annotations
@@ -21,13 +23,15 @@ from typing import Any, TextIO
 from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.mavlink.connection import parse_connection
+from hmmpc_offboard.runtime.assembly import FlightParts, PreparedFlight, flight_log
 from hmmpc_offboard.runtime.config import RunnerConfig, load_runner_config
-from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission, load_mission
-from hmmpc_offboard.runtime.runner import LOG_COLUMNS, Phase, Runner, RunResult
+from hmmpc_offboard.runtime.runner import Runner, RunResult
 from hmmpc_offboard.runtime.supervisor import FlightSupervisor
 
-__all__ = ["FlyOptions", "ProgressPrinter", "fly", "summary_lines"]
+__all__ = ["BACKENDS", "FlyOptions", "ProgressPrinter", "fly", "summary_lines"]
+
+BACKENDS = ("pymavlink", "mavsdk")
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -116,25 +120,62 @@ def _fly(
     on_open: Callable[[], None] | None = None,
     latencies_out: list[float] | None = None,
 ) -> RunResult:
-    """Build link + runner + log and fly. ``on_open`` runs once our port is bound (the demo
-    starts the bridge there: the autopilot speaks first on UDP)."""
-    from hmmpc_offboard.mavlink.link import load_signing_key, open_link
+    """The one assembly of a flight, for both backends: vehicle -> model, controller config,
+    log, progress, Ctrl-C; the backend contributes its link and flight object. ``on_open``
+    runs once our side of the link is open (the demo starts the bridge there: the autopilot
+    speaks first on UDP)."""
     from hmmpc_offboard.model import NominalModel
 
-    if opts.backend == "mavsdk":
-        from hmmpc_offboard.runtime.mavsdk_flight import fly_mavsdk
-
-        return fly_mavsdk(opts, mission, stream, on_open, latencies_out)
-    if opts.backend != "pymavlink":
-        raise ConfigError(f"--backend {opts.backend}: allowed pymavlink, mavsdk")
+    if opts.backend not in BACKENDS:
+        raise ConfigError(f"--backend {opts.backend}: allowed {', '.join(BACKENDS)}")
     spec = parse_connection(opts.connect, baud=opts.baud)
-    params = load_vehicle(opts.vehicle)
-    model = NominalModel.from_params(params)
+    model = NominalModel.from_params(load_vehicle(opts.vehicle))
     cfg = _runner_config(opts.controller)
+    parts = FlightParts(
+        opts=opts,
+        spec=spec,
+        model=model,
+        cfg=cfg,
+        mission=mission,
+        progress=None if opts.quiet else ProgressPrinter(stream),
+    )
+    if opts.backend == "mavsdk":
+        from hmmpc_offboard.runtime.mavsdk_flight import prepare_mavsdk
+
+        prepared = prepare_mavsdk(parts)
+    else:
+        prepared = _prepare_pymavlink(parts)
+    previous = signal.getsignal(signal.SIGINT)
+    # Python only lets the main thread install signal handlers (a flight run from a worker
+    # thread, e.g. a test or a GUI, keeps the caller's Ctrl-C behaviour).
+    in_main = threading.current_thread() is threading.main_thread()
+    try:
+        if on_open is not None:
+            on_open()
+        if in_main:
+            signal.signal(signal.SIGINT, _sigint_handler(prepared.flight, stream))
+        if not opts.quiet:
+            stream.write(
+                f"hmmpc fly{prepared.banner}: {cfg.controller} -> {prepared.target} "
+                f"({mission.name}, {mission.duration_s:g} s)\n"
+            )
+        return prepared.run()
+    finally:
+        if in_main:
+            signal.signal(signal.SIGINT, previous)
+        prepared.close()
+        if latencies_out is not None:
+            latencies_out.extend(prepared.flight.latencies_s)
+
+
+def _prepare_pymavlink(parts: FlightParts) -> PreparedFlight:
+    from hmmpc_offboard.mavlink.link import load_signing_key, open_link
+
+    opts = parts.opts
     key = load_signing_key(opts.signing_key) if opts.signing_key is not None else None
-    log = _flight_log(opts, cfg, mission, str(spec))
+    log = flight_log(parts, str(parts.spec))
     link = open_link(
-        spec,
+        parts.spec,
         source_system=opts.source_system,
         source_component=opts.source_component,
         target_system=opts.target_system,
@@ -142,42 +183,18 @@ def _fly(
         signing_key=key,
         time_scale=opts.time_scale,
     )
-    if on_open is not None:
-        try:
-            on_open()
-        except BaseException:
-            link.close()
-            raise
     runner = Runner(
         link,
-        model,
-        mission,
-        cfg,
+        parts.model,
+        parts.mission,
+        parts.cfg,
         log=log,
         time_scale=opts.time_scale,
         ardupilot_gps=opts.ardupilot_gps,
-        progress=None if opts.quiet else ProgressPrinter(stream),
+        progress=parts.progress,
         connect_timeout_s=opts.connect_timeout_s,
     )
-    previous = signal.getsignal(signal.SIGINT)
-    # Python only lets the main thread install signal handlers (a flight run from a worker
-    # thread, e.g. a test or a GUI, keeps the caller's Ctrl-C behaviour).
-    in_main = threading.current_thread() is threading.main_thread()
-    if in_main:
-        signal.signal(signal.SIGINT, _sigint_handler(runner, stream))
-    try:
-        if not opts.quiet:
-            stream.write(
-                f"hmmpc fly: {cfg.controller} -> {spec} ({mission.name}, "
-                f"{mission.duration_s:g} s)\n"
-            )
-        return runner.run()
-    finally:
-        if in_main:
-            signal.signal(signal.SIGINT, previous)
-        link.close()
-        if latencies_out is not None:
-            latencies_out.extend(runner.latencies_s)
+    return PreparedFlight(runner, str(parts.spec), runner.run, link.close)
 
 
 def _sigint_handler(flight: FlightSupervisor, stream: TextIO) -> Callable[[int, Any], None]:
@@ -192,33 +209,6 @@ def _sigint_handler(flight: FlightSupervisor, stream: TextIO) -> Callable[[int, 
         )
 
     return on_sigint
-
-
-def _flight_log(
-    opts: FlyOptions,
-    cfg: RunnerConfig,
-    mission: Mission,
-    connect: str,
-    *,
-    backend: str | None = None,
-) -> FlightLog | None:
-    """The unopened `FlightLog` for ``opts.log`` (None: no log) with the run's metadata;
-    ``backend`` leads the metadata when given (the MAVSDK backend's logs say so)."""
-    if opts.log is None:
-        return None
-    meta = {
-        **({"backend": backend} if backend is not None else {}),
-        "connect": connect,
-        "vehicle": str(opts.vehicle),
-        "controller": cfg.controller,
-        "runner_config": repr(cfg),
-        "mission": mission.name,
-        "mission_duration_s": mission.duration_s,
-        "time_scale": opts.time_scale,
-        "started_unix_s": time.time(),
-        "phase_codes": {p.name: int(p) for p in Phase},
-    }
-    return FlightLog(opts.log, LOG_COLUMNS, meta=meta)
 
 
 def summary_lines(res: RunResult) -> list[str]:

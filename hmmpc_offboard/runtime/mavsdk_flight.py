@@ -62,13 +62,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import signal
-import sys
 import threading
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any, TextIO
+from typing import Any
 
 from hmmpc_offboard.control.cascade import Cascade
 from hmmpc_offboard.errors import ConfigError, LinkError
@@ -83,6 +81,7 @@ from hmmpc_offboard.mavlink.mavsdk_link import (
 from hmmpc_offboard.mavlink.profiles import MASK_RATES_THRUST
 from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator
 from hmmpc_offboard.model import NominalModel
+from hmmpc_offboard.runtime.assembly import FlightParts, PreparedFlight, flight_log
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission
@@ -94,7 +93,7 @@ from hmmpc_offboard.runtime.supervisor import (
 )
 from hmmpc_offboard.types import Reference
 
-__all__ = ["MavsdkFlight", "fly_mavsdk"]
+__all__ = ["MavsdkFlight", "prepare_mavsdk"]
 
 POLL_S = 0.002  # wall seconds between watchdog / wait polls
 IDLE = AttitudeTarget(MASK_RATES_THRUST, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)
@@ -805,27 +804,11 @@ class MavsdkFlight(FlightSupervisor):
 # -- what `hmmpc fly --backend mavsdk` calls -------------------------------------------------------
 
 
-def fly_mavsdk(
-    opts: Any,
-    mission: Mission,
-    stream: TextIO = sys.stdout,
-    on_open: Callable[[], None] | None = None,
-    latencies_out: list[float] | None = None,
-) -> RunResult:
-    """`app.FlyOptions` + mission -> a MAVSDK flight (log, Ctrl-C, progress as `app._fly`).
-
-    ``on_open`` runs just before MAVSDK opens the connection (MAVSDK binds its port inside
-    ``add_any_connection``; an autopilot started from the hook is heard from its next
-    packet on, as PX4 keeps sending to its configured remote port)."""
-    from hmmpc_common.vehicle import load_vehicle
-    from hmmpc_offboard.mavlink.connection import parse_connection
-    from hmmpc_offboard.runtime.app import (
-        ProgressPrinter,
-        _flight_log,
-        _runner_config,
-        _sigint_handler,
-    )
-
+def prepare_mavsdk(parts: FlightParts) -> PreparedFlight:
+    """`assembly.FlightParts` -> a MAVSDK flight (what `app._fly` runs for ``--backend
+    mavsdk``). MAVSDK binds its port inside ``add_any_connection``, at ``run``: an autopilot
+    started before is heard from its next packet on, as PX4 keeps sending to its port."""
+    opts = parts.opts
     if opts.signing_key is not None:
         raise ConfigError(
             "--signing-key: MAVSDK has no MAVLink signing; use --backend pymavlink to fly "
@@ -836,42 +819,22 @@ def fly_mavsdk(
             "--target-system: the MAVSDK backend flies MAVSDK's first autopilot; use "
             "--backend pymavlink to choose a system id"
         )
-    spec = parse_connection(opts.connect, baud=opts.baud)
-    url = spec.to_mavsdk()
-    params = load_vehicle(opts.vehicle)
-    model = NominalModel.from_params(params)
-    cfg = _runner_config(opts.controller)
-    log = _flight_log(opts, cfg, mission, url, backend=MavsdkFlight.backend_name)
+    url = parts.spec.to_mavsdk()
+    log = flight_log(parts, url, backend=MavsdkFlight.backend_name)
     link = MavsdkLink(
         heartbeat=opts.heartbeat,
         source_system=opts.source_system,
         source_component=opts.source_component,
     )
     flight = MavsdkFlight(
-        model,
-        mission,
-        cfg,
+        parts.model,
+        parts.mission,
+        parts.cfg,
         log=log,
         time_scale=opts.time_scale,
-        progress=None if opts.quiet else ProgressPrinter(stream),
+        progress=parts.progress,
         connect_timeout_s=opts.connect_timeout_s,
         link=link,
     )
-    previous = signal.getsignal(signal.SIGINT)
-    in_main = threading.current_thread() is threading.main_thread()
-    if in_main:
-        signal.signal(signal.SIGINT, _sigint_handler(flight, stream))
-    try:
-        if not opts.quiet:
-            stream.write(
-                f"hmmpc fly (MAVSDK): {cfg.controller} -> {url} ({mission.name}, "
-                f"{mission.duration_s:g} s)\n"
-            )
-        if on_open is not None:
-            on_open()
-        return flight.run(url)
-    finally:
-        if in_main:
-            signal.signal(signal.SIGINT, previous)
-        if latencies_out is not None:
-            latencies_out.extend(flight.latencies_s)
+    # run() closes the link itself (MAVSDK's server lives inside its event loop).
+    return PreparedFlight(flight, url, lambda: flight.run(url), lambda: None, " (MAVSDK)")

@@ -42,7 +42,6 @@ import gc
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -72,6 +71,24 @@ from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission
+from hmmpc_offboard.runtime.sequence import (
+    Action,
+    Arm,
+    BeginTakeoff,
+    CommandView,
+    DisarmIfGrounded,
+    Enter,
+    Finish,
+    FlightSequence,
+    HeartbeatView,
+    Hold,
+    MarkTexts,
+    Observation,
+    Say,
+    SetMode,
+    StartMission,
+    Stream,
+)
 from hmmpc_offboard.runtime.supervisor import (
     FLYING,
     LOG_COLUMNS,
@@ -88,20 +105,10 @@ __all__ = ["LOG_COLUMNS", "Phase", "RunResult", "Runner"]
 MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED, MSG_HIGHRES_IMU = 31, 32, 105
 MSG_EXTENDED_SYS_STATE, MSG_SYS_STATUS = 245, 1
 MSG_HIL_STATE_QUATERNION, MSG_HOME_POSITION = 115, 242
-PROBE_ARM_S = 5.0
-BOOT_WAIT_S = 30.0
-RETRY_INTERVAL_S = 1.0
 
 
-@dataclass
-class _ModeRequest:
-    mode: str
-    purpose: str
-    pending: PendingCommand | None = None
-    attempts: int = 0
-    sent_at: float = -math.inf
-    first_at: float = -math.inf
-    acks: list[str] = field(default_factory=list)
+def _command_view(p: PendingCommand | None) -> CommandView | None:
+    return None if p is None else CommandView(p.done, p.accepted, p.describe() if p.done else "")
 
 
 class Runner(FlightSupervisor):
@@ -151,14 +158,9 @@ class Runner(FlightSupervisor):
         self.ardupilot_gps = ardupilot_gps
         self.profile: AutopilotProfile | None = None
         self._speed_up_m_s, self._speed_dn_m_s = 2.5, 1.5
-        self._mode_req: _ModeRequest | None = None
-        self._arm_pending: PendingCommand | None = None
-        self._arm_attempts = 0
-        self._arm_sent_at = -math.inf
-        self._arm_acks: list[str] = []
-        self._disarm_attempts = 0
-        self._disarm_sent_at = -math.inf
-        self._disarm_first_wall = math.inf
+        self.seq = FlightSequence(self.cfg)
+        self._mode_cmd: PendingCommand | None = None  # the sequence's newest mode request
+        self._arm_cmd: PendingCommand | None = None  # its newest ARM
         self._new_attitude = False
         self._last_att_wall = -math.inf
         self._att_rx_wall = 0.0
@@ -174,9 +176,6 @@ class Runner(FlightSupervisor):
         self.setpoints_sent = 0
         self._statustext_mark = 0
         self._said: dict[str, float] = {}  # autopilot text -> wall time last logged
-        self._failsafe_reason = ""
-        self._outcome_pending = ""
-        self._link_lost_at = 0.0
         self._last_target: AttitudeTarget | None = None
 
     # -- public ---------------------------------------------------------------------------------
@@ -277,7 +276,7 @@ class Runner(FlightSupervisor):
                 + ("" if p.accepted else " (no truth columns)")
             )
             link.command(512, float(MSG_HOME_POSITION), timeout_s=0.5)  # origin of the frame
-        self._enter(Phase.WAIT_ESTIMATE)
+        self._apply(self.seq.connected(self.profile, self._observe()))
 
     # -- loop -----------------------------------------------------------------------------------
     def step(self, timeout_s: float = 0.0) -> bool:
@@ -327,12 +326,10 @@ class Runner(FlightSupervisor):
             if last is None or now - last > 2.0:
                 self._event(f"autopilot: {d.text}")
         elif isinstance(d, Heartbeat):
-            # The pilot (or a GCS, or the autopilot's failsafe) took over: stop before the
-            # next tick can send another setpoint.
-            p = self.profile
-            if p is not None and self.phase in (Phase.ARM, *FLYING) and self.result is None:
-                if d.custom_mode != p.custom_mode(p.offboard_mode):
-                    self._pilot(d, f"during {self.phase.name.lower()}")
+            # The pilot (or a GCS, or the autopilot's failsafe) took over: the sequence
+            # stops the stream before the next tick can send another setpoint.
+            if self.result is None:
+                self._apply(self.seq.on_heartbeat(self._observe(hb=d)))
         elif isinstance(d, Ack):
             pass  # the link matches ACKs
 
@@ -365,9 +362,8 @@ class Runner(FlightSupervisor):
         ph = self.phase
         if ph in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM):
             target = AttitudeTarget(MASK_RATES_THRUST, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)
-            if ph == Phase.PRESTREAM and self._phase_age_t(t) >= self.cfg.prestream_s:
-                self._request_mode(self.profile.offboard_mode, "offboard")  # type: ignore[union-attr]
-                self._enter(Phase.SET_MODE)
+            if ph == Phase.PRESTREAM:
+                self._apply(self.seq.on_tick(self._observe()))
         elif self.streaming and self._stream_kind == "control" and state is not None:
             ref, ctrl, out, infos, ctrl_s = self._run_controller(t, state)
             override = self._climb_rate(state, ref) if self.climb_rate_mode else None
@@ -400,116 +396,83 @@ class Runner(FlightSupervisor):
         climb = -float(ref.vel_ned[2]) + 1.0 * float(state.pos_ned[2] - ref.pos_ned[2])
         return climb_rate_thrust(climb, self._speed_up_m_s, self._speed_dn_m_s)
 
-    # -- state machine outside ticks ----------------------------------------------------------
+    # -- the sequence: observations in, actions out -------------------------------------------
     def _manage(self, now: float) -> None:
-        if self.result is not None:
-            return
-        fs = self.cfg.failsafe
-        hb = self.link.heartbeat
-        ph = self.phase
-        if self.interrupts:
-            self._on_interrupt()
-            if self.result is not None:
-                return
-        # link lost: no heartbeat for link_timeout_s (watchdog time)
-        hb_age = self.link.heartbeat_age_s() * self.clock.time_scale
-        # Once the autopilot flies the landing itself, a lost link changes nothing we do.
-        landing_itself = ph == Phase.LAND and self._mode_req is None
-        if (
-            ph not in (Phase.SETUP, Phase.LINK_LOST)
-            and not landing_itself
-            and hb_age > fs.link_timeout_s
-        ):
-            self._on_link_lost(now, hb_age)
-            return
-        if ph == Phase.LINK_LOST:
-            self._manage_link_lost(now)
-            return
-        if ph == Phase.DISARM:
-            self._manage_disarm(now, hb)
-            return
-        if ph == Phase.WAIT_ESTIMATE:
-            if self.est.state() is not None and hb is not None:
-                if hb.armed:
-                    self._finish(
-                        "aborted", "the vehicle is already armed: start on the ground, disarmed"
-                    )
-                    return
-                if not self._booted(hb) and now - self._phase_w < BOOT_WAIT_S:
-                    return
-                self.streaming, self._stream_kind = True, "idle"
-                # Tick statistics count the stream: the setup's blocking reads (params,
-                # intervals) leave a backlog that is not a missed setpoint.
-                self.grid.reset()
-                self._enter(Phase.PRESTREAM)
-            elif now - self._phase_w > self._estimate_wait_s():
-                self._finish(
-                    "aborted",
-                    f"no healthy estimate within {self._estimate_wait_s():g} s: stale "
-                    f"{', '.join(self.est.stale_sources()) or 'heartbeat'}"
-                    + (f" ({self.est.last_rejection})" if self.est.last_rejection else "")
-                    + self.link.signing_hint(),
-                )
-            return
-        if ph in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM, *FLYING, Phase.LAND):
-            if self.streaming and self._telemetry_stale():
-                if ph in FLYING or ph == Phase.LAND:
-                    self._failsafe(f"telemetry stale: {self._stale_text()}", "level")
-                else:
-                    self._ground_abort(
-                        "aborted", f"telemetry stale before take-off: {self._stale_text()}"
-                    )
-                return
-        assert hb is not None and self.profile is not None
-        offboard = self.profile.custom_mode(self.profile.offboard_mode)
-        if ph == Phase.SET_MODE:
-            self._manage_mode_request(now, on_confirm=lambda: self._begin_arm(now))
-            return
-        if ph == Phase.ARM:
-            if hb.custom_mode != offboard:
-                self._pilot(hb, "while arming")
-                return
-            self._manage_arm(now, hb)
-            return
-        if ph in FLYING:
-            if hb.custom_mode != offboard:
-                self._pilot(hb, f"during {ph.name.lower()}")
-            elif not hb.armed:  # TAKEOFF starts only after a heartbeat showed armed
-                self.streaming = False
-                self._finish(
-                    "aborted",
-                    "the autopilot disarmed the vehicle in flight",
-                    safe=None,
-                    confirmed=False,
-                )
-            return
-        if ph == Phase.LAND:
-            self._manage_land(now, hb)
-            return
-        if ph == Phase.FAILSAFE:
-            self._manage_failsafe(now, hb)
+        if self.result is None:
+            self._apply(self.seq.step(self._observe(now)))
 
-    def _estimate_wait_s(self) -> float:
-        """How long WAIT_ESTIMATE waits. ArduCopter sends no LOCAL_POSITION_NED before its EKF
-        origin is set (GPS lock, part of what its ~40 s pre-arm waits for): as long as the
-        pre-arm timeout there; PX4 has a local position within ~1 s."""
-        if self.profile is not None and self.profile.name == "ardupilot":
-            return max(30.0, self.cfg.failsafe.prearm_timeout_s)
-        return 30.0
+    def _observe(self, now: float | None = None, hb: Heartbeat | None = None) -> Observation:
+        """What the sequence needs to know, from the link, the estimator and the log."""
+        link = self.link
+        hb = hb if hb is not None else link.heartbeat
+        t = self.est.t_newest_s
+        healthy = self.est.state() is not None
+        return Observation(
+            now_s=self.clock.watchdog_s() if now is None else now,
+            wall_s=link.wall(),
+            t_s=t,
+            phase_age_t_s=self._phase_age_t(t),
+            heartbeat=None
+            if hb is None
+            else HeartbeatView(
+                hb.custom_mode,
+                bool(hb.armed),
+                hb.system_status,
+                link.heartbeat_wall if link.heartbeat_wall is not None else -math.inf,
+            ),
+            heartbeat_age_s=link.heartbeat_age_s() * self.clock.time_scale,
+            prearm_ok=None if self.health is None else self.health.prearm_ok,
+            estimate_ok=healthy,
+            stale=self._stale_text() if self.streaming and self._telemetry_stale() else None,
+            estimate_problem="" if healthy else self._estimate_problem(),
+            mode_ack=_command_view(self._mode_cmd),
+            arm_ack=_command_view(self._arm_cmd),
+            texts=self._autopilot_texts(),
+            interrupts=self.interrupts,
+        )
 
-    def _booted(self, hb: Heartbeat) -> bool:
-        """The autopilot finished booting: a STANDBY heartbeat or passing pre-arm checks.
-        PX4 left in OFFBOARD without setpoints reports neither until setpoints flow, so that
-        case goes ahead; after BOOT_WAIT_S the runner goes ahead anyway (arming decides)."""
-        assert self.profile is not None
-        if hb.custom_mode == self.profile.custom_mode(self.profile.offboard_mode):
-            return True
-        return hb.system_status >= 3 or bool(self.health and self.health.prearm_ok)
+    def _estimate_problem(self) -> str:
+        return (
+            f"{', '.join(self.est.stale_sources()) or 'heartbeat'}"
+            + (f" ({self.est.last_rejection})" if self.est.last_rejection else "")
+            + self.link.signing_hint()
+        )
 
-    def _prearm_pending(self) -> bool:
-        """SYS_STATUS reports PREARM_CHECK and it does not pass yet (MAVSDK's is_armable).
-        Checked in the offboard mode: ArduCopter's checks depend on the mode."""
-        return self.health is not None and self.health.prearm_ok is False
+    def _apply(self, actions: list[Action]) -> None:
+        """Execute the sequence's actions, in order."""
+        for a in actions:
+            if isinstance(a, Say):
+                self._event(a.text)
+            elif isinstance(a, Enter):
+                self._enter(a.phase)
+            elif isinstance(a, Stream):
+                self.streaming = a.kind is not None
+                if a.kind is not None:
+                    self._stream_kind = a.kind
+                if a.reset_ticks:
+                    self.grid.reset()
+            elif isinstance(a, SetMode):
+                pending = self.link.set_mode(a.mode)
+                if a.tracked:
+                    self._mode_cmd = pending
+            elif isinstance(a, Arm):
+                pending = self.link.arm(a.arm)
+                if a.arm:
+                    self._arm_cmd = pending
+            elif isinstance(a, MarkTexts):
+                self._statustext_mark = len(self.events)
+            elif isinstance(a, Hold):
+                if self._last_state is not None:
+                    self._hold_at(self._last_state)
+            elif isinstance(a, BeginTakeoff):
+                self._begin_takeoff()
+            elif isinstance(a, StartMission):
+                self._t_mission0 = a.t_s
+                self._phase_t = a.t_s
+            elif isinstance(a, DisarmIfGrounded):
+                self._disarm_if_grounded(self.clock.watchdog_s(), self.landed_state)
+            elif isinstance(a, Finish):
+                self._finish(a.outcome, a.reason, safe=a.safe, confirmed=a.confirmed)
 
     def _untimed_stream(self, now: float) -> None:
         """Keep the level setpoint flowing when telemetry (which drives ticks) has stopped."""
@@ -523,376 +486,20 @@ class Runner(FlightSupervisor):
         self.setpoints_sent += 1
         self._last_tick_wall = now
 
-    # -- mode requests --------------------------------------------------------------------------
-    def _request_mode(self, mode: str, purpose: str) -> None:
-        now = self.clock.watchdog_s()
-        self._mode_req = _ModeRequest(mode, purpose, first_at=now)
-        self._statustext_mark = len(self.events)
-        self._send_mode(now)
-
-    def _send_mode(self, now: float) -> None:
-        r = self._mode_req
-        assert r is not None
-        r.attempts += 1
-        r.sent_at = now
-        r.pending = self.link.set_mode(r.mode)
-        self._event(f"request {r.mode} ({r.purpose}), attempt {r.attempts}")
-
-    def _mode_confirmed(self) -> bool:
-        hb, r = self.link.heartbeat, self._mode_req
-        assert r is not None and self.profile is not None
-        return hb is not None and hb.custom_mode == self.profile.custom_mode(r.mode)
-
-    def _manage_mode_request(self, now: float, on_confirm: Callable[[], None]) -> None:
-        r = self._mode_req
-        assert r is not None
-        if self._mode_confirmed():
-            self._event(f"{r.mode} confirmed by heartbeat")
-            self._mode_req = None
-            on_confirm()
-            return
-        p = r.pending
-        if p is not None and p.done:
-            desc = p.describe()
-            if not r.acks or r.acks[-1] != desc:
-                r.acks.append(desc)
-        rejected = p is not None and p.done and not p.accepted
-        if rejected or now - r.sent_at >= self.cfg.failsafe.mode_confirm_s:
-            if r.attempts < self.cfg.failsafe.mode_attempts:
-                if now - r.sent_at >= RETRY_INTERVAL_S:
-                    self._send_mode(now)
-            elif now - r.sent_at >= (RETRY_INTERVAL_S if rejected else 0.0):
-                self._mode_failed(r)
-
-    def _mode_failed(self, r: _ModeRequest) -> None:
-        texts = self._autopilot_texts()
-        why = (
-            f"{r.mode} not confirmed after {r.attempts} attempts (ACK: "
-            f"{', '.join(r.acks) or 'none'}){texts}"
-        )
-        if r.purpose == "offboard":
-            self.streaming = False
-            self._finish("refused", f"autopilot refused {r.mode}: {why}")
-        elif r.purpose == "land":
-            self._event(why)
-            self._failsafe(f"land mode refused: {why}", "control", request=True)
-        else:
-            self.streaming = False
-            self._finish(
-                self._outcome_pending or "failsafe",
-                f"{self._failsafe_reason}; safe mode {why}",
-                safe=r.mode,
-                confirmed=False,
-            )
-
     def _autopilot_texts(self) -> str:
         texts = [e for _, e in self.events[self._statustext_mark :] if e.startswith("autopilot:")]
         # A refusal that is really a signing mismatch says so (otherwise it reads "ACK: none").
         return (("; " + " | ".join(texts[-3:])) if texts else "") + self.link.signing_hint()
 
-    # -- arming ---------------------------------------------------------------------------------
-    def _begin_arm(self, now: float) -> None:
-        self._enter(Phase.ARM)
-        self._statustext_mark = len(self.events)
-        if not self._prearm_pending():
-            self._send_arm(now)
-        else:
-            self._event("waiting for the pre-arm checks (SYS_STATUS)")
-
-    def _send_arm(self, now: float) -> None:
-        self._arm_attempts += 1
-        self._arm_sent_at = now
-        self._arm_pending = self.link.arm(True)
-        self._event(f"arm, attempt {self._arm_attempts}")
-
-    def _manage_arm(self, now: float, hb: Heartbeat) -> None:
-        if hb.armed:
-            self._event("armed (heartbeat)")
-            self._begin_takeoff()
-            return
-        if self._arm_attempts == 0:
-            wait_s = now - self._phase_w
-            if not self._prearm_pending():
-                self._send_arm(now)
-            elif wait_s > self.cfg.failsafe.prearm_timeout_s:
-                acks = f" (probe ARM: {', '.join(self._arm_acks)})" if self._arm_acks else ""
-                self._ground_abort(
-                    "refused",
-                    "the autopilot's pre-arm checks did not pass within "
-                    f"{self.cfg.failsafe.prearm_timeout_s:g} s in "
-                    f"{self.profile.offboard_mode}{acks}{self._autopilot_texts()}",  # type: ignore[union-attr]
-                )
-            elif wait_s > PROBE_ARM_S and self._arm_pending is None:
-                # One early ARM makes the autopilot say why it is not ready (STATUSTEXT);
-                # if it arms after all, fine: the heartbeat decides.
-                self._event("pre-arm still failing: one probe ARM to learn why")
-                self._arm_pending = self.link.arm(True)
-            elif self._arm_pending is not None and self._arm_pending.done:
-                d = self._arm_pending.describe()
-                if d not in self._arm_acks:
-                    self._arm_acks.append(d)
-            return
-        p = self._arm_pending
-        if p is not None and p.done:
-            d = p.describe()
-            if not self._arm_acks or self._arm_acks[-1] != d:
-                self._arm_acks.append(d)
-        rejected = p is not None and p.done and not p.accepted
-        if rejected or now - self._arm_sent_at >= self.cfg.failsafe.mode_confirm_s:
-            if self._arm_attempts < self.cfg.failsafe.arm_attempts:
-                if now - self._arm_sent_at >= RETRY_INTERVAL_S:
-                    self._send_arm(now)
-            elif now - self._arm_sent_at >= (RETRY_INTERVAL_S if rejected else 0.0):
-                self._ground_abort(
-                    "refused",
-                    f"arming refused after {self._arm_attempts} attempts (ACK: "
-                    f"{', '.join(self._arm_acks) or 'none'}){self._autopilot_texts()}",
-                )
-
-    # -- abort on the ground ---------------------------------------------------------------------
-    def _ground_abort(self, outcome: str, reason: str) -> None:
-        """End a run that stops before take-off. Once an arm command has gone out the vehicle
-        may be armed (a late ACK, a slow heartbeat): then it is disarmed, and the disarm
-        confirmed from the heartbeat, before the run reports; an autopilot that will not
-        disarm is sent to its land mode. Nothing is streamed meanwhile: a level setpoint
-        carries hover thrust, which on the ground is a take-off."""
-        self.streaming = False
-        hb = self.link.heartbeat
-        arm_sent = self._arm_attempts > 0 or self._arm_pending is not None
-        if not (arm_sent or (hb is not None and hb.armed)):
-            self._finish(outcome, reason)
-            return
-        self._outcome_pending, self._failsafe_reason = outcome, reason
-        self._disarm_attempts = 0
-        self._disarm_sent_at = -math.inf
-        self._disarm_first_wall = math.inf
-        self._event(f"abort after an arm command ({reason}): disarming")
-        self._enter(Phase.DISARM)
-
-    def _manage_disarm(self, now: float, hb: Heartbeat | None) -> None:
-        assert self.profile is not None
-        # Only a heartbeat that left after our first DISARM counts: an older one showing
-        # "disarmed" may predate an ARM that is about to take effect.
-        fresh = (
-            hb is not None
-            and self._disarm_attempts > 0
-            and (self.link.heartbeat_wall or -math.inf) > self._disarm_first_wall
-        )
-        if fresh and not hb.armed:  # type: ignore[union-attr]
-            self._finish(
-                self._outcome_pending,
-                f"{self._failsafe_reason}; disarmed (confirmed by heartbeat)",
-                safe="disarm",
-                confirmed=True,
-            )
-            return
-        if now - self._disarm_sent_at < RETRY_INTERVAL_S:
-            return
-        if self._disarm_attempts < self.cfg.failsafe.arm_attempts:
-            if self._disarm_attempts == 0:
-                self._disarm_first_wall = self.link.wall()
-            self._disarm_attempts += 1
-            self._disarm_sent_at = now
-            self.link.arm(False)
-            self._event(f"disarm, attempt {self._disarm_attempts}")
-            return
-        # It will not disarm: its own land mode brings it down and disarms it.
-        self._failsafe_reason += f"; disarm refused {self._disarm_attempts} times"
-        self._enter(Phase.FAILSAFE)
-        self._request_mode(self.profile.land_mode, "safe")
-
-    # -- landing --------------------------------------------------------------------------------
-    def _begin_land(self, outcome: str, why: str) -> None:
-        s = self._last_state
-        if s is not None:
-            self._hold_at(s)
-        self._outcome_pending = outcome
-        self._failsafe_reason = why
-        self._enter(Phase.LAND)
-        assert self.profile is not None
-        self._request_mode(self.profile.land_mode, "land")
-
-    def _manage_land(self, now: float, hb: Heartbeat) -> None:
-        assert self.profile is not None
-        if self._mode_req is not None:
-            land_cm = self.profile.custom_mode(self.profile.land_mode)
-            offb = self.profile.custom_mode(self.profile.offboard_mode)
-            if hb.custom_mode not in (land_cm, offb):
-                self._pilot(hb, "while landing")
-                return
-            self._manage_mode_request(now, on_confirm=self._land_confirmed)
-            return
-        if not hb.armed:
-            self._event("disarmed: landed")
-            self._finish(
-                self._outcome_pending,
-                self._failsafe_reason,
-                safe=self.profile.land_mode,
-                confirmed=True,
-            )
-            return
-        self._disarm_if_grounded(now, self.landed_state)
-        if now - self._phase_w > self.cfg.land_timeout_s:
-            self._finish(
-                self._outcome_pending,
-                f"{self._failsafe_reason}; still armed "
-                f"{self.cfg.land_timeout_s:g} s after {self.profile.land_mode}",
-                safe=self.profile.land_mode,
-                confirmed=True,
-            )
-
-    def _land_confirmed(self) -> None:
-        # The autopilot flies the landing: stop streaming (PX4 ignores setpoints outside
-        # OFFBOARD; ArduCopter ignores them outside GUIDED).
-        self.streaming = False
-        self._phase_w = self.clock.watchdog_s()
-
-    # -- failsafes ------------------------------------------------------------------------------
-    def _failsafe(self, reason: str, stream: str, *, request: bool = True) -> None:
-        if self.phase == Phase.FAILSAFE or self.result is not None:
-            return
-        assert self.profile is not None
-        self._event(f"FAILSAFE: {reason}")
-        self._failsafe_reason = reason
-        if self._outcome_pending not in ("link_lost", "interrupted"):
-            self._outcome_pending = "failsafe"
-        self._stream_kind = stream
-        self.streaming = True
-        self._enter(Phase.FAILSAFE)
-        mode = self.profile.safe_mode(self.cfg.failsafe.safe_mode)  # type: ignore[arg-type]
-        self._request_mode(mode, "safe")
-
-    def _manage_failsafe(self, now: float, hb: Heartbeat) -> None:
-        assert self.profile is not None and self._mode_req is not None
-        offb = self.profile.custom_mode(self.profile.offboard_mode)
-        if not self._mode_confirmed() and hb.custom_mode != offb:
-            # Someone else (pilot, GCS, the autopilot's own failsafe) chose a mode: never
-            # fight it. It is the safe mode now.
-            name = self.profile.mode_name(hb.custom_mode)
-            self.streaming = False
-            self._event(f"autopilot now in {name} (not requested by us): accepted")
-            self._finish(
-                self._outcome_pending or "failsafe",
-                self._failsafe_reason,
-                safe=name,
-                confirmed=True,
-            )
-            return
-
-        def confirmed() -> None:
-            self.streaming = False
-            r_mode = self.profile.mode_name(hb.custom_mode)  # type: ignore[union-attr]
-            self._finish(
-                self._outcome_pending or "failsafe",
-                self._failsafe_reason,
-                safe=r_mode,
-                confirmed=True,
-            )
-
-        self._manage_mode_request(now, on_confirm=confirmed)
-
-    def _pilot(self, hb: Heartbeat, when: str) -> None:
-        assert self.profile is not None
-        # Stop at once: a setpoint after the pilot took over could fight the pilot.
-        self.streaming = False
-        name = self.profile.mode_name(hb.custom_mode)
-        self._event(f"mode changed to {name} {when}: stopped streaming")
-        self._finish(
-            "pilot",
-            f"mode changed to {name} {when} by the pilot, a GCS or the "
-            "autopilot's failsafe: control handed over",
-            safe=name,
-            confirmed=True,
-        )
-
-    def _on_link_lost(self, now: float, hb_age: float) -> None:
-        # Nothing we send is known to arrive and we have no fresh state: stop streaming, so
-        # the autopilot's own offboard-loss failsafe (COM_OBL_RC_ACT / GUID_TIMEOUT) applies,
-        # and wait for the link to come back to request and confirm the safe mode.
-        self._event(f"LINK LOST: no heartbeat for {hb_age:.1f} s")
-        if self.phase == Phase.DISARM:
-            self._finish(
-                self._outcome_pending,
-                f"{self._failsafe_reason}; link lost ({hb_age:.1f} s without heartbeat) "
-                "before the disarm was confirmed: the vehicle may still be armed",
-                safe="disarm",
-                confirmed=False,
-            )
-            return
-        was_flying = self.phase in (*FLYING, Phase.LAND, Phase.FAILSAFE, Phase.ARM)
-        self.streaming = False
-        if not was_flying:
-            self._finish(
-                "link_lost", f"link lost ({hb_age:.1f} s without heartbeat) before take-off"
-            )
-            return
-        self._failsafe_reason = f"link lost ({hb_age:.1f} s without heartbeat)"
-        self._mode_req = None  # whatever was pending is moot; re-decided when the link returns
-        self._link_lost_at = now
-        self._enter(Phase.LINK_LOST)
-
-    def _manage_link_lost(self, now: float) -> None:
-        assert self.profile is not None
-        hb = self.link.heartbeat
-        fresh = self.link.heartbeat_age_s() * self.clock.time_scale < 1.5
-        if hb is not None and fresh:
-            offb = self.profile.custom_mode(self.profile.offboard_mode)
-            if hb.custom_mode != offb:
-                name = self.profile.mode_name(hb.custom_mode)
-                self._event(f"link back: autopilot in {name} (its own failsafe): accepted")
-                self._finish("link_lost", self._failsafe_reason, safe=name, confirmed=True)
-                return
-            self._event("link back, still in offboard: requesting the safe mode")
-            self._outcome_pending = "link_lost"
-            self._stream_kind, self.streaming = "level", True
-            self._enter(Phase.FAILSAFE)
-            self._request_mode(
-                self.profile.safe_mode(self.cfg.failsafe.safe_mode),  # type: ignore[arg-type]
-                "safe",
-            )
-            return
-        if now - self._link_lost_at > self.cfg.failsafe.link_give_up_s:
-            self._finish(
-                "link_lost",
-                f"{self._failsafe_reason}; not back within "
-                f"{self.cfg.failsafe.link_give_up_s:g} s: the autopilot's own failsafe "
-                "is in charge",
-                confirmed=False,
-            )
-
-    def _on_interrupt(self) -> None:
-        ph = self.phase
-        assert self.profile is not None or ph == Phase.SETUP
-        if self.interrupts >= 2:
-            self.interrupts = 0
-            self.streaming = False
-            if self.profile is not None and ph in (*FLYING, Phase.LAND, Phase.FAILSAFE):
-                hold = self.profile.safe_mode("hold")
-                self.link.set_mode(hold)
-                self._finish(
-                    "interrupted",
-                    f"second Ctrl-C: {hold} requested, exiting without confirmation",
-                    safe=hold,
-                    confirmed=False,
-                )
-            else:
-                self._finish("interrupted", "second Ctrl-C")
-            return
-        if getattr(self, "_interrupt_handled", False):
-            return
-        self._interrupt_handled = True
-        if ph in FLYING:
-            self._event("Ctrl-C: landing (Ctrl-C again: hold and exit)")
-            self._begin_land("interrupted", "Ctrl-C")
-        elif ph in (Phase.LAND, Phase.FAILSAFE):
-            pass  # already on the way to a safe mode
-        elif ph != Phase.DISARM:
-            self._ground_abort("interrupted", f"Ctrl-C during {ph.name.lower()}: nothing flown")
-
     # -- the supervisor's hooks -----------------------------------------------------------------
+    def _failsafe(self, reason: str, stream: str) -> None:
+        self._apply(self.seq.failsafe(self._observe(), reason, stream))
+
+    def _start_mission(self, t: float) -> None:
+        self._apply(self.seq.on_schedule("mission", self._observe()))
+
     def _mission_complete(self) -> None:
-        self._event("mission complete")
-        self._begin_land("completed", "mission complete")
+        self._apply(self.seq.mission_complete(self._observe()))
 
     def _disarm(self) -> None:
         self.link.arm(False)

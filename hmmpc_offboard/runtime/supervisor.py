@@ -27,7 +27,6 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Any, ClassVar
 
 import numpy as np
@@ -44,28 +43,13 @@ from hmmpc_offboard.runtime.clock import RunnerClock, TickGrid
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Transition
+from hmmpc_offboard.runtime.phases import FLYING, Phase
+from hmmpc_offboard.runtime.sequence import schedule_step
 from hmmpc_offboard.trajectory import Hover
 from hmmpc_offboard.types import Reference, VehicleState
 
 __all__ = ["FLYING", "LOG_COLUMNS", "FlightSupervisor", "Phase", "RunResult"]
 
-
-class Phase(IntEnum):
-    SETUP = 0
-    WAIT_ESTIMATE = 1
-    PRESTREAM = 2
-    SET_MODE = 3
-    ARM = 4
-    TAKEOFF = 5
-    MISSION = 6
-    LAND = 7
-    FAILSAFE = 8
-    LINK_LOST = 9
-    DONE = 10
-    DISARM = 11  # an abort on the ground after an arm command: disarm, confirmed
-
-
-FLYING = (Phase.TAKEOFF, Phase.MISSION)
 
 LOG_COLUMNS = [
     "t_s", "wall_s", "phase", "custom_mode", "armed", "landed_state",
@@ -341,15 +325,23 @@ class FlightSupervisor(ABC):
         return level_hover_target(yaw, hover)
 
     def _schedule(self, t: float) -> None:
-        """Phase changes that follow autopilot time."""
-        if self.phase == Phase.TAKEOFF and self._takeoff is not None and self._phase_t is not None:
-            if t - self._phase_t >= self._takeoff.T + self.cfg.settle_s:
-                self._t_mission0 = t
-                self._enter(Phase.MISSION)
-                self._phase_t = t
-        elif self.phase == Phase.MISSION and self._t_mission0 is not None:
-            if t - self._t_mission0 >= self.mission.duration_s:
-                self._mission_complete()
+        """Phase changes that follow autopilot time (`sequence.schedule_step`)."""
+        due = schedule_step(
+            self.phase,
+            t - self._phase_t if self._phase_t is not None else -math.inf,
+            self._takeoff.T + self.cfg.settle_s if self._takeoff is not None else None,
+            t - self._t_mission0 if self._t_mission0 is not None else None,
+            self.mission.duration_s,
+        )
+        if due == "mission":
+            self._start_mission(t)
+        elif due == "complete":
+            self._mission_complete()
+
+    def _start_mission(self, t: float) -> None:
+        self._t_mission0 = t
+        self._enter(Phase.MISSION)
+        self._phase_t = t
 
     def _begin_takeoff(self) -> None:
         s = self.est.state() or self._last_state
