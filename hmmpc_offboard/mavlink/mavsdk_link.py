@@ -182,6 +182,8 @@ class TelemetryAdapter:
         self.landed_state = 0  # MAVSDK LandedState numbers = MAV_LANDED_STATE's
         self.health: Any = None
         self.connected: bool | None = None
+        self.connected_wall = -math.inf  # when `connected` last changed
+        self.status_wall = -math.inf  # when the armed state (a HEARTBEAT field) last arrived
         self.texts: deque[str] = deque(maxlen=20)
         self.texts_total = 0  # texts ever received (a mark for `texts_since`)
         self.counts: dict[str, int] = {}
@@ -238,6 +240,8 @@ class TelemetryAdapter:
 
     def on_armed(self, armed: bool) -> None:
         self.armed = bool(armed)
+        self.status_wall = self.wall()
+        self._count("armed")
 
     def on_landed_state(self, ls: Any) -> None:
         self.landed_state = int(ls)
@@ -258,6 +262,8 @@ class TelemetryAdapter:
         return list(self.texts)[len(self.texts) - n :] if n > 0 else []
 
     def on_connected(self, ok: bool) -> None:
+        if self.connected != bool(ok):
+            self.connected_wall = self.wall()
         self.connected = bool(ok)
 
     def health_missing(self) -> list[str]:

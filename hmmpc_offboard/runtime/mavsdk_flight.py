@@ -1,7 +1,12 @@
 """``hmmpc fly --backend mavsdk``: the same controller, mission and log, flown through MAVSDK.
 
-Owns the MAVSDK user flow, written the way MAVSDK's own offboard examples are (one asyncio
-program), around the same pieces the pymavlink `Runner` uses: `StateEstimator`, the
+Owns the MAVSDK side of a flight, written the way MAVSDK's own offboard examples are (one
+asyncio program): the set-up (connect, telemetry, health, hover thrust), then the same
+pure `sequence.FlightSequence` the pymavlink `Runner` executes, its actions carried out with
+MAVSDK calls (a mode request for OFFBOARD is Offboard.start(); any other mode is
+Offboard.stop() first, then Action.land / return_to_launch / hold; commands run one at a
+time as tasks, their results fed back as the sequence's ACKs), around the same pieces the
+pymavlink `Runner` uses: `StateEstimator`, the
 `Cascade` from `build_controller`, `encode_setpoint` + `ThrustMap` +
 `HoverThrustEstimator`, `Mission` / `Transition`, `TickGrid`, `FlightLog` with the runner's
 `LOG_COLUMNS` and `Phase` codes, and `RunResult`; what does not depend on the link
@@ -65,11 +70,10 @@ import math
 import threading
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
 from typing import Any
 
 from hmmpc_offboard.control.cascade import Cascade
-from hmmpc_offboard.errors import ConfigError, LinkError
+from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.estimation import TelemetrySample
 from hmmpc_offboard.mavlink.encode import AttitudeTarget, encode_setpoint
 from hmmpc_offboard.mavlink.mavsdk_link import (
@@ -78,13 +82,31 @@ from hmmpc_offboard.mavlink.mavsdk_link import (
     MavsdkLink,
     px4_custom_mode,
 )
-from hmmpc_offboard.mavlink.profiles import MASK_RATES_THRUST
+from hmmpc_offboard.mavlink.profiles import MASK_RATES_THRUST, make_profile
 from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.assembly import FlightParts, PreparedFlight, flight_log
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission
+from hmmpc_offboard.runtime.sequence import (
+    Action,
+    Arm,
+    BeginTakeoff,
+    CommandView,
+    DisarmIfGrounded,
+    Enter,
+    Finish,
+    FlightSequence,
+    HeartbeatView,
+    Hold,
+    MarkTexts,
+    Observation,
+    Say,
+    SetMode,
+    StartMission,
+    Stream,
+)
 from hmmpc_offboard.runtime.supervisor import (
     FLYING,
     FlightSupervisor,
@@ -96,18 +118,24 @@ from hmmpc_offboard.types import Reference
 __all__ = ["MavsdkFlight", "prepare_mavsdk"]
 
 POLL_S = 0.002  # wall seconds between watchdog / wait polls
+# MAVSDK declares a system lost after this long without a heartbeat (its default); the
+# sequence's link age counts from the last heartbeat, so it starts there.
+MAVSDK_HEARTBEAT_TIMEOUT_S = 3.0
+PROFILE = make_profile("px4")
 IDLE = AttitudeTarget(MASK_RATES_THRUST, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)
 
 
-@dataclass
-class _Stop:
-    kind: str  # failsafe | pilot | interrupt | interrupt2 | disarmed | aborted
-    reason: str
-    stream: str = "level"  # failsafe: what to stream until the safe mode (level | control)
+class _Interrupted(Exception):
+    """Ctrl-C during the set-up's waits (nothing streams yet)."""
 
 
-class _Stopped(Exception):
-    """Raised inside the flow's waits when the watchdog or the tick decided to stop."""
+def _command_view(task: asyncio.Task[None] | None) -> CommandView | None:
+    if task is None:
+        return None
+    if not task.done():
+        return CommandView(False, False, "")
+    exc = None if task.cancelled() else task.exception()
+    return CommandView(True, exc is None, "ACCEPTED" if exc is None else str(exc))
 
 
 class MavsdkFlight(FlightSupervisor):
@@ -154,15 +182,18 @@ class MavsdkFlight(FlightSupervisor):
         )
         self.link = link or MavsdkLink(wall=wall)
         self.tel = self.link.adapter
-        self._mission_done = False
+        self.seq = FlightSequence(self.cfg)
+        self._ready_seen = False  # the set-up saw the vehicle healthy and armable
         self._offboard_started = False
+        self._stream_ended = False  # Offboard.stop() sent: nothing may be sent after it
         self._arm_sent = False
-        self._stop: _Stop | None = None
-        self._handling: _Stop | None = None
-        self._stop_event: asyncio.Event | None = None
+        self._mode_task: asyncio.Task[None] | None = None
+        self._arm_task: asyncio.Task[None] | None = None
+        self._last_command: asyncio.Task[None] | None = None
+        self._guard_handled = False
+        self._guard_wait_w: float | None = None
         self._att_event: asyncio.Event | None = None
         self._text_mark = 0
-        self._bg: set[asyncio.Future[None]] = set()
         # Serialises setpoints and Offboard.stop(): MAVSDK calls run on executor threads, and
         # a setpoint landing after stop() would restart MAVSDK's 20 Hz resend.
         self._io_lock: asyncio.Lock | None = None
@@ -179,7 +210,6 @@ class MavsdkFlight(FlightSupervisor):
         return asyncio.run(self.run_async(url))
 
     async def run_async(self, url: str) -> RunResult:
-        self._stop_event = asyncio.Event()
         self._att_event = asyncio.Event()
         self._io_lock = asyncio.Lock()
         if self.log is not None and self.log._fh is None:
@@ -221,15 +251,24 @@ class MavsdkFlight(FlightSupervisor):
         assert self.result is not None
         return self.result
 
-    # -- the flow -------------------------------------------------------------------------------
+    # -- the flow: setup, then the sequence ----------------------------------------------------
     async def _flow(self, url: str) -> None:
         try:
-            if await self._setup(url):
-                await self._preflight()
-                await self._until(lambda: self._mission_done, math.inf)
-                await self._land("completed", "mission complete")
-        except _Stopped:
-            await self._handle_stops()
+            if not await self._setup(url):
+                return
+        except _Interrupted:
+            self._finish("interrupted", f"Ctrl-C during {self.phase.name.lower()}: nothing flown")
+            return
+        self._ready_seen = True
+        self._apply(self.seq.connected(PROFILE, self._observe()))
+        while self.result is None:
+            if self._guard_pending():
+                await asyncio.sleep(POLL_S)
+                continue
+            self._apply(self.seq.step(self._observe()))
+            await asyncio.sleep(POLL_S)
+        # A last request on the way out (a second Ctrl-C's Hold) still goes out.
+        await self._drain_commands(5.0)
 
     async def _setup(self, url: str) -> bool:
         link = self.link
@@ -309,151 +348,6 @@ class MavsdkFlight(FlightSupervisor):
         )
         return est
 
-    async def _preflight(self) -> None:
-        # Proof of life before the mode switch (PX4: > COM_OF_LOSS_T of setpoints).
-        self.grid.reset()
-        self._stream_kind, self.streaming = "idle", True
-        self._enter(Phase.PRESTREAM)
-        await self._until(lambda: self._phase_age_t() >= self.cfg.prestream_s, math.inf)
-        if not await self._until(lambda: self.link.setpoints_sent > 0, 5.0):
-            raise LinkError("no setpoint could be sent through MAVSDK")
-        fs = self.cfg.failsafe
-        self._enter(Phase.SET_MODE)
-        why = ""
-        for attempt in range(1, fs.mode_attempts + 1):
-            try:
-                self._event(f"Offboard.start, attempt {attempt}")
-                self._offboard_started = True  # (stall guard armed: the stream matters now)
-                await self._cmd(self.link.start_offboard())
-            except MavsdkCommandError as exc:
-                why = str(exc)
-                self._event(why)
-                await self._until(lambda: False, 1.0)
-                continue
-            if await self._until(lambda: self.tel.flight_mode == "OFFBOARD", fs.mode_confirm_s):
-                break
-            why = f"OFFBOARD accepted but telemetry shows {self.tel.flight_mode}"
-        else:
-            await self._abort_preflight("refused", f"autopilot refused OFFBOARD: {why}")
-            return
-        self._event("OFFBOARD confirmed by telemetry")
-        self._enter(Phase.ARM)
-        for attempt in range(1, fs.arm_attempts + 1):
-            try:
-                self._event(f"Action.arm, attempt {attempt}")
-                self._arm_sent = True
-                await self._cmd(self.link.arm())
-            except MavsdkCommandError as exc:
-                why = str(exc)
-                self._event(why)
-                await self._until(lambda: False, 1.0)
-                continue
-            if await self._until(lambda: bool(self.tel.armed), fs.mode_confirm_s):
-                break
-            why = "arm accepted but telemetry never showed armed"
-        else:
-            await self._abort_preflight(
-                "refused", f"arming refused after {fs.arm_attempts} attempts: {why}"
-            )
-            return
-        self._event("armed (telemetry)")
-        self._begin_takeoff()
-
-    async def _abort_preflight(self, outcome: str, why: str) -> None:
-        """End before take-off. Once an arm command went out the vehicle may be armed (a
-        late ACK): disarm, and confirm it from telemetry, before reporting (as the pymavlink
-        backend's DISARM phase)."""
-        self.streaming = False
-        if self._offboard_started:
-            await self._stop_offboard()
-        if self._arm_sent or self.tel.armed:
-            with contextlib.suppress(MavsdkCommandError):
-                await self.link.disarm()
-            ok = await self._until(
-                lambda: self.tel.armed is False, self.cfg.failsafe.mode_confirm_s
-            )
-            why += "; disarmed (confirmed by telemetry)" if ok else "; disarm NOT confirmed"
-            self._finish(outcome, why, safe="disarm", confirmed=ok)
-        else:
-            self._finish(outcome, why)
-        raise _Stopped  # ends the flow; nothing left to handle
-
-    async def _land(self, outcome: str, why: str) -> None:
-        s = self._last_state
-        if s is not None and self._hold_ref is None:
-            self._hold_at(s)
-        if self.phase != Phase.LAND:
-            self._enter(Phase.LAND)
-        fs = self.cfg.failsafe
-        # Stop our stream before Offboard.stop(): a setpoint after it would restart MAVSDK's
-        # resend. The gap until Hold is one command round trip (PX4 waits COM_OF_LOSS_T).
-        self.streaming = False
-        await self._stop_offboard()
-        landing = False
-        for attempt in range(1, fs.mode_attempts + 1):
-            try:
-                self._event(f"Action.land, attempt {attempt}")
-                await self._cmd(self.link.land())
-            except MavsdkCommandError as exc:
-                self._event(str(exc))
-                await self._until(lambda: False, 1.0)
-                continue
-            if await self._until(
-                lambda: self.tel.flight_mode == "AUTO.LAND" or not self.tel.armed,
-                fs.mode_confirm_s,
-            ):
-                landing = True
-                break
-        if not landing:
-            self._finish(
-                "failsafe",
-                f"{why}; AUTO.LAND not confirmed after {fs.mode_attempts} attempts "
-                f"(mode {self.tel.flight_mode}){self._texts()}",
-                safe=self.tel.flight_mode,
-                confirmed=False,
-            )
-            return
-        self._event("AUTO.LAND confirmed by telemetry")
-        self._phase_w = self.clock.watchdog_s()
-        disarmed = await self._until(
-            lambda: self._landed_and_disarmed() or self._left_land(), self.cfg.land_timeout_s
-        )
-        if self.tel.armed and self._left_land():
-            mode = self.tel.flight_mode
-            self._event(f"mode changed to {mode} while landing: accepted")
-            self._finish(
-                "pilot",
-                f"{why}; mode changed to {mode} while landing by the pilot, a GCS or the "
-                "autopilot's failsafe: control handed over",
-                safe=mode,
-                confirmed=True,
-            )
-            return
-        self._finish(
-            outcome,
-            why
-            if disarmed
-            else f"{why}; still armed {self.cfg.land_timeout_s:g} s after AUTO.LAND",
-            safe="AUTO.LAND",
-            confirmed=True,
-        )
-
-    def _left_land(self) -> bool:
-        return bool(self.tel.armed) and self.tel.flight_mode != "AUTO.LAND"
-
-    def _landed_and_disarmed(self) -> bool:
-        if not self.tel.armed:
-            self._event("disarmed: landed")
-            return True
-        self._disarm_if_grounded(self.clock.watchdog_s(), self.tel.landed_state)
-        return False
-
-    async def _quiet(self, aw: Awaitable[Any]) -> None:
-        try:
-            await aw
-        except MavsdkCommandError as exc:
-            self._event(str(exc))
-
     async def _stop_offboard(self) -> bool:
         assert self._io_lock is not None
         try:
@@ -466,144 +360,149 @@ class MavsdkFlight(FlightSupervisor):
             self._event(str(exc))
             return False
 
-    # -- stops (failsafes, pilot, Ctrl-C) -------------------------------------------------------
-    def _request_stop(self, stop: _Stop) -> None:
-        if self.result is not None:
+    # -- the sequence: observations in, actions out -------------------------------------------
+    def _observe(self) -> Observation:
+        """What the sequence needs, from MAVSDK's telemetry. MAVSDK gives no raw heartbeat:
+        mode and armed state come from its telemetry (both from HEARTBEAT), the boot state
+        from its health (the set-up waited for is_armable), and the link's age from its
+        connection state plus its heartbeat timeout."""
+        tel = self.tel
+        now_w = self.wall()
+        cm = px4_custom_mode(tel.flight_mode)
+        hb = None
+        if tel.armed is not None:
+            hb = HeartbeatView(
+                -1 if cm is None else cm,
+                bool(tel.armed),
+                3 if self._ready_seen else 0,
+                tel.status_wall,
+            )
+        lost_age = 0.0
+        if tel.connected is False:
+            lost_age = MAVSDK_HEARTBEAT_TIMEOUT_S + max(0.0, now_w - tel.connected_wall)
+        h = tel.health
+        healthy = self.est.state() is not None
+        return Observation(
+            now_s=self.clock.watchdog_s(),
+            wall_s=now_w,
+            t_s=self.est.t_newest_s,
+            phase_age_t_s=self._phase_age_t(),
+            heartbeat=hb,
+            heartbeat_age_s=lost_age * self.clock.time_scale,
+            prearm_ok=None if h is None else bool(h.is_armable),
+            estimate_ok=healthy,
+            stale=self._stale_text() if self.streaming and self._telemetry_stale() else None,
+            estimate_problem=""
+            if healthy
+            else f"{', '.join(self.est.stale_sources()) or 'attitude'}"
+            + (f" ({self.est.last_rejection})" if self.est.last_rejection else ""),
+            mode_ack=_command_view(self._mode_task),
+            arm_ack=_command_view(self._arm_task),
+            texts=self._texts(),
+            interrupts=self.interrupts,
+        )
+
+    def _apply(self, actions: list[Action]) -> None:
+        """Execute the sequence's actions, in order; commands run as tasks, one at a time."""
+        for a in actions:
+            if isinstance(a, Say):
+                self._event(a.text)
+            elif isinstance(a, Enter):
+                self._enter(a.phase)
+            elif isinstance(a, Stream):
+                self.streaming = a.kind is not None
+                if a.kind is not None:
+                    self._stream_kind = a.kind
+                if a.reset_ticks:
+                    self.grid.reset()
+            elif isinstance(a, SetMode):
+                task = self._command(self._set_mode(a.mode))
+                if a.tracked:
+                    self._mode_task = task
+            elif isinstance(a, Arm):
+                if a.arm:
+                    self._arm_sent = True
+                    self._arm_task = self._command(self.link.arm())
+                else:
+                    self._command(self.link.disarm())
+            elif isinstance(a, MarkTexts):
+                self._text_mark = self.tel.texts_total
+            elif isinstance(a, Hold):
+                if self._last_state is not None:
+                    self._hold_at(self._last_state)
+            elif isinstance(a, BeginTakeoff):
+                self._begin_takeoff()
+            elif isinstance(a, StartMission):
+                self._t_mission0 = a.t_s
+                self._phase_t = a.t_s
+            elif isinstance(a, DisarmIfGrounded):
+                self._disarm_if_grounded(self.clock.watchdog_s(), self.tel.landed_state)
+            elif isinstance(a, Finish):
+                reason = a.reason
+                if self._guard_fired is not None and self._guard_result is not None:
+                    reason = f"{reason}; {self._guard_result}"
+                self._finish(a.outcome, reason, safe=a.safe, confirmed=a.confirmed)
+
+    async def _set_mode(self, mode: str) -> None:
+        """A mode change the MAVSDK way: OFFBOARD is Offboard.start(); any other mode first
+        ends our stream and MAVSDK's resend (Offboard.stop(), which requests Hold: a
+        setpoint after it would restart the resend), then asks for Land / RTL."""
+        if mode == PROFILE.offboard_mode:
+            self._offboard_started = True  # (stall guard armed: the stream matters now)
+            await self.link.start_offboard()
             return
-        if self._stop is None or (stop.kind == "interrupt2" and self._stop.kind != "interrupt2"):
-            self._stop = stop
-            if stop.kind == "pilot":
-                self.streaming = False  # before the next tick can send anything
-            assert self._stop_event is not None
-            self._stop_event.set()
-
-    async def _handle_stops(self) -> None:
-        while self.result is None and self._stop is not None and self._stop is not self._handling:
-            stop = self._handling = self._stop
-            try:
-                await self._handle(stop)
-            except _Stopped:
-                continue  # a second Ctrl-C arrived while handling: handle that instead
-
-    async def _handle(self, stop: _Stop) -> None:
-        if stop.kind == "pilot":
-            self.streaming = False
-            self._event(f"{stop.reason}: stopped streaming")
-            self._finish(
-                "pilot",
-                f"{stop.reason} by the pilot, a GCS or the autopilot's failsafe: control "
-                "handed over (MAVSDK's watchdog ends its own resend)",
-                safe=self.tel.flight_mode,
-                confirmed=True,
-            )
-        elif stop.kind == "interrupt2":
-            self.streaming = False
-            if self._offboard_started and self.phase != Phase.LAND:
-                await self._stop_offboard()
-            else:
-                await self._quiet(self.link.hold())
-            self._finish(
-                "interrupted",
-                "second Ctrl-C: AUTO.LOITER requested, exiting without confirmation",
-                safe="AUTO.LOITER",
-                confirmed=False,
-            )
-        elif stop.kind == "interrupt":
-            if self.phase in FLYING:
-                self._event("Ctrl-C: landing (Ctrl-C again: hold and exit)")
-                await self._land("interrupted", "Ctrl-C")
-            else:
-                await self._abort_quiet(
-                    "interrupted", f"Ctrl-C during {self.phase.name.lower()}: nothing flown"
-                )
-        elif stop.kind == "disarmed":
-            self.streaming = False
-            self._finish("aborted", stop.reason)
-        elif stop.kind == "aborted":
-            await self._abort_quiet("aborted", stop.reason)
-        else:
-            await self._safe_mode(stop)
-
-    async def _abort_quiet(self, outcome: str, why: str) -> None:
-        with contextlib.suppress(_Stopped):
-            await self._abort_preflight(outcome, why)
-
-    async def _safe_mode(self, stop: _Stop) -> None:
-        fs = self.cfg.failsafe
-        self._event(f"FAILSAFE: {stop.reason}")
-        self._stream_kind = stop.stream
-        self._enter(Phase.FAILSAFE)
-        if stop.stream == "level":
+        if self._stream_kind == "level" and self._offboard_started and not self._stream_ended:
             # Whatever MAVSDK may still resend is a level hover attitude from now on.
             await self._send(self._level_target(self._last_state), force=True)
-        self.streaming = False
-        kind = fs.safe_mode
-        want = PX4.safe_mode(kind)  # type: ignore[arg-type]
-        others = ("OFFBOARD", want, "AUTO.LOITER")
-        confirmed = False
-        for attempt in range(1, fs.mode_attempts + 1):
-            self._event(f"request {want} (safe), attempt {attempt}")
+        self._stream_ended = True
+        if self._offboard_started and self.tel.flight_mode == PROFILE.offboard_mode:
             await self._stop_offboard()
-            if kind == "land":
-                await self._quiet(self.link.land())
-            elif kind == "rtl":
-                await self._quiet(self.link.return_to_launch())
-            confirmed = await self._until(
-                lambda: self.tel.flight_mode == want or self.tel.flight_mode not in others,
-                fs.mode_confirm_s,
-            )
-            if confirmed:
-                break
-        mode = self.tel.flight_mode
-        outcome = "link_lost" if self.tel.connected is False else "failsafe"
-        if self._guard_fired is not None and stop.reason == self._guard_fired:
-            await self._until(lambda: self._guard_result is not None, 3.0)
-            stop.reason = f"{stop.reason}; {self._guard_result or 'stall guard still waiting'}"
-        if confirmed and mode != want:
-            self._event(f"autopilot now in {mode} (not requested by us): accepted")
-        if not confirmed:
-            self._finish(
-                outcome,
-                f"{stop.reason}; safe mode {want} not confirmed after {fs.mode_attempts} "
-                "attempts (MAVSDK's stream is stopped, so PX4's offboard-loss failsafe "
-                f"COM_OBL_RC_ACT applies){self._texts()}",
-                safe=want,
-                confirmed=False,
-            )
+        if mode == PROFILE.land_mode:
+            await self.link.land()
+        elif mode == PROFILE.safe_mode("rtl"):
+            await self.link.return_to_launch()
+        elif self.tel.flight_mode != mode:
+            await self.link.hold()
+
+    def _command(self, aw: Awaitable[None]) -> asyncio.Task[None]:
+        """Run one MAVSDK command after the ones before it (they must not interleave)."""
+        previous = self._last_command
+
+        async def run() -> None:
+            if previous is not None:
+                with contextlib.suppress(BaseException):
+                    await previous
+            await aw
+
+        task = asyncio.ensure_future(run())
+        task.add_done_callback(self._command_done)
+        self._last_command = task
+        return task
+
+    def _command_done(self, task: asyncio.Task[None]) -> None:
+        if task.cancelled():
             return
-        self._finish(outcome, stop.reason, safe=mode, confirmed=True)
+        exc = task.exception()  # retrieved: no "never retrieved" warning
+        if exc is not None:
+            self._event(str(exc))
 
-    # -- waiting --------------------------------------------------------------------------------
-    def _check_stop(self) -> None:
-        if self._stop is not None and self._stop is not self._handling:
-            raise _Stopped
+    async def _drain_commands(self, timeout_s: float) -> None:
+        if self._last_command is not None and not self._last_command.done():
+            with contextlib.suppress(BaseException):
+                await asyncio.wait_for(asyncio.shield(self._last_command), timeout_s)
 
+    # -- waiting (set-up only) -------------------------------------------------------------------
     async def _until(self, pred: Callable[[], bool], timeout_s: float) -> bool:
-        """Wait (watchdog seconds) for ``pred``; raise `_Stopped` on a new stop."""
+        """Wait (watchdog seconds) for ``pred``; raise `_Interrupted` on Ctrl-C."""
         t_end = self.clock.watchdog_s() + timeout_s
         while True:
-            self._check_stop()
+            if self.interrupts:
+                raise _Interrupted
             if pred():
                 return True
             if self.clock.watchdog_s() >= t_end:
                 return False
             await asyncio.sleep(POLL_S)
-
-    async def _cmd(self, aw: Awaitable[Any]) -> Any:
-        """Await a MAVSDK call, but give up waiting (it runs on) when a stop arrives."""
-        assert self._stop_event is not None
-        self._check_stop()
-        task = asyncio.ensure_future(aw)
-        stop = asyncio.ensure_future(self._stop_event.wait())
-        try:
-            done, _ = await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
-        finally:
-            stop.cancel()
-        if task in done:
-            return task.result()
-        task.add_done_callback(lambda t: t.exception())  # retrieved: no warning
-        self._check_stop()
-        return await task
 
     # -- telemetry in ---------------------------------------------------------------------------
     def _ingest(self, s: TelemetrySample) -> None:
@@ -617,12 +516,10 @@ class MavsdkFlight(FlightSupervisor):
 
     def _on_mode(self, mode: str) -> None:
         if self._guard_fired is not None:  # the Hold is the stall guard's, not a pilot's
-            self._request_stop(_Stop("failsafe", self._guard_fired))
             return
-        if self.phase in (Phase.ARM, *FLYING) and self._handling is None and mode != "OFFBOARD":
-            self._request_stop(
-                _Stop("pilot", f"mode changed to {mode} during {self.phase.name.lower()}")
-            )
+        # A mode we did not ask for: the sequence stops the stream before the next tick.
+        if self.result is None and self._ready_seen:
+            self._apply(self.seq.on_heartbeat(self._observe()))
 
     # -- the tick: state -> setpoint ------------------------------------------------------------
     async def _control_loop(self) -> None:
@@ -646,6 +543,8 @@ class MavsdkFlight(FlightSupervisor):
         infos: dict[str, Any] = {}
         if self.phase in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM):
             target = IDLE
+            if self.phase == Phase.PRESTREAM:
+                self._apply(self.seq.on_tick(self._observe()))
         elif self.streaming and self._stream_kind == "control" and state is not None:
             ref, ctrl, out, infos, ctrl_s = self._run_controller(t, state)
             target = encode_setpoint(out, self.thrust_map)
@@ -674,7 +573,8 @@ class MavsdkFlight(FlightSupervisor):
         assert self._io_lock is not None
         try:
             async with self._io_lock:
-                if not (force or (self.streaming and self.result is None)):
+                live = self.streaming and self.result is None and not self._stream_ended
+                if not (force or live):
                     return False
                 await self.link.send(target)
             self._last_send_wall = self.wall()
@@ -684,27 +584,26 @@ class MavsdkFlight(FlightSupervisor):
                 self._event(f"{exc} ({self.link.send_errors} so far)")
             return False
 
+    def _guard_pending(self) -> bool:
+        """The stall guard fired: its Hold is ours, not a pilot's. Hand the sequence a
+        failsafe (before it sees the Hold) once the guard's Offboard.stop() has returned, so
+        the result can say what it did (at most 3 s later)."""
+        if self._guard_fired is None or self._guard_handled:
+            return False
+        if self._guard_result is None:
+            if self._guard_wait_w is None:
+                self._guard_wait_w = self.wall()
+            if self.wall() - self._guard_wait_w < 3.0:
+                return True
+            self._guard_result = "stall guard still waiting"
+        self._guard_handled = True
+        self._failsafe(self._guard_fired, "level")
+        return False
+
     # -- watchdog (wall time x time_scale) ------------------------------------------------------
     async def _watchdog(self) -> None:
         while self.result is None:
             await asyncio.sleep(POLL_S)
-            if self._guard_fired is not None:  # before "stale": the loop itself was stuck
-                self._request_stop(_Stop("failsafe", self._guard_fired))
-            if self.interrupts:
-                kind = "interrupt2" if self.interrupts >= 2 else "interrupt"
-                self._request_stop(_Stop(kind, "Ctrl-C"))
-            ph = self.phase
-            if self.streaming and ph in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM, *FLYING):
-                if self._telemetry_stale():
-                    why = f"telemetry stale: {self._stale_text()}"
-                    if ph in FLYING:
-                        self._request_stop(_Stop("failsafe", why))
-                    else:
-                        self._request_stop(_Stop("aborted", f"{why} before take-off"))
-            if ph in FLYING and self._handling is None and self.tel.armed is False:
-                self._request_stop(
-                    _Stop("disarmed", "the autopilot disarmed the vehicle in flight")
-                )
             if self.log is not None:
                 self.log.tick()
             self._report_progress(self.clock.watchdog_s())
@@ -725,6 +624,7 @@ class MavsdkFlight(FlightSupervisor):
             age_w = self.wall() - self._last_send_wall
             if self._last_send_wall == -math.inf or age_w <= limit_w:
                 continue
+            self._stream_ended = True  # the guard's Offboard.stop(): nothing may follow it
             self._guard_fired = f"control loop stalled: no setpoint for {age_w * scale:.2f} s"
             try:
                 self.link.stop_from_thread(self._guard_fired)
@@ -735,25 +635,16 @@ class MavsdkFlight(FlightSupervisor):
 
     # -- the supervisor's hooks -----------------------------------------------------------------
     def _failsafe(self, reason: str, stream: str) -> None:
-        # A level failsafe judged the controller's output unfit: the ticks until the stop is
-        # handled stream level. A geofence failsafe keeps the controller (holding).
-        if stream == "level":
-            self._stream_kind = "level"
-        self._request_stop(_Stop("failsafe", reason, stream=stream))
+        self._apply(self.seq.failsafe(self._observe(), reason, stream))
+
+    def _start_mission(self, t: float) -> None:
+        self._apply(self.seq.on_schedule("mission", self._observe()))
 
     def _mission_complete(self) -> None:
-        if self._mission_done:
-            return
-        self._event("mission complete")
-        s = self._last_state
-        if s is not None:
-            self._hold_at(s)
-        # The flow lands (it waits for _mission_done); the tick only marks the phase.
-        self._mission_done = True
-        self._enter(Phase.LAND)
+        self._apply(self.seq.mission_complete(self._observe()))
 
     def _disarm(self) -> None:
-        self._bg.add(asyncio.ensure_future(self._quiet(self.link.disarm())))
+        self._command(self.link.disarm())
 
     def _attitude_rx_wall(self) -> float:
         return self.tel.att_rx_wall

@@ -737,7 +737,9 @@ class FlightSequence:
         if not was_flying:
             self._finish("link_lost", f"link lost ({age:.1f} s without heartbeat) before take-off")
             return
-        self.reason = f"link lost ({age:.1f} s without heartbeat)"
+        lost = f"link lost ({age:.1f} s without heartbeat)"
+        # A failsafe already under way keeps its cause: the loss is what came after it.
+        self.reason = f"{self.reason}; {lost}" if self.phase == Phase.FAILSAFE else lost
         self.mode_req = None  # whatever was pending is moot; re-decided when the link returns
         self._link_lost_at = obs.now_s
         self._enter(Phase.LINK_LOST, obs)

@@ -2,9 +2,10 @@
 
 The bridge runs in-process on its own thread, free (not lockstep) at SPEED x real time, with
 PX4 SITL's port layout on loopback (it speaks first to MAVSDK's udpin port). The flights
-go through the function the CLI calls (`cli.main`, then `app.fly` -> `mavsdk_flight.prepare_mavsdk`) or
-through `MavsdkFlight` with a test controller. A small UDP relay can drop the downlink
-(autopilot -> MAVSDK) only, and a second client on the bridge's GCS link plays the pilot.
+go through the function the CLI calls (`cli.main`, then `app.fly` ->
+`mavsdk_flight.prepare_mavsdk`) or through `MavsdkFlight` with a test controller. A small
+UDP relay can drop the downlink (autopilot -> MAVSDK) only, and a second client on the
+bridge's GCS link plays the pilot.
 Everything binds 127.0.0.1.
 """
 
