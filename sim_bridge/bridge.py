@@ -35,17 +35,17 @@ from hmmpc_common.vehicle import VehicleParams, load_vehicle
 from sim_bridge.autopilot import Autopilot, RateController, make_autopilot
 from sim_bridge.clock import Clock, LockstepClock, ScaledClock
 from sim_bridge.dynamics import Quadrotor
-from sim_bridge.endpoint import (
-    DEFAULT_RATES_HZ,
-    HIL_STATE_QUATERNION,
-    Endpoint,
-    Link,
-    TelemetrySource,
-    UdpLink,
-    open_link,
-    parse_connection,
-)
 from sim_bridge.jit import CompileReport, precompile
+from sim_bridge.link import (
+    DEFAULT_RATES_HZ,
+    BridgeTransport,
+    Endpoint,
+    TelemetrySource,
+    UdpTransport,
+    open_transport,
+    parse_bridge_connection,
+)
+from sim_bridge.link.ids import HIL_STATE_QUATERNION
 from sim_bridge.sensors import Estimate, GroundTruth, ImuSample, SensorConfig, Sensors
 
 __all__ = ["READY_LINE", "Bridge", "BridgeConfig", "SimCore", "load_wind_model"]
@@ -184,7 +184,7 @@ class SimCore(TelemetrySource):
         scratch.run_for(seconds)
         ep = Endpoint(scratch.autopilot, scratch, [])
         for mid in (*DEFAULT_RATES_HZ, HIL_STATE_QUATERNION):
-            ep._build(mid, scratch.t_s)
+            ep.build_stream(mid, scratch.t_s)
         return report
 
     # TelemetrySource
@@ -263,17 +263,19 @@ class Bridge:
         self.compile_report = self.core.warm_up()
         self.core.reset()
         self.clock.t_s = 0.0
-        links: list[Link] = []
+        links: list[BridgeTransport] = []
         try:
             if c.onboard_port is not None:
-                links.append(UdpLink((c.host, c.onboard_port), c.onboard_remote, name="onboard"))
+                onboard = UdpTransport((c.host, c.onboard_port), c.onboard_remote, name="onboard")
+                links.append(onboard)
             if c.gcs_port is not None:
-                links.append(UdpLink((c.host, c.gcs_port), c.gcs_remote, name="gcs", profile="gcs"))
+                gcs = UdpTransport((c.host, c.gcs_port), c.gcs_remote, name="gcs", profile="gcs")
+                links.append(gcs)
             if c.tcp_port is not None:
-                spec = parse_connection(f"tcpin:{c.host}:{c.tcp_port}")
-                links.append(open_link(spec, name="tcp"))
+                spec = parse_bridge_connection(f"tcpin:{c.host}:{c.tcp_port}")
+                links.append(open_transport(spec, name="tcp"))
             for i, s in enumerate(c.links):
-                links.append(open_link(parse_connection(s, c.host), name=f"link{i}"))
+                links.append(open_transport(parse_bridge_connection(s, c.host), name=f"link{i}"))
         except OSError as exc:
             for link in links:
                 link.close()
@@ -418,7 +420,7 @@ def run_from_args(args: Any) -> int:
     import signal
     import sys
 
-    from sim_bridge.endpoint import load_signing_key
+    from sim_bridge.link import load_signing_key
 
     logging.basicConfig(
         stream=sys.stderr,

@@ -20,8 +20,8 @@ from typing import Any
 from hmmpc_common.vehicle import VehicleParams
 from hmmpc_offboard.mavlink.link import Link, MemoryTransport, memory_pair
 from sim_bridge.bridge import BridgeConfig, SimCore
-from sim_bridge.endpoint import Endpoint
-from sim_bridge.endpoint import Link as BridgeLink
+from sim_bridge.link import BridgeTransport as BridgeLink
+from sim_bridge.link import Endpoint
 
 __all__ = ["InProcessSitl"]
 

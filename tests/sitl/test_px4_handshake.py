@@ -201,7 +201,7 @@ def test_px4_nominal_telemetry_rates(px4):
 
 
 def test_px4_thrust_body_extension_is_read_from_the_wire(px4):
-    from sim_bridge.endpoint import encode_set_attitude_target
+    from sim_bridge.link import encode_set_attitude_target
 
     bridge, c = px4
     c.run(0.2)

@@ -14,12 +14,9 @@ from pymavlink.dialects.v20 import common as ml
 
 from hmmpc_common.errors import ConfigError
 from sim_bridge.clock import LockstepClock, ScaledClock
-from sim_bridge.endpoint import (
-    _Framer,
-    encode_set_attitude_target,
-    load_signing_key,
-    parse_connection,
-)
+from sim_bridge.link import Framer as _Framer
+from sim_bridge.link import encode_set_attitude_target, load_signing_key
+from sim_bridge.link import parse_bridge_connection as parse_connection
 
 
 @pytest.mark.parametrize(

@@ -29,7 +29,7 @@ from hmmpc_offboard.runtime.runner import LOG_COLUMNS, Phase, Runner
 from hmmpc_offboard.runtime.simlink import InProcessSitl
 from hmmpc_offboard.trajectory import Helix
 from sim_bridge.bridge import BridgeConfig
-from sim_bridge.endpoint import _ned_to_geo
+from sim_bridge.link import ned_to_geo as _ned_to_geo
 
 ROOT = Path(__file__).resolve().parents[2]
 VEHICLE = load_vehicle(ROOT / "configs/vehicles/paper_quad.toml")

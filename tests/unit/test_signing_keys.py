@@ -16,7 +16,7 @@ from hmmpc_common.errors import ConfigError
 from hmmpc_common.signing import parse_signing_key
 from hmmpc_offboard.cli import main as hmmpc_main
 from hmmpc_offboard.mavlink.link import load_signing_key as client_key
-from sim_bridge.endpoint import load_signing_key as bridge_key
+from sim_bridge.link import load_signing_key as bridge_key
 
 
 @pytest.mark.parametrize(
