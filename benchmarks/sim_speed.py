@@ -20,12 +20,12 @@ import numpy as np
 
 from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.control.factory import build_controller
-from hmmpc_offboard.evaluation.compare import (
+from hmmpc_offboard.evaluation.scenario_build import (
     build_disturbance,
     build_reference,
     build_wind_layers,
-    load_scenario,
 )
+from hmmpc_offboard.evaluation.scenario_config import load_scenario
 from hmmpc_offboard.evaluation.scenarios import hover_gust_run
 from hmmpc_offboard.evaluation.simulate import simulate
 from hmmpc_offboard.model import NominalModel

@@ -95,7 +95,8 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from hmmpc_offboard.evaluation.compare import format_table, run_comparison
+    from hmmpc_offboard.evaluation.compare import run_comparison
+    from hmmpc_offboard.evaluation.report import format_table
 
     summary = run_comparison(
         args.scenario,

@@ -1,13 +1,16 @@
-"""References: hover, step, the paper's helix, and waypoint/trajectory files.
+"""References: hover, step, the paper's helix, and waypoint/trajectory files, and the quintic
+blends used to join them (the comparison's take-off, the runner's transition).
 
 Each reference is an object with ``at(t) -> Reference``. NED: altitude is -z. Yaw in rad
-about z_NED (0 = north, positive towards east).
+about z_NED (0 = north, positive towards east). Quintic times are seconds from the blend's
+start (or normalised time in [0, 1] for `min_jerk_blend`).
 """
 
 from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,7 +19,51 @@ import numpy as np
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.types import Reference
 
-__all__ = ["Helix", "Hover", "Step", "WaypointTrajectory"]
+__all__ = [
+    "MIN_JERK",
+    "Helix",
+    "Hover",
+    "Step",
+    "WaypointTrajectory",
+    "min_jerk_blend",
+    "quintic_coeffs",
+    "quintic_eval",
+]
+
+
+def quintic_coeffs(
+    p0: float, v0: float, a0: float, p1: float, v1: float, a1: float, T: float
+) -> tuple[float, ...]:
+    """Coefficients c0..c5 of the quintic matching position, velocity, acceleration at 0, T
+    (solved as a 6 x 6 system rather than from a closed form, which is easy to misprint)."""
+    rows = []
+    for t in (0.0, T):
+        rows.append([t**k for k in range(6)])
+        rows.append([k * t ** (k - 1) if k >= 1 else 0.0 for k in range(6)])
+        rows.append([k * (k - 1) * t ** (k - 2) if k >= 2 else 0.0 for k in range(6)])
+    c = np.linalg.solve(np.array(rows), np.array([p0, v0, a0, p1, v1, a1]))
+    return tuple(float(x) for x in c)
+
+
+def quintic_eval(c: Sequence[float], t: float) -> tuple[float, float, float]:
+    """Position, velocity and acceleration of the quintic ``c`` (c0..c5) at ``t`` (Horner)."""
+    c0, c1, c2, c3, c4, c5 = c
+    p = c0 + t * (c1 + t * (c2 + t * (c3 + t * (c4 + t * c5))))
+    v = c1 + t * (2 * c2 + t * (3 * c3 + t * (4 * c4 + t * 5 * c5)))
+    a = 2 * c2 + t * (6 * c3 + t * (12 * c4 + t * 20 * c5))
+    return p, v, a
+
+
+# The rest-to-rest 0 -> 1 quintic over unit time, 10 s^3 - 15 s^4 + 6 s^5. Written out
+# rather than solved: `quintic_coeffs` returns it only to within rounding (9.99...98), and
+# with the exact integers the blend is exactly 0 and 1, at rest, at its ends.
+MIN_JERK: tuple[float, ...] = (0.0, 0.0, 0.0, 10.0, -15.0, 6.0)
+
+
+def min_jerk_blend(s: float) -> tuple[float, float, float]:
+    """The minimum-jerk blend f(s) and its first two derivatives in ``s``, normalised time
+    clamped to [0, 1] (held at rest outside). Divide by T and T^2 for a blend lasting T s."""
+    return quintic_eval(MIN_JERK, min(max(s, 0.0), 1.0))
 
 
 @dataclass(frozen=True)

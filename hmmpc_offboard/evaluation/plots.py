@@ -2,7 +2,7 @@
 position RMSE, wind.
 
 Owns figure layout only; the numbers come from `SimResult` histories and the running-RMSE
-curves computed by `hmmpc_offboard.evaluation.compare`. Matplotlib runs headless (Agg).
+curves computed by `hmmpc_offboard.evaluation.montecarlo`. Matplotlib runs headless (Agg).
 Positions are drawn in ENU (x east, y north, z up) via `frames.enu_from_ned`; angles in rad,
 times in simulated seconds. Disturbance onsets are drawn as thin grey vertical lines.
 """

@@ -153,6 +153,41 @@ def simulate(
     the ground when ``on_ground``. ``wall_clock`` (e.g. ``time.perf_counter``) only fills
     `SimResult.wall_time_s`; simulated time never depends on it.
     """
+    n_sub = _substeps(control_dt_s, plant_dt_s)
+    n = round(duration_s / control_dt_s)
+    # Every kernel compiled (or loaded) before the loop, so no run pays a mid-flight JIT.
+    precompile()
+    plant = _start_plant(
+        params,
+        reference,
+        initial_pos_ned=initial_pos_ned,
+        initial_vel_ned=initial_vel_ned,
+        initial_q_ned_frd=initial_q_ned_frd,
+        on_ground=on_ground,
+    )
+    if wind is not None:
+        wind.reset(rng)
+    controller.reset()
+    tape = _Tape.zeros(n)
+    t0_wall = wall_clock() if wall_clock else 0.0
+    _fly_ticks(
+        controller,
+        plant,
+        reference,
+        tape,
+        n_sub=n_sub,
+        plant_dt_s=plant_dt_s,
+        control_dt_s=control_dt_s,
+        wind=wind,
+        disturbance=disturbance,
+        progress=progress,
+    )
+    wall = (wall_clock() - t0_wall) if wall_clock else 0.0
+    return tape.result(control_dt_s, wall)
+
+
+def _substeps(control_dt_s: float, plant_dt_s: float) -> int:
+    """Plant steps per control tick; raises unless ``control_dt_s`` is a whole multiple."""
     ratio = control_dt_s / plant_dt_s
     n_sub = round(ratio)
     if n_sub < 1 or abs(ratio - n_sub) > 1e-9:
@@ -160,9 +195,19 @@ def simulate(
             f"control_dt_s = {control_dt_s!r} must be an integer multiple of "
             f"plant_dt_s = {plant_dt_s!r}"
         )
-    n = round(duration_s / control_dt_s)
-    # Every kernel compiled (or loaded) before the loop, so no run pays a mid-flight JIT.
-    precompile()
+    return n_sub
+
+
+def _start_plant(
+    params: VehicleParams,
+    reference: ReferenceSource,
+    *,
+    initial_pos_ned: np.ndarray | None,
+    initial_vel_ned: np.ndarray | None,
+    initial_q_ned_frd: np.ndarray | None,
+    on_ground: bool,
+) -> Quadrotor:
+    """The plant at its initial state (see `simulate`)."""
     plant = Quadrotor(params)
     ref0 = reference.at(0.0)
     p0 = ref0.pos_ned if initial_pos_ned is None else np.asarray(initial_pos_ned, float)
@@ -176,33 +221,84 @@ def simulate(
         q_ned_frd=initial_q_ned_frd,
         rotor_speed_rad_s=0.0 if on_ground else None,
     )
-    if wind is not None:
-        wind.reset(rng)
-    controller.reset()
-    mixer = plant.mixer
+    return plant
 
-    rec = {
-        k: np.zeros((n, d))
-        for k, d in (
-            ("ref", 3),
-            ("tau", 3),
-            ("wind", 3),
-            ("qsp", 4),
-            ("wsp", 3),
+
+@dataclass
+class _Tape:
+    """Recording buffers, one row per control tick; solver logs appear as loops report."""
+
+    x: np.ndarray
+    ref: np.ndarray
+    tau: np.ndarray
+    wind: np.ndarray
+    qsp: np.ndarray
+    wsp: np.ndarray
+    ref_yaw: np.ndarray
+    thrust: np.ndarray
+    solve_t: dict[str, np.ndarray] = field(default_factory=dict)
+    solve_ok: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @classmethod
+    def zeros(cls, n: int) -> _Tape:
+        return cls(
+            x=np.zeros((n, N_STATE)),
+            ref=np.zeros((n, 3)),
+            tau=np.zeros((n, 3)),
+            wind=np.zeros((n, 3)),
+            qsp=np.zeros((n, 4)),
+            wsp=np.zeros((n, 3)),
+            ref_yaw=np.zeros(n),
+            thrust=np.zeros(n),
         )
-    }
-    xrec = np.zeros((n, N_STATE))
-    ref_yaw = np.zeros(n)
-    thrust = np.zeros(n)
-    solve_t: dict[str, np.ndarray] = {}
-    solve_ok: dict[str, np.ndarray] = {}
+
+    def result(self, control_dt_s: float, wall_time_s: float) -> SimResult:
+        n = len(self.x)
+        return SimResult(
+            t_s=np.arange(n) * control_dt_s,
+            pos_ned=self.x[:, POS],
+            vel_ned=self.x[:, VEL],
+            q_ned_frd=self.x[:, QUAT],
+            omega_frd=self.x[:, OMEGA],
+            rotor_speed_rad_s=self.x[:, ROTOR],
+            ref_pos_ned=self.ref,
+            ref_yaw_rad=self.ref_yaw,
+            thrust_cmd_n=self.thrust,
+            tau_cmd_nm=self.tau,
+            wind_ned=self.wind,
+            q_sp_ned_frd=self.qsp,
+            omega_sp_frd=self.wsp,
+            solve_time_s=self.solve_t,
+            solve_ok=self.solve_ok,
+            wall_time_s=wall_time_s,
+        )
+
+
+def _fly_ticks(
+    controller: Controller,
+    plant: Quadrotor,
+    reference: ReferenceSource,
+    tape: _Tape,
+    *,
+    n_sub: int,
+    plant_dt_s: float,
+    control_dt_s: float,
+    wind: WindModel | None,
+    disturbance: Disturbance | None,
+    progress: Callable[[float], None] | None,
+) -> None:
+    """The co-simulation loop: every control tick records the true state, asks the
+    controller, samples the wind (held over the tick), then steps the plant ``n_sub`` times."""
+    n = len(tape.x)
+    mixer = plant.mixer
     zero3 = np.zeros(3)
     wind_now = zero3
-    t0_wall = wall_clock() if wall_clock else 0.0
     x = plant.x
     # Resolved once: attribute lookups per tick are a measurable share of a 250 Hz loop.
-    rec_ref, rec_tau, rec_wind = rec["ref"], rec["tau"], rec["wind"]
-    rec_qsp, rec_wsp = rec["qsp"], rec["wsp"]
+    xrec, ref_yaw, thrust = tape.x, tape.ref_yaw, tape.thrust
+    rec_ref, rec_tau, rec_wind = tape.ref, tape.tau, tape.wind
+    rec_qsp, rec_wsp = tape.qsp, tape.wsp
+    solve_t, solve_ok = tape.solve_t, tape.solve_ok
     has_sp = hasattr(controller, "attitude_sp") and hasattr(controller, "rate_sp")
     infos = getattr(controller, "solve_infos", None)
     for k in range(n):
@@ -242,22 +338,3 @@ def simulate(
         plant.step(rotor_cmd, plant_dt_s, n_sub, wind_now, f_ext, tau_ext)
         if progress is not None and k % 250 == 0:
             progress(t)
-    wall = (wall_clock() - t0_wall) if wall_clock else 0.0
-    return SimResult(
-        t_s=np.arange(n) * control_dt_s,
-        pos_ned=xrec[:, POS],
-        vel_ned=xrec[:, VEL],
-        q_ned_frd=xrec[:, QUAT],
-        omega_frd=xrec[:, OMEGA],
-        rotor_speed_rad_s=xrec[:, ROTOR],
-        ref_pos_ned=rec["ref"],
-        ref_yaw_rad=ref_yaw,
-        thrust_cmd_n=thrust,
-        tau_cmd_nm=rec["tau"],
-        wind_ned=rec["wind"],
-        q_sp_ned_frd=rec["qsp"],
-        omega_sp_frd=rec["wsp"],
-        solve_time_s=solve_t,
-        solve_ok=solve_ok,
-        wall_time_s=wall,
-    )

@@ -17,8 +17,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from hmmpc_offboard.errors import ConfigError, LinkError
 from hmmpc_offboard.runtime.app import ROOT, FlyOptions, _fly, summary_lines
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.missions import Mission, load_mission
+
+if TYPE_CHECKING:
+    from hmmpc_offboard.runtime.runner import RunResult
 
 __all__ = ["bridge_command", "demo"]
 
@@ -167,6 +171,7 @@ def demo(
     stream = stream or sys.stdout
     from dataclasses import replace
 
+    # Imported before the flight so a broken plotting stack fails before, not after, it.
     from hmmpc_offboard.runtime.logplots import plot_log
 
     vehicle = vehicle or ROOT / "configs/vehicles/paper_quad.toml"
@@ -203,6 +208,36 @@ def demo(
         connect_timeout_s=30.0,
     )
     t0 = time.monotonic()
+    res = _fly_with_bridge(opts, mission, cmd, env, out_dir, stream)
+    if res is None:
+        return 1
+    _write_flight_summary(res, log_path, out_dir, time.monotonic() - t0, stream, plot_log)
+    if not res.ok:
+        return 1
+    _write_comparison(
+        res,
+        vehicle=vehicle,
+        controller=controller,
+        mission=mission,
+        wind=wind,
+        seed=seed,
+        ideal_sensors=ideal_sensors,
+        stream=stream,
+    )
+    return 0
+
+
+def _fly_with_bridge(
+    opts: FlyOptions,
+    mission: Mission,
+    cmd: list[str],
+    env: dict[str, str],
+    out_dir: Path,
+    stream: TextIO,
+) -> RunResult | None:
+    """Fly ``mission`` against a bridge subprocess (``cmd``, ``env``) logging to
+    ``out_dir/bridge.log``; None (the error written to ``stream``) on a link or config error.
+    The bridge is stopped whatever happens."""
     bridge_log = (out_dir / "bridge.log").open("w")
     # Our udpin port must exist before the bridge speaks: the bridge starts from the hook
     # `_fly` runs once the link's socket is bound.
@@ -214,10 +249,10 @@ def demo(
         _wait_for_bridge(proc, out_dir / "bridge.log", stream)
 
     try:
-        res = _fly(opts, mission, stream, on_open=start_bridge)
+        return _fly(opts, mission, stream, on_open=start_bridge)
     except (LinkError, ConfigError) as exc:
         stream.write(f"hmmpc demo: {exc}\n")
-        return 1
+        return None
     finally:
         if proc is not None:
             # The bridge stops at its next step; one still compiling finishes first (killed
@@ -228,14 +263,36 @@ def demo(
             except subprocess.TimeoutExpired:
                 proc.kill()
         bridge_log.close()
-    wall = time.monotonic() - t0
+
+
+def _write_flight_summary(
+    res: RunResult,
+    log_path: Path,
+    out_dir: Path,
+    wall_s: float,
+    stream: TextIO,
+    plot_log: Callable[[Path, Path], list[Path]],
+) -> None:
+    """The runner's summary, the log's plots (``plot_log``, into ``out_dir``), the wall time."""
     for line in summary_lines(res):
         stream.write(line + "\n")
     plots = plot_log(log_path, out_dir)
     stream.write(f"  log: {log_path}\n  plots: {', '.join(p.name for p in plots)} in {out_dir}\n")
-    stream.write(f"  flown in {wall:.1f} s wall\n")
-    if not res.ok:
-        return 1
+    stream.write(f"  flown in {wall_s:.1f} s wall\n")
+
+
+def _write_comparison(
+    res: RunResult,
+    *,
+    vehicle: Path,
+    controller: str,
+    mission: Mission,
+    wind: Path,
+    seed: int,
+    ideal_sensors: bool,
+    stream: TextIO,
+) -> None:
+    """The flight's RMSE over the in-process one (same controller, helix, wind, seed)."""
     t0 = float(res.stats.get("mission_start_s") or 0.0)
     ref = _in_process_reference(vehicle, controller, mission, wind, seed, t0)
     on_path = _in_process_reference(vehicle, controller, mission, wind, seed, t0, from_rest=False)
@@ -263,4 +320,3 @@ def demo(
             "  (the SITL's estimator error counts as tracking error over MAVLink; "
             "--ideal-sensors isolates the link itself)\n"
         )
-    return 0

@@ -4,7 +4,8 @@ Owns `Mission` (a reference with a duration, from ``configs/missions/*.toml``: h
 the paper's helix, or a waypoint/trajectory CSV), its placement (``origin = "takeoff"``:
 north/east offsets from the take-off point, altitude above it; ``"local"``: the autopilot's
 local NED frame as is) and `Transition`, the quintic (position, velocity and acceleration
-continuous, zero end velocity) from where the vehicle stands to the mission's start.
+continuous, zero end velocity; `hmmpc_offboard.trajectory.min_jerk_blend`) from where the
+vehicle stands to the mission's start.
 
 NED, SI units; times are mission seconds (0 = mission start).
 """
@@ -21,7 +22,7 @@ import numpy as np
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.frames import wrap_pi
-from hmmpc_offboard.trajectory import Helix, Hover, Step, WaypointTrajectory
+from hmmpc_offboard.trajectory import Helix, Hover, Step, WaypointTrajectory, min_jerk_blend
 from hmmpc_offboard.types import Reference
 
 __all__ = ["Mission", "Transition", "load_mission"]
@@ -83,10 +84,9 @@ class Transition:
         return cls(p0, p1, yaw0, yaw1, max(2.0, 1.875 * dist / speed_m_s))
 
     def at(self, t: float) -> Reference:
-        s = min(max(t / self.T, 0.0), 1.0)
-        f = 10 * s**3 - 15 * s**4 + 6 * s**5
-        df = (30 * s**2 - 60 * s**3 + 30 * s**4) / self.T
-        ddf = (60 * s - 180 * s**2 + 120 * s**3) / self.T**2
+        f, df_ds, ddf_ds = min_jerk_blend(t / self.T)
+        df = df_ds / self.T
+        ddf = ddf_ds / self.T**2
         d = self.p1 - self.p0
         return Reference(
             t_s=t,

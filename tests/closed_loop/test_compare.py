@@ -12,13 +12,10 @@ import pytest
 from hmmpc_offboard.cli import main
 from hmmpc_offboard.control.factory import CONTROLLERS
 from hmmpc_offboard.errors import ConfigError
-from hmmpc_offboard.evaluation.compare import (
-    aggregate,
-    build_reference,
-    load_scenario,
-    paired,
-    run_comparison,
-)
+from hmmpc_offboard.evaluation.compare import run_comparison
+from hmmpc_offboard.evaluation.scenario_build import build_reference
+from hmmpc_offboard.evaluation.scenario_config import load_scenario
+from hmmpc_offboard.evaluation.stats import aggregate, paired
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_TOML = ROOT / "configs" / "scenarios" / "paper.toml"

@@ -1,0 +1,230 @@
+"""The comparison's Monte Carlo runner: controllers x seeds, sequential or in a process pool.
+
+Owns `RunTask` / `RunOutput` (one (controller, seed) run and what it sends back), the
+per-run work (`run_task`: build the plant, controller, reference, wind and disturbance,
+simulate, score), the warm-up that keeps one-off compilation out of the first run's times,
+and `run_tasks` (the pool and its progress bar).
+
+Common random numbers: run (controller, seed) draws everything from
+``numpy.random.default_rng(seed)``, and the scenario's Dryden layer has fixed altitude and
+airspeed, so seed s gives every controller the same wind sample path bit for bit (checked
+through `RunOutput.wind_sha256`, the SHA-256 of the recorded wind).
+
+Robustness: ``mass_scale`` / ``inertia_scale`` scale the flown plant only; controllers are
+always designed on the nominal vehicle (the mismatch case).
+
+Conventions: NED/FRD, SI units, simulated time in seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hmmpc_common.vehicle import VehicleParams
+from hmmpc_offboard.evaluation.metrics import run_metrics, running_rmse
+from hmmpc_offboard.evaluation.scenario_build import (
+    build_disturbance,
+    build_reference,
+    build_wind_layers,
+    scenario_events,
+)
+from hmmpc_offboard.evaluation.scenario_config import ScenarioConfig
+from hmmpc_offboard.evaluation.simulate import SimResult
+from hmmpc_offboard.frames import quat_from_euler
+
+__all__ = [
+    "RMSE_DECIMATE",
+    "RunOutput",
+    "RunTask",
+    "make_tasks",
+    "run_task",
+    "run_tasks",
+    "warm_up",
+]
+
+RMSE_DECIMATE = 25  # running-RMSE curves kept at 10 Hz for the plots (250 Hz / 25)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunTask:
+    """One (controller, seed) run, picklable for a worker process."""
+
+    cfg: ScenarioConfig
+    nominal: VehicleParams
+    controller: str
+    seed: int
+    variant: str
+    mass_scale: float
+    inertia_scale: float
+    duration_s: float
+    keep_history: bool
+    csv_path: str | None
+
+
+@dataclasses.dataclass
+class RunOutput:
+    """What a worker sends back: metrics, the decimated running RMSE, the wind digest and,
+    for the first seed, the whole history."""
+
+    controller: str
+    seed: int
+    metrics: dict[str, Any]
+    rmse_t_s: np.ndarray
+    running_rmse_m: np.ndarray
+    wind_sha256: str
+    history: SimResult | None
+
+
+def warm_up(cfg: ScenarioConfig, nominal: VehicleParams, controllers: Sequence[str]) -> None:
+    """Fly each controller for a few ticks so one-off costs (numba compilation or cache
+    loading, first solver calls) do not land in the first run's wall and solve times."""
+    from hmmpc_offboard.control.factory import build_controller
+    from hmmpc_offboard.evaluation.simulate import simulate
+    from hmmpc_offboard.model import NominalModel
+
+    for name in controllers:
+        ctrl = build_controller(name, NominalModel.from_params(nominal))
+        simulate(
+            ctrl,
+            nominal,
+            cfg.helix.build(),
+            duration_s=25 * cfg.control_dt_s,
+            rng=np.random.default_rng(0),
+            wind=build_wind_layers(cfg),
+            plant_dt_s=cfg.plant_dt_s,
+            control_dt_s=cfg.control_dt_s,
+        )
+
+
+def run_task(task: RunTask) -> RunOutput:
+    """Fly one (controller, seed) and score it; runs in a worker process."""
+    # Imported here so a worker builds controllers from the same factory as the parent.
+    from hmmpc_offboard.control.factory import build_controller
+    from hmmpc_offboard.evaluation.simulate import simulate
+    from hmmpc_offboard.model import NominalModel
+
+    cfg = task.cfg
+    start = cfg.start(task.variant)
+    plant = task.nominal.scaled(mass=task.mass_scale, inertia=task.inertia_scale)
+    ctrl = build_controller(task.controller, NominalModel.from_params(task.nominal))
+    ref = build_reference(cfg, task.variant)
+    q0 = None
+    if not start.on_ground or start.start_yaw_rad is not None:
+        yaw0 = ref.at(0.0).yaw_rad if start.start_yaw_rad is None else start.start_yaw_rad
+        q0 = quat_from_euler(0.0, 0.0, yaw0)
+    res = simulate(
+        ctrl,
+        plant,
+        ref,
+        duration_s=task.duration_s,
+        rng=np.random.default_rng(task.seed),
+        wind=build_wind_layers(cfg),
+        disturbance=build_disturbance(cfg),
+        plant_dt_s=cfg.plant_dt_s,
+        control_dt_s=cfg.control_dt_s,
+        initial_pos_ned=None if start.pos_ned is None else np.asarray(start.pos_ned, float),
+        initial_q_ned_frd=q0,
+        on_ground=start.on_ground,
+        wall_clock=time.perf_counter,
+    )
+    m = run_metrics(res, plant, scenario_events(cfg), cfg.metrics)
+    m["non_finite_outputs"] = int(getattr(ctrl, "non_finite_count", 0))
+    m["wall_time_s"] = res.wall_time_s
+    m["realtime_factor"] = task.duration_s / res.wall_time_s if res.wall_time_s > 0 else math.nan
+    rr = running_rmse(res.t_s, res.pos_ned - res.ref_pos_ned)
+    if task.csv_path is not None:
+        res.to_csv(task.csv_path)
+    return RunOutput(
+        controller=task.controller,
+        seed=task.seed,
+        metrics=m,
+        rmse_t_s=res.t_s[RMSE_DECIMATE - 1 :: RMSE_DECIMATE].copy(),
+        running_rmse_m=rr[RMSE_DECIMATE - 1 :: RMSE_DECIMATE].copy(),
+        wind_sha256=hashlib.sha256(np.ascontiguousarray(res.wind_ned).tobytes()).hexdigest(),
+        history=res if task.keep_history else None,
+    )
+
+
+def make_tasks(
+    cfg: ScenarioConfig,
+    nominal: VehicleParams,
+    controllers: Sequence[str],
+    seeds: Sequence[int],
+    *,
+    variant: str,
+    mass_scale: float,
+    inertia_scale: float,
+    duration_s: float,
+    csv_dir: Path | None,
+) -> list[RunTask]:
+    """Every (controller, seed), seed-major. The first seed keeps its history (plots) and,
+    with ``csv_dir``, writes it to ``csv_dir/history_<controller>_seed<seed>.csv``."""
+    first = seeds[0]
+    return [
+        RunTask(
+            cfg=cfg,
+            nominal=nominal,
+            controller=c,
+            seed=s,
+            variant=variant,
+            mass_scale=mass_scale,
+            inertia_scale=inertia_scale,
+            duration_s=duration_s,
+            keep_history=(s == first),
+            csv_path=(
+                str(csv_dir / f"history_{c}_seed{s}.csv")
+                if (csv_dir is not None and s == first)
+                else None
+            ),
+        )
+        for s in seeds
+        for c in controllers
+    ]
+
+
+def run_tasks(
+    tasks: Sequence[RunTask],
+    cfg: ScenarioConfig,
+    nominal: VehicleParams,
+    controllers: Sequence[str],
+    *,
+    jobs: int,
+    progress: bool,
+) -> list[RunOutput]:
+    """Run ``tasks`` in order in this process (``jobs == 1`` or a single task) or in a pool of
+    ``jobs`` workers (outputs in completion order), each warmed up first."""
+    from tqdm import tqdm
+
+    outputs: list[RunOutput] = []
+    bar = tqdm(total=len(tasks), desc="compare", unit="run", file=sys.stderr, disable=not progress)
+    try:
+        if jobs == 1 or len(tasks) == 1:
+            warm_up(cfg, nominal, controllers)
+            for task in tasks:
+                outputs.append(run_task(task))
+                bar.update(1)
+        else:
+            with ProcessPoolExecutor(
+                max_workers=min(jobs, len(tasks)),
+                initializer=warm_up,
+                initargs=(cfg, nominal, controllers),
+            ) as pool:
+                futs = [pool.submit(run_task, task) for task in tasks]
+                for fut in as_completed(futs):
+                    r = fut.result()
+                    outputs.append(r)
+                    bar.set_postfix_str(f"{r.controller} seed {r.seed}")
+                    bar.update(1)
+    finally:
+        bar.close()
+    return outputs

@@ -1,0 +1,232 @@
+"""The comparison's scenario file: `ScenarioConfig`, loaded from ``configs/scenarios/*.toml``.
+
+Owns the schema of a scenario (helix, start variants, wind layers, torque pulses, metrics
+settings), its validation and `load_scenario` (a name in ``configs/scenarios`` or a path).
+What a scenario builds from this (reference, wind, disturbance, events) is
+`hmmpc_offboard.evaluation.scenario_build`.
+
+Robustness: ``mass_scale`` / ``inertia_scale`` (arguments of the comparison, not of the
+file) scale the flown plant only; controllers are always designed on the nominal vehicle.
+
+Conventions: NED/FRD, SI units, simulated time in seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+from hmmpc_common.configschema import from_table, load_toml, param
+from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.evaluation.metrics import MetricsConfig
+from hmmpc_offboard.trajectory import Helix
+
+__all__ = [
+    "SCENARIO_DIR",
+    "VARIANTS",
+    "DisturbanceConfig",
+    "DrydenLayerConfig",
+    "GustLayerConfig",
+    "HelixConfig",
+    "PulseConfig",
+    "ScenarioConfig",
+    "StartConfig",
+    "VariantsConfig",
+    "WindLayersConfig",
+    "load_scenario",
+    "scenario_path",
+]
+
+REPO = Path(__file__).resolve().parents[2]
+SCENARIO_DIR = REPO / "configs" / "scenarios"
+VARIANTS = ("clean", "faithful", "faithful_jump")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class HelixConfig:
+    """``[helix]``: see `hmmpc_offboard.trajectory.Helix`."""
+
+    radius_m: float = param(2.0, lo=0.0, hi=1000.0, unit="m")
+    freq_hz: float = param(0.025, lo=0.0, hi=10.0, unit="Hz")
+    alt_start_m: float = param(5.0, lo=0.0, hi=1000.0, unit="m")
+    alt_end_m: float = param(25.0, lo=0.0, hi=1000.0, unit="m")
+    duration_s: float = param(100.0, lo=0.0, lo_open=True, hi=3600.0, unit="s")
+    yaw_from_velocity: bool = param(True)
+
+    def build(self) -> Helix:
+        return Helix(
+            radius_m=self.radius_m,
+            freq_hz=self.freq_hz,
+            alt_start_m=self.alt_start_m,
+            alt_end_m=self.alt_end_m,
+            duration_s=self.duration_s,
+            yaw_from_velocity=self.yaw_from_velocity,
+        )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class StartConfig:
+    """``[variants.<name>]``: where and how the run starts."""
+
+    on_ground: bool = param(False, doc="at rest on the ground, rotors stopped")
+    pos_ned: tuple[float, ...] | None = param(
+        None, lo=-1000.0, hi=1000.0, unit="m", length=3, doc="None: the reference at t = 0"
+    )
+    start_yaw_rad: float | None = param(
+        None, lo=-math.pi, hi=math.pi, unit="rad", doc="None: the reference yaw at t = 0"
+    )
+    takeoff_s: float = param(0.0, lo=0.0, hi=600.0, unit="s", doc="0: the helix from t = 0")
+
+    def validate(self) -> None:
+        if self.takeoff_s > 0.0 and self.pos_ned is None:
+            raise ConfigError(f"takeoff_s = {self.takeoff_s!r}: needs pos_ned (the start)")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class VariantsConfig:
+    """``[variants]``: the two start variants of PAPER-NOTES section 6."""
+
+    clean: StartConfig = dataclasses.field(default_factory=StartConfig)
+    faithful: StartConfig = dataclasses.field(default_factory=StartConfig)
+    # The paper's probable set-up: on the ground, the reference jumps to the helix at t = 0.
+    faithful_jump: StartConfig = dataclasses.field(default_factory=StartConfig)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DrydenLayerConfig:
+    """``[wind.dryden]``: fixed-parameter Dryden layer (fixed so the wind is the same for
+    every controller)."""
+
+    enabled: bool = param(True)
+    w20_m_s: float = param(lo=0.0, hi=60.0, unit="m/s")
+    altitude_m: float = param(lo=0.0, hi=304.8, unit="m")
+    airspeed_m_s: float = param(lo=0.0, lo_open=True, hi=200.0, unit="m/s")
+    dt_s: float = param(0.01, lo=0.0, lo_open=True, hi=1.0, unit="s")
+    direction_from_deg: float = param(0.0, lo=-360.0, hi=360.0, unit="deg")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class GustLayerConfig:
+    """``[[wind.gusts]]``: a full 1-cosine gust timed by its peak."""
+
+    enabled: bool = param(True)
+    t_peak_s: float = param(lo=0.0, hi=3600.0, unit="s")
+    peak_m_s: float = param(lo=0.0, hi=60.0, unit="m/s")
+    rise_time_s: float = param(lo=0.0, lo_open=True, hi=600.0, unit="s")
+    direction_ned: tuple[float, ...] = param(lo=-1e3, hi=1e3, length=3)
+
+    @property
+    def t_start_s(self) -> float:
+        return self.t_peak_s - self.rise_time_s
+
+    def validate(self) -> None:
+        if self.t_start_s < 0.0:
+            raise ConfigError(
+                f"t_peak_s = {self.t_peak_s!r}: must be >= rise_time_s = {self.rise_time_s!r}"
+                " (the gust would start before the run)"
+            )
+        if not any(self.direction_ned):
+            raise ConfigError(f"direction_ned = {list(self.direction_ned)!r}: must be non-zero")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class WindLayersConfig:
+    """``[wind]``: each layer switchable with ``enabled``."""
+
+    dryden: DrydenLayerConfig | None = dataclasses.field(default=None)
+    gusts: tuple[GustLayerConfig, ...] = param(())
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PulseConfig:
+    """``[[disturbance.pulses]]``: a rectangular body-torque pulse."""
+
+    enabled: bool = param(True)
+    t_start_s: float = param(lo=0.0, hi=3600.0, unit="s")
+    duration_s: float = param(lo=0.0, lo_open=True, hi=600.0, unit="s")
+    tau_frd_nm: tuple[float, ...] = param(lo=-100.0, hi=100.0, unit="N m", length=3)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DisturbanceConfig:
+    """``[disturbance]``: torque pulses, switchable as a whole and one by one."""
+
+    enabled: bool = param(True)
+    pulses: tuple[PulseConfig, ...] = param(())
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ScenarioConfig:
+    """A comparison scenario file (``configs/scenarios/paper.toml`` documents each key)."""
+
+    name: str = param("paper")
+    vehicle: str = param(doc="vehicle TOML, relative to the repository root (or absolute)")
+    duration_s: float = param(100.0, lo=0.0, lo_open=True, hi=3600.0, unit="s")
+    plant_dt_s: float = param(0.001, lo=1e-5, hi=0.1, unit="s")
+    control_dt_s: float = param(0.004, lo=1e-5, hi=0.1, unit="s")
+    variant: str = param("clean", choices=VARIANTS)
+    helix: HelixConfig = dataclasses.field(default_factory=HelixConfig)
+    variants: VariantsConfig = dataclasses.field(default_factory=VariantsConfig)
+    wind: WindLayersConfig = dataclasses.field(default_factory=WindLayersConfig)
+    disturbance: DisturbanceConfig = dataclasses.field(default_factory=DisturbanceConfig)
+    metrics: MetricsConfig = dataclasses.field(default_factory=MetricsConfig)
+    source: str = param("", doc="file it was loaded from (set by load_scenario)")
+
+    def validate(self) -> None:
+        ratio = self.control_dt_s / self.plant_dt_s
+        if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError(
+                f"control_dt_s = {self.control_dt_s!r}: must be an integer multiple of "
+                f"plant_dt_s = {self.plant_dt_s!r}"
+            )
+        for name in VARIANTS:
+            start: StartConfig = getattr(self.variants, name)
+            if start.takeoff_s >= self.duration_s:
+                raise ConfigError(
+                    f"variants.{name}.takeoff_s = {start.takeoff_s!r}: must be below "
+                    f"duration_s = {self.duration_s!r}"
+                )
+
+    def start(self, variant: str | None = None) -> StartConfig:
+        v = self.variant if variant is None else variant
+        if v not in VARIANTS:
+            raise ConfigError(f"variant = {v!r}: allowed {', '.join(VARIANTS)}")
+        return getattr(self.variants, v)
+
+    def vehicle_path(self) -> Path:
+        """The vehicle file: absolute, else relative to the repository root, else to the
+        scenario file's folder."""
+        p = Path(self.vehicle)
+        if p.is_absolute():
+            return p
+        if (REPO / p).exists() or not self.source:
+            return REPO / p
+        return Path(self.source).parent / p
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    """A scenario name in ``configs/scenarios`` or a path to a TOML file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.exists():
+            raise ConfigError(f"scenario {str(p)!r}: file not found")
+        return p
+    cand = SCENARIO_DIR / f"{name_or_path}.toml"
+    if not cand.exists():
+        known = sorted(f.stem for f in SCENARIO_DIR.glob("*.toml"))
+        raise ConfigError(
+            f"scenario = {str(name_or_path)!r}: no such file or name; known: {', '.join(known)}"
+        )
+    return cand
+
+
+def load_scenario(name_or_path: str | Path = "paper") -> ScenarioConfig:
+    """Load and validate a scenario; errors name the file and the key."""
+    path = scenario_path(name_or_path)
+    table = load_toml(path)
+    table.setdefault("source", str(path))
+    try:
+        return from_table(ScenarioConfig, table)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
