@@ -28,7 +28,7 @@ from typing import Literal
 
 from hmmpc_offboard.errors import ConfigError
 
-__all__ = ["ACCEPTED_FORMS", "ConnectionSpec", "parse_connection"]
+__all__ = ["ACCEPTED_FORMS", "ConnectionSpec", "parse_client_connection"]
 
 Kind = Literal["udpin", "udpout", "tcpout", "tcpin", "serial"]
 
@@ -111,7 +111,7 @@ _MAVSDK = re.compile(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial|serial_flowcon
 _PYMAV = re.compile(r"^(udpin|udpout|udp|tcpin|tcp):(.*)$")
 
 
-def parse_connection(text: str, *, baud: int | None = None) -> ConnectionSpec:
+def parse_client_connection(text: str, *, baud: int | None = None) -> ConnectionSpec:
     """Parse a connection string in either grammar (see the module table).
 
     ``baud`` applies to a bare serial device path. Raises `ConfigError` listing the accepted

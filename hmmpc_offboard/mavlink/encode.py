@@ -7,7 +7,7 @@ Owns the setpoint -> wire map (``shared/MAVLINK.md``, "SET_ATTITUDE_TARGET"):
   ArduCopter rejects partial rate masks), q = identity (ArduCopter checks the quaternion is
   unit length even when it is ignored);
 - `AttitudeSetpoint` -> type_mask 7 (rates ignored), the unit quaternion LOCAL_NED -> BODY_FRD;
-- thrust: newtons -> 0..1 through a `ThrustMap`, or, for ArduCopter without GUID_OPTIONS
+- thrust: newtons -> 0..1 through a `HoverThrustMap`, or, for ArduCopter without GUID_OPTIONS
   bit 3, a climb-rate command ``0.5 + v_up / (2 v_max)`` (its documented semantics), which
   the caller must have chosen knowingly.
 
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hmmpc_offboard.mavlink.profiles import MASK_ATTITUDE_THRUST, MASK_RATES_THRUST
-from hmmpc_offboard.mavlink.thrust import ThrustMap
+from hmmpc_offboard.mavlink.thrust import HoverThrustMap
 from hmmpc_offboard.types import AttitudeSetpoint, RateSetpoint
 
 __all__ = ["AttitudeTarget", "climb_rate_thrust", "encode_setpoint", "level_hover_target"]
@@ -67,7 +67,7 @@ def climb_rate_thrust(climb_up_m_s: float, speed_up_m_s: float, speed_down_m_s: 
 
 def encode_setpoint(
     sp: RateSetpoint | AttitudeSetpoint,
-    thrust_map: ThrustMap,
+    thrust_map: HoverThrustMap,
     *,
     thrust_override: float | None = None,
 ) -> AttitudeTarget:

@@ -4,7 +4,7 @@ Owns one MAVLink 2 conversation with one autopilot:
 
 - a `Transport` moves bytes: `MavutilTransport` (pymavlink's UDP / TCP / serial files, from
   a `ConnectionSpec`) or `MemoryTransport` (an in-process byte queue pair: the "simulated
-  MAVLink link" the socket-free tests use). The `Link` owns its own pymavlink ``MAVLink``
+  MAVLink link" the socket-free tests use). The `ClientLink` owns its own pymavlink ``MAVLink``
   object for framing, parsing and signing on top of either, so both behave identically;
 - our HEARTBEAT at 1 Hz (GCS type by default, so PX4 with NAV_DLL_ACT > 0 still arms),
   sent only once the transport has a peer (on udpin the autopilot speaks first);
@@ -59,7 +59,7 @@ from hmmpc_offboard.mavlink.encode import AttitudeTarget
 from hmmpc_offboard.mavlink.profiles import AutopilotProfile, make_profile
 
 __all__ = [
-    "Link",
+    "ClientLink",
     "MavutilTransport",
     "MemoryTransport",
     "PendingCommand",
@@ -247,7 +247,7 @@ class LinkStats:
     rx_bytes: int = 0
 
 
-class Link:
+class ClientLink:
     """One MAVLink 2 conversation with one autopilot over a `Transport`.
 
     Call `poll` often (it returns the decoded messages from the target autopilot) and
@@ -565,6 +565,6 @@ class Link:
         return self.wall() - self.heartbeat_wall
 
 
-def open_link(spec: ConnectionSpec, **kwargs: Any) -> Link:
-    """A `Link` over pymavlink's transport for ``spec``."""
-    return Link(MavutilTransport(spec), **kwargs)
+def open_link(spec: ConnectionSpec, **kwargs: Any) -> ClientLink:
+    """A `ClientLink` over pymavlink's transport for ``spec``."""
+    return ClientLink(MavutilTransport(spec), **kwargs)

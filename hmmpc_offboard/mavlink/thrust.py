@@ -3,7 +3,7 @@
 Owns the map and its online refinement. This is the most reported failure of public
 offboard controllers (steady altitude errors, "flies away upward"), so it is explicit:
 
-- `ThrustMap`: ``u = u_hover * T / T_hover``, clamped to ``[u_min, u_max]``. PX4's own
+- `HoverThrustMap`: ``u = u_hover * T / T_hover``, clamped to ``[u_min, u_max]``. PX4's own
   multicopter position controller uses the same linear map around MPC_THR_HOVER (its
   THR_MDL_FAC curve sits *below* the normalised thrust, inside the mixer), and ArduPilot
   with GUID_OPTIONS bit 3 treats thrust the same way around MOT_THST_HOVER. ``T_hover`` is
@@ -23,11 +23,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["HoverThrustEstimator", "ThrustMap"]
+__all__ = ["HoverThrustEstimator", "HoverThrustMap"]
 
 
 @dataclass
-class ThrustMap:
+class HoverThrustMap:
     """Linear newtons -> normalised thrust through the hover point."""
 
     hover_thrust_n: float

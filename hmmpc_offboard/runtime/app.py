@@ -1,7 +1,7 @@
 """What ``hmmpc fly`` does, apart from argument parsing.
 
 Owns the one assembly of a flight from user inputs (connection string, vehicle, controller
-config, mission) for both backends: the pymavlink `Link` + `Runner` here, the MAVSDK link +
+config, mission) for both backends: the pymavlink `ClientLink` + `Runner` here, the MAVSDK link +
 flight from `mavsdk_flight.prepare_mavsdk` (which takes the same `assembly.FlightParts`);
 Ctrl-C handling (first: land, second: hold and exit) and live progress lines. Product
 code: it imports nothing of `sim_bridge` (the demo, which starts the bundled SITL, is
@@ -22,7 +22,7 @@ from typing import Any, TextIO
 
 from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.errors import ConfigError
-from hmmpc_offboard.mavlink.connection import parse_connection
+from hmmpc_offboard.mavlink.connection import parse_client_connection
 from hmmpc_offboard.runtime.assembly import FlightParts, PreparedFlight, flight_log
 from hmmpc_offboard.runtime.config import RunnerConfig, load_runner_config
 from hmmpc_offboard.runtime.missions import Mission, load_mission
@@ -128,7 +128,7 @@ def _fly(
 
     if opts.backend not in BACKENDS:
         raise ConfigError(f"--backend {opts.backend}: allowed {', '.join(BACKENDS)}")
-    spec = parse_connection(opts.connect, baud=opts.baud)
+    spec = parse_client_connection(opts.connect, baud=opts.baud)
     model = NominalModel.from_params(load_vehicle(opts.vehicle))
     cfg = _runner_config(opts.controller)
     parts = FlightParts(

@@ -7,7 +7,7 @@ MAVSDK calls (a mode request for OFFBOARD is Offboard.start(); any other mode is
 Offboard.stop() first, then Action.land / return_to_launch / hold; commands run one at a
 time as tasks, their results fed back as the sequence's ACKs), around the same pieces the
 pymavlink `Runner` uses: `StateEstimator`, the
-`Cascade` from `build_controller`, `encode_setpoint` + `ThrustMap` +
+`Cascade` from `build_controller`, `encode_setpoint` + `HoverThrustMap` +
 `HoverThrustEstimator`, `Mission` / `Transition`, `TickGrid`, `FlightLog` with the runner's
 `LOG_COLUMNS` and `Phase` codes, and `RunResult`; what does not depend on the link
 (controller health, limits, references, schedule, result, log rows) is the base class

@@ -1,4 +1,4 @@
-"""The offboard runner: fly a controller over a MAVLink `Link`, safely.
+"""The offboard runner: fly a controller over a MAVLink `ClientLink`, safely.
 
 Owns the flight state machine and every watchdog around the pure controller::
 
@@ -59,7 +59,7 @@ from hmmpc_offboard.mavlink.decode import (
     StatusText,
 )
 from hmmpc_offboard.mavlink.encode import AttitudeTarget, climb_rate_thrust, encode_setpoint
-from hmmpc_offboard.mavlink.link import Link, PendingCommand
+from hmmpc_offboard.mavlink.link import ClientLink, PendingCommand
 from hmmpc_offboard.mavlink.profiles import (
     GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST,
     MASK_RATES_THRUST,
@@ -116,7 +116,7 @@ class Runner(FlightSupervisor):
 
     Parameters
     ----------
-    link : an open `Link` (socket or in-memory).
+    link : an open `ClientLink` (socket or in-memory).
     model : the controller's nominal vehicle model.
     mission : what to fly after take-off.
     config : controller, rates, limits, failsafes, geofence.
@@ -130,7 +130,7 @@ class Runner(FlightSupervisor):
 
     def __init__(
         self,
-        link: Link,
+        link: ClientLink,
         model: NominalModel,
         mission: Mission,
         config: RunnerConfig | None = None,

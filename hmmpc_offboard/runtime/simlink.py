@@ -18,7 +18,7 @@ from dataclasses import replace
 from typing import Any
 
 from hmmpc_common.vehicle import VehicleParams
-from hmmpc_offboard.mavlink.link import Link, MemoryTransport, memory_pair
+from hmmpc_offboard.mavlink.link import ClientLink, MemoryTransport, memory_pair
 from sim_bridge.bridge import BridgeConfig, SimCore
 from sim_bridge.link import BridgeTransport as BridgeLink
 from sim_bridge.link import Endpoint
@@ -109,5 +109,7 @@ class InProcessSitl:
             for h in self.hooks:
                 h(self)
 
-    def make_link(self, **kwargs: Any) -> Link:
-        return Link(self.client_end, wall=self.wall, unix_time=lambda: 1.7e9 + self.t_s, **kwargs)
+    def make_link(self, **kwargs: Any) -> ClientLink:
+        return ClientLink(
+            self.client_end, wall=self.wall, unix_time=lambda: 1.7e9 + self.t_s, **kwargs
+        )

@@ -37,7 +37,7 @@ from hmmpc_offboard.estimation import EstimatorConfig, StateEstimator, Telemetry
 from hmmpc_offboard.frames import euler_from_quat
 from hmmpc_offboard.mavlink.decode import IN_AIR, ON_GROUND
 from hmmpc_offboard.mavlink.encode import AttitudeTarget, level_hover_target
-from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, ThrustMap
+from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, HoverThrustMap
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.clock import RunnerClock, TickGrid
 from hmmpc_offboard.runtime.config import RunnerConfig
@@ -145,7 +145,7 @@ class FlightSupervisor(ABC):
         self.phase = Phase.SETUP
         self.result: RunResult | None = None
         self.events: list[tuple[float, str]] = []
-        self.thrust_map = ThrustMap(model.hover_thrust_n, 0.5)
+        self.thrust_map = HoverThrustMap(model.hover_thrust_n, 0.5)
         self.hte: HoverThrustEstimator | None = None
         self.climb_rate_mode = False  # ArduCopter's climb-rate thrust (pymavlink only)
         self.ctrl: Cascade | None = None

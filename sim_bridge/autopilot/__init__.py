@@ -33,7 +33,7 @@ per-axis torque authority. A simple cascaded position / velocity controller serv
 TAKEOFF, LAND, RTL, ArduPilot's climb-rate thrust and SET_POSITION_TARGET_LOCAL_NED.
 
 Conventions: NED / FRD, quaternion [w, x, y, z] body -> world, SI units inside. Normalised
-thrust u in [0, 1] maps to newtons through `ThrustMap` (PX4's THR_MDL_FAC curve); the hover
+thrust u in [0, 1] maps to newtons through `ThrustCurve` (PX4's THR_MDL_FAC curve); the hover
 parameters MPC_THR_HOVER / MOT_THST_HOVER are initialised from the vehicle so that a client
 seeding its thrust map from them starts right.
 """
@@ -112,7 +112,7 @@ from sim_bridge.autopilot.constants import (
     SEV_WARNING,
     VEL_IGNORE,
 )
-from sim_bridge.autopilot.loops import AttitudeControl, RateControl, RateController, ThrustMap
+from sim_bridge.autopilot.loops import AttitudeControl, RateControl, RateController, ThrustCurve
 from sim_bridge.autopilot.modes import (
     PX4_MAIN_ACRO,
     PX4_MAIN_ALTCTL,
@@ -228,7 +228,7 @@ __all__ = [
     "RateControl",
     "RateController",
     "SetpointVerdict",
-    "ThrustMap",
+    "ThrustCurve",
     "make_autopilot",
     "px4_custom_mode",
 ]

@@ -49,7 +49,7 @@ from sim_bridge.autopilot.constants import (
     SEV_INFO,
     SEV_WARNING,
 )
-from sim_bridge.autopilot.loops import RateControl, ThrustMap
+from sim_bridge.autopilot.loops import RateControl, ThrustCurve
 from sim_bridge.autopilot.modes import CopterMode
 from sim_bridge.autopilot.params import ParamStore, _ardupilot_params
 from sim_bridge.autopilot.px4 import _MAX_RATE_SP_RAD_S
@@ -115,7 +115,7 @@ class ArduCopterAutopilot(Autopilot):
 
     def _apply_params(self) -> None:
         p = self.params
-        self.thrust_map = ThrustMap(self.vehicle.max_thrust_n, max(0.0, p["MOT_THST_EXPO"]))
+        self.thrust_map = ThrustCurve(self.vehicle.max_thrust_n, max(0.0, p["MOT_THST_EXPO"]))
         self.att_ctrl.gain = np.array([p["ATC_ANG_RLL_P"], p["ATC_ANG_PIT_P"], p["ATC_ANG_YAW_P"]])
         self.att_ctrl.yaw_weight = 1.0
         rc = self.rate_ctrl
@@ -259,7 +259,7 @@ class ArduCopterAutopilot(Autopilot):
             if not -1.0 <= thrust <= 1.0:
                 return SetpointVerdict.INVALID, f"thrust {thrust!r} out of [-1, 1]"
             sp.kind = "attitude" if sp.q_d is not None else "rates"
-            sp.thrust_n = self.thrust_map.to_newton(max(0.0, thrust))
+            sp.thrust_n = self.thrust_map.to_newtons(max(0.0, thrust))
         else:
             if not -1.0 <= thrust <= 1.0:
                 return SetpointVerdict.INVALID, f"thrust {thrust!r} out of range"

@@ -54,7 +54,7 @@ from sim_bridge.autopilot.loops import (
     AttitudeControl,
     RateControl,
     RateController,
-    ThrustMap,
+    ThrustCurve,
     _PositionControl,
 )
 from sim_bridge.autopilot.params import ParamStore
@@ -184,7 +184,7 @@ class Autopilot:
         self.mixer = mixer
         self.boot_time_s = boot_time_s
         self.params = self._make_params()
-        self.thrust_map = ThrustMap(vehicle.max_thrust_n)
+        self.thrust_map = ThrustCurve(vehicle.max_thrust_n)
         self.att_ctrl = AttitudeControl()
         self.rate_ctrl: RateController = rate_controller or RateControl()
         self.pos_ctrl = _PositionControl()
@@ -486,7 +486,7 @@ class Autopilot:
         u = np.where(uncontrolled, 0.0, u)
         tau = u * self.tau_max
         rates_tm = np.where(uncontrolled, 0.0, rate_sp)
-        self._att_target = (mask, q_d, rates_tm, self.thrust_map.to_normalised(thrust_n))
+        self._att_target = (mask, q_d, rates_tm, self.thrust_map.to_norm(thrust_n))
         return self.mixer.allocate(thrust_n, tau)
 
     def _vmax_xy(self) -> float:

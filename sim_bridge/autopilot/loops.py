@@ -1,6 +1,6 @@
 """The emulated autopilot's inner loops: PX4's quaternion attitude P (`AttitudeControl`), its
 rate PID (`RateControl`), a cascaded position / velocity controller for the automatic modes
-and SET_POSITION_TARGET, and the normalised-thrust map (`ThrustMap`, PX4's THR_MDL_FAC curve).
+and SET_POSITION_TARGET, and the normalised-thrust map (`ThrustCurve`, PX4's THR_MDL_FAC curve).
 Pure; NED / FRD, quaternion [w, x, y, z] body -> world, SI units.
 """
 
@@ -38,7 +38,7 @@ def _quat_from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 # --- thrust normalisation -------------------------------------------------------------------------
 
 
-class ThrustMap:
+class ThrustCurve:
     """Normalised collective thrust u in [0, 1] <-> newtons.
 
     PX4's thrust model: relative thrust = (1 - f) u + f u^2 of the vehicle's maximum
@@ -49,12 +49,12 @@ class ThrustMap:
         self.max_thrust_n = max_thrust_n
         self.factor = factor
 
-    def to_newton(self, u: float) -> float:
+    def to_newtons(self, u: float) -> float:
         u = min(max(u, 0.0), 1.0)
         f = self.factor
         return ((1.0 - f) * u + f * u * u) * self.max_thrust_n
 
-    def to_normalised(self, thrust_n: float) -> float:
+    def to_norm(self, thrust_n: float) -> float:
         rel = min(max(thrust_n / self.max_thrust_n, 0.0), 1.0)
         f = self.factor
         if f < 1e-9:

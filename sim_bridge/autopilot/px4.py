@@ -54,7 +54,7 @@ from sim_bridge.autopilot.constants import (
     SEV_INFO,
     SEV_WARNING,
 )
-from sim_bridge.autopilot.loops import RateControl, ThrustMap
+from sim_bridge.autopilot.loops import RateControl, ThrustCurve
 from sim_bridge.autopilot.modes import (
     PX4_MAIN_ACRO,
     PX4_MAIN_ALTCTL,
@@ -123,7 +123,7 @@ class Px4Autopilot(Autopilot):
 
     def _apply_params(self) -> None:
         p = self.params
-        self.thrust_map = ThrustMap(self.vehicle.max_thrust_n, p["THR_MDL_FAC"])
+        self.thrust_map = ThrustCurve(self.vehicle.max_thrust_n, p["THR_MDL_FAC"])
         self.att_ctrl.gain = np.array([p["MC_ROLL_P"], p["MC_PITCH_P"], p["MC_YAW_P"]])
         self.att_ctrl.yaw_weight = p["MC_YAW_WEIGHT"]
         self.att_ctrl.rate_limit = np.deg2rad(
@@ -347,11 +347,11 @@ class Px4Autopilot(Autopilot):
                 if not self._finite(*tb) or max(abs(v) for v in tb) > 1.0:
                     return SetpointVerdict.INVALID, "thrust_body out of [-1, 1]"
                 # Multicopter: only the body-z component produces collective thrust.
-                sp.thrust_n = self.thrust_map.to_newton(max(0.0, -tb[2]))
+                sp.thrust_n = self.thrust_map.to_newtons(max(0.0, -tb[2]))
             elif not throttle_ignore:
                 if not self._finite(thrust) or not 0.0 <= thrust <= 1.0:
                     return SetpointVerdict.INVALID, f"thrust {thrust!r} out of [0, 1]"
-                sp.thrust_n = self.thrust_map.to_newton(thrust)
+                sp.thrust_n = self.thrust_map.to_newtons(thrust)
             else:
                 sp.thrust_n = 0.0  # mask 64 without 32 leaves thrust_body zero
         else:
@@ -371,7 +371,7 @@ class Px4Autopilot(Autopilot):
             if not throttle_ignore:
                 if not self._finite(thrust) or not 0.0 <= thrust <= 1.0:
                     return SetpointVerdict.INVALID, f"thrust {thrust!r} out of [0, 1]"
-                sp.thrust_n = self.thrust_map.to_newton(thrust)
+                sp.thrust_n = self.thrust_map.to_newtons(thrust)
             else:
                 sp.thrust_n = 0.0
         self.setpoint = sp

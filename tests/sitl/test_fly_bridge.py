@@ -1,4 +1,4 @@
-"""End to end over loopback UDP: `Runner` + pymavlink `Link` against the bundled bridge.
+"""End to end over loopback UDP: `Runner` + pymavlink `ClientLink` against the bundled bridge.
 
 The bridge runs in lockstep on its own thread with PX4 SITL's port layout (it speaks first
 to our udpin port); the client's transport advances it instead of sleeping and the runner's
@@ -23,8 +23,8 @@ from pymavlink import mavutil
 from sitl_helpers import LockstepUdpTransport, free_port
 
 from hmmpc_common.vehicle import load_vehicle
-from hmmpc_offboard.mavlink.connection import parse_connection
-from hmmpc_offboard.mavlink.link import Link
+from hmmpc_offboard.mavlink.connection import parse_client_connection
+from hmmpc_offboard.mavlink.link import ClientLink
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import Geofence, LimitsConfig, RunnerConfig
 from hmmpc_offboard.runtime.missions import Mission
@@ -95,10 +95,10 @@ class Rig:
 
     def link(self, **kw):
         # Open our udpin port before the bridge starts: the autopilot speaks first.
-        spec = parse_connection(f"udpin://127.0.0.1:{self.client_port}")
+        spec = parse_client_connection(f"udpin://127.0.0.1:{self.client_port}")
         pump = self.relay.pump if self.relay else None
         transport = LockstepUdpTransport(spec, self.bridge, pump=pump)
-        link = Link(transport, wall=self.sim_time, **kw)
+        link = ClientLink(transport, wall=self.sim_time, **kw)
         self.bridge.start()
         return link
 

@@ -31,8 +31,8 @@ from test_hostile_autopilot import (
 )
 from test_runtime_fakeap import PX4_HOLD, Script
 
-from hmmpc_offboard.mavlink.connection import parse_connection
-from hmmpc_offboard.mavlink.link import Link, MavutilTransport
+from hmmpc_offboard.mavlink.connection import parse_client_connection
+from hmmpc_offboard.mavlink.link import ClientLink, MavutilTransport
 from hmmpc_offboard.runtime.runner import Runner
 
 
@@ -69,10 +69,10 @@ class _Lockstep(MavutilTransport):
 
 def fly_udp(ap: HostileAutopilot, t_max: float = 120.0):
     port = free_port()
-    spec = parse_connection(f"udpin://127.0.0.1:{port}")
+    spec = parse_client_connection(f"udpin://127.0.0.1:{port}")
     transport = _Lockstep(spec, ap)  # bound before the fake speaks
     ap.ap_end = _UdpEnd(port)
-    link = Link(transport, wall=ap.wall)
+    link = ClientLink(transport, wall=ap.wall)
     try:
         runner = Runner(link, MODEL, HOVER, CFG, wall=ap.wall)
         runner.setup()

@@ -212,7 +212,7 @@ def test_px4_thrust_body_extension_is_read_from_the_wire(px4):
     c.run(0.05)
     sp = bridge.autopilot.setpoint
     assert sp is not None and sp.kind == "attitude"
-    assert sp.thrust_n == pytest.approx(bridge.autopilot.thrust_map.to_newton(0.6), rel=1e-6)
+    assert sp.thrust_n == pytest.approx(bridge.autopilot.thrust_map.to_newtons(0.6), rel=1e-6)
 
 
 def test_arming_refusal_is_an_event_pair_and_a_chunked_text_only_a_gcs_gets(px4):

@@ -27,7 +27,7 @@ from sim_bridge.autopilot import (
     ParamStore,
     Px4Mode,
     SetpointVerdict,
-    ThrustMap,
+    ThrustCurve,
     px4_custom_mode,
 )
 from sim_bridge.bridge import BridgeConfig, SimCore
@@ -71,11 +71,11 @@ def stream(core: SimCore, seconds: float, thrust: float, mask: int = 128, hz: fl
 
 
 def test_thrust_map_round_trip_and_curve():
-    tm = ThrustMap(40.0, factor=0.3)
+    tm = ThrustCurve(40.0, factor=0.3)
     for u in (0.0, 0.2, 0.5, 0.9, 1.0):
-        assert tm.to_normalised(tm.to_newton(u)) == pytest.approx(u, abs=1e-12)
-    assert tm.to_newton(0.5) == pytest.approx((0.7 * 0.5 + 0.3 * 0.25) * 40.0)
-    assert ThrustMap(40.0).to_newton(0.25) == pytest.approx(10.0)
+        assert tm.to_norm(tm.to_newtons(u)) == pytest.approx(u, abs=1e-12)
+    assert tm.to_newtons(0.5) == pytest.approx((0.7 * 0.5 + 0.3 * 0.25) * 40.0)
+    assert ThrustCurve(40.0).to_newtons(0.25) == pytest.approx(10.0)
 
 
 def test_hover_param_matches_vehicle(x500):
@@ -166,7 +166,7 @@ def test_px4_throttle_ignore_without_thrust_body_leaves_thrust_zero(x500):
     ap.set_attitude_target(1.0, 7 | 64, Q_LEVEL, (0, 0, 0), 0.9)
     assert ap.setpoint.thrust_n == 0.0
     ap.set_attitude_target(1.0, 7 | 32, Q_LEVEL, (0, 0, 0), 0.9, thrust_body=(0.0, 0.0, -0.5))
-    assert ap.setpoint.thrust_n == pytest.approx(ap.thrust_map.to_newton(0.5))
+    assert ap.setpoint.thrust_n == pytest.approx(ap.thrust_map.to_newtons(0.5))
 
 
 @pytest.mark.parametrize(
@@ -380,7 +380,7 @@ def test_ardupilot_guid_options_bit3_makes_thrust_real(x500):
     assert ap.params.set("GUID_OPTIONS", 8)
     ap.set_attitude_target(core.t_s, 7, Q_LEVEL, (0, 0, 0), 0.8)
     assert ap.setpoint.climb_rate is None
-    assert ap.setpoint.thrust_n == pytest.approx(ap.thrust_map.to_newton(0.8))
+    assert ap.setpoint.thrust_n == pytest.approx(ap.thrust_map.to_newtons(0.8))
 
 
 def test_ardupilot_guid_timeout_levels_and_holds_altitude_in_guided(x500):

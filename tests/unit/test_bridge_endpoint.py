@@ -14,9 +14,12 @@ from pymavlink.dialects.v20 import common as ml
 
 from hmmpc_common.errors import ConfigError
 from sim_bridge.clock import LockstepClock, ScaledClock
-from sim_bridge.link import Framer as _Framer
-from sim_bridge.link import encode_set_attitude_target, load_signing_key
-from sim_bridge.link import parse_bridge_connection as parse_connection
+from sim_bridge.link import (
+    Framer,
+    encode_set_attitude_target,
+    load_signing_key,
+    parse_bridge_connection,
+)
 
 
 @pytest.mark.parametrize(
@@ -34,29 +37,29 @@ from sim_bridge.link import parse_bridge_connection as parse_connection
     ],
 )
 def test_connection_strings_both_grammars(text, kind, host, port):
-    spec = parse_connection(text)
+    spec = parse_bridge_connection(text)
     assert (spec.kind, spec.host, spec.port) == (kind, host, port)
     # Round trip through both grammars.
-    assert parse_connection(spec.as_pymavlink()) == spec
-    assert parse_connection(spec.as_mavsdk()) == spec
+    assert parse_bridge_connection(spec.as_pymavlink()) == spec
+    assert parse_bridge_connection(spec.as_mavsdk()) == spec
 
 
 def test_serial_connection_strings():
-    assert parse_connection("serial:///dev/ttyACM0:57600").device == "/dev/ttyACM0"
-    spec = parse_connection("/dev/ttyUSB0,921600")
+    assert parse_bridge_connection("serial:///dev/ttyACM0:57600").device == "/dev/ttyACM0"
+    spec = parse_bridge_connection("/dev/ttyUSB0,921600")
     assert (spec.kind, spec.device, spec.baud) == ("serial", "/dev/ttyUSB0", 921600)
-    assert parse_connection(spec.as_mavsdk()) == spec
+    assert parse_bridge_connection(spec.as_mavsdk()) == spec
 
 
 @pytest.mark.parametrize("bad", ["udpin:host", "foo://x:1", "udpin:1.2.3.4:99999", "nonsense"])
 def test_bad_connection_strings_raise_config_error(bad):
     with pytest.raises(ConfigError):
-        parse_connection(bad)
+        parse_bridge_connection(bad)
 
 
-def _framer() -> tuple[_Framer, Counter]:
+def _framer() -> tuple[Framer, Counter]:
     drops: Counter = Counter()
-    return _Framer({m: c.crc_extra for m, c in ml.mavlink_map.items()}, drops), drops
+    return Framer({m: c.crc_extra for m, c in ml.mavlink_map.items()}, drops), drops
 
 
 def test_framer_counts_garbage_crc_truncation_and_finds_frames():

@@ -20,8 +20,7 @@ from pymavlink.dialects.v20 import common as ml
 
 from hmmpc_common.vehicle import load_vehicle
 from sim_bridge.bridge import BridgeConfig, SimCore
-from sim_bridge.link import HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG, Endpoint
-from sim_bridge.link import BridgeTransport as Link
+from sim_bridge.link import HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG, BridgeTransport, Endpoint
 from sim_bridge.sensors import SensorConfig
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -29,7 +28,7 @@ X500 = load_vehicle(ROOT / "configs/vehicles/x500.toml")
 HIL = 115
 
 
-class MemLink(Link):
+class MemLink(BridgeTransport):
     name = "mem"
 
     def __init__(self) -> None:

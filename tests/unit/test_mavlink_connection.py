@@ -5,7 +5,11 @@ from __future__ import annotations
 import pytest
 
 from hmmpc_offboard.errors import ConfigError
-from hmmpc_offboard.mavlink.connection import ACCEPTED_FORMS, ConnectionSpec, parse_connection
+from hmmpc_offboard.mavlink.connection import (
+    ACCEPTED_FORMS,
+    ConnectionSpec,
+    parse_client_connection,
+)
 
 # (typed by the user, kind, host, port, device, baud, pymavlink form, MAVSDK form)
 ROWS = [
@@ -44,25 +48,25 @@ ROWS = [
 
 @pytest.mark.parametrize(("text", "kind", "host", "port", "dev", "pym", "sdk"), ROWS)
 def test_every_row_parses_and_emits_both_grammars(text, kind, host, port, dev, pym, sdk):
-    spec = parse_connection(text)
+    spec = parse_client_connection(text)
     assert (spec.kind, spec.host, spec.port, spec.device) == (kind, host, port, dev)
     assert spec.to_pymavlink() == pym
     assert spec.to_mavsdk() == sdk
     # Both emitted forms parse back to the same spec (round trip through either backend).
-    assert parse_connection(pym) == spec
-    assert parse_connection(sdk) == spec
+    assert parse_client_connection(pym) == spec
+    assert parse_client_connection(sdk) == spec
 
 
 def test_bare_serial_path_takes_the_baud_argument():
-    spec = parse_connection("/dev/ttyACM0", baud=921600)
+    spec = parse_client_connection("/dev/ttyACM0", baud=921600)
     assert spec == ConnectionSpec("serial", device="/dev/ttyACM0", baud=921600)
     assert spec.to_mavsdk() == "serial:///dev/ttyACM0:921600"
 
 
 def test_listening_kinds_wait_for_the_autopilot_to_speak_first():
-    assert parse_connection("udpin://0.0.0.0:14540").listens
-    assert parse_connection("tcpin:0.0.0.0:5760").listens
-    assert not parse_connection("udpout:127.0.0.1:14580").listens
+    assert parse_client_connection("udpin://0.0.0.0:14540").listens
+    assert parse_client_connection("tcpin:0.0.0.0:5760").listens
+    assert not parse_client_connection("udpout:127.0.0.1:14580").listens
 
 
 @pytest.mark.parametrize(
@@ -80,7 +84,7 @@ def test_listening_kinds_wait_for_the_autopilot_to_speak_first():
 )
 def test_unknown_forms_are_rejected_with_the_accepted_forms_listed(text, why):
     with pytest.raises(ConfigError) as exc:
-        parse_connection(text)
+        parse_client_connection(text)
     msg = str(exc.value)
     assert why in msg
     for form in ACCEPTED_FORMS:

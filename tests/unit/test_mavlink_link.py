@@ -1,4 +1,4 @@
-"""Link over the in-memory transport: heartbeat, discovery, ACK matching, retries, params,
+"""ClientLink over the in-memory transport: heartbeat, discovery, ACK matching, retries, params,
 signing, undecodable messages. No sockets."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from hmmpc_offboard.errors import LinkError
-from hmmpc_offboard.mavlink.link import Link, load_signing_key, memory_pair
+from hmmpc_offboard.mavlink.link import ClientLink, load_signing_key, memory_pair
 
 
 class Peer:
@@ -49,7 +49,7 @@ class Clock:
 def pair():
     a, b = memory_pair()
     clock = Clock()
-    link = Link(a, wall=clock)
+    link = ClientLink(a, wall=clock)
     return link, Peer(b), clock, b
 
 
@@ -65,7 +65,7 @@ def test_discovery_takes_the_first_autopilot_component_1_not_gcs_or_others(pair)
 
 def test_target_system_option_picks_that_vehicle():
     a, b = memory_pair()
-    link = Link(a, target_system=2, wall=Clock())
+    link = ClientLink(a, target_system=2, wall=Clock())
     Peer(b, sysid=1).heartbeat()
     Peer(b, sysid=2).heartbeat()
     link.poll()
@@ -82,7 +82,7 @@ def test_own_heartbeat_at_1_hz_scaled_by_time_scale(pair):
     assert len(sent) == 3
     assert sent[0].type == 6 and sent[0].autopilot == 8  # GCS, MAV_AUTOPILOT_INVALID
     a, b = memory_pair()
-    fast = Link(a, wall=clock, time_scale=10.0)
+    fast = ClientLink(a, wall=clock, time_scale=10.0)
     p2 = Peer(b)
     n = 0
     for i in range(10):
@@ -153,7 +153,7 @@ def test_read_param_matches_param_id_among_unsolicited_values():
                 peer.mav.send(peer.mav.param_value_encode(m.param_id.encode(), 0.37, 9, 9, 2))
 
     a.on_wait = on_wait
-    link = Link(a, wall=clock)
+    link = ClientLink(a, wall=clock)
     peer.heartbeat()
     link.poll()
     assert link.read_param("MPC_THR_HOVER") == pytest.approx(0.37)
@@ -163,7 +163,7 @@ def test_wait_heartbeat_times_out_with_an_actionable_message():
     a, _ = memory_pair()
     clock = Clock()
     a.on_wait = lambda dt: setattr(clock, "t", clock.t + dt)
-    link = Link(a, wall=clock)
+    link = ClientLink(a, wall=clock)
     with pytest.raises(LinkError, match=r"no HEARTBEAT .*check the connection string"):
         link.wait_heartbeat(1.0)
 
@@ -186,7 +186,7 @@ def test_signing_outgoing_signed_and_unsigned_telemetry_rejected():
     assert len(key) == 32
     assert load_signing_key("ab" * 32) == bytes([0xAB]) * 32
     a, b = memory_pair()
-    link = Link(a, wall=Clock(), signing_key=key)
+    link = ClientLink(a, wall=Clock(), signing_key=key)
     peer = Peer(b, key=key)
     peer.heartbeat()
     link.poll()

@@ -16,7 +16,7 @@ from hmmpc_offboard.mavlink.profiles import (
     PX4,
     make_profile,
 )
-from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, ThrustMap
+from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, HoverThrustMap
 from hmmpc_offboard.types import AttitudeSetpoint, RateSetpoint
 
 
@@ -77,7 +77,7 @@ def test_hover_params():
 
 
 def test_thrust_map_is_linear_through_hover_and_clamped():
-    tm = ThrustMap(hover_thrust_n=10.0, hover_norm=0.4)
+    tm = HoverThrustMap(hover_thrust_n=10.0, hover_norm=0.4)
     assert tm.to_norm(10.0) == pytest.approx(0.4)
     assert tm.to_norm(5.0) == pytest.approx(0.2)
     assert tm.to_norm(100.0) == 1.0
@@ -134,7 +134,7 @@ def test_climb_rate_thrust_is_ardupilot_semantics():
 
 
 def test_rate_setpoint_encodes_mask_128_identity_quaternion_and_normalised_thrust():
-    tm = ThrustMap(hover_thrust_n=6.84, hover_norm=0.5)
+    tm = HoverThrustMap(hover_thrust_n=6.84, hover_norm=0.5)
     tgt = encode_setpoint(RateSetpoint(np.array([0.1, -0.2, 0.3]), 6.84), tm)
     assert tgt.type_mask == 128
     assert tgt.q == (1.0, 0.0, 0.0, 0.0)  # ArduCopter checks it is unit even when ignored
@@ -143,7 +143,7 @@ def test_rate_setpoint_encodes_mask_128_identity_quaternion_and_normalised_thrus
 
 
 def test_attitude_setpoint_encodes_mask_7_and_a_unit_quaternion():
-    tm = ThrustMap(hover_thrust_n=10.0, hover_norm=0.4)
+    tm = HoverThrustMap(hover_thrust_n=10.0, hover_norm=0.4)
     tgt = encode_setpoint(AttitudeSetpoint(np.array([2.0, 0.0, 0.0, 0.0]), 5.0), tm)
     assert tgt.type_mask == 7
     assert tgt.q == (1.0, 0.0, 0.0, 0.0)
@@ -151,7 +151,7 @@ def test_attitude_setpoint_encodes_mask_7_and_a_unit_quaternion():
 
 
 def test_thrust_override_carries_the_climb_rate_command():
-    tm = ThrustMap(hover_thrust_n=10.0, hover_norm=0.4)
+    tm = HoverThrustMap(hover_thrust_n=10.0, hover_norm=0.4)
     tgt = encode_setpoint(RateSetpoint(np.zeros(3), 10.0), tm, thrust_override=0.62)
     assert tgt.thrust == 0.62
 

@@ -25,7 +25,7 @@ from hmmpc_offboard.mavlink.mavsdk_link import (
     px4_custom_mode,
     px4_mode_name,
 )
-from hmmpc_offboard.mavlink.thrust import ThrustMap
+from hmmpc_offboard.mavlink.thrust import HoverThrustMap
 from hmmpc_offboard.types import RateSetpoint
 
 tel = pytest.importorskip("mavsdk.plugins.telemetry")
@@ -33,14 +33,14 @@ off = pytest.importorskip("mavsdk.plugins.offboard")
 
 
 def test_rate_setpoint_reaches_mavsdk_in_deg_per_s_with_normalised_thrust():
-    tm = ThrustMap(hover_thrust_n=10.0, hover_norm=0.4)
+    tm = HoverThrustMap(hover_thrust_n=10.0, hover_norm=0.4)
     tgt = encode_setpoint(RateSetpoint(np.array([1.0, -0.5, math.pi]), 10.0), tm)
     cmd = mavsdk_command(tgt)
     assert isinstance(cmd, RateCommand)
     assert cmd.roll_deg_s == pytest.approx(57.29578, rel=1e-6)
     assert cmd.pitch_deg_s == pytest.approx(-28.64789, rel=1e-6)
     assert cmd.yaw_deg_s == pytest.approx(180.0)
-    assert cmd.thrust == pytest.approx(0.4)  # newtons -> 0..1 through the same ThrustMap
+    assert cmd.thrust == pytest.approx(0.4)  # newtons -> 0..1 through the same HoverThrustMap
 
 
 def test_link_send_builds_mavsdk_attitude_rate_in_degrees():
@@ -56,7 +56,7 @@ def test_link_send_builds_mavsdk_attitude_rate_in_degrees():
     link = MavsdkLink()
     link.offboard = FakeOffboard()
     link._rate_cls, link._att_cls = off.AttitudeRate, off.Attitude
-    tm = ThrustMap(hover_thrust_n=10.0, hover_norm=0.5)
+    tm = HoverThrustMap(hover_thrust_n=10.0, hover_norm=0.5)
     tgt = encode_setpoint(RateSetpoint(np.array([0.1, 0.2, -0.3]), 12.0), tm)
     asyncio.run(link.send(tgt))
     asyncio.run(link.send(level_hover_target(math.radians(90.0), 0.5)))

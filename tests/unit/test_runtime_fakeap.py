@@ -23,7 +23,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from hmmpc_offboard.frames import quat_mul, rot_from_quat
-from hmmpc_offboard.mavlink.link import Link, MemoryTransport, memory_pair
+from hmmpc_offboard.mavlink.link import ClientLink, MemoryTransport, memory_pair
 
 PX4_HOLD = (4 << 16) | (3 << 24)
 PX4_RTL = (4 << 16) | (5 << 24)
@@ -96,8 +96,8 @@ class FakeAutopilot:
     def wall(self) -> float:
         return self.t
 
-    def make_link(self, **kw) -> Link:
-        return Link(self.client_end, wall=self.wall, unix_time=lambda: 1.7e9 + self.t, **kw)
+    def make_link(self, **kw) -> ClientLink:
+        return ClientLink(self.client_end, wall=self.wall, unix_time=lambda: 1.7e9 + self.t, **kw)
 
     # -- time ------------------------------------------------------------------------------
     def advance(self, seconds: float) -> None:
