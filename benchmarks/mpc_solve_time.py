@@ -24,7 +24,7 @@ from collections import Counter
 import numpy as np
 import scipy.linalg as sla
 
-from hmmpc_offboard.control.mpc import IncrementalMPC
+from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 
 
 def build(**kw) -> tuple[np.ndarray, np.ndarray, np.ndarray, IncrementalMPC]:
@@ -50,7 +50,7 @@ def build(**kw) -> tuple[np.ndarray, np.ndarray, np.ndarray, IncrementalMPC]:
         "x_max": np.tile([0.6, 3.5], 3),
     }
     opts.update(kw)
-    return A, B, K, IncrementalMPC(A, B, **opts)
+    return A, B, K, IncrementalMPC(MPCSpec(A, B, **opts))
 
 
 def run(steps: int, seed: int, **kw) -> dict:

@@ -38,7 +38,7 @@ import numpy as np
 
 from hmmpc_common.configschema import param
 from hmmpc_offboard.control.hinf import HinfDesign, lqr, synthesize
-from hmmpc_offboard.control.mpc import IncrementalMPC
+from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 from hmmpc_offboard.control.prestab import PrestabilisedMPC
 from hmmpc_offboard.frames import quat_error_rotvec
 from hmmpc_offboard.model import angle_model, zoh
@@ -169,19 +169,21 @@ class AngleLoop:
                 soft = self.rate_max * cfg.soft_rate_factor
                 inf3 = np.full(3, np.inf)
                 self.mpc = IncrementalMPC(
-                    d.ad,
-                    d.bd,
-                    horizon=cfg.horizon,
-                    Q=d.q,
-                    Rd=np.diag(cfg.rd_rate_sp),
-                    Ru=d.r,
-                    P=value,
-                    u_min=-self.rate_max,
-                    u_max=self.rate_max,
-                    du_max=du,
-                    x_min=np.concatenate([-inf3, -soft]),
-                    x_max=np.concatenate([inf3, soft]),
-                    max_iter=cfg.max_iter,
+                    MPCSpec(
+                        d.ad,
+                        d.bd,
+                        horizon=cfg.horizon,
+                        Q=d.q,
+                        Rd=np.diag(cfg.rd_rate_sp),
+                        Ru=d.r,
+                        P=value,
+                        u_min=-self.rate_max,
+                        u_max=self.rate_max,
+                        du_max=du,
+                        x_min=np.concatenate([-inf3, -soft]),
+                        x_max=np.concatenate([inf3, soft]),
+                        max_iter=cfg.max_iter,
+                    )
                 )
         self.reset()
 

@@ -2,12 +2,22 @@ r"""Linear incremental (delta-u) MPC solved as a condensed QP with OSQP.
 
 What this module owns
 ---------------------
-`IncrementalMPC`, the constrained receding-horizon law that every MPC loop of the package
-uses (position, angle, angular velocity). The module is pure maths: numpy/scipy/osqp in,
-numpy out, no clocks and no I/O; timing comes from OSQP's own ``info`` fields. It never
-raises on a solver outcome. A failed step returns ``None`` plus a
-`~hmmpc_offboard.types.SolveInfo` that says why, and the caller applies its fallback law
-(the H-infinity gain, never zero).
+The constrained receding-horizon law that every MPC loop of the package uses (position,
+angle, angular velocity), in three layers:
+
+* `MPCSpec`, the frozen, validated problem statement (model, horizon, weights, bounds,
+  slack layout, OSQP settings). A wrong value raises ValueError naming the field.
+* `condense`, a pure function from a spec to the `CondensedQP`: prediction matrices, the
+  condensed Hessian, the constraint matrix and the affine maps from the step data to the
+  QP's linear term and bounds. numpy in, numpy out; no solver object, no state.
+* `IncrementalMPC`, which sets OSQP up once from the condensed QP and solves one step per
+  `IncrementalMPC.solve` call.
+
+The module is pure maths: numpy/scipy/osqp in, numpy out, no clocks and no I/O; timing
+comes from OSQP's own ``info`` fields. It never raises on a solver outcome. A failed step
+returns ``None`` plus a `~hmmpc_offboard.types.SolveInfo` that says why, and the caller
+applies its fallback law (the H-infinity gain, never zero). Units are the caller's: the
+module never converts, and every vector is in the frame of the model ``(A, B)``.
 
 Model
 -----
@@ -114,13 +124,15 @@ where :math:`\tilde S = S \bar D`, :math:`\tilde T = T \bar D`, and :math:`\bar 
     g = \tilde S^\top \bar Q (\Phi x_0 + G_u u_\text{prev} + \Omega w - R)
         + \tilde T^\top \bar R_u (\mathbf{1} u_\text{prev} - U^\text{ref}).
 
-``H`` and the constraint matrix are constant. The OSQP problem is therefore set up, and its
-KKT matrix factorised, once in ``__init__``. Each `IncrementalMPC.solve` then does two small
-mat-vecs (the gradient and the free state response), fills the bound vectors in place,
-updates ``q``, ``l`` and ``u``, warm-starts with the shifted previous solution (primal and
-dual), and solves. The hot path talks to OSQP's compiled solver object directly when it is
-available (osqp >= 1.0). The Python wrapper's ``update``/``solve`` cost about 17 us per step
-in bookkeeping that this loop does not need. Older versions fall back to the public API.
+``H`` and the constraint matrix are constant. `condense` builds them once, with the maps
+from the step data to ``g`` and to the bounds; `IncrementalMPC` then sets up OSQP, which
+factorises the KKT matrix, once in its ``__init__``. Each `IncrementalMPC.solve` does two
+small mat-vecs (the gradient and the free state response), fills the bound vectors in
+place, updates ``q``, ``l`` and ``u``, warm-starts with the shifted previous solution
+(primal and dual), and solves. The hot path talks to OSQP's compiled solver object directly
+when it is available (osqp >= 1.0). The Python wrapper's ``update``/``solve`` cost about
+17 us per step in bookkeeping that this loop does not need. Older versions fall back to the
+public API.
 
 Conventions and guarantees
 --------------------------
@@ -144,6 +156,9 @@ Conventions and guarantees
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import KW_ONLY, dataclass, fields
+from types import MappingProxyType
 from typing import Any, Literal, NamedTuple
 
 import numpy as np
@@ -153,7 +168,7 @@ from numpy.typing import ArrayLike
 
 from hmmpc_offboard.types import SolveInfo
 
-__all__ = ["IncrementalMPC", "UnconstrainedGain"]
+__all__ = ["CondensedQP", "IncrementalMPC", "MPCSpec", "UnconstrainedGain", "condense"]
 
 _OSQP_INF = 1e30
 # Largest input-bound violation (in half-range units) tolerated in a plan OSQP calls solved.
@@ -249,8 +264,25 @@ def _shift_index(offset: int, steps: int, width: int) -> np.ndarray:
     return (offset + (k[:, None] * width + np.arange(width)[None, :])).reshape(-1)
 
 
-class IncrementalMPC:
-    r"""Constrained incremental MPC, condensed, solved by OSQP (see the module docstring).
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    """A read-only copy of ``arr`` with its memory layout kept (a spec never aliases the
+    caller's arrays, and nothing can write through it)."""
+    out = arr.copy(order="K")
+    out.flags.writeable = False
+    return out
+
+
+# ---------------------------------------------------------------------------------- spec
+@dataclass(frozen=True, eq=False)
+class MPCSpec:
+    r"""The problem statement of an `IncrementalMPC`, validated and frozen.
+
+    Every field accepts what its description says (array_like, scalars meaning diagonals or
+    constant vectors); ``__post_init__`` validates it and stores it normalised: float
+    ``numpy`` arrays of the full shape, read-only, never aliasing the caller's arrays;
+    ``P`` defaults to ``Q``, ``Ru`` to zero, ``slack_quad_weight`` to
+    ``0.1 * slack_weight``, ``affine`` to zero, ``osqp_settings`` to an empty read-only
+    mapping. Equality is identity (the fields are arrays).
 
     Parameters
     ----------
@@ -285,7 +317,7 @@ class IncrementalMPC:
         One slack per constrained state and step, or one per state for the whole horizon.
     affine : array_like, optional
         Constant affine term ``w`` ``(n,)`` added at every prediction step; default zero.
-        `solve` can override it per call.
+        `IncrementalMPC.solve` can override it per call.
     eps_abs, eps_rel : float
         OSQP tolerances (scaled-input units).
     max_iter : int
@@ -297,7 +329,7 @@ class IncrementalMPC:
         iterations on small warm-started problems.
     warm_start : bool
         Warm-start each solve with the shifted previous solution; False solves cold.
-    osqp_settings : dict, optional
+    osqp_settings : mapping, optional
         Extra OSQP settings passed to ``setup`` (expert use; they override the above).
     skip_inactive : bool
         Before calling OSQP, evaluate the unconstrained optimum (one precomputed mat-vec) and
@@ -309,249 +341,479 @@ class IncrementalMPC:
     ------
     ValueError
         On inconsistent shapes, non-finite model data, non-PSD weights, ``u_min > u_max``,
-        ``horizon < 1``, a non-positive bound or setting, or a singular condensed Hessian.
+        ``horizon < 1``, or a non-positive bound or setting; the message starts with the
+        field's name and says the allowed range. A singular condensed Hessian (``"Rd/Ru:
+        ..."``) needs the condensed problem, so `condense` raises it.
     """
 
-    def __init__(
-        self,
-        A: ArrayLike,
-        B: ArrayLike,
-        *,
-        horizon: int,
-        Q: ArrayLike,
-        Rd: ArrayLike,
-        Ru: ArrayLike | None = None,
-        P: ArrayLike | None = None,
-        u_min: ArrayLike,
-        u_max: ArrayLike,
-        du_max: ArrayLike | None = None,
-        x_min: ArrayLike | None = None,
-        x_max: ArrayLike | None = None,
-        slack_weight: ArrayLike = 1e4,
-        slack_quad_weight: ArrayLike | None = None,
-        slack_mode: Literal["per_step", "shared"] = "per_step",
-        affine: ArrayLike | None = None,
-        eps_abs: float = 1e-3,
-        eps_rel: float = 1e-3,
-        max_iter: int = 200,
-        time_limit_s: float = 0.0,
-        check_termination: int = 5,
-        warm_start: bool = True,
-        osqp_settings: dict[str, Any] | None = None,
-        skip_inactive: bool = True,
-    ) -> None:
-        # --- validation ------------------------------------------------------------------
-        B_arr = np.asarray(B, dtype=float)
-        if B_arr.ndim != 2 or B_arr.shape[0] < 1 or B_arr.shape[1] < 1:
-            raise ValueError(f"B: expected a 2-D (n, m) matrix, got shape {B_arr.shape}")
-        n, m = B_arr.shape
-        A_arr = _matrix("A", A, (n, n))
-        B_arr = _matrix("B", B_arr, (n, m))
+    A: np.ndarray
+    B: np.ndarray
+    _: KW_ONLY
+    horizon: int
+    Q: np.ndarray
+    Rd: np.ndarray
+    Ru: np.ndarray | None = None
+    P: np.ndarray | None = None
+    u_min: np.ndarray
+    u_max: np.ndarray
+    du_max: np.ndarray | None = None
+    x_min: np.ndarray | None = None
+    x_max: np.ndarray | None = None
+    slack_weight: np.ndarray | float = 1e4
+    slack_quad_weight: np.ndarray | float | None = None
+    slack_mode: Literal["per_step", "shared"] = "per_step"
+    affine: np.ndarray | None = None
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
+    max_iter: int = 200
+    time_limit_s: float = 0.0
+    check_termination: int = 5
+    warm_start: bool = True
+    osqp_settings: Mapping[str, Any] | None = None
+    skip_inactive: bool = True
+
+    def __post_init__(self) -> None:
+        # The order the constructor always checked in: with several wrong fields, the same
+        # one is reported.
+        values = self._checked_model()
+        n, m = values["B"].shape
+        values |= self._checked_inputs(m)
+        values |= self._checked_states(n)
+        values |= self._checked_solver()
+        sel = np.flatnonzero(np.isfinite(values["x_min"]) | np.isfinite(values["x_max"]))
+        if sel.size and np.any(values["slack_weight"][sel] <= 0.0):
+            raise ValueError("slack_weight: must be > 0 on the soft-bounded states")
+        if sel.size and np.any(values["slack_quad_weight"][sel] < 0.0):
+            raise ValueError("slack_quad_weight: must be >= 0")
+        for name, value in values.items():
+            if isinstance(value, np.ndarray):
+                value = _readonly(value)
+            object.__setattr__(self, name, value)
+
+    def _checked_model(self) -> dict[str, Any]:
+        B = np.asarray(self.B, dtype=float)
+        if B.ndim != 2 or B.shape[0] < 1 or B.shape[1] < 1:
+            raise ValueError(f"B: expected a 2-D (n, m) matrix, got shape {B.shape}")
+        n, m = B.shape
+        A = _matrix("A", self.A, (n, n))
+        B = _matrix("B", B, (n, m))
+        horizon = self.horizon
         if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer):
             raise ValueError(f"horizon: expected an int, got {horizon!r}")
         N = int(horizon)
         if N < 1:
             raise ValueError(f"horizon: must be >= 1, got {N}")
-        Q_ = _psd("Q", Q, n)
-        P_ = Q_ if P is None else _psd("P", P, n)
-        Rd_ = _psd("Rd", Rd, m)
-        Ru_ = np.zeros((m, m)) if Ru is None else _psd("Ru", Ru, m)
+        Q = _psd("Q", self.Q, n)
+        P = Q if self.P is None else _psd("P", self.P, n)
+        Rd = _psd("Rd", self.Rd, m)
+        Ru = np.zeros((m, m)) if self.Ru is None else _psd("Ru", self.Ru, m)
+        return {"A": A, "B": B, "horizon": N, "Q": Q, "P": P, "Rd": Rd, "Ru": Ru}
 
-        umin = _vector("u_min", u_min, m, -np.inf, allow_inf=True)
-        umax = _vector("u_max", u_max, m, np.inf, allow_inf=True)
+    def _checked_inputs(self, m: int) -> dict[str, Any]:
+        umin = _vector("u_min", self.u_min, m, -np.inf, allow_inf=True)
+        umax = _vector("u_max", self.u_max, m, np.inf, allow_inf=True)
         if np.any(umin > umax):
             raise ValueError("u_min: exceeds u_max")
         if np.any(umin == np.inf) or np.any(umax == -np.inf):
             raise ValueError("u_min/u_max: empty input range")
         dumax = None
-        if du_max is not None:
-            dumax = _vector("du_max", du_max, m, np.inf, allow_inf=True)
+        if self.du_max is not None:
+            dumax = _vector("du_max", self.du_max, m, np.inf, allow_inf=True)
             if np.any(dumax <= 0.0):
                 raise ValueError("du_max: must be > 0")
-        xmin = _vector("x_min", x_min, n, -np.inf, allow_inf=True)
-        xmax = _vector("x_max", x_max, n, np.inf, allow_inf=True)
+        return {"u_min": umin, "u_max": umax, "du_max": dumax}
+
+    def _checked_states(self, n: int) -> dict[str, Any]:
+        xmin = _vector("x_min", self.x_min, n, -np.inf, allow_inf=True)
+        xmax = _vector("x_max", self.x_max, n, np.inf, allow_inf=True)
         if np.any(xmin == np.inf) or np.any(xmax == -np.inf):
             raise ValueError("x_min/x_max: empty state range")
         if np.any(xmin > xmax):
             raise ValueError("x_min: exceeds x_max")
-        rho = _vector("slack_weight", slack_weight, n, 0.0, allow_inf=False)
-        if slack_quad_weight is None:
+        rho = _vector("slack_weight", self.slack_weight, n, 0.0, allow_inf=False)
+        if self.slack_quad_weight is None:
             rho2 = 0.1 * rho
         else:
-            rho2 = _vector("slack_quad_weight", slack_quad_weight, n, 0.0, allow_inf=False)
-        w = _vector("affine", affine, n, 0.0, allow_inf=False)
-        if slack_mode not in ("per_step", "shared"):
-            raise ValueError(f"slack_mode: expected 'per_step' or 'shared', got {slack_mode!r}")
+            rho2 = _vector("slack_quad_weight", self.slack_quad_weight, n, 0.0, allow_inf=False)
+        w = _vector("affine", self.affine, n, 0.0, allow_inf=False)
+        return {
+            "x_min": xmin,
+            "x_max": xmax,
+            "slack_weight": rho,
+            "slack_quad_weight": rho2,
+            "affine": w,
+        }
+
+    def _checked_solver(self) -> dict[str, Any]:
+        mode = self.slack_mode
+        if mode not in ("per_step", "shared"):
+            raise ValueError(f"slack_mode: expected 'per_step' or 'shared', got {mode!r}")
+        eps_abs, eps_rel = self.eps_abs, self.eps_rel
         if not (eps_abs >= 0.0 and eps_rel >= 0.0 and eps_abs + eps_rel > 0.0):
             raise ValueError("eps_abs/eps_rel: must be >= 0 and not both zero")
-        if int(max_iter) < 1:
-            raise ValueError(f"max_iter: must be >= 1, got {max_iter}")
-        if not time_limit_s >= 0.0:
-            raise ValueError(f"time_limit_s: must be >= 0, got {time_limit_s}")
-        if int(check_termination) < 1:
-            raise ValueError(f"check_termination: must be >= 1, got {check_termination}")
+        if int(self.max_iter) < 1:
+            raise ValueError(f"max_iter: must be >= 1, got {self.max_iter}")
+        if not self.time_limit_s >= 0.0:
+            raise ValueError(f"time_limit_s: must be >= 0, got {self.time_limit_s}")
+        if int(self.check_termination) < 1:
+            raise ValueError(f"check_termination: must be >= 1, got {self.check_termination}")
+        return {
+            "eps_abs": float(eps_abs),
+            "eps_rel": float(eps_rel),
+            "max_iter": int(self.max_iter),
+            "time_limit_s": float(self.time_limit_s),
+            "check_termination": int(self.check_termination),
+            "warm_start": bool(self.warm_start),
+            "osqp_settings": MappingProxyType(dict(self.osqp_settings or {})),
+            "skip_inactive": bool(self.skip_inactive),
+        }
 
-        sel = np.flatnonzero(np.isfinite(xmin) | np.isfinite(xmax))
-        ns = sel.size
-        if ns and np.any(rho[sel] <= 0.0):
-            raise ValueError("slack_weight: must be > 0 on the soft-bounded states")
-        if ns and np.any(rho2[sel] < 0.0):
-            raise ValueError("slack_quad_weight: must be >= 0")
+    @property
+    def n_x(self) -> int:
+        """State dimension ``n``."""
+        return int(self.B.shape[0])
 
-        # Input scaling: the decision is du / s with s the half range.
-        rng = 0.5 * (umax - umin)
-        s = np.where(np.isfinite(rng) & (rng > 0.0), rng, 1.0)
+    @property
+    def n_u(self) -> int:
+        """Input dimension ``m``."""
+        return int(self.B.shape[1])
 
-        # --- prediction matrices ---------------------------------------------------------
-        powers = [np.eye(n)]
-        for _ in range(N):
-            powers.append(A_arr @ powers[-1])
-        Phi = np.vstack(powers[1:])
-        Gamma = np.zeros((N * n, N * m))
-        for i in range(N):
-            for j in range(i + 1):
-                Gamma[i * n : (i + 1) * n, j * m : (j + 1) * m] = powers[i - j] @ B_arr
-        Omega = np.cumsum(np.stack(powers[:N]), axis=0).reshape(N * n, n)
-        ones_m = np.kron(np.ones((N, 1)), np.eye(m))
-        ones_n = np.kron(np.ones((N, 1)), np.eye(n))
-        T = np.kron(np.tril(np.ones((N, N))), np.eye(m))
-        Dbar = np.kron(np.eye(N), np.diag(s))
-        Gu = Gamma @ ones_m
-        St = Gamma @ T @ Dbar
-        Tt = T @ Dbar
-        Qbar = np.kron(np.eye(N), Q_)
-        Qbar[(N - 1) * n :, (N - 1) * n :] = P_
-        Rub = np.kron(np.eye(N), Ru_)
-        Rdb = np.kron(np.eye(N), Rd_)
+    @property
+    def soft_states(self) -> np.ndarray:
+        """Indices of the states with at least one finite soft bound, ascending."""
+        return np.flatnonzero(np.isfinite(self.x_min) | np.isfinite(self.x_max))
 
-        H = St.T @ Qbar @ St + Tt.T @ Rub @ Tt + Dbar @ Rdb @ Dbar
-        H = 0.5 * (H + H.T)
-        eig = np.linalg.eigvalsh(H)
-        if eig[0] <= 1e-12 * max(1.0, eig[-1]):
-            raise ValueError(
-                "Rd/Ru: condensed Hessian is singular (need Rd or Ru positive definite, "
-                "or Q/P and B such that every input increment is penalised)"
-            )
-        StQ = St.T @ Qbar
-        TtR = Tt.T @ Rub
-        # Gradient times 2 (OSQP's 1/2 z'Pz convention), affine in the step data
-        # v = [x0, u_prev, r, u_ref, w].
-        Mq = 2.0 * np.hstack(
-            [StQ @ Phi, StQ @ Gu + TtR @ ones_m, -StQ @ ones_n, -TtR @ ones_m, StQ @ Omega]
-        )
-        C = np.kron(np.eye(N), np.eye(n)[sel])
-        Mc = np.hstack([C @ Phi, C @ Gu, np.zeros((N * ns, n + m)), C @ Omega])
 
-        # --- constraint matrix (fixed) ---------------------------------------------------
-        # Rows: [du bounds] [u bounds] [soft lower] [soft upper] [slack >= 0].
-        nz = N * m
-        neps = (N * ns if slack_mode == "per_step" else ns) if ns else 0
-        nvar = nz + neps
-        reps = N if slack_mode == "per_step" else 1
-        # Slack variables in penalty units, eps_hat = rho * eps (see the module docstring).
-        sig = np.tile(rho[sel], reps)
-        blocks: list[np.ndarray] = []
-        lo: list[np.ndarray] = []
-        hi: list[np.ndarray] = []
-        shift_y: list[np.ndarray] = []
-        row = 0
-        if dumax is not None:
-            blocks.append(np.hstack([np.eye(nz), np.zeros((nz, neps))]))
-            lim = np.tile(np.minimum(dumax / s, _OSQP_INF), N)
-            lo.append(-lim)
-            hi.append(lim)
-            shift_y.append(_shift_index(row, N, m))
-            row += nz
-        row_u = row
-        blocks.append(np.hstack([T, np.zeros((nz, neps))]))
-        lo.append(np.zeros(nz))
-        hi.append(np.zeros(nz))
+# ------------------------------------------------------------------------ condensed QP
+@dataclass(frozen=True, eq=False)
+class CondensedQP:
+    r"""The condensed QP of an `MPCSpec` (module docstring, "Condensed QP"); all arrays
+    read-only.
+
+    Step data is the vector :math:`v = [x_0; u_\text{prev}; r; u_\text{ref}; w]` of length
+    ``3 n + 2 m``. The QP variable is :math:`z = [\Delta\tilde U; \hat\epsilon]`
+    (``nz = N m`` scaled increments, then ``neps`` slacks in penalty units). Constraint rows
+    are ``[du bounds] [u bounds] [soft lower] [soft upper] [slack >= 0]``, the first block
+    present only with ``du_max``.
+    """
+
+    n: int
+    m: int
+    N: int
+    nz: int
+    neps: int
+    row_u: int  # first row of the input-bound block
+    row_x: int  # first row of the soft-lower block
+    soft_states: np.ndarray  # (ns,) indices of the soft-bounded states
+    scale: np.ndarray  # (m,) input scaling D's diagonal: du = scale * du_tilde
+    slack_scale: np.ndarray  # (neps,) rho per slack: eps_hat = slack_scale * eps
+    # Prediction (unscaled increments): X = Phi x0 + Gu u_prev + Omega w + S dU,
+    # U = 1 u_prev + T dU.
+    Phi: np.ndarray  # (N n, n)
+    Gamma: np.ndarray  # (N n, N m)
+    Omega: np.ndarray  # (N n, n)
+    Gu: np.ndarray  # (N n, m)
+    T: np.ndarray  # (N m, N m)
+    S: np.ndarray  # (N n, N m)
+    H: np.ndarray  # (nz, nz) condensed Hessian in scaled increments
+    P_qp: np.ndarray  # (nz + neps, nz + neps) OSQP's P, both triangles
+    A_con: np.ndarray  # (n_con, nz + neps) constraint matrix
+    q0: np.ndarray  # OSQP's q before any step: zero on increments, one on slacks
+    l0: np.ndarray  # (n_con,) bounds before any step (step-dependent rows zero)
+    u0: np.ndarray  # (n_con,)
+    Mq: np.ndarray  # (nz, 3n+2m): q[:nz] = Mq v (+ MR R, + MUR U_ref for trajectories)
+    MR: np.ndarray  # (nz, N n) state-reference trajectory term
+    MUR: np.ndarray  # (nz, N m) input-reference trajectory term
+    Mc: np.ndarray  # (N ns, 3n+2m): free response of the soft-bounded states
+    neg_inv_2H: np.ndarray  # (nz, nz): unconstrained optimum z = neg_inv_2H q[:nz]
+    shift_x: np.ndarray  # gather indices of the one-step-shifted primal warm start
+    shift_y: np.ndarray  # gather indices of the one-step-shifted dual warm start
+    umin_s: np.ndarray  # (m,) input bounds over scale, clipped at OSQP's infinity
+    umax_s: np.ndarray
+    xmin_t: np.ndarray  # (N ns,) soft bounds tiled over the horizon, OSQP's infinity
+    xmax_t: np.ndarray
+
+    @property
+    def n_soft(self) -> int:
+        """Number of soft-bounded states ``ns``."""
+        return int(self.soft_states.size)
+
+    @property
+    def n_var(self) -> int:
+        """QP variables ``nz + neps``."""
+        return self.nz + self.neps
+
+    @property
+    def n_con(self) -> int:
+        """Constraint rows."""
+        return int(self.A_con.shape[0])
+
+
+def _prediction(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarray, ...]:
+    """``Phi, Gamma, Omega`` of the module docstring."""
+    n, m = B.shape
+    powers = [np.eye(n)]
+    for _ in range(N):
+        powers.append(A @ powers[-1])
+    Phi = np.vstack(powers[1:])
+    Gamma = np.zeros((N * n, N * m))
+    for i in range(N):
+        for j in range(i + 1):
+            Gamma[i * n : (i + 1) * n, j * m : (j + 1) * m] = powers[i - j] @ B
+    Omega = np.cumsum(np.stack(powers[:N]), axis=0).reshape(N * n, n)
+    return Phi, Gamma, Omega
+
+
+def _constraint_rows(
+    spec: MPCSpec, T: np.ndarray, Sx: np.ndarray, s: np.ndarray, sig: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """Constraint matrix, its initial bounds, the dual shift indices, and the first rows of
+    the input-bound and soft-lower blocks. ``Sx`` is the soft states' increment response."""
+    N, m, ns = spec.horizon, spec.n_u, spec.soft_states.size
+    nz, neps = N * m, sig.size
+    blocks: list[np.ndarray] = []
+    lo: list[np.ndarray] = []
+    hi: list[np.ndarray] = []
+    shift_y: list[np.ndarray] = []
+    row = 0
+    if spec.du_max is not None:
+        blocks.append(np.hstack([np.eye(nz), np.zeros((nz, neps))]))
+        lim = np.tile(np.minimum(spec.du_max / s, _OSQP_INF), N)
+        lo.append(-lim)
+        hi.append(lim)
         shift_y.append(_shift_index(row, N, m))
         row += nz
-        row_x = row
-        if ns:
-            Sx = C @ St
-            if slack_mode == "per_step":
-                E = np.eye(N * ns)
-            else:
-                E = np.kron(np.ones((N, 1)), np.eye(ns))
-            E = E / sig[None, :]
-            for sign, lo_b, hi_b in ((1.0, 0.0, _OSQP_INF), (-1.0, -_OSQP_INF, 0.0)):
-                blocks.append(np.hstack([Sx, sign * E]))
-                lo.append(np.full(N * ns, lo_b))
-                hi.append(np.full(N * ns, hi_b))
-                shift_y.append(_shift_index(row, N, ns))
-                row += N * ns
-            blocks.append(np.hstack([np.zeros((neps, nz)), np.eye(neps)]))
-            lo.append(np.zeros(neps))
-            hi.append(np.full(neps, _OSQP_INF))
-            if slack_mode == "per_step":
-                shift_y.append(_shift_index(row, N, ns))
-            else:
-                shift_y.append(np.arange(row, row + neps))
-            row += neps
-        n_con = row
-        Acon = sp.csc_matrix(np.vstack(blocks))
-        Pfull = np.zeros((nvar, nvar))
-        Pfull[:nz, :nz] = 2.0 * H
-        Pfull[nz:, nz:] = np.diag(2.0 * np.tile(rho2[sel], reps) / sig**2)
-        Pqp = sp.triu(sp.csc_matrix(Pfull), format="csc")
+    row_u = row
+    blocks.append(np.hstack([T, np.zeros((nz, neps))]))
+    lo.append(np.zeros(nz))
+    hi.append(np.zeros(nz))
+    shift_y.append(_shift_index(row, N, m))
+    row += nz
+    row_x = row
+    if ns:
+        if spec.slack_mode == "per_step":
+            E = np.eye(N * ns)
+        else:
+            E = np.kron(np.ones((N, 1)), np.eye(ns))
+        E = E / sig[None, :]
+        for sign, lo_b, hi_b in ((1.0, 0.0, _OSQP_INF), (-1.0, -_OSQP_INF, 0.0)):
+            blocks.append(np.hstack([Sx, sign * E]))
+            lo.append(np.full(N * ns, lo_b))
+            hi.append(np.full(N * ns, hi_b))
+            shift_y.append(_shift_index(row, N, ns))
+            row += N * ns
+        blocks.append(np.hstack([np.zeros((neps, nz)), np.eye(neps)]))
+        lo.append(np.zeros(neps))
+        hi.append(np.full(neps, _OSQP_INF))
+        if spec.slack_mode == "per_step":
+            shift_y.append(_shift_index(row, N, ns))
+        else:
+            shift_y.append(np.arange(row, row + neps))
+        row += neps
+    shift = np.concatenate(shift_y).astype(np.intp)
+    return np.vstack(blocks), np.concatenate(lo), np.concatenate(hi), shift, row_u, row_x
 
-        # --- per-step buffers (filled in place by solve) ---------------------------------
+
+def _qp_layout(
+    spec: MPCSpec, T: np.ndarray, Sx: np.ndarray, H: np.ndarray, s: np.ndarray
+) -> dict[str, Any]:
+    """The `CondensedQP` fields that depend on the variable and row layout."""
+    N, m, sel = spec.horizon, spec.n_u, spec.soft_states
+    ns, nz = sel.size, N * m
+    per_step = spec.slack_mode == "per_step"
+    neps = (N * ns if per_step else ns) if ns else 0
+    reps = N if per_step else 1
+    # Slack variables in penalty units, eps_hat = rho * eps (see the module docstring).
+    sig = np.tile(spec.slack_weight[sel], reps)
+    A_con, l0, u0, shift_y, row_u, row_x = _constraint_rows(spec, T, Sx, s, sig)
+    P_qp = np.zeros((nz + neps, nz + neps))
+    P_qp[:nz, :nz] = 2.0 * H
+    P_qp[nz:, nz:] = np.diag(2.0 * np.tile(spec.slack_quad_weight[sel], reps) / sig**2)
+    shift_x = [_shift_index(0, N, m)]
+    if ns:
+        shift_x.append(_shift_index(nz, N, ns) if per_step else np.arange(nz, nz + neps))
+    return {
+        "nz": nz,
+        "neps": neps,
+        "row_u": row_u,
+        "row_x": row_x,
+        "slack_scale": sig,
+        "P_qp": P_qp,
+        "A_con": A_con,
+        "q0": np.concatenate([np.zeros(nz), np.ones(neps)]),
+        "l0": l0,
+        "u0": u0,
+        "shift_x": np.concatenate(shift_x).astype(np.intp),
+        "shift_y": shift_y,
+    }
+
+
+def _hessian(
+    spec: MPCSpec, St: np.ndarray, Tt: np.ndarray, Dbar: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Condensed Hessian ``H`` and the cost factors ``St' Qbar``, ``Tt' Rubar``."""
+    N, n = spec.horizon, spec.n_x
+    Qbar = np.kron(np.eye(N), spec.Q)
+    Qbar[(N - 1) * n :, (N - 1) * n :] = spec.P
+    Rub = np.kron(np.eye(N), spec.Ru)
+    Rdb = np.kron(np.eye(N), spec.Rd)
+    H = St.T @ Qbar @ St + Tt.T @ Rub @ Tt + Dbar @ Rdb @ Dbar
+    H = 0.5 * (H + H.T)
+    eig = np.linalg.eigvalsh(H)
+    if eig[0] <= 1e-12 * max(1.0, eig[-1]):
+        raise ValueError(
+            "Rd/Ru: condensed Hessian is singular (need Rd or Ru positive definite, "
+            "or Q/P and B such that every input increment is penalised)"
+        )
+    return H, St.T @ Qbar, Tt.T @ Rub
+
+
+def condense(spec: MPCSpec) -> CondensedQP:
+    """Build the condensed QP of ``spec`` (pure: numpy in, numpy out, read-only arrays).
+
+    Raises
+    ------
+    ValueError
+        ``"Rd/Ru: ..."`` when the condensed Hessian is singular (some input increment is
+        not penalised at all).
+    """
+    n, m, N = spec.n_x, spec.n_u, spec.horizon
+    sel = spec.soft_states
+    # Input scaling: the decision is du / s with s the half range.
+    rng = 0.5 * (spec.u_max - spec.u_min)
+    s = np.where(np.isfinite(rng) & (rng > 0.0), rng, 1.0)
+
+    Phi, Gamma, Omega = _prediction(spec.A, spec.B, N)
+    ones_m = np.kron(np.ones((N, 1)), np.eye(m))
+    ones_n = np.kron(np.ones((N, 1)), np.eye(n))
+    T = np.kron(np.tril(np.ones((N, N))), np.eye(m))
+    Dbar = np.kron(np.eye(N), np.diag(s))
+    Gu = Gamma @ ones_m
+    S = Gamma @ T
+    St = S @ Dbar
+    Tt = T @ Dbar
+    H, StQ, TtR = _hessian(spec, St, Tt, Dbar)
+    # Gradient times 2 (OSQP's 1/2 z'Pz convention), affine in the step data
+    # v = [x0, u_prev, r, u_ref, w].
+    Mq = 2.0 * np.hstack(
+        [StQ @ Phi, StQ @ Gu + TtR @ ones_m, -StQ @ ones_n, -TtR @ ones_m, StQ @ Omega]
+    )
+    C = np.kron(np.eye(N), np.eye(n)[sel])
+    Mc = np.hstack([C @ Phi, C @ Gu, np.zeros((N * sel.size, n + m)), C @ Omega])
+    qp = CondensedQP(
+        n=n,
+        m=m,
+        N=N,
+        soft_states=sel,
+        scale=s,
+        Phi=Phi,
+        Gamma=Gamma,
+        Omega=Omega,
+        Gu=Gu,
+        T=T,
+        S=S,
+        H=H,
+        Mq=np.ascontiguousarray(Mq),
+        MR=np.ascontiguousarray(-2.0 * StQ),
+        MUR=np.ascontiguousarray(-2.0 * TtR),
+        Mc=np.ascontiguousarray(Mc),
+        neg_inv_2H=-np.linalg.inv(2.0 * H),
+        umin_s=np.maximum(spec.u_min / s, -_OSQP_INF),
+        umax_s=np.minimum(spec.u_max / s, _OSQP_INF),
+        xmin_t=np.tile(np.maximum(spec.x_min[sel], -_OSQP_INF), N),
+        xmax_t=np.tile(np.minimum(spec.x_max[sel], _OSQP_INF), N),
+        **_qp_layout(spec, T, C @ St, H, s),
+    )
+    return _lock_arrays(qp)
+
+
+def _lock_arrays(qp: CondensedQP) -> CondensedQP:
+    """Make every array of ``qp`` read-only (condense built them all: no caller's data)."""
+    for f in fields(qp):
+        value = getattr(qp, f.name)
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    return qp
+
+
+# ----------------------------------------------------------------------------- solver
+class _OSQPResult(NamedTuple):
+    status_val: int
+    iterations: int
+    time_s: float
+    x: np.ndarray
+    y: np.ndarray
+
+
+class IncrementalMPC:
+    r"""Constrained incremental MPC, condensed, solved by OSQP (see the module docstring).
+
+    Parameters
+    ----------
+    spec : MPCSpec
+        The validated problem; `condense` turns it into the QP that OSQP is set up with,
+        once, here.
+
+    Raises
+    ------
+    ValueError
+        When the condensed Hessian is singular (``"Rd/Ru: ..."``, from `condense`); every
+        other wrong value is refused when the `MPCSpec` is built.
+    TypeError
+        When ``spec`` is not an `MPCSpec`.
+    """
+
+    def __init__(self, spec: MPCSpec) -> None:
+        if not isinstance(spec, MPCSpec):
+            raise TypeError(f"spec: expected an MPCSpec, got {type(spec).__name__}")
+        self._spec = spec
+        qp = condense(spec)
+        self._init_buffers(spec, qp)
+        self._init_solver(spec, qp)
+
+    def _init_buffers(self, spec: MPCSpec, qp: CondensedQP) -> None:
+        """Per-step buffers (filled in place by solve) and the problem data solve reads."""
+        n, m, N, ns, nz = qp.n, qp.m, qp.N, qp.n_soft, qp.nz
         self._v = np.zeros(3 * n + 2 * m)
-        self._q = np.concatenate([np.zeros(nz), np.ones(neps)])  # rho / sig
-        self._l = np.concatenate(lo)
-        self._u = np.concatenate(hi)
+        self._q = qp.q0.copy()
+        self._l = qp.l0.copy()
+        self._u = qp.u0.copy()
         self._q_g = self._q[:nz]
         self._c = np.zeros(N * ns)
         self._tmp_m = np.zeros(m)
-        self._z = np.zeros(nvar)
-        self._y = np.zeros(n_con)
-        self._ws_x = np.zeros(nvar)
-        self._ws_y = np.zeros(n_con)
-        shift_x = [_shift_index(0, N, m)]
-        if ns:
-            if slack_mode == "per_step":
-                shift_x.append(_shift_index(nz, N, ns))
-            else:
-                shift_x.append(np.arange(nz, nvar))
-        self._shift_x = np.concatenate(shift_x).astype(np.intp)
-        self._shift_y = np.concatenate(shift_y).astype(np.intp)
-        self._lu_view = self._l[row_u : row_u + nz].reshape(N, m)
-        self._uu_view = self._u[row_u : row_u + nz].reshape(N, m)
-        self._l_x = self._l[row_x : row_x + N * ns]
-        self._u_x = self._u[row_x + N * ns : row_x + 2 * N * ns]
-        self._xmin_t = np.tile(np.maximum(xmin[sel], -_OSQP_INF), N)
-        self._xmax_t = np.tile(np.minimum(xmax[sel], _OSQP_INF), N)
-        self._Mq = np.ascontiguousarray(Mq)
-        self._Mc = np.ascontiguousarray(Mc)
-        self._MR = np.ascontiguousarray(-2.0 * StQ)  # trajectory reference, (N m, N n)
-        self._MUR = np.ascontiguousarray(-2.0 * TtR)  # trajectory input reference, (N m, N m)
-
-        # --- stored problem data ---------------------------------------------------------
+        self._z = np.zeros(qp.n_var)
+        self._y = np.zeros(qp.n_con)
+        self._ws_x = np.zeros(qp.n_var)
+        self._ws_y = np.zeros(qp.n_con)
+        self._shift_x = qp.shift_x
+        self._shift_y = qp.shift_y
+        self._lu_view = self._l[qp.row_u : qp.row_u + nz].reshape(N, m)
+        self._uu_view = self._u[qp.row_u : qp.row_u + nz].reshape(N, m)
+        self._l_x = self._l[qp.row_x : qp.row_x + N * ns]
+        self._u_x = self._u[qp.row_x + N * ns : qp.row_x + 2 * N * ns]
+        self._xmin_t, self._xmax_t = qp.xmin_t, qp.xmax_t
+        self._Mq, self._Mc, self._MR, self._MUR = qp.Mq, qp.Mc, qp.MR, qp.MUR
         self._n, self._m, self._N, self._ns, self._nz = n, m, N, ns, nz
-        self._sel = sel
-        self._sig = sig
-        self._per_step = slack_mode == "per_step"
+        self._sel = qp.soft_states
+        self._sig = qp.slack_scale
+        self._per_step = spec.slack_mode == "per_step"
         self._last_ok = False
-        self._s = s
-        self._inv_s = 1.0 / s
-        self._umin, self._umax = umin, umax
-        self._umin_s = np.maximum(umin / s, -_OSQP_INF)
-        self._umax_s = np.minimum(umax / s, _OSQP_INF)
-        self._dumax = np.full(m, np.inf) if dumax is None else dumax
-        self._w = w
-        self._H = H
+        self._s = qp.scale
+        self._inv_s = 1.0 / qp.scale
+        self._umin, self._umax = spec.u_min, spec.u_max
+        self._umin_s, self._umax_s = qp.umin_s, qp.umax_s
+        self._dumax = np.full(m, np.inf) if spec.du_max is None else spec.du_max
+        self._w = spec.affine
+        self._H = qp.H
         # The unconstrained optimum and the constraint rows it must satisfy: when no
         # constraint would be active it IS the QP's solution (convex QP, KKT with zero
         # multipliers), and OSQP's ~20-90 us are not spent. Most ticks of a well-tuned loop
         # are like that.
-        self._skip = bool(skip_inactive)
-        self._neg_inv_P = -np.linalg.inv(2.0 * H)
-        self._A_du = np.ascontiguousarray(Acon.toarray()[:, :nz])
-        self._az = np.zeros(n_con)
+        self._skip = spec.skip_inactive
+        self._neg_inv_P = qp.neg_inv_2H
+        self._az = np.zeros(qp.n_con)
         self._zu = np.zeros(nz)
-        self._warm = bool(warm_start)
+        self._warm = spec.warm_start
         self._have_ws = False
         # Slices of the step-data vector v = [x0, u_prev, r, u_ref, w].
         self._sl_x = slice(0, n)
@@ -560,25 +822,29 @@ class IncrementalMPC:
         self._sl_ur = slice(2 * n + m, 2 * n + 2 * m)
         self._sl_w = slice(2 * n + 2 * m, 3 * n + 2 * m)
 
-        # --- OSQP, set up once ------------------------------------------------------------
+    def _init_solver(self, spec: MPCSpec, qp: CondensedQP) -> None:
+        """Set OSQP up once (this factorises the KKT matrix)."""
+        Acon = sp.csc_matrix(qp.A_con)
+        Pqp = sp.triu(sp.csc_matrix(qp.P_qp), format="csc")
+        self._A_du = np.ascontiguousarray(Acon.toarray()[:, : qp.nz])
         new_api = _STATUS is not None
         settings: dict[str, Any] = {
             "verbose": False,
             "polishing" if new_api else "polish": False,
             "warm_starting" if new_api else "warm_start": self._warm,
-            "eps_abs": float(eps_abs),
-            "eps_rel": float(eps_rel),
-            "max_iter": int(max_iter),
-            "check_termination": int(check_termination),
+            "eps_abs": spec.eps_abs,
+            "eps_rel": spec.eps_rel,
+            "max_iter": spec.max_iter,
+            "check_termination": spec.check_termination,
             # The QP is feasible and bounded by construction (clipped u_prev, soft state
             # bounds, positive-definite Hessian), so an infeasibility certificate can only be
             # a false alarm on a large slack; keep the detection from firing on one.
             "eps_prim_inf": 1e-12,
             "eps_dual_inf": 1e-12,
         }
-        if time_limit_s > 0.0:
-            settings["time_limit"] = float(time_limit_s)
-        settings.update(osqp_settings or {})
+        if spec.time_limit_s > 0.0:
+            settings["time_limit"] = spec.time_limit_s
+        settings.update(spec.osqp_settings)
         self._osqp = osqp.OSQP()
         self._osqp.setup(Pqp, self._q.copy(), Acon, self._l.copy(), self._u.copy(), **settings)
         raw = getattr(self._osqp, "_solver", None)
@@ -592,6 +858,11 @@ class IncrementalMPC:
         )
 
     # ------------------------------------------------------------------------------------
+    @property
+    def spec(self) -> MPCSpec:
+        """The problem this controller was built from."""
+        return self._spec
+
     @property
     def n_x(self) -> int:
         """State dimension ``n``."""
@@ -684,7 +955,7 @@ class IncrementalMPC:
         u_ref : array_like, optional
             Input reference for the ``Ru`` term: ``(m,)`` or ``(N, m)``; default zero.
         affine : array_like, optional
-            Affine term ``w`` ``(n,)`` for this step; default the constructor's.
+            Affine term ``w`` ``(n,)`` for this step; default the spec's.
 
         Returns
         -------
@@ -699,7 +970,33 @@ class IncrementalMPC:
         ValueError
             On wrongly shaped inputs only; never on solver outcomes or non-finite data.
         """
-        n, m, N = self._n, self._m, self._N
+        R_traj, U_traj = self._load_step(x0, u_prev, x_ref, u_ref, affine)
+        self._last_ok = False
+        if not (
+            np.isfinite(self._v).all()
+            and (R_traj is None or np.isfinite(R_traj).all())
+            and (U_traj is None or np.isfinite(U_traj).all())
+        ):
+            return None, SolveInfo(status="non_finite", ok=False)
+        up = self._v[self._sl_u]
+        self._update_qp_data(up, R_traj, U_traj)
+        if self._skip:
+            shortcut = self._unconstrained_step(up)
+            if shortcut is not None:
+                return shortcut
+        return self._finish(self._run_osqp(*self._warm_start_point()), up)
+
+    def _load_step(
+        self,
+        x0: ArrayLike,
+        u_prev: ArrayLike,
+        x_ref: ArrayLike,
+        u_ref: ArrayLike | None,
+        affine: ArrayLike | None,
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Check the shapes and fill the step data ``v`` (``u_prev`` clipped into the input
+        bounds); return the flattened reference trajectories, None where constant."""
+        n, m = self._n, self._m
         v = self._v
         x0 = np.asarray(x0, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
@@ -711,7 +1008,24 @@ class IncrementalMPC:
         v[:n] = x0
         up = v[self._sl_u]
         np.maximum(u_prev, self._umin, out=up)
-        np.minimum(up, self._umax, out=up)  # NaN propagates to the finiteness check below
+        np.minimum(up, self._umax, out=up)  # NaN propagates to the finiteness check
+        R_traj, U_traj = self._load_references(x_ref, u_ref)
+        if affine is None:
+            v[self._sl_w] = self._w
+        else:
+            affine = np.asarray(affine, dtype=float)
+            if affine.shape != (n,):
+                raise ValueError(f"affine: expected shape ({n},), got {affine.shape}")
+            v[self._sl_w] = affine
+        return R_traj, U_traj
+
+    def _load_references(
+        self, x_ref: np.ndarray, u_ref: ArrayLike | None
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Constant references go into ``v`` (trajectories leave zeros there); return the
+        flattened trajectories, None where the reference is constant."""
+        n, m, N = self._n, self._m, self._N
+        v = self._v
         R_traj = None
         if x_ref.ndim == 1:
             if x_ref.shape != (n,):
@@ -736,22 +1050,13 @@ class IncrementalMPC:
                 U_traj = np.ascontiguousarray(u_ref).reshape(-1)
             else:
                 raise ValueError(f"u_ref: expected shape ({m},) or ({N}, {m}), got {u_ref.shape}")
-        if affine is None:
-            v[self._sl_w] = self._w
-        else:
-            affine = np.asarray(affine, dtype=float)
-            if affine.shape != (n,):
-                raise ValueError(f"affine: expected shape ({n},), got {affine.shape}")
-            v[self._sl_w] = affine
-        self._last_ok = False
-        if not (
-            np.isfinite(v).all()
-            and (R_traj is None or np.isfinite(R_traj).all())
-            and (U_traj is None or np.isfinite(U_traj).all())
-        ):
-            return None, SolveInfo(status="non_finite", ok=False)
+        return R_traj, U_traj
 
-        # Linear term and bounds, in place.
+    def _update_qp_data(
+        self, up: np.ndarray, R_traj: np.ndarray | None, U_traj: np.ndarray | None
+    ) -> None:
+        """Linear term and bounds of this step, in place."""
+        v = self._v
         q_g = self._q_g
         np.dot(self._Mq, v, out=q_g)
         if R_traj is not None:
@@ -768,82 +1073,85 @@ class IncrementalMPC:
             np.subtract(self._xmin_t, c, out=self._l_x)
             np.subtract(self._xmax_t, c, out=self._u_x)
 
-        if self._skip:
-            zu, az = self._zu, self._az
-            np.dot(self._neg_inv_P, q_g, out=zu)
-            np.dot(self._A_du, zu, out=az)
-            if (az >= self._l).all() and (az <= self._u).all():
-                z = self._z
-                z[: self._nz] = zu
-                z[self._nz :] = 0.0
-                self._y[:] = 0.0
-                self._have_ws = True
-                self._last_ok = True
-                u0 = up + self._s * zu[:m]
-                dum = self._dumax
-                np.maximum(u0, np.maximum(self._umin, up - dum), out=u0)
-                np.minimum(u0, np.minimum(self._umax, up + dum), out=u0)
-                return u0, SolveInfo(status="unconstrained_optimum", ok=True)
-        # Warm start: the previous plan (primal and dual) shifted one step, the last
-        # increment zero (hold the input); zeros after reset(). Making the slacks and their
-        # multipliers consistent with the shifted plan rolled out from the new x0 was tried
-        # and raised iteration counts.
-        ws_x, ws_y = self._z, self._y
-        if self._have_ws:
-            ws_x, ws_y = self._ws_x, self._ws_y
-            np.take(self._z, self._shift_x, out=ws_x)
-            ws_x[(N - 1) * m : N * m] = 0.0
-            np.take(self._y, self._shift_y, out=ws_y)
+    def _unconstrained_step(self, up: np.ndarray) -> tuple[np.ndarray, SolveInfo] | None:
+        """The unconstrained optimum when it keeps every constraint row, else None."""
+        zu, az = self._zu, self._az
+        np.dot(self._neg_inv_P, self._q_g, out=zu)
+        np.dot(self._A_du, zu, out=az)
+        if not ((az >= self._l).all() and (az <= self._u).all()):
+            return None
+        z = self._z
+        z[: self._nz] = zu
+        z[self._nz :] = 0.0
+        self._y[:] = 0.0
+        self._have_ws = True
+        self._last_ok = True
+        u0 = up + self._s * zu[: self._m]
+        self._clip_output(u0, up)
+        return u0, SolveInfo(status="unconstrained_optimum", ok=True)
 
+    def _clip_output(self, u0: np.ndarray, up: np.ndarray) -> None:
+        """Clip ``u0`` in place into the input bounds and the increment bound about ``up``."""
+        dum = self._dumax
+        np.maximum(u0, np.maximum(self._umin, up - dum), out=u0)
+        np.minimum(u0, np.minimum(self._umax, up + dum), out=u0)
+
+    def _warm_start_point(self) -> tuple[np.ndarray, np.ndarray]:
+        """Primal and dual warm start.
+
+        The previous plan (primal and dual) shifted one step, the last increment zero (hold
+        the input); zeros after reset(). Making the slacks and their multipliers consistent
+        with the shifted plan rolled out from the new x0 was tried and raised iteration
+        counts.
+        """
+        if not self._have_ws:
+            return self._z, self._y
+        ws_x, ws_y = self._ws_x, self._ws_y
+        np.take(self._z, self._shift_x, out=ws_x)
+        ws_x[(self._N - 1) * self._m : self._N * self._m] = 0.0
+        np.take(self._y, self._shift_y, out=ws_y)
+        return ws_x, ws_y
+
+    def _run_osqp(self, ws_x: np.ndarray, ws_y: np.ndarray) -> _OSQPResult:
+        """Update OSQP's vectors, warm-start it and solve."""
         raw = self._raw
-        if raw is not None:
-            raw.update_data_vec(q=self._q, l=self._l, u=self._u)
-            if self._warm:
-                raw.warm_start(ws_x, ws_y)
-            raw.solve()
-            info = raw.info
-            sol = raw.solution
-            status_val = int(info.status_val)
-            iters = int(info.iter)
-            t_s = float(info.solve_time + info.update_time)
-            x = sol.x
-            y = sol.y
-        else:  # pragma: no cover - public-API path for wrappers without the raw object
-            self._osqp.update(q=self._q, l=self._l, u=self._u)
-            if self._warm:
-                self._osqp.warm_start(x=ws_x, y=ws_y)
-            res = self._osqp.solve(raise_error=False) if _STATUS else self._osqp.solve()
-            status_val = int(res.info.status_val)
-            iters = int(res.info.iter)
-            t_s = float(res.info.solve_time + getattr(res.info, "update_time", 0.0))
-            x, y = res.x, res.y
+        if raw is None:  # pragma: no cover - wrappers without the raw solver object
+            return self._run_osqp_public(ws_x, ws_y)
+        raw.update_data_vec(q=self._q, l=self._l, u=self._u)
+        if self._warm:
+            raw.warm_start(ws_x, ws_y)
+        raw.solve()
+        info = raw.info
+        sol = raw.solution
+        return _OSQPResult(
+            int(info.status_val),
+            int(info.iter),
+            float(info.solve_time + info.update_time),
+            sol.x,
+            sol.y,
+        )
 
+    def _run_osqp_public(
+        self, ws_x: np.ndarray, ws_y: np.ndarray
+    ) -> _OSQPResult:  # pragma: no cover - public-API path
+        """`_run_osqp` through OSQP's public Python API (older wrappers)."""
+        self._osqp.update(q=self._q, l=self._l, u=self._u)
+        if self._warm:
+            self._osqp.warm_start(x=ws_x, y=ws_y)
+        res = self._osqp.solve(raise_error=False) if _STATUS else self._osqp.solve()
+        return _OSQPResult(
+            int(res.info.status_val),
+            int(res.info.iter),
+            float(res.info.solve_time + getattr(res.info, "update_time", 0.0)),
+            res.x,
+            res.y,
+        )
+
+    def _finish(self, res: _OSQPResult, up: np.ndarray) -> tuple[np.ndarray | None, SolveInfo]:
+        """Accept OSQP's answer (clipped) or keep its iterate as the next warm start."""
+        status_val, iters, t_s, x, y = res
         if status_val in _OK_STATUS:
-            z = self._z
-            z[:] = x
-            u0 = up + self._s * z[:m]
-            if not np.isfinite(u0).all():
-                self.reset()
-                return None, SolveInfo(
-                    status="non_finite_solution", ok=False, iterations=iters, solve_time_s=t_s
-                )
-            # OSQP's relative primal tolerance grows with the largest row activity, which a
-            # large slack dominates; reject a "solved" plan that breaks the input bounds.
-            xi = np.cumsum(z[: self._nz].reshape(N, m), axis=0)
-            if max((self._lu_view - xi).max(), (xi - self._uu_view).max()) > _PLAN_TOL:
-                self.reset()
-                return None, SolveInfo(
-                    status="inaccurate_plan", ok=False, iterations=iters, solve_time_s=t_s
-                )
-            self._y[:] = y
-            self._have_ws = True
-            self._last_ok = True
-            dum = self._dumax
-            np.maximum(u0, np.maximum(self._umin, up - dum), out=u0)
-            np.minimum(u0, np.minimum(self._umax, up + dum), out=u0)
-            return u0, SolveInfo(
-                status=_STATUS_NAME[status_val], ok=True, iterations=iters, solve_time_s=t_s
-            )
+            return self._accept(res, up)
         if status_val in _KEEP_ITERATE_STATUS and np.isfinite(x).all() and np.isfinite(y).all():
             self._z[:] = x
             self._y[:] = y
@@ -855,4 +1163,40 @@ class IncrementalMPC:
             ok=False,
             iterations=iters,
             solve_time_s=t_s,
+        )
+
+    def _accept(self, res: _OSQPResult, up: np.ndarray) -> tuple[np.ndarray | None, SolveInfo]:
+        """A solved status: reject a non-finite or bound-breaking plan, else clip ``u0``."""
+        N, m = self._N, self._m
+        z = self._z
+        z[:] = res.x
+        u0 = up + self._s * z[:m]
+        if not np.isfinite(u0).all():
+            self.reset()
+            return None, SolveInfo(
+                status="non_finite_solution",
+                ok=False,
+                iterations=res.iterations,
+                solve_time_s=res.time_s,
+            )
+        # OSQP's relative primal tolerance grows with the largest row activity, which a
+        # large slack dominates; reject a "solved" plan that breaks the input bounds.
+        xi = np.cumsum(z[: self._nz].reshape(N, m), axis=0)
+        if max((self._lu_view - xi).max(), (xi - self._uu_view).max()) > _PLAN_TOL:
+            self.reset()
+            return None, SolveInfo(
+                status="inaccurate_plan",
+                ok=False,
+                iterations=res.iterations,
+                solve_time_s=res.time_s,
+            )
+        self._y[:] = res.y
+        self._have_ws = True
+        self._last_ok = True
+        self._clip_output(u0, up)
+        return u0, SolveInfo(
+            status=_STATUS_NAME[res.status_val],
+            ok=True,
+            iterations=res.iterations,
+            solve_time_s=res.time_s,
         )

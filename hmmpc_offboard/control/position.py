@@ -24,7 +24,7 @@ import numpy as np
 
 from hmmpc_common.configschema import param
 from hmmpc_offboard.control.hinf import lqr
-from hmmpc_offboard.control.mpc import IncrementalMPC
+from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 from hmmpc_offboard.control.pid import attitude_from_thrust_vector
 from hmmpc_offboard.model import NominalModel, thrust_bounds, translational_model, zoh
 from hmmpc_offboard.types import AttitudeSetpoint, Reference, SolveInfo, VehicleState
@@ -75,17 +75,19 @@ class PositionMPC:
         self.u_min = np.array([-a_xy, -a_xy, g - t_max])
         self.u_max = np.array([a_xy, a_xy, g - t_min])
         self.mpc = IncrementalMPC(
-            self.ad,
-            self.bd,
-            horizon=cfg.horizon,
-            Q=q,
-            Rd=np.diag(cfg.rd_acc),
-            Ru=r,
-            P=p,
-            u_min=self.u_min,
-            u_max=self.u_max,
-            du_max=np.full(3, cfg.jerk_max_m_s3 * self.dt),
-            max_iter=cfg.max_iter,
+            MPCSpec(
+                self.ad,
+                self.bd,
+                horizon=cfg.horizon,
+                Q=q,
+                Rd=np.diag(cfg.rd_acc),
+                Ru=r,
+                P=p,
+                u_min=self.u_min,
+                u_max=self.u_max,
+                du_max=np.full(3, cfg.jerk_max_m_s3 * self.dt),
+                max_iter=cfg.max_iter,
+            )
         )
         self._e_d = self.bd.copy()  # the disturbance acts where the input does
         k = np.arange(cfg.horizon + 1) * self.dt

@@ -19,7 +19,7 @@ import numpy as np
 
 from hmmpc_common.configschema import param
 from hmmpc_offboard.control.hinf import lqr
-from hmmpc_offboard.control.mpc import IncrementalMPC
+from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 from hmmpc_offboard.frames import cross3
 from hmmpc_offboard.model import NominalModel, rate_model, zoh
 from hmmpc_offboard.types import RateSetpoint, SolveInfo, TorqueCommand, VehicleState
@@ -64,16 +64,18 @@ class RateMPC:
         self.k_lqr, p_lqr = lqr(self.ad, self.bd, q, r, dt_s=self.dt)
         self.tau_max = model.torque_max_nm * cfg.torque_margin
         self.mpc = IncrementalMPC(
-            self.ad,
-            self.bd,
-            horizon=cfg.horizon,
-            Q=q,
-            Rd=rd,
-            Ru=r,
-            P=p_lqr,
-            u_min=-self.tau_max,
-            u_max=self.tau_max,
-            max_iter=cfg.max_iter,
+            MPCSpec(
+                self.ad,
+                self.bd,
+                horizon=cfg.horizon,
+                Q=q,
+                Rd=rd,
+                Ru=r,
+                P=p_lqr,
+                u_min=-self.tau_max,
+                u_max=self.tau_max,
+                max_iter=cfg.max_iter,
+            )
         )
         # The disturbance enters like torque but without the motor lag: w = [dt/J d; 0].
         self._dt_over_j = self.dt / j
