@@ -90,22 +90,9 @@ from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.sequence import (
-    Action,
-    Arm,
-    BeginTakeoff,
     CommandView,
-    DisarmIfGrounded,
-    Enter,
-    Finish,
-    FlightSequence,
     HeartbeatView,
-    Hold,
-    MarkTexts,
     Observation,
-    Say,
-    SetMode,
-    StartMission,
-    Stream,
 )
 from hmmpc_offboard.runtime.supervisor import (
     FLYING,
@@ -182,7 +169,6 @@ class MavsdkFlight(FlightSupervisor):
         )
         self.link = link or MavsdkLink(wall=wall)
         self.tel = self.link.adapter
-        self.seq = FlightSequence(self.cfg)
         self._ready_seen = False  # the set-up saw the vehicle healthy and armable
         self._offboard_started = False
         self._stream_ended = False  # Offboard.stop() sent: nothing may be sent after it
@@ -402,46 +388,28 @@ class MavsdkFlight(FlightSupervisor):
             interrupts=self.interrupts,
         )
 
-    def _apply(self, actions: list[Action]) -> None:
-        """Execute the sequence's actions, in order; commands run as tasks, one at a time."""
-        for a in actions:
-            if isinstance(a, Say):
-                self._event(a.text)
-            elif isinstance(a, Enter):
-                self._enter(a.phase)
-            elif isinstance(a, Stream):
-                self.streaming = a.kind is not None
-                if a.kind is not None:
-                    self._stream_kind = a.kind
-                if a.reset_ticks:
-                    self.grid.reset()
-            elif isinstance(a, SetMode):
-                task = self._command(self._set_mode(a.mode))
-                if a.tracked:
-                    self._mode_task = task
-            elif isinstance(a, Arm):
-                if a.arm:
-                    self._arm_sent = True
-                    self._arm_task = self._command(self.link.arm())
-                else:
-                    self._command(self.link.disarm())
-            elif isinstance(a, MarkTexts):
-                self._text_mark = self.tel.texts_total
-            elif isinstance(a, Hold):
-                if self._last_state is not None:
-                    self._hold_at(self._last_state)
-            elif isinstance(a, BeginTakeoff):
-                self._begin_takeoff()
-            elif isinstance(a, StartMission):
-                self._t_mission0 = a.t_s
-                self._phase_t = a.t_s
-            elif isinstance(a, DisarmIfGrounded):
-                self._disarm_if_grounded(self.clock.watchdog_s(), self.tel.landed_state)
-            elif isinstance(a, Finish):
-                reason = a.reason
-                if self._guard_fired is not None and self._guard_result is not None:
-                    reason = f"{reason}; {self._guard_result}"
-                self._finish(a.outcome, reason, safe=a.safe, confirmed=a.confirmed)
+    def _send_mode(self, mode: str, tracked: bool) -> None:
+        task = self._command(self._set_mode(mode))
+        if tracked:
+            self._mode_task = task
+
+    def _send_arm(self, arm: bool) -> None:
+        if arm:
+            self._arm_sent = True
+            self._arm_task = self._command(self.link.arm())
+        else:
+            self._command(self.link.disarm())
+
+    def _mark_texts(self) -> None:
+        self._text_mark = self.tel.texts_total
+
+    def _landed_state(self) -> int:
+        return self.tel.landed_state
+
+    def _finish_reason(self, reason: str) -> str:
+        if self._guard_fired is not None and self._guard_result is not None:
+            return f"{reason}; {self._guard_result}"
+        return reason
 
     async def _set_mode(self, mode: str) -> None:
         """A mode change the MAVSDK way: OFFBOARD is Offboard.start(); any other mode first
@@ -634,15 +602,6 @@ class MavsdkFlight(FlightSupervisor):
             return
 
     # -- the supervisor's hooks -----------------------------------------------------------------
-    def _failsafe(self, reason: str, stream: str) -> None:
-        self._apply(self.seq.failsafe(self._observe(), reason, stream))
-
-    def _start_mission(self, t: float) -> None:
-        self._apply(self.seq.on_schedule("mission", self._observe()))
-
-    def _mission_complete(self) -> None:
-        self._apply(self.seq.mission_complete(self._observe()))
-
     def _disarm(self) -> None:
         self._command(self.link.disarm())
 

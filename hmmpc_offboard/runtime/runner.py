@@ -72,22 +72,9 @@ from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.sequence import (
-    Action,
-    Arm,
-    BeginTakeoff,
     CommandView,
-    DisarmIfGrounded,
-    Enter,
-    Finish,
-    FlightSequence,
     HeartbeatView,
-    Hold,
-    MarkTexts,
     Observation,
-    Say,
-    SetMode,
-    StartMission,
-    Stream,
 )
 from hmmpc_offboard.runtime.supervisor import (
     FLYING,
@@ -158,7 +145,6 @@ class Runner(FlightSupervisor):
         self.ardupilot_gps = ardupilot_gps
         self.profile: AutopilotProfile | None = None
         self._speed_up_m_s, self._speed_dn_m_s = 2.5, 1.5
-        self.seq = FlightSequence(self.cfg)
         self._mode_cmd: PendingCommand | None = None  # the sequence's newest mode request
         self._arm_cmd: PendingCommand | None = None  # its newest ARM
         self._new_attitude = False
@@ -438,41 +424,21 @@ class Runner(FlightSupervisor):
             + self.link.signing_hint()
         )
 
-    def _apply(self, actions: list[Action]) -> None:
-        """Execute the sequence's actions, in order."""
-        for a in actions:
-            if isinstance(a, Say):
-                self._event(a.text)
-            elif isinstance(a, Enter):
-                self._enter(a.phase)
-            elif isinstance(a, Stream):
-                self.streaming = a.kind is not None
-                if a.kind is not None:
-                    self._stream_kind = a.kind
-                if a.reset_ticks:
-                    self.grid.reset()
-            elif isinstance(a, SetMode):
-                pending = self.link.set_mode(a.mode)
-                if a.tracked:
-                    self._mode_cmd = pending
-            elif isinstance(a, Arm):
-                pending = self.link.arm(a.arm)
-                if a.arm:
-                    self._arm_cmd = pending
-            elif isinstance(a, MarkTexts):
-                self._statustext_mark = len(self.events)
-            elif isinstance(a, Hold):
-                if self._last_state is not None:
-                    self._hold_at(self._last_state)
-            elif isinstance(a, BeginTakeoff):
-                self._begin_takeoff()
-            elif isinstance(a, StartMission):
-                self._t_mission0 = a.t_s
-                self._phase_t = a.t_s
-            elif isinstance(a, DisarmIfGrounded):
-                self._disarm_if_grounded(self.clock.watchdog_s(), self.landed_state)
-            elif isinstance(a, Finish):
-                self._finish(a.outcome, a.reason, safe=a.safe, confirmed=a.confirmed)
+    def _send_mode(self, mode: str, tracked: bool) -> None:
+        pending = self.link.set_mode(mode)
+        if tracked:
+            self._mode_cmd = pending
+
+    def _send_arm(self, arm: bool) -> None:
+        pending = self.link.arm(arm)
+        if arm:
+            self._arm_cmd = pending
+
+    def _mark_texts(self) -> None:
+        self._statustext_mark = len(self.events)
+
+    def _landed_state(self) -> int:
+        return self.landed_state
 
     def _untimed_stream(self, now: float) -> None:
         """Keep the level setpoint flowing when telemetry (which drives ticks) has stopped."""
@@ -492,15 +458,6 @@ class Runner(FlightSupervisor):
         return (("; " + " | ".join(texts[-3:])) if texts else "") + self.link.signing_hint()
 
     # -- the supervisor's hooks -----------------------------------------------------------------
-    def _failsafe(self, reason: str, stream: str) -> None:
-        self._apply(self.seq.failsafe(self._observe(), reason, stream))
-
-    def _start_mission(self, t: float) -> None:
-        self._apply(self.seq.on_schedule("mission", self._observe()))
-
-    def _mission_complete(self) -> None:
-        self._apply(self.seq.mission_complete(self._observe()))
-
     def _disarm(self) -> None:
         self.link.arm(False)
 

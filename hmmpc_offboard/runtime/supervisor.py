@@ -44,7 +44,23 @@ from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Transition
 from hmmpc_offboard.runtime.phases import FLYING, Phase
-from hmmpc_offboard.runtime.sequence import schedule_step
+from hmmpc_offboard.runtime.sequence import (
+    Action,
+    Arm,
+    BeginTakeoff,
+    DisarmIfGrounded,
+    Enter,
+    Finish,
+    FlightSequence,
+    Hold,
+    MarkTexts,
+    Observation,
+    Say,
+    SetMode,
+    StartMission,
+    Stream,
+    schedule_step,
+)
 from hmmpc_offboard.trajectory import Hover
 from hmmpc_offboard.types import Reference, VehicleState
 
@@ -143,6 +159,7 @@ class FlightSupervisor(ABC):
         )
         self.grid = TickGrid(self.cfg.rate_hz)
         self.phase = Phase.SETUP
+        self.seq = FlightSequence(self.cfg)  # the phases and mode decisions (pure)
         self.result: RunResult | None = None
         self.events: list[tuple[float, str]] = []
         self.thrust_map = HoverThrustMap(model.hover_thrust_n, 0.5)
@@ -183,13 +200,28 @@ class FlightSupervisor(ABC):
         return self.cfg.output
 
     @abstractmethod
-    def _failsafe(self, reason: str, stream: str) -> None:
-        """A health or limit check failed in flight; ``stream``: level | control until the
-        safe mode is confirmed."""
+    def _observe(self) -> Observation:
+        """What the sequence needs to know now (`sequence.Observation`)."""
 
     @abstractmethod
-    def _mission_complete(self) -> None:
-        """The mission's duration has elapsed (called from the tick, on autopilot time)."""
+    def _send_mode(self, mode: str, tracked: bool) -> None:
+        """Request ``mode``; ``tracked``: its result is the next observations' ``mode_ack``."""
+
+    @abstractmethod
+    def _send_arm(self, arm: bool) -> None:
+        """Send ARM (its result: ``arm_ack``) or DISARM."""
+
+    @abstractmethod
+    def _mark_texts(self) -> None:
+        """From now on the observations' ``texts`` collect the autopilot's texts."""
+
+    @abstractmethod
+    def _landed_state(self) -> int:
+        """MAV_LANDED_STATE as the autopilot last reported it (0: unknown)."""
+
+    def _finish_reason(self, reason: str) -> str:
+        """The reason a `sequence.Finish` reports (a backend may add what it knows)."""
+        return reason
 
     @abstractmethod
     def _disarm(self) -> None:
@@ -339,9 +371,7 @@ class FlightSupervisor(ABC):
             self._mission_complete()
 
     def _start_mission(self, t: float) -> None:
-        self._t_mission0 = t
-        self._enter(Phase.MISSION)
-        self._phase_t = t
+        self._apply(self.seq.on_schedule("mission", self._observe()))
 
     def _begin_takeoff(self) -> None:
         s = self.est.state() or self._last_state
@@ -357,6 +387,49 @@ class FlightSupervisor(ABC):
         self._stream_kind = "control"
         self._enter(Phase.TAKEOFF)
         self._phase_t = None  # set by the next tick (autopilot time)
+
+    # -- executing the sequence ----------------------------------------------------------------
+    def _apply(self, actions: list[Action]) -> None:
+        """Execute the sequence's actions, in order: the link's through the backend hooks."""
+        for a in actions:
+            if isinstance(a, Say):
+                self._event(a.text)
+            elif isinstance(a, Enter):
+                self._enter(a.phase)
+            elif isinstance(a, Stream):
+                self.streaming = a.kind is not None
+                if a.kind is not None:
+                    self._stream_kind = a.kind
+                if a.reset_ticks:
+                    self.grid.reset()
+            elif isinstance(a, SetMode):
+                self._send_mode(a.mode, a.tracked)
+            elif isinstance(a, Arm):
+                self._send_arm(a.arm)
+            elif isinstance(a, MarkTexts):
+                self._mark_texts()
+            elif isinstance(a, Hold):
+                if self._last_state is not None:
+                    self._hold_at(self._last_state)
+            elif isinstance(a, BeginTakeoff):
+                self._begin_takeoff()
+            elif isinstance(a, StartMission):
+                self._t_mission0 = a.t_s
+                self._phase_t = a.t_s
+            elif isinstance(a, DisarmIfGrounded):
+                self._disarm_if_grounded(self.clock.watchdog_s(), self._landed_state())
+            elif isinstance(a, Finish):
+                reason = self._finish_reason(a.reason)
+                self._finish(a.outcome, reason, safe=a.safe, confirmed=a.confirmed)
+
+    def _failsafe(self, reason: str, stream: str) -> None:
+        """A health or limit check failed in flight; ``stream``: level | control until the
+        safe mode is confirmed."""
+        self._apply(self.seq.failsafe(self._observe(), reason, stream))
+
+    def _mission_complete(self) -> None:
+        """The mission's duration has elapsed (called from the tick, on autopilot time)."""
+        self._apply(self.seq.mission_complete(self._observe()))
 
     # -- health and limits ----------------------------------------------------------------------
     def _controller_health(self, ctrl: Cascade, infos: dict[str, Any], tgt: AttitudeTarget) -> None:
