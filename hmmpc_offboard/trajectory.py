@@ -100,9 +100,9 @@ class Step:
 
 @dataclass(frozen=True)
 class Helix:
-    """The paper's helix (PAPER-NOTES section 6): radius 2 m at 0.025 Hz, climbing linearly
-    from ``alt_start_m`` to ``alt_end_m`` over ``duration_s``; yaw = horizontal velocity
-    heading (so it turns at the angular rate of the circle)."""
+    """The paper's helix (docs/paper-notes.md#benchmark-scenario): radius 2 m at 0.025 Hz,
+    climbing linearly from ``alt_start_m`` to ``alt_end_m`` over ``duration_s``; yaw =
+    horizontal velocity heading (so it turns at the angular rate of the circle)."""
 
     radius_m: float = 2.0
     freq_hz: float = 0.025

@@ -1,7 +1,7 @@
 """Angle loop: robust H-infinity law and the MPC built on it ("H-MMPC"), plus the LQR and
 plain-MPC ablations, all mapping an attitude setpoint to a body-rate setpoint.
 
-Owns the angle-loop design (PAPER-NOTES sections 3-4, the corrected maths):
+Owns the angle-loop design (docs/paper-notes.md#h-infinity, #h-mmpc: the corrected maths):
 
 * Design model (`model.angle_model`): per body axis ``theta' = omega``,
   ``omega' = (omega_sp - omega) / tau_r`` -- the rate loop below (our rate MPC, or the

@@ -2,7 +2,7 @@
 
 What this module owns
 ---------------------
-The corrected H-infinity design of PAPER-NOTES section 3 (Doyle, Glover, Khargonekar,
+The corrected H-infinity design of docs/paper-notes.md#h-infinity (Doyle, Glover, Khargonekar,
 Francis 1989 for continuous time; the discrete full-information game for the sampled loop),
 the bisection for the optimal attenuation level ``gamma_opt``, the plain LQR limit
 (``gamma -> inf``, for the LQR ablation), and an H-inf norm computed independently of the

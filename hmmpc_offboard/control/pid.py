@@ -1,9 +1,10 @@
 """PX4-style cascade baseline: position P / velocity PID -> attitude + thrust; quaternion P
 -> body-rate setpoint; rate K-PID (D on the measurement, limited integrator) -> torques.
 
-Mirrors PX4's ``PositionControl``, ``AttitudeControl`` and ``RateControl`` (PAPER-NOTES
-section 5): gains carry PX4's parameter names in their docs and normalised-torque units for
-the rate loop (torque = normalised output x per-axis torque authority from the mixer).
+Mirrors PX4's ``PositionControl``, ``AttitudeControl`` and ``RateControl``
+(docs/paper-notes.md#baselines): gains carry PX4's parameter names in their docs and
+normalised-torque units for the rate loop (torque = normalised output x per-axis torque
+authority from the mixer).
 
 Conventions: NED/FRD, ``q_ned_frd`` [w, x, y, z], SI units; thrust in newtons along -z_FRD.
 Pure: no clocks (``t`` is an argument), no I/O.

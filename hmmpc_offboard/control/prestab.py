@@ -1,7 +1,7 @@
 """Pre-stabilised ("closed-loop paradigm") MPC: ``u_k = -K x_k + c_k``, QP over the
 perturbations ``c``.
 
-Owns the MPC form H-MMPC uses around a robust state-feedback law (PAPER-NOTES section 4,
+Owns the MPC form H-MMPC uses around a robust state-feedback law (docs/paper-notes.md#h-mmpc,
 form 2; Kouvaritakis, Rossiter & Schuurmans 2000). Predictions use the closed loop
 ``x+ = (A - B K) x + B c``; after the horizon ``c = 0`` (dual mode). With the cost
 ``sum_k c_k' W c_k``, ``W = R + B' X B``, the QP returns ``c = 0`` -- exactly the law -- whenever no

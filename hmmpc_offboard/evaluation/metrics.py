@@ -1,4 +1,4 @@
-"""Flight metrics of the paper comparison (PAPER-NOTES section 6), computed from a `SimResult`.
+"""Flight metrics of the paper comparison (docs/paper-notes.md#metrics), from a `SimResult`.
 
 Owns the metric definitions and their parameters (`MetricsConfig`, `Event`); pure functions
 of arrays: no I/O, no clocks, no randomness.

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
 __all__ = ["PAPER", "format_table", "json_safe", "write_report"]
 
 # The paper's numbers (Table 3 and Fig. 10), as printed. Table 3 most likely reports max
-# |angle| (PAPER-NOTES section 6); its roll entry for PID is printed signed.
+# |angle| (docs/paper-notes.md#table-3-and-fig-10); its roll entry for PID is printed signed.
 PAPER: dict[str, dict[str, float]] = {
     "pid": {
         "pitch_max": 0.018,

@@ -85,7 +85,7 @@ class StartConfig:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class VariantsConfig:
-    """``[variants]``: the two start variants of PAPER-NOTES section 6."""
+    """``[variants]``: the start variants of docs/paper-notes.md#benchmark-scenario."""
 
     clean: StartConfig = dataclasses.field(default_factory=StartConfig)
     faithful: StartConfig = dataclasses.field(default_factory=StartConfig)

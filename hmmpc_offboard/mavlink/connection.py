@@ -1,7 +1,7 @@
 """Connection strings: parse both the MAVSDK and the pymavlink grammar, emit either.
 
 Owns `ConnectionSpec`, the one neutral description of a MAVLink transport, and the two
-grammars (``shared/MAVLINK.md``, "Connection strings"):
+grammars (``docs/protocol.md#connection-strings``):
 
 ============================ ============================== ===========================
 meaning                      pymavlink                      MAVSDK

@@ -1,6 +1,6 @@
 """Pure encoding: controller setpoints -> SET_ATTITUDE_TARGET fields.
 
-Owns the setpoint -> wire map (``shared/MAVLINK.md``, "SET_ATTITUDE_TARGET"):
+Owns the setpoint -> wire map (``docs/protocol.md#set_attitude_target``):
 
 - `RateSetpoint` -> type_mask 128 (attitude ignored, all three body rates given: PX4's rate
   path needs roll *and* pitch rates, an ignored yaw rate would leave yaw uncontrolled, and

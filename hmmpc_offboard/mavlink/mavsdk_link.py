@@ -1,7 +1,7 @@
 """The MAVSDK backend's adapter: MAVSDK-Python 4.x telemetry in, offboard / action calls out.
 
-Owns the boundary between MAVSDK's types and the package's (``shared/MAVLINK.md``,
-"MAVSDK-Python 4.x"), so nothing else imports ``mavsdk``:
+Owns the boundary between MAVSDK's types and the package's (``docs/protocol.md#mavsdk``),
+so nothing else imports ``mavsdk``:
 
 - `TelemetryAdapter` (pure, no MAVSDK import): MAVSDK telemetry objects -> the same
   `TelemetrySample` the pymavlink decoder produces, for the same `StateEstimator`.

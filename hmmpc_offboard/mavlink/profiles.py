@@ -1,6 +1,6 @@
 """Autopilot profiles: what PX4 and ArduPilot Copter mean by the same MAVLink messages.
 
-Owns, per autopilot (``shared/MAVLINK.md``):
+Owns, per autopilot (``docs/protocol.md``):
 
 - flight modes: names <-> HEARTBEAT ``custom_mode``, and the MAV_CMD_DO_SET_MODE parameters
   (PX4: ``custom_mode = main << 16 | sub << 24``, param2 = main as a plain float, param3 =

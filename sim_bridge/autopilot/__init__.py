@@ -7,7 +7,7 @@ clock reads, no randomness. The endpoint turns MAVLink messages into calls on an
 `landed_state`, `attitude_target`, `events`) for telemetry; the bridge calls `update`
 once per inner-loop step with the estimator output and applies the rotor commands.
 
-Two personalities, each with the rules of ``shared/MAVLINK.md`` (the "Observed" rows win):
+Two personalities, each with the rules of ``docs/protocol.md`` (the "Observed" rows win):
 
 - `Px4Autopilot` (PX4 v1.17): custom_mode = main << 16 | sub << 24; DO_SET_MODE OFFBOARD is
   accepted as a mode *intention* even without setpoints, but arming is then

@@ -211,7 +211,8 @@ class Px4Autopilot(Autopilot):
             return CommandResult(MAV_RESULT_ACCEPTED)
         if self.flight.armed:
             return CommandResult(MAV_RESULT_ACCEPTED)
-        # External force-arm still runs the checks in PX4 (MAVLINK.md): force is not a bypass.
+        # External force-arm still runs the checks in PX4 (docs/protocol.md#arming): force is
+        # not a bypass.
         fail = self._arming_failure(t_s)
         if fail is not None:
             detail, name, level, preflight = fail

@@ -111,8 +111,8 @@ _PEER_HEARTBEAT_TIMEOUT_S = 5.0
 # events::initial_event_sequence: PX4 starts high so the 16-bit sequence wraps early.
 _PX4_FIRST_EVENT_SEQUENCE = 65535 - 10
 
-# PX4's onboard-link defaults (MAVLINK.md), Hz. GPS_RAW_INT and SYSTEM_TIME are not in the
-# table; PX4's onboard mode streams them at a low rate.
+# PX4's onboard-link defaults (docs/protocol.md#streams), Hz. GPS_RAW_INT and SYSTEM_TIME are
+# not in the table; PX4's onboard mode streams them at a low rate.
 DEFAULT_RATES_HZ: dict[int, float] = {
     ATTITUDE: 100.0,
     ATTITUDE_QUATERNION: 50.0,

@@ -1,4 +1,4 @@
-"""PX4 v1.17 behaviour on the wire (MAVLINK.md "Observed"), pymavlink client, loopback UDP.
+"""PX4 v1.17 behaviour on the wire (docs/protocol.md#observed), pymavlink client, loopback UDP.
 
 The bridge runs in lockstep: the client sends, advances simulated time, then reads.
 """

@@ -1,4 +1,4 @@
-"""Dependency rules of DESIGN.md section 1, checked on the source (AST), not by convention.
+"""Import rules (docs/architecture.md#import-rules), checked on the source (AST), not by convention.
 
 Three packages: `hmmpc_common` (the leaf both sides import: quaternions, typed config,
 errors, vehicle parameters, mixer geometry, signing keys, CLI argument types), the flight

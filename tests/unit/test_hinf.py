@@ -1,4 +1,4 @@
-"""Unit tests for hmmpc_offboard.control.hinf (reference numbers: PAPER-NOTES section 3)."""
+"""Tests of hmmpc_offboard.control.hinf (reference numbers: docs/paper-notes.md#h-infinity)."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 garbage, and every abort after an arm command ends disarmed or in a confirmed safe mode.
 
 `HostileAutopilot` is the scripted fake of ``test_runtime_fakeap.py`` (written from
-``shared/MAVLINK.md``, not from the bundled bridge) whose telemetry can be replaced, from a
+``docs/protocol.md``, not from the bundled bridge) whose telemetry can be replaced, from a
 chosen time on, by what a corrupt, hostile or misconfigured source sends: NaN / inf / zero /
 non-unit quaternions, NaN or 1e30 positions, NaN body rates, another component of the same
 system claiming an 80 deg attitude. The physics underneath stays honest, so what the runner

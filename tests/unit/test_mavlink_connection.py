@@ -1,4 +1,4 @@
-"""ConnectionSpec: every connection-string row of MAVLINK.md, both grammars, both ways."""
+"""ConnectionSpec: every connection-string row of docs/protocol.md, both grammars, both ways."""
 
 from __future__ import annotations
 

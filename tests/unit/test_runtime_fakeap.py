@@ -1,6 +1,6 @@
 """A scripted fake autopilot behind an in-memory MAVLink link (no sockets, no threads).
 
-Written from ``shared/MAVLINK.md`` (PX4 v1.17 "Observed" rows, ArduCopter 4.7), not from the
+Written from ``docs/protocol.md`` (PX4 v1.17 "Observed" rows, ArduCopter 4.7), not from the
 bundled bridge, so a client bug cannot hide behind a matching bridge bug. Deliberately
 small: a point-mass + first-order body-rate plant, PX4 / ArduCopter mode and arming rules,
 PX4's duplicate DO_SET_MODE ACK and its offboard-loss RTL, the PARAM protocol, message

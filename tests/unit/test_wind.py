@@ -32,7 +32,7 @@ W20_LIGHT = 7.71666  # 15 kt
 POS10 = np.array([0.0, 0.0, -10.0])
 ZERO3 = np.zeros(3)
 
-# PAPER-NOTES section 2 check value: h = 10 m, W20 = 15 kt, V = 5 m/s.
+# docs/paper-notes.md#dryden-turbulence check value: h = 10 m, W20 = 15 kt, V = 5 m/s.
 CHECK = {
     "L_u_m": 67.3660,
     "L_v_m": 33.6830,
