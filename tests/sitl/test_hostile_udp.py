@@ -1,4 +1,4 @@
-"""The hostile autopilot of tests/unit/test_hostile_autopilot.py over real UDP sockets.
+"""The hostile autopilot of tests/fakes/hostile_autopilot.py over real UDP sockets.
 
 The fake sends from its own loopback port to our udpin port (PX4 SITL's layout) and reads
 our datagrams from its socket; the runner's transport advances it in lockstep, so the
@@ -12,15 +12,10 @@ from __future__ import annotations
 
 import math
 import socket
-import sys
-from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))
-
-from sitl_helpers import free_port
-from test_hostile_autopilot import (
+from fakes.fake_autopilot import PX4_HOLD, Script
+from fakes.hostile_autopilot import (
     CFG,
     HOVER,
     MODEL,
@@ -29,7 +24,7 @@ from test_hostile_autopilot import (
     HostileAutopilot,
     QuietAfterArm,
 )
-from test_runtime_fakeap import PX4_HOLD, Script
+from sitl_helpers import free_port
 
 from hmmpc_offboard.mavlink.connection import parse_client_connection
 from hmmpc_offboard.mavlink.link import ClientLink, MavutilTransport

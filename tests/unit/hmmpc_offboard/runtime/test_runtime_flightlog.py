@@ -16,7 +16,7 @@ import pytest
 
 from hmmpc_offboard.runtime.flightlog import FlightLog, read_log
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[4]
 
 
 class FakeWall:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_runtime_fakeap import FakeAutopilot, Script
+from fakes.fake_autopilot import FakeAutopilot, Script
 
 from hmmpc_offboard.control.attitude import AngleLoopConfig, design_angle_loop
 from hmmpc_offboard.control.factory import build_controller
@@ -25,7 +25,7 @@ from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.runner import Runner
 from hmmpc_offboard.trajectory import Hover
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[4]
 MODEL = NominalModel(1.0, 9.80665, np.array([0.01, 0.01, 0.02]), 20.0, np.array([0.5, 0.5, 0.1]),
                      0.03)  # fmt: skip
 

@@ -27,7 +27,7 @@ from sim_bridge.wind import (
     load_wind,
 )
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 W20_LIGHT = 7.71666  # 15 kt
 POS10 = np.array([0.0, 0.0, -10.0])
 ZERO3 = np.zeros(3)

@@ -1,6 +1,6 @@
 """The runner against a scripted fake autopilot over the in-memory MAVLink link.
 
-GIVEN a fake PX4 / ArduCopter (tests/unit/test_runtime_fakeap.py, written from docs/protocol.md)
+GIVEN a fake PX4 / ArduCopter (tests/fakes/fake_autopilot.py, written from docs/protocol.md)
 WHEN the runner flies a short mission, or a failure is scripted
 THEN every state change is confirmed from the heartbeat, refusals are bounded and reported,
 and every failsafe ends in a confirmed safe mode. Deterministic: the runner's wall clock is
@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_runtime_fakeap import (
+from fakes.fake_autopilot import (
     AC_BRAKE,
     AC_GUIDED,
     AC_LAND,

@@ -15,7 +15,7 @@ import pytest
 from sim_bridge.cli import main
 from sim_bridge.wind import DrydenWind, WindSum
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 BASE = ["wind", "--altitude-m", "10", "--w20-m-s", "7.71666", "--airspeed-m-s", "5"]
 HEADER = "t_s,wn_m_s,we_m_s,wd_m_s"
 

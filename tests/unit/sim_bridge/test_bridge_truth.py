@@ -23,7 +23,7 @@ from sim_bridge.bridge import BridgeConfig, SimCore
 from sim_bridge.link import HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG, BridgeTransport, Endpoint
 from sim_bridge.sensors import SensorConfig
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 X500 = load_vehicle(ROOT / "configs/vehicles/x500.toml")
 HIL = 115
 

@@ -87,7 +87,7 @@ def _fly_against_signed_sitl(client_key_bytes):
     from hmmpc_offboard.trajectory import Hover
     from sim_bridge.bridge import BridgeConfig
 
-    vehicle = load_vehicle(Path(__file__).resolve().parents[2] / "configs/vehicles/x500.toml")
+    vehicle = load_vehicle(Path(__file__).resolve().parents[3] / "configs/vehicles/x500.toml")
     sitl = InProcessSitl(vehicle, config=BridgeConfig(signing_key=parse_signing_key("bridge")))
     link = sitl.make_link(signing_key=client_key_bytes)
     runner = Runner(

@@ -18,7 +18,7 @@ import pytest
 from sim_bridge.bridge import Bridge, BridgeConfig
 from sim_bridge.clock import ScaledClock
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 X500 = ROOT / "configs/vehicles/x500.toml"
 DT = 0.004
 

@@ -31,7 +31,7 @@ from hmmpc_offboard.trajectory import Helix
 from sim_bridge.bridge import BridgeConfig
 from sim_bridge.link import ned_to_geo as _ned_to_geo
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[4]
 VEHICLE = load_vehicle(ROOT / "configs/vehicles/paper_quad.toml")
 MODEL = NominalModel.from_params(VEHICLE)
 CFG = RunnerConfig(controller="hmmpc", settle_s=1.0, takeoff_speed_m_s=1.5, ground_truth=True)
