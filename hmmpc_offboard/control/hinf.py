@@ -179,6 +179,32 @@ def _accept_x(X: np.ndarray, what: str, gamma: float) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
+def _solve_game_are(
+    kind: str, A: Any, B: Any, E: Any, Q: Any, R: Any, gamma: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+    """Checked inputs and the symmetric PSD solution X of the game ARE (``kind`` CARE |
+    DARE): scipy's Riccati solver on the stacked input [B E] with weight diag(R, -gamma^2 I).
+    The stability checks that make X the stabilising solution are the caller's."""
+    A, B, E, n, m, q = _check_plant(A, B, E)
+    Q, R = _check_weights(Q, R, n, m)
+    g = _check_gamma(gamma)
+    G = np.hstack([B, E])
+    Rt = sla.block_diag(R, -(g**2) * np.eye(q))
+    solve = sla.solve_continuous_are if kind == "CARE" else sla.solve_discrete_are
+    hint = "gamma_optimal()" if kind == "CARE" else "gamma_optimal(..., dt_s=...)"
+    try:
+        X = solve(A, G, Q, Rt)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(
+            f"game {kind} at gamma={g:.6g} has no stabilising solution (scipy: {exc}); "
+            f"gamma is below gamma_opt or (A, B) is not stabilisable: increase gamma or "
+            f"call {hint}"
+        ) from exc
+    if not np.all(np.isfinite(X)):
+        raise DesignError(f"game {kind} at gamma={g:.6g}: scipy returned a non-finite X")
+    return A, B, E, Q, R, g, _accept_x(X, f"game {kind}", g)
+
+
 def game_care(A: Any, B: Any, E: Any, Q: Any, R: Any, gamma: float) -> np.ndarray:
     """Stabilising solution of the continuous-time H-inf game ARE.
 
@@ -214,22 +240,7 @@ def game_care(A: Any, B: Any, E: Any, Q: Any, R: Any, gamma: float) -> np.ndarra
     ValueError
         Bad shapes or weights.
     """
-    A, B, E, n, m, q = _check_plant(A, B, E)
-    Q, R = _check_weights(Q, R, n, m)
-    g = _check_gamma(gamma)
-    G = np.hstack([B, E])
-    Rt = sla.block_diag(R, -(g**2) * np.eye(q))
-    try:
-        X = sla.solve_continuous_are(A, G, Q, Rt)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DesignError(
-            f"game CARE at gamma={g:.6g} has no stabilising solution (scipy: {exc}); "
-            "gamma is below gamma_opt or (A, B) is not stabilisable: increase gamma or "
-            "call gamma_optimal()"
-        ) from exc
-    if not np.all(np.isfinite(X)):
-        raise DesignError(f"game CARE at gamma={g:.6g}: scipy returned a non-finite X")
-    X = _accept_x(X, "game CARE", g)
+    A, B, E, Q, R, g, X = _solve_game_are("CARE", A, B, E, Q, R, gamma)
 
     S = B @ np.linalg.solve(R, B.T) - (E @ E.T) / g**2
     Acl = A - S @ X
@@ -306,22 +317,8 @@ def game_dare(Ad: Any, Bd: Any, Ed: Any, Q: Any, R: Any, gamma: float) -> np.nda
     ValueError
         Bad shapes or weights.
     """
-    A, B, E, n, m, q = _check_plant(Ad, Bd, Ed)
-    Q, R = _check_weights(Q, R, n, m)
-    g = _check_gamma(gamma)
-    G = np.hstack([B, E])
-    Rt = sla.block_diag(R, -(g**2) * np.eye(q))
-    try:
-        X = sla.solve_discrete_are(A, G, Q, Rt)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DesignError(
-            f"game DARE at gamma={g:.6g} has no stabilising solution (scipy: {exc}); "
-            "gamma is below gamma_opt or (A, B) is not stabilisable: increase gamma or "
-            "call gamma_optimal(..., dt_s=...)"
-        ) from exc
-    if not np.all(np.isfinite(X)):
-        raise DesignError(f"game DARE at gamma={g:.6g}: scipy returned a non-finite X")
-    X = _accept_x(X, "game DARE", g)
+    A, B, E, Q, R, g, X = _solve_game_are("DARE", Ad, Bd, Ed, Q, R, gamma)
+    q = E.shape[1]
 
     W = g**2 * np.eye(q) - E.T @ X @ E
     wmin = np.linalg.eigvalsh(0.5 * (W + W.T)).min()

@@ -68,11 +68,9 @@ import asyncio
 import contextlib
 import math
 import threading
-import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
-from hmmpc_offboard.control.cascade import Cascade
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.estimation import TelemetrySample
 from hmmpc_offboard.mavlink.encode import AttitudeTarget, encode_setpoint
@@ -87,7 +85,6 @@ from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.assembly import FlightParts, PreparedFlight, flight_log
 from hmmpc_offboard.runtime.config import RunnerConfig
-from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.sequence import (
     CommandView,
@@ -141,13 +138,8 @@ class MavsdkFlight(FlightSupervisor):
         mission: Mission,
         config: RunnerConfig | None = None,
         *,
-        log: FlightLog | None = None,
-        controller_factory: Callable[[str], Cascade] | None = None,
-        time_scale: float = 1.0,
-        wall: Callable[[], float] = time.monotonic,
-        progress: Callable[[dict[str, Any]], None] | None = None,
-        connect_timeout_s: float = 30.0,
         link: MavsdkLink | None = None,
+        **common: Any,
     ) -> None:
         cfg = config or RunnerConfig()
         if cfg.output != "rate":
@@ -156,18 +148,8 @@ class MavsdkFlight(FlightSupervisor):
                 "setpoints only (Offboard.set_attitude_rate); use output = 'rate' or "
                 "--backend pymavlink"
             )
-        super().__init__(
-            model,
-            mission,
-            cfg,
-            log=log,
-            controller_factory=controller_factory,
-            time_scale=time_scale,
-            wall=wall,
-            progress=progress,
-            connect_timeout_s=connect_timeout_s,
-        )
-        self.link = link or MavsdkLink(wall=wall)
+        super().__init__(model, mission, cfg, **common)
+        self.link = link or MavsdkLink(wall=self.wall)
         self.tel = self.link.adapter
         self._ready_seen = False  # the set-up saw the vehicle healthy and armable
         self._offboard_started = False

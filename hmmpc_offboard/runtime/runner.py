@@ -40,13 +40,10 @@ from __future__ import annotations
 
 import gc
 import math
-import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from hmmpc_offboard.control.cascade import Cascade
 from hmmpc_offboard.estimation import TelemetrySample
 from hmmpc_offboard.mavlink.decode import (
     Ack,
@@ -69,7 +66,6 @@ from hmmpc_offboard.mavlink.profiles import (
 from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import RunnerConfig
-from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.sequence import (
     CommandView,
@@ -99,20 +95,11 @@ def _command_view(p: PendingCommand | None) -> CommandView | None:
 
 
 class Runner(FlightSupervisor):
-    """Flies ``mission`` with ``config.controller`` over ``link``.
+    """Flies ``mission`` with ``config.controller`` over ``link``, executing the sequence.
 
-    Parameters
-    ----------
-    link : an open `ClientLink` (socket or in-memory).
-    model : the controller's nominal vehicle model.
-    mission : what to fly after take-off.
-    config : controller, rates, limits, failsafes, geofence.
-    log : an unopened `FlightLog` with `LOG_COLUMNS` (or None).
-    controller_factory : ``name -> Cascade``; default `build_controller` with the configured
-        output level. Tests inject misbehaving controllers here.
-    time_scale : the SITL's real-time factor (1 on a vehicle).
-    ardupilot_gps : ArduCopter: fly GUIDED (True) or GUIDED_NOGPS.
-    progress : called about once per second of watchdog time with a status dict.
+    ``link``: an open `ClientLink` (socket or in-memory); ``ardupilot_gps``: ArduCopter flies
+    GUIDED (True) or GUIDED_NOGPS; the rest (model, mission, config and the keywords log,
+    controller_factory, time_scale, wall, progress, connect_timeout_s) as `FlightSupervisor`.
     """
 
     def __init__(
@@ -122,26 +109,11 @@ class Runner(FlightSupervisor):
         mission: Mission,
         config: RunnerConfig | None = None,
         *,
-        log: FlightLog | None = None,
-        controller_factory: Callable[[str], Cascade] | None = None,
-        time_scale: float = 1.0,
         ardupilot_gps: bool = True,
-        wall: Callable[[], float] = time.monotonic,
-        progress: Callable[[dict[str, Any]], None] | None = None,
-        connect_timeout_s: float = 30.0,
+        **common: Any,
     ) -> None:
         self.link = link
-        super().__init__(
-            model,
-            mission,
-            config,
-            log=log,
-            controller_factory=controller_factory,
-            time_scale=time_scale,
-            wall=wall,
-            progress=progress,
-            connect_timeout_s=connect_timeout_s,
-        )
+        super().__init__(model, mission, config, **common)
         self.ardupilot_gps = ardupilot_gps
         self.profile: AutopilotProfile | None = None
         self._speed_up_m_s, self._speed_dn_m_s = 2.5, 1.5

@@ -105,9 +105,21 @@ class RunResult:
 
 
 class FlightSupervisor(ABC):
-    """The backend-independent part of a flight (see the module doc).
+    """The backend-independent part of a flight (see the module doc). Each backend opens and
+    owns its own link.
 
-    Parameters as `runner.Runner`'s, without the link: each backend opens and owns its own.
+    Parameters
+    ----------
+    model : the controller's nominal vehicle model.
+    mission : what to fly after take-off.
+    config : controller, rates, limits, failsafes, geofence.
+    log : an unopened `FlightLog` with `LOG_COLUMNS` (or None).
+    controller_factory : ``name -> Cascade``; default `build_controller` with the configured
+        output level. Tests inject misbehaving controllers here.
+    time_scale : the SITL's real-time factor (1 on a vehicle).
+    wall : the wall clock (tests inject simulated time).
+    progress : called about once per second of watchdog time with a status dict.
+    connect_timeout_s : how long the set-up waits for the autopilot's first heartbeat.
     """
 
     # Written into the result stats and the log's metadata when set.

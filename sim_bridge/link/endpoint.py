@@ -40,14 +40,16 @@ from pymavlink.dialects.v20 import ardupilotmega as _apm
 from pymavlink.dialects.v20 import common as _common
 
 from sim_bridge.autopilot import (
+    Autopilot,
+    SetpointVerdict,
+)
+from sim_bridge.autopilot.constants import (
     ATT_THRUST_BODY_SET,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
     MAV_RESULT_FAILED,
     MAV_RESULT_UNSUPPORTED,
     SEV_WARNING,
-    Autopilot,
-    SetpointVerdict,
 )
 from sim_bridge.link import outbound
 from sim_bridge.link.framing import Framer, frame_msgid, frame_payload

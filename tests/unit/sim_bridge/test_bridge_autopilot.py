@@ -12,6 +12,14 @@ import pytest
 
 from hmmpc_common.vehicle import load_vehicle
 from sim_bridge.autopilot import (
+    ParamSpec,
+    ParamStore,
+    Px4Mode,
+    SetpointVerdict,
+    ThrustCurve,
+    px4_custom_mode,
+)
+from sim_bridge.autopilot.constants import (
     CMD_COMPONENT_ARM_DISARM,
     CMD_DO_SET_MODE,
     CMD_NAV_LAND,
@@ -23,12 +31,6 @@ from sim_bridge.autopilot import (
     MAV_STATE_CRITICAL,
     MAV_STATE_STANDBY,
     MAV_STATE_UNINIT,
-    ParamSpec,
-    ParamStore,
-    Px4Mode,
-    SetpointVerdict,
-    ThrustCurve,
-    px4_custom_mode,
 )
 from sim_bridge.bridge import BridgeConfig, SimCore
 from sim_bridge.sensors import SensorConfig
