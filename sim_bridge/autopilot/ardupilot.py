@@ -11,11 +11,11 @@ from hmmpc_common.quat import quat_mul as _qmul
 from hmmpc_common.quat import yaw_from_quat as _yaw
 from hmmpc_common.vehicle import VehicleParams
 from sim_bridge.autopilot.base import (
+    AttitudeTargetIn,
     Autopilot,
     CommandResult,
     SetpointVerdict,
     _Demand,
-    _position_target,
     _Setpoint,
     _setpoint_demand,
 )
@@ -221,15 +221,8 @@ class ArduCopterAutopilot(Autopilot):
             self.flight.landing = True
         return CommandResult(MAV_RESULT_ACCEPTED)
 
-    def set_attitude_target(
-        self,
-        t_s: float,
-        type_mask: int,
-        q: tuple[float, float, float, float],
-        body_rates: tuple[float, float, float],
-        thrust: float,
-        thrust_body: tuple[float, float, float] | None = None,
-    ) -> tuple[SetpointVerdict, str]:
+    def _attitude_target(self, t_s: float, m: AttitudeTargetIn) -> tuple[SetpointVerdict, str]:
+        type_mask, q, body_rates, thrust, _ = m  # ArduCopter does not read thrust_body
         # Field validity first: a NaN packet is dropped and counted in any mode.
         if not self._finite(*q, *body_rates) or not self._finite(thrust):
             return SetpointVerdict.INVALID, "non-finite field"
@@ -278,21 +271,9 @@ class ArduCopterAutopilot(Autopilot):
         self._takeoff_target = None
         return SetpointVerdict.ACCEPTED, ""
 
-    def set_position_target_local_ned(
-        self,
-        t_s: float,
-        type_mask: int,
-        frame: int,
-        pos: tuple[float, float, float],
-        vel: tuple[float, float, float],
-        acc: tuple[float, float, float],
-        yaw: float,
-        yaw_rate: float,
-    ) -> tuple[SetpointVerdict, str]:
-        verdict = _position_target(self, t_s, type_mask, frame, pos, vel, acc, yaw, yaw_rate)
-        if verdict[0] == SetpointVerdict.ACCEPTED:
-            self._takeoff_target = None
-        return verdict
+    def _on_setpoint_accepted(self, t_s: float) -> None:
+        super()._on_setpoint_accepted(t_s)
+        self._takeoff_target = None  # a position target replaces the take-off's
 
     def _supervise(self, t_s: float, est: Estimate) -> None:
         f = self.flight

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -155,6 +156,17 @@ class _Flight:
     hold_yaw: float = 0.0
 
 
+class AttitudeTargetIn(NamedTuple):
+    """SET_ATTITUDE_TARGET as the endpoint hands it over (quaternion [w, x, y, z] NED -> FRD,
+    body rates rad/s FRD, thrust 0..1, thrust_body None when not sent)."""
+
+    type_mask: int
+    q: tuple[float, ...]
+    body_rates: tuple[float, ...]
+    thrust: float
+    thrust_body: tuple[float, float, float] | None
+
+
 class Autopilot:
     """Shared flight core; personalities override the mode / arming / setpoint rules.
 
@@ -246,6 +258,13 @@ class Autopilot:
         thrust: float,
         thrust_body: tuple[float, float, float] | None = None,
     ) -> tuple[SetpointVerdict, str]:
+        """SET_ATTITUDE_TARGET's fields (thrust_body: the MAVLink extension, None when the
+        sender left it out): the personality's verdict (`_attitude_target`)."""
+        return self._attitude_target(
+            t_s, AttitudeTargetIn(type_mask, tuple(q), tuple(body_rates), thrust, thrust_body)
+        )
+
+    def _attitude_target(self, t_s: float, m: AttitudeTargetIn) -> tuple[SetpointVerdict, str]:
         raise NotImplementedError
 
     # -- shared API --------------------------------------------------------------------------------
@@ -525,6 +544,54 @@ class Autopilot:
         return all(math.isfinite(v) for v in values)
 
     # Hooks of the setpoint path that differ by personality (SET_POSITION_TARGET_LOCAL_NED).
+    def set_position_target_local_ned(
+        self,
+        t_s: float,
+        type_mask: int,
+        frame: int,
+        pos: tuple[float, float, float],
+        vel: tuple[float, float, float],
+        acc: tuple[float, float, float],
+        yaw: float,
+        yaw_rate: float,
+    ) -> tuple[SetpointVerdict, str]:
+        """SET_POSITION_TARGET_LOCAL_NED (both personalities): position and/or velocity;
+        the personality decides acceptance (`_accepts_position_target`) and what an
+        accepted setpoint means to it (`_on_setpoint_accepted`)."""
+        if frame != MAV_FRAME_LOCAL_NED:
+            return SetpointVerdict.INVALID, f"frame {frame} not supported (only LOCAL_NED)"
+        use_pos = (type_mask & POS_IGNORE) == 0
+        use_vel = (type_mask & VEL_IGNORE) == 0
+        use_acc = (type_mask & ACC_IGNORE) == 0 and not type_mask & POS_FORCE_SET
+        if not (use_pos or use_vel):
+            return SetpointVerdict.INVALID, "position and velocity both ignored (unsupported)"
+        sp = _Setpoint(kind="position" if use_pos else "velocity", raw_type_mask=type_mask)
+        if use_pos:
+            if not self._finite(*pos) or max(abs(v) for v in pos) > 1.0e4:
+                return SetpointVerdict.INVALID, "position out of range"
+            sp.pos_ned = np.array(pos, float)
+        if use_vel:
+            if not self._finite(*vel) or max(abs(v) for v in vel) > 50.0:
+                return SetpointVerdict.INVALID, "velocity out of range"
+            sp.vel_ned = np.array(vel, float)
+        if use_acc:
+            if not self._finite(*acc) or max(abs(v) for v in acc) > 50.0:
+                return SetpointVerdict.INVALID, "acceleration out of range"
+            sp.acc_ned = np.array(acc, float)
+        if not type_mask & POS_YAW_IGNORE:
+            if not self._finite(yaw):
+                return SetpointVerdict.INVALID, "yaw not finite"
+            sp.yaw = float(yaw)
+        if not type_mask & POS_YAW_RATE_IGNORE:
+            if not self._finite(yaw_rate) or abs(yaw_rate) > _MAX_RATE_SP_RAD_S:
+                return SetpointVerdict.INVALID, "yaw rate out of range"
+            sp.yaw_rate = float(yaw_rate)
+        if not self._accepts_position_target():
+            return SetpointVerdict.IGNORED, "not in GUIDED"
+        self.setpoint = sp
+        self._on_setpoint_accepted(t_s)
+        return SetpointVerdict.ACCEPTED, ""
+
     def _accepts_position_target(self) -> bool:
         return True
 
@@ -558,50 +625,3 @@ def _setpoint_demand(sp: _Setpoint, up: float, dn: float) -> _Demand:
         vmax_up=up,
         vmax_dn=dn,
     )
-
-
-def _position_target(
-    ap: Autopilot,
-    t_s: float,
-    type_mask: int,
-    frame: int,
-    pos: tuple[float, float, float],
-    vel: tuple[float, float, float],
-    acc: tuple[float, float, float],
-    yaw: float,
-    yaw_rate: float,
-) -> tuple[SetpointVerdict, str]:
-    """SET_POSITION_TARGET_LOCAL_NED (both personalities): position and/or velocity."""
-    if frame != MAV_FRAME_LOCAL_NED:
-        return SetpointVerdict.INVALID, f"frame {frame} not supported (only LOCAL_NED)"
-    use_pos = (type_mask & POS_IGNORE) == 0
-    use_vel = (type_mask & VEL_IGNORE) == 0
-    use_acc = (type_mask & ACC_IGNORE) == 0 and not type_mask & POS_FORCE_SET
-    if not (use_pos or use_vel):
-        return SetpointVerdict.INVALID, "position and velocity both ignored (unsupported)"
-    sp = _Setpoint(kind="position" if use_pos else "velocity", raw_type_mask=type_mask)
-    if use_pos:
-        if not ap._finite(*pos) or max(abs(v) for v in pos) > 1.0e4:
-            return SetpointVerdict.INVALID, "position out of range"
-        sp.pos_ned = np.array(pos, float)
-    if use_vel:
-        if not ap._finite(*vel) or max(abs(v) for v in vel) > 50.0:
-            return SetpointVerdict.INVALID, "velocity out of range"
-        sp.vel_ned = np.array(vel, float)
-    if use_acc:
-        if not ap._finite(*acc) or max(abs(v) for v in acc) > 50.0:
-            return SetpointVerdict.INVALID, "acceleration out of range"
-        sp.acc_ned = np.array(acc, float)
-    if not type_mask & POS_YAW_IGNORE:
-        if not ap._finite(yaw):
-            return SetpointVerdict.INVALID, "yaw not finite"
-        sp.yaw = float(yaw)
-    if not type_mask & POS_YAW_RATE_IGNORE:
-        if not ap._finite(yaw_rate) or abs(yaw_rate) > _MAX_RATE_SP_RAD_S:
-            return SetpointVerdict.INVALID, "yaw rate out of range"
-        sp.yaw_rate = float(yaw_rate)
-    if not ap._accepts_position_target():
-        return SetpointVerdict.IGNORED, "not in GUIDED"
-    ap.setpoint = sp
-    ap._on_setpoint_accepted(t_s)
-    return SetpointVerdict.ACCEPTED, ""

@@ -8,11 +8,11 @@ import numpy as np
 
 from hmmpc_common.vehicle import VehicleParams
 from sim_bridge.autopilot.base import (
+    AttitudeTargetIn,
     Autopilot,
     CommandResult,
     SetpointVerdict,
     _Demand,
-    _position_target,
     _Setpoint,
     _setpoint_demand,
 )
@@ -306,15 +306,8 @@ class Px4Autopilot(Autopilot):
             self._stream_start_t = t_s
         self.last_sp_t = t_s
 
-    def set_attitude_target(
-        self,
-        t_s: float,
-        type_mask: int,
-        q: tuple[float, float, float, float],
-        body_rates: tuple[float, float, float],
-        thrust: float,
-        thrust_body: tuple[float, float, float] | None = None,
-    ) -> tuple[SetpointVerdict, str]:
+    def _attitude_target(self, t_s: float, m: AttitudeTargetIn) -> tuple[SetpointVerdict, str]:
+        type_mask, q, body_rates, thrust, thrust_body = m
         attitude = not type_mask & ATT_ATTITUDE_IGNORE
         rates_given = not (type_mask & ATT_ROLL_RATE_IGNORE) and not (
             type_mask & ATT_PITCH_RATE_IGNORE
@@ -378,19 +371,6 @@ class Px4Autopilot(Autopilot):
         self.setpoint = sp
         self._proof_of_life(t_s)
         return SetpointVerdict.ACCEPTED, ""
-
-    def set_position_target_local_ned(
-        self,
-        t_s: float,
-        type_mask: int,
-        frame: int,
-        pos: tuple[float, float, float],
-        vel: tuple[float, float, float],
-        acc: tuple[float, float, float],
-        yaw: float,
-        yaw_rate: float,
-    ) -> tuple[SetpointVerdict, str]:
-        return _position_target(self, t_s, type_mask, frame, pos, vel, acc, yaw, yaw_rate)
 
     # -- supervision -------------------------------------------------------------------------------
     def _on_disarmed(self, t_s: float) -> None:
