@@ -46,19 +46,6 @@ from sim_bridge.autopilot.ardupilot import ArduCopterAutopilot
 from sim_bridge.autopilot.base import Autopilot, CommandResult, Event, SetpointVerdict
 from sim_bridge.autopilot.loops import AttitudeControl, RateControl, RateController, ThrustCurve
 from sim_bridge.autopilot.modes import (
-    PX4_MAIN_ACRO,
-    PX4_MAIN_ALTCTL,
-    PX4_MAIN_AUTO,
-    PX4_MAIN_MANUAL,
-    PX4_MAIN_OFFBOARD,
-    PX4_MAIN_POSCTL,
-    PX4_MAIN_STABILIZED,
-    PX4_SUB_LAND,
-    PX4_SUB_LOITER,
-    PX4_SUB_MISSION,
-    PX4_SUB_READY,
-    PX4_SUB_RTL,
-    PX4_SUB_TAKEOFF,
     CopterMode,
     Px4Mode,
     px4_custom_mode,
@@ -67,21 +54,8 @@ from sim_bridge.autopilot.params import ParamSpec, ParamStore
 from sim_bridge.autopilot.px4 import Px4Autopilot
 from sim_bridge.dynamics import Mixer
 
-# The MAVLink numbers live in `sim_bridge.autopilot.constants`; import them from there.
+# The MAVLink numbers live in `autopilot.constants`, PX4 main / sub modes in `autopilot.modes`.
 __all__ = [
-    "PX4_MAIN_ACRO",
-    "PX4_MAIN_ALTCTL",
-    "PX4_MAIN_AUTO",
-    "PX4_MAIN_MANUAL",
-    "PX4_MAIN_OFFBOARD",
-    "PX4_MAIN_POSCTL",
-    "PX4_MAIN_STABILIZED",
-    "PX4_SUB_LAND",
-    "PX4_SUB_LOITER",
-    "PX4_SUB_MISSION",
-    "PX4_SUB_READY",
-    "PX4_SUB_RTL",
-    "PX4_SUB_TAKEOFF",
     "ArduCopterAutopilot",
     "AttitudeControl",
     "Autopilot",

@@ -18,6 +18,7 @@ from sim_bridge.autopilot.base import (
     _Demand,
     _Setpoint,
     _setpoint_demand,
+    climb_attitude_demand,
 )
 from sim_bridge.autopilot.constants import (
     ARDUPILOT_FORCE_ARM_MAGIC,
@@ -347,14 +348,7 @@ class ArduCopterAutopilot(Autopilot):
                 dq = np.array([1.0, *(0.5 * sp.rates * dt)])
                 sp.q_d = _qmul(sp.q_d, dq)
                 sp.q_d /= np.linalg.norm(sp.q_d)
-                return _Demand(
-                    "attitude",
-                    q_d=sp.q_d,
-                    rates=sp.rates,
-                    climb_rate=sp.climb_rate,
-                    vmax_up=up,
-                    vmax_dn=dn,
-                )
+                return climb_attitude_demand(sp, up, dn)
             if sp.kind == "climb_attitude":
                 if sp.climb_rate is not None and sp.climb_rate <= 0.0 and not f.in_air:
                     return _Demand("idle")

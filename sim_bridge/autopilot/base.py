@@ -599,20 +599,20 @@ class Autopilot:
         self.last_sp_t = t_s
 
 
+def climb_attitude_demand(sp: _Setpoint, up: float, dn: float) -> _Demand:
+    """An attitude (and rates) with a climb-rate command instead of thrust (ArduCopter)."""
+    return _Demand(
+        "attitude", q_d=sp.q_d, rates=sp.rates, climb_rate=sp.climb_rate, vmax_up=up, vmax_dn=dn
+    )
+
+
 def _setpoint_demand(sp: _Setpoint, up: float, dn: float) -> _Demand:
     if sp.kind == "attitude":
         return _Demand(
             "attitude", q_d=sp.q_d, yaw_ff=sp.yaw_ff, thrust_n=sp.thrust_n, rates=sp.rates
         )
     if sp.kind == "climb_attitude":
-        return _Demand(
-            "attitude",
-            q_d=sp.q_d,
-            rates=sp.rates,
-            climb_rate=sp.climb_rate,
-            vmax_up=up,
-            vmax_dn=dn,
-        )
+        return climb_attitude_demand(sp, up, dn)
     if sp.kind == "rates":
         return _Demand("rates", rates=sp.rates, thrust_n=sp.thrust_n)
     return _Demand(

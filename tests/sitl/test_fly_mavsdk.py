@@ -26,6 +26,7 @@ os.environ["MAVLINK20"] = "1"
 
 import numpy as np
 import pytest
+from fakes.controllers import NanController
 from pymavlink import mavutil
 from sitl_helpers import free_port
 
@@ -39,7 +40,6 @@ from hmmpc_offboard.runtime.mavsdk_flight import MavsdkFlight
 from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.runner import Phase
 from hmmpc_offboard.trajectory import Hover
-from hmmpc_offboard.types import SolveInfo
 from sim_bridge.bridge import Bridge, BridgeConfig
 
 pytest.importorskip("mavsdk.asyncio")
@@ -214,31 +214,6 @@ def test_pilot_mode_change_stops_our_stream_and_hands_over():
     assert mode_after == PX4_HOLD  # never fought: no mode request of ours followed
     # Our stream stopped at the first heartbeat showing the new mode (PX4: 1 Hz).
     assert last_sp - switched["t"] < 1.5
-
-
-class NanController:
-    """Cascade stand-in that turns non-finite ``fail_after_s`` after its first update."""
-
-    def __init__(self, inner, fail_after_s: float) -> None:
-        self.inner, self.fail_after_s = inner, fail_after_s
-        self.t0 = None
-        self.non_finite_count = 0
-        self.rejected_input_count = 0
-
-    def reset(self):
-        self.inner.reset()
-        self.t0 = None
-
-    def update(self, state, ref, t):
-        self.t0 = t if self.t0 is None else self.t0
-        out = self.inner.update(state, ref, t)
-        if t - self.t0 > self.fail_after_s:
-            self.non_finite_count += 1
-            return replace(out, thrust_n=math.nan)
-        return out
-
-    def solve_infos(self):
-        return {"attitude": SolveInfo(status="solved", ok=True)}
 
 
 def test_non_finite_controller_falls_back_then_ends_in_hold():

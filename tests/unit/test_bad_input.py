@@ -105,13 +105,6 @@ FLY_CASES = {
 }
 
 
-@pytest.mark.parametrize("argv, needle", FLY_CASES.values(), ids=FLY_CASES.keys())
-def test_hmmpc_fly_bad_input(files, capsys, argv, needle):
-    argv = [a.format(**files) for a in argv]
-    line = one_clean_line(capsys, hmmpc(["fly", *NOWHERE, *argv]))
-    assert needle in line, line
-
-
 OTHER_CASES = {
     "demo --duration-s 0 (flew, then NaN comparisons)": (["demo", "--duration-s", "0"], "[1,"),
     "demo --duration-s -5": (["demo", "--duration-s", "-5"], "duration-s"),
@@ -130,13 +123,16 @@ OTHER_CASES = {
 }
 
 
-@pytest.mark.parametrize("argv, needle", OTHER_CASES.values(), ids=OTHER_CASES.keys())
-def test_hmmpc_other_commands_bad_input(files, capsys, argv, needle):
-    argv = [a.format(**files) for a in argv]
-    line = one_clean_line(capsys, hmmpc(argv))
-    assert needle in line, line
+# Every case: the program, its arguments ({name} from the `files` fixture), the text its one
+# clean error line must contain.
+CLI_CASES = {
+    **{f"fly {k}": (hmmpc, ["fly", *NOWHERE, *a], n) for k, (a, n) in FLY_CASES.items()},
+    **{k: (hmmpc, a, n) for k, (a, n) in OTHER_CASES.items()},
+}
 
 
+WIND = ["wind", "--altitude-m", "10", "--w20-m-s", "7", "--airspeed-m-s", "5"]
+WIND += ["--out", "{dir}/w.csv"]
 BRIDGE_CASES = {
     "--onboard-port 99999 (was OverflowError)": (["run", "--onboard-port", "99999"], "65535"),
     "--onboard-port -3": (["run", "--onboard-port", "-3"], "65535"),
@@ -144,47 +140,21 @@ BRIDGE_CASES = {
     "--vehicle with gravity 0": (["run", "--vehicle", "{g0}"], "gravity_m_s2"),
     "--signing-key all zeros": (["run", "--signing-key", "0" * 64], "all-zero"),
     "--speed nan": (["run", "--speed", "nan"], "not finite"),
-    "wind --duration-s 1e12 (was MemoryError)": (
-        [
-            "wind",
-            "--altitude-m",
-            "10",
-            "--w20-m-s",
-            "7",
-            "--airspeed-m-s",
-            "5",
-            "--duration-s",
-            "1e12",
-            "--out",
-            "{dir}/w.csv",
-        ],
-        "duration-s",
-    ),
+    "wind --duration-s 1e12 (was MemoryError)": ([*WIND, "--duration-s", "1e12"], "duration-s"),
     "wind 1e5 s at 1 ms": (
-        [
-            "wind",
-            "--altitude-m",
-            "10",
-            "--w20-m-s",
-            "7",
-            "--airspeed-m-s",
-            "5",
-            "--duration-s",
-            "1e5",
-            "--dt-s",
-            "0.001",
-            "--out",
-            "{dir}/w.csv",
-        ],
+        [*WIND, "--duration-s", "1e5", "--dt-s", "0.001"],
         "samples",
     ),
 }
 
 
-@pytest.mark.parametrize("argv, needle", BRIDGE_CASES.values(), ids=BRIDGE_CASES.keys())
-def test_sim_bridge_bad_input(files, capsys, argv, needle):
+CLI_CASES.update({f"sim-bridge {k}": (sim_bridge, a, n) for k, (a, n) in BRIDGE_CASES.items()})
+
+
+@pytest.mark.parametrize("program, argv, needle", CLI_CASES.values(), ids=CLI_CASES.keys())
+def test_bad_input_gets_one_clean_line_naming_it(files, capsys, program, argv, needle):
     argv = [a.format(**files) for a in argv]
-    line = one_clean_line(capsys, sim_bridge(argv))
+    line = one_clean_line(capsys, program(argv))
     assert needle in line, line
 
 

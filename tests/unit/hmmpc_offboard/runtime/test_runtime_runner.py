@@ -14,6 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from fakes.controllers import FailingController
 from fakes.fake_autopilot import (
     AC_BRAKE,
     AC_GUIDED,
@@ -35,7 +36,6 @@ from hmmpc_offboard.runtime.flightlog import FlightLog, read_log
 from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.runner import LOG_COLUMNS, Phase, Runner
 from hmmpc_offboard.trajectory import Helix, Hover
-from hmmpc_offboard.types import SolveInfo
 
 MODEL = NominalModel(1.0, 9.80665, np.array([0.01, 0.01, 0.02]), 20.0, np.array([0.5, 0.5, 0.1]),
                      0.03)  # fmt: skip
@@ -181,33 +181,6 @@ def test_link_never_back_gives_up_unconfirmed():
     res, _, _ = fly(script=Script(cut_link_at_s=(9.0, 1e9)), cfg=cfg)
     assert res.outcome == "link_lost" and not res.confirmed
     assert "own failsafe" in res.reason
-
-
-class FailingController:
-    """Cascade stand-in whose solver reports failure (or whose output is non-finite)."""
-
-    def __init__(self, inner, fail_after_s, nan=False):
-        self.inner, self.fail_after_s, self.nan = inner, fail_after_s, nan
-        self.t0 = None
-        self.non_finite_count = 0
-        self.rejected_input_count = 0
-        self.failing = False
-
-    def reset(self):
-        self.inner.reset()
-        self.t0 = None
-
-    def update(self, state, ref, t):
-        self.t0 = t if self.t0 is None else self.t0
-        out = self.inner.update(state, ref, t)
-        self.failing = t - self.t0 > self.fail_after_s
-        if self.failing and self.nan:
-            self.non_finite_count += 1
-        return out
-
-    def solve_infos(self):
-        ok = not self.failing or self.nan
-        return {"attitude": SolveInfo(status="solved" if ok else "max_iter_reached", ok=ok)}
 
 
 def test_failing_solver_switches_to_the_fallback_which_completes_the_mission():
