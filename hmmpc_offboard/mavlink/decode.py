@@ -248,7 +248,8 @@ class GroundTruth:
     Position is geodetic (``lat_deg``, ``lon_deg``, ``alt_m`` AMSL); `local_ned` maps it
     into the autopilot's local frame through a `HomePosition`. ``accel_ned_m_s2`` as the
     sender defines it (the bundled SITL: kinematic NED acceleration, as PX4's stream takes it
-    from its local position)."""
+    from its local position). ``t_s`` is NaN when the sender stamps no time (PX4 SIH): the
+    receiver then stamps it on arrival."""
 
     t_s: float
     lat_deg: float
@@ -422,7 +423,8 @@ def _hil_state_quaternion(m: Any) -> GroundTruth | None:
         return None
     k = _G * 1e-3  # milli-g -> m/s^2
     return GroundTruth(
-        t_s=m.time_usec * 1e-6,
+        # PX4 SIH sends time_usec = 0 (docs/protocol.md#ground-truth): no time of its own.
+        t_s=m.time_usec * 1e-6 if m.time_usec > 0 else math.nan,
         lat_deg=m.lat * 1e-7,
         lon_deg=m.lon * 1e-7,
         alt_m=m.alt * 1e-3,

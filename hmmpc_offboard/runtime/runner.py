@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import gc
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -130,6 +131,7 @@ class Runner(FlightSupervisor):
         self._truth_sq_err = np.zeros(3)
         self._truth_n = 0
         self.truth_samples = 0
+        self.truth_stamped = 0  # samples without a time of their own, stamped on arrival
         self._last_tick_wall = -math.inf
         self.setpoints_sent = 0
         self._statustext_mark = 0
@@ -293,6 +295,19 @@ class Runner(FlightSupervisor):
 
     def _on_truth(self, g: GroundTruth) -> None:
         """Keep the newest truth sample and score it: it goes nowhere near the estimator."""
+        if not math.isfinite(g.t_s):
+            # No time of its own (PX4 SIH): it left with the telemetry of this instant, so
+            # it takes the newest telemetry's autopilot time (within one stream period).
+            t = self.est.t_newest_s
+            if not math.isfinite(t):
+                return
+            if self.truth_stamped == 0:
+                self._event(
+                    "ground truth carries no time (time_usec = 0): stamped with the newest "
+                    "telemetry time on arrival"
+                )
+            self.truth_stamped += 1
+            g = replace(g, t_s=t)
         self.truth = g
         self.truth_samples += 1
         if self.home is None:
@@ -463,7 +478,11 @@ class Runner(FlightSupervisor):
         }
 
     def _truth_stats(self) -> dict[str, Any]:
-        return {"truth_samples": self.truth_samples, "truth_mission_samples": self._truth_n}
+        return {
+            "truth_samples": self.truth_samples,
+            "truth_mission_samples": self._truth_n,
+            "truth_stamped_on_arrival": self.truth_stamped,
+        }
 
     def _truth_rmse_m(self) -> list[float] | None:
         return np.sqrt(self._truth_sq_err / self._truth_n).tolist() if self._truth_n else None

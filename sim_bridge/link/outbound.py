@@ -306,8 +306,10 @@ def _hil_state_quaternion(ctx: OutboundContext, est: Any, t: float) -> Any:
     tas = tr.airspeed_m_s
     ias = tas * math.sqrt(max(0.0, 1.0 - 2.25577e-5 * alt) ** 4.25588)
     k = 1000.0 / _G0
+    # PX4 SIH v1.17 stamps its ground truth with time_usec = 0 (docs/protocol.md#ground-truth);
+    # the PX4 personality does the same, so a client's clock alignment is exercised here too.
     return ctx.ml.MAVLink_hil_state_quaternion_message(
-        _us(t),
+        0 if ctx.ap.personality == "px4" else _us(t),
         tuple(float(x) for x in tr.q_ned_frd),
         float(tr.omega_frd[0]),
         float(tr.omega_frd[1]),

@@ -122,7 +122,8 @@ def test_fields_are_the_true_state_in_common_xml_units_not_the_estimate():
     assert acks(msgs, 512) == [0]
     (m,) = of(msgs, "HIL_STATE_QUATERNION")
     tr = core.truth()
-    assert m.time_usec == int(core.t_s * 1e6)
+    # As real PX4 SIH v1.17 sends it: no time of its own (the client stamps it on arrival).
+    assert m.time_usec == 0
     assert np.array(m.attitude_quaternion) == pytest.approx(tr.q_ned_frd, abs=1e-6)
     assert (m.rollspeed, m.pitchspeed, m.yawspeed) == pytest.approx(tr.omega_frd, abs=1e-6)
     lat = HOME_LAT_DEG + math.degrees(tr.pos_ned[0] / 6378137.0)

@@ -29,7 +29,7 @@ from hmmpc_offboard.runtime.runner import LOG_COLUMNS, Phase, Runner
 from hmmpc_offboard.runtime.simlink import InProcessSitl
 from hmmpc_offboard.trajectory import Helix
 from sim_bridge.bridge import BridgeConfig
-from sim_bridge.link import ned_to_geo as _ned_to_geo
+from sim_bridge.link import ned_to_geo
 
 ROOT = Path(__file__).resolve().parents[4]
 VEHICLE = load_vehicle(ROOT / "configs/vehicles/paper_quad.toml")
@@ -40,7 +40,7 @@ MISSION = Mission("helix", Helix(), 4.0)
 
 def test_decode_hil_state_quaternion_to_si_and_into_the_local_frame():
     pos = np.array([3.0, -4.0, -10.0])
-    lat, lon, alt = _ned_to_geo(pos)
+    lat, lon, alt = ned_to_geo(pos)
     m = ml.MAVLink_hil_state_quaternion_message(
         2_500_000, (0.0, 1.0, 0.0, 0.0), 0.1, 0.2, 0.3, lat, lon, round(alt * 1000),
         150, -20, 5, 480, 500, 0, -102, 1000,
@@ -51,7 +51,7 @@ def test_decode_hil_state_quaternion_to_si_and_into_the_local_frame():
     assert g.vel_ned == pytest.approx([1.5, -0.2, 0.05])
     assert g.accel_ned_m_s2 == pytest.approx([0.0, -1.0003, 9.80665], abs=1e-3)  # mG -> m/s^2
     assert g.true_airspeed_m_s == 5.0
-    h_lat, h_lon, h_alt = _ned_to_geo(np.zeros(3))
+    h_lat, h_lon, h_alt = ned_to_geo(np.zeros(3))
     home = decode(
         ml.MAVLink_home_position_message(
             h_lat, h_lon, round(h_alt * 1000), 0.0, 0.0, 0.0, (1, 0, 0, 0), 0, 0, 0, 0
@@ -100,6 +100,8 @@ def test_runner_logs_and_scores_the_true_trajectory(tmp_path):
     res, runner, _ = fly(CFG, tmp_path / "f.csv")
     assert res.ok, res
     assert runner.truth_samples > 500
+    # The bridge stamps its truth as PX4 SIH does (time_usec = 0): aligned on arrival.
+    assert res.stats["truth_stamped_on_arrival"] == runner.truth_samples
     assert res.stats["truth_mission_samples"] > 0.9 * res.stats["mission_samples"]
     assert res.truth_rmse_m is not None and max(res.truth_rmse_m) < 0.1
     cols = read_log(tmp_path / "f.csv")
@@ -132,3 +134,13 @@ def test_without_ground_truth_nothing_is_requested_and_the_columns_stay_empty(tm
     assert res.ok and res.truth_rmse_m is None and runner.truth_samples == 0
     cols = read_log(tmp_path / "f.csv")
     assert np.isnan(cols["truth_pos_n_m"]).all()
+
+
+def test_truth_without_a_time_of_its_own_decodes_with_nan_time():
+    mav = ml.MAVLink(None, srcSystem=1, srcComponent=1)
+    m = ml.MAVLink_hil_state_quaternion_message(
+        0, (1.0, 0.0, 0.0, 0.0), 0, 0, 0, 0, 0, 584000, 0, 0, 0, 0, 0, 0, 0, 0
+    )
+    m.pack(mav)
+    g = decode(m)
+    assert isinstance(g, GroundTruth) and math.isnan(g.t_s)
