@@ -90,10 +90,15 @@ class BridgeConfig:
     links: tuple[str, ...] = ()
     signing_key: bytes | None = None
     rate_controller: str | RateController = "pid"
+    # The heading the vehicle boots with (real autopilots start wherever the airframe
+    # points: ArduCopter SITL's home heading was -88 deg when a take-off flipped).
+    initial_yaw_rad: float = 0.0
 
     def validate(self) -> None:
         if self.personality not in ("px4", "ardupilot"):
             raise ConfigError(f"personality = {self.personality!r}: allowed 'px4', 'ardupilot'")
+        if not (math.isfinite(self.initial_yaw_rad) and abs(self.initial_yaw_rad) <= math.pi):
+            raise ConfigError(f"initial_yaw_rad = {self.initial_yaw_rad!r}: allowed [-pi, pi] rad")
         ratio = self.plant_rate_hz / self.control_rate_hz
         if not (self.control_rate_hz > 0 and abs(ratio - round(ratio)) < 1e-9 and ratio >= 1):
             raise ConfigError(
@@ -137,7 +142,11 @@ class SimCore(TelemetrySource):
     def reset(self) -> None:
         ss = np.random.SeedSequence(self.config.seed)
         s_sensors, s_wind = ss.spawn(2)
-        self.quad.reset()
+        if self.config.initial_yaw_rad:
+            h = 0.5 * self.config.initial_yaw_rad
+            self.quad.reset(q_ned_frd=[math.cos(h), 0.0, 0.0, math.sin(h)])
+        else:
+            self.quad.reset()
         self.sensors.reset(np.random.default_rng(s_sensors))
         if self.wind is not None:
             self.wind.reset(np.random.default_rng(s_wind))

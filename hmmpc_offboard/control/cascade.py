@@ -161,6 +161,15 @@ class Cascade:
         self.non_finite_count = 0
         self.rejected_input_count = 0
 
+    def set_grounded(self, grounded: bool) -> None:
+        """While the vehicle is on the ground (before lift-off) every loop that integrates
+        (a disturbance observer, an integrator) holds its state: it cannot learn anything
+        from a vehicle that cannot move, only wind up. Loops without such state ignore it."""
+        for loop in (self.position, self.attitude, self.rate):
+            hold = getattr(loop, "set_grounded", None)
+            if hold is not None:
+                hold(grounded)
+
     def _held(self) -> TorqueCommand | RateSetpoint | AttitudeSetpoint:
         if self.output == "attitude":
             return self.attitude_sp or self._safe_att

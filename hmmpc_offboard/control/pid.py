@@ -112,6 +112,11 @@ class PositionPID:
         self._t_last: float | None = None
         self._vel_last = np.zeros(3)
         self._acc_f = np.zeros(3)
+        self.grounded = False
+
+    def set_grounded(self, grounded: bool) -> None:
+        """On the ground the velocity integrator holds (`Cascade.set_grounded`)."""
+        self.grounded = grounded
 
     def update(self, state: VehicleState, ref: Reference, t: float) -> AttitudeSetpoint:
         g = self.gains
@@ -135,7 +140,7 @@ class PositionPID:
         q_sp, thrust = attitude_from_thrust_vector(f, ref.yaw_rad, g.tilt_max_rad)
         saturated = thrust >= t_max
         thrust = min(thrust, t_max)
-        if dt > 0 and not saturated:
+        if dt > 0 and not saturated and not self.grounded:
             self._int = _clip(
                 self._int + self._kiv * err * dt, -g.int_acc_max_m_s2, g.int_acc_max_m_s2
             )

@@ -101,11 +101,16 @@ class PositionMPC:
         self.d_hat = np.zeros(3)
         self.last_info = SolveInfo()
         self.fallback_count = 0
+        self.grounded = False
+
+    def set_grounded(self, grounded: bool) -> None:
+        """On the ground the disturbance observer holds its estimate (`Cascade.set_grounded`)."""
+        self.grounded = grounded
 
     def update(self, state: VehicleState, ref: Reference, t: float) -> AttitudeSetpoint:
         cfg = self.cfg
         v = np.asarray(state.vel_ned, float)
-        if self._v_last is not None and self._u_prev is not None:
+        if self._v_last is not None and self._u_prev is not None and not self.grounded:
             resid = (v - self._v_last) / self.dt - self._u_prev - self.d_hat
             self.d_hat = np.clip(
                 self.d_hat + (self.dt / cfg.disturbance_tau_s) * resid,

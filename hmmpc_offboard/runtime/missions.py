@@ -13,7 +13,7 @@ NED, SI units; times are mission seconds (0 = mission start).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -25,7 +25,7 @@ from hmmpc_offboard.frames import wrap_pi
 from hmmpc_offboard.trajectory import Helix, Hover, Step, WaypointTrajectory, min_jerk_blend
 from hmmpc_offboard.types import Reference
 
-__all__ = ["Mission", "Transition", "load_mission"]
+__all__ = ["Mission", "Takeoff", "Transition", "load_mission"]
 
 
 class ReferenceSource(Protocol):
@@ -95,6 +95,52 @@ class Transition:
             acc_ned=ddf * d,
             yaw_rad=float(wrap_pi(self.yaw0 + f * self.dyaw)),
             yaw_rate_rad_s=df * self.dyaw,
+        )
+
+
+class Takeoff:
+    """The take-off: climb along a `Transition` from where the vehicle stands to the
+    mission's start with the yaw held where it points, and turn to the start yaw only once
+    airborne, along a min-jerk blend whose peak rate is ``yaw_rate_max_rad_s``.
+
+    On the ground the vehicle cannot turn (the autopilot's spool-up, friction): a yaw
+    reference that rotates meanwhile becomes a large yaw error at lift-off (a 180 deg one
+    flipped ArduCopter). ``t`` is seconds since the take-off began; ``t_air`` is when lift-off
+    was detected (None: not yet).
+    """
+
+    def __init__(
+        self,
+        p0: np.ndarray,
+        p1: np.ndarray,
+        yaw0: float,
+        yaw1: float,
+        speed_m_s: float,
+        yaw_rate_max_rad_s: float = 0.8,
+    ) -> None:
+        self.climb = Transition.for_speed(p0, p1, yaw0, yaw0, speed_m_s)
+        self.yaw0 = float(yaw0)
+        self.dyaw = float(wrap_pi(yaw1 - yaw0))
+        # A min-jerk blend's peak rate is 1.875 x its mean rate.
+        self.turn_s = max(1.0, 1.875 * abs(self.dyaw) / yaw_rate_max_rad_s)
+
+    @property
+    def T(self) -> float:
+        return self.climb.T
+
+    def end_s(self, t_air: float | None) -> float | None:
+        """When the climb and the turn are both done (None: not airborne yet)."""
+        return None if t_air is None else max(self.climb.T, t_air + self.turn_s)
+
+    def at(self, t: float, t_air: float | None) -> Reference:
+        ref = self.climb.at(t)
+        if t_air is None:
+            return ref
+        f, df_ds, _ = min_jerk_blend((t - t_air) / self.turn_s)
+        return replace(
+            ref,
+            yaw_rad=float(wrap_pi(self.yaw0 + f * self.dyaw)),
+            yaw_rate_rad_s=df_ds / self.turn_s * self.dyaw,
         )
 
 

@@ -42,7 +42,7 @@ from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.clock import RunnerClock, TickGrid
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
-from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Transition
+from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Takeoff
 from hmmpc_offboard.runtime.phases import FLYING, Phase
 from hmmpc_offboard.runtime.sequence import (
     Action,
@@ -65,6 +65,8 @@ from hmmpc_offboard.trajectory import Hover
 from hmmpc_offboard.types import Reference, VehicleState
 
 __all__ = ["FLYING", "LOG_COLUMNS", "FlightSupervisor", "Phase", "RunResult"]
+
+LIFTOFF_CLIMB_M = 0.3  # climb above the take-off point that counts as airborne
 
 
 LOG_COLUMNS = [
@@ -190,7 +192,8 @@ class FlightSupervisor(ABC):
         self._phase_t: float | None = None
         self.interrupts = 0
         self._origin = np.zeros(3)
-        self._takeoff: Transition | None = None
+        self._takeoff: Takeoff | None = None
+        self._t_air: float | None = None  # lift-off, seconds into the take-off (None: not yet)
         self._placed: PlacedMission | None = None
         self._t_mission0: float | None = None
         self._sq_err = np.zeros(3)
@@ -332,10 +335,13 @@ class FlightSupervisor(ABC):
     ) -> tuple[Reference, Cascade, Any, dict[str, Any], float]:
         """The active controller (fallback once switched) on this tick's reference.
         Returns (reference, controller, output, solve infos, compute time in s)."""
-        ref = self._reference(t, state)
-        c0 = time.perf_counter()
         ctrl = self.fallback if self.using_fallback else self.ctrl
         assert ctrl is not None
+        # Nothing integrates while the vehicle cannot move: on the ground an observer reads
+        # "commanded, not achieved" as a disturbance and winds up to its limit.
+        ctrl.set_grounded(self._on_ground(t, state))
+        ref = self._reference(t, state)
+        c0 = time.perf_counter()
         out = ctrl.update(state, ref, t)
         ctrl_s = time.perf_counter() - c0
         return ref, ctrl, out, ctrl.solve_infos(), ctrl_s
@@ -354,7 +360,7 @@ class FlightSupervisor(ABC):
             assert self._t_mission0 is not None
             return self._placed.at(t - self._t_mission0)
         if self._takeoff is not None and self._phase_t is not None:
-            return self._takeoff.at(t - self._phase_t)
+            return self._takeoff.at(t - self._phase_t, self._t_air)
         return Hover(tuple(state.pos_ned)).at(t)  # type: ignore[arg-type]
 
     def _hold_at(self, s: VehicleState) -> None:
@@ -373,7 +379,7 @@ class FlightSupervisor(ABC):
         due = schedule_step(
             self.phase,
             t - self._phase_t if self._phase_t is not None else -math.inf,
-            self._takeoff.T + self.cfg.settle_s if self._takeoff is not None else None,
+            self._takeoff_end_s(),
             t - self._t_mission0 if self._t_mission0 is not None else None,
             self.mission.duration_s,
         )
@@ -381,6 +387,29 @@ class FlightSupervisor(ABC):
             self._start_mission(t)
         elif due == "complete":
             self._mission_complete()
+
+    def _on_ground(self, t: float, state: VehicleState) -> bool:
+        """Take-off: still on the ground? Lift-off is the autopilot's IN_AIR or 0.3 m of
+        climb, whichever comes first; latched. A climb that ends without either counts as
+        airborne (said in the events), so a silent land detector cannot stall the flight."""
+        if self.phase != Phase.TAKEOFF or self._t_air is not None or self._phase_t is None:
+            return False
+        tt = t - self._phase_t
+        climbed = float(self._origin[2] - state.pos_ned[2])
+        if self._landed_state() == IN_AIR or climbed > LIFTOFF_CLIMB_M:
+            self._t_air = tt
+            self._event(f"lift-off {tt:.2f} s into the take-off ({climbed:.2f} m up)")
+        elif self._takeoff is not None and tt > self._takeoff.T:
+            self._t_air = tt
+            self._event("no lift-off seen by the end of the climb: flying on as airborne")
+        return self._t_air is None
+
+    def _takeoff_end_s(self) -> float | None:
+        """When the take-off (climb, turn and settle) is flown (None: not yet known)."""
+        if self._takeoff is None:
+            return None
+        end = self._takeoff.end_s(self._t_air)
+        return None if end is None else end + self.cfg.settle_s
 
     def _start_mission(self, t: float) -> None:
         self._apply(self.seq.on_schedule("mission", self._observe()))
@@ -392,9 +421,10 @@ class FlightSupervisor(ABC):
         self._placed = self.mission.placed(self._origin)
         start = self._placed.at(0.0)
         yaw0 = float(euler_from_quat(s.q_ned_frd)[2])
-        self._takeoff = Transition.for_speed(
+        self._takeoff = Takeoff(
             s.pos_ned, start.pos_ned, yaw0, start.yaw_rad, self.cfg.takeoff_speed_m_s
         )
+        self._t_air = None
         self.ctrl.reset()
         self._stream_kind = "control"
         self._enter(Phase.TAKEOFF)

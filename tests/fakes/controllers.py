@@ -25,6 +25,9 @@ class _TimedFault:
         self.inner.reset()
         self.t0 = None
 
+    def set_grounded(self, grounded: bool) -> None:
+        self.inner.set_grounded(grounded)
+
     def update(self, state, ref, t):
         self.t0 = t if self.t0 is None else self.t0
         out = self.inner.update(state, ref, t)
