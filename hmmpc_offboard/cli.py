@@ -156,6 +156,28 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.identify import angle_tuning_toml, identify
+    from hmmpc_offboard.runtime.config import AngleTuning
+    from hmmpc_offboard.runtime.flightlog import read_log
+
+    ident = identify(read_log(args.log), max_delay_s=args.max_delay_s)
+    print(f"{args.log}: {ident.rows} rows of body-rate setpoints, tick {1e3 * ident.dt_s:.1f} ms")
+    for f in ident.axes:
+        print(
+            f"  {f.axis}: delay {1e3 * f.delay_s:5.1f} ms  lag {1e3 * f.tau_s:6.1f} ms  "
+            f"gain {f.gain:5.2f}  R^2 {f.r2:.3f}{'' if f.trusted else '  (not trusted)'}"
+        )
+    if ident.hover_thrust is not None:
+        print(f"  hover thrust {ident.hover_thrust:.3f} (normalised)")
+    snippet = angle_tuning_toml(ident, AngleTuning().rate_tau_s)  # type: ignore[arg-type]
+    print(snippet, end="")
+    if args.out:
+        Path(args.out).write_text(snippet)
+        print(f"written: {args.out}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from hmmpc_offboard.runtime.demo import demo
 
@@ -238,6 +260,10 @@ def _build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="standard PNG plots of a flight log")
     pl.add_argument("log", help="flight log CSV written by hmmpc fly / demo")
     pl.add_argument("--out", default=None, help="directory (default: next to the log)")
+    idn = sub.add_parser("identify", help="fit the autopilot's rate loop from a flight log")
+    idn.add_argument("log", help="flight log CSV written by hmmpc fly")
+    idn.add_argument("--max-delay-s", type=number(0.0, 0.5), default=0.2)
+    idn.add_argument("--out", default=None, help="write the [runner.angle] lines here")
     d = sub.add_parser("design", help="H-infinity / MPC design report")
     d.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
     d.add_argument("--json", action="store_true", help="full report as JSON")
@@ -273,6 +299,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_fly(args)
         if args.cmd == "plot":
             return _cmd_plot(args)
+        if args.cmd == "identify":
+            return _cmd_identify(args)
         if args.cmd == "compare":
             return _cmd_compare(args)
         if args.cmd == "design":

@@ -25,6 +25,10 @@ Owns the angle-loop design (docs/paper-notes.md#h-infinity, #h-mmpc: the correct
 State: ``x = [theta(3), omega(3)]`` with ``theta`` the small-angle attitude relative to the
 setpoint (minus the rotation vector from the attitude to the setpoint, body FRD) and
 ``omega`` the body rate; the reference is ``[0, omega_ff]`` with the yaw-rate feed-forward.
+With ``rate_delay_s`` (a real autopilot over MAVLink answers a setpoint only after tens of
+ms: the link, its estimator and filters) the last n = round(delay x rate) setpoints join
+the state, ``[theta, omega, u(k-1), ..., u(k-n)]``, and the design model is driven by
+u(k-n): the law and the MPC predict what is already on its way instead of ignoring it.
 
 Conventions: FRD, rad, rad/s; ``t`` in seconds. Pure: no clocks, no I/O.
 """
@@ -60,6 +64,14 @@ class AngleLoopConfig:
         length=3,
         unit="s",
         doc="inner rate-loop lag: 0.025 s matches our rate MPC; use ~0.05 s for PX4's rate loop",
+    )
+    rate_delay_s: float = param(
+        0.0,
+        lo=0.0,
+        hi=0.25,
+        unit="s",
+        doc="pure delay before the rate loop responds (MAVLink, the autopilot's filters): "
+        "designed for as whole ticks of past setpoints in the state",
     )
     q_angle: tuple[float, ...] = param((300.0, 300.0, 100.0), lo=0.0, hi=1e6, length=3)
     q_rate: tuple[float, ...] = param((1.0, 1.0, 1.0), lo=0.0, hi=1e6, length=3)
@@ -102,25 +114,57 @@ class AngleLoopDesign:
     p_lqr: np.ndarray
 
 
-def _axis_index(i: int) -> np.ndarray:
-    return np.array([i, 3 + i])
+def _axis_index(i: int, n_delay: int = 0) -> np.ndarray:
+    return np.array([i + 3 * j for j in range(2 + n_delay)])
+
+
+def delay_ticks(cfg: AngleLoopConfig) -> int:
+    """The rate loop's pure delay in whole ticks of the angle loop."""
+    return round(cfg.rate_delay_s * cfg.rate_hz)
+
+
+def _with_input_delay(
+    ad: np.ndarray, bd: np.ndarray, ed: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Append ``n`` ticks of input delay: the state gains the last ``n`` setpoints
+    [u(k-1), ..., u(k-n)] (3 each), the plant is driven by u(k-n), the new u(k) enters the
+    shift register. n = 0 returns the model unchanged."""
+    if n == 0:
+        return ad, bd, ed
+    nx, nu = ad.shape[0], bd.shape[1]
+    size = nx + n * nu
+    a = np.zeros((size, size))
+    a[:nx, :nx] = ad
+    a[:nx, nx + (n - 1) * nu :] = bd  # the oldest setpoint drives the plant
+    for j in range(1, n):  # shift: u(k-j) becomes u(k-j-1)
+        a[nx + j * nu : nx + (j + 1) * nu, nx + (j - 1) * nu : nx + j * nu] = np.eye(nu)
+    b = np.zeros((size, nu))
+    b[nx : nx + nu] = np.eye(nu)
+    e = np.zeros((size, ed.shape[1]))
+    e[:nx] = ed
+    return a, b, e
 
 
 def design_angle_loop(cfg: AngleLoopConfig) -> AngleLoopDesign:
-    """Discretise the design model and solve the H-infinity and LQR problems per axis."""
+    """Discretise the design model (with the rate loop's delay as past setpoints in the
+    state) and solve the H-infinity and LQR problems per axis."""
     dt = 1.0 / cfg.rate_hz
     a, b, e = angle_model(np.asarray(cfg.rate_tau_s))
     ad, bd = zoh(a, b, dt)
     _, ed = zoh(a, e, dt)
+    n_delay = delay_ticks(cfg)
+    ad, bd, ed = _with_input_delay(ad, bd, ed, n_delay)
     # Per-sample weights without a dt factor: K and the margin over gamma_opt do not change
     # under a common scaling of Q and R, but OSQP's absolute tolerances need O(1) costs.
-    q = np.diag(np.concatenate([cfg.q_angle, cfg.q_rate]))
+    # Past setpoints carry no weight of their own: they are known, not tracked.
+    q = np.diag(np.concatenate([cfg.q_angle, cfg.q_rate, np.zeros(3 * n_delay)]))
     r = np.diag(cfg.r_rate_sp)
-    k_h = np.zeros((3, 6))
-    x_h = np.zeros((6, 6))
+    nx = ad.shape[0]
+    k_h = np.zeros((3, nx))
+    x_h = np.zeros((nx, nx))
     axes = []
     for i in range(3):
-        ix = _axis_index(i)
+        ix = _axis_index(i, n_delay)
         h = synthesize(
             ad[np.ix_(ix, ix)],
             bd[np.ix_(ix, [i])],
@@ -146,6 +190,7 @@ class AngleLoop:
         self.cfg = cfg = cfg or AngleLoopConfig()
         self.mode: Mode = mode
         self.design = d = design_angle_loop(cfg)
+        self._n_delay = delay_ticks(cfg)
         self.k = d.k_hinf if mode in ("hmmpc", "hinf") else d.k_lqr
         self.rate_max = np.asarray(cfg.rate_max_rad_s, float)
         self.mpc: IncrementalMPC | PrestabilisedMPC | None = None
@@ -180,8 +225,8 @@ class AngleLoop:
                         u_min=-self.rate_max,
                         u_max=self.rate_max,
                         du_max=du,
-                        x_min=np.concatenate([-inf3, -soft]),
-                        x_max=np.concatenate([inf3, soft]),
+                        x_min=np.concatenate([-inf3, -soft, np.tile(-inf3, self._n_delay)]),
+                        x_max=np.concatenate([inf3, soft, np.tile(inf3, self._n_delay)]),
                         max_iter=cfg.max_iter,
                     )
                 )
@@ -191,6 +236,8 @@ class AngleLoop:
         if self.mpc is not None:
             self.mpc.reset()
         self._u_prev = np.zeros(3)
+        # The setpoints still in flight to the rate loop, newest first (rate_delay_s).
+        self._in_flight = np.zeros(3 * self._n_delay)
         self.last_info = SolveInfo(status="law", ok=True)
         self.fallback_count = 0
 
@@ -200,8 +247,12 @@ class AngleLoop:
     def update(self, state: VehicleState, sp: AttitudeSetpoint, t: float) -> RateSetpoint:
         theta = -quat_error_rotvec(state.q_ned_frd, sp.q_ned_frd)
         ff = np.array([0.0, 0.0, sp.yaw_rate_ff_rad_s])
-        x = np.concatenate([theta, state.omega_frd])
-        x_ref = np.concatenate([np.zeros(3), ff])
+        if self._n_delay:
+            x = np.concatenate([theta, state.omega_frd, self._in_flight])
+            x_ref = np.concatenate([np.zeros(3), ff, np.tile(ff, self._n_delay)])
+        else:
+            x = np.concatenate([theta, state.omega_frd])
+            x_ref = np.concatenate([np.zeros(3), ff])
         if self.mpc is None:
             u = self._law(x, x_ref, ff)
         else:
@@ -215,4 +266,6 @@ class AngleLoop:
                 self.fallback_count += 1
             self.last_info = info
         self._u_prev = u
+        if self._n_delay:
+            self._in_flight = np.concatenate([u, self._in_flight[:-3]])
         return RateSetpoint(omega_frd=u, thrust_n=sp.thrust_n)

@@ -215,10 +215,13 @@ def summary_lines(res: RunResult) -> list[str]:
     s = res.stats
     out = [f"  outcome: {res.outcome} - {res.reason}"]
     if res.safe_mode:
-        out.append(
-            f"  final mode: {res.final_mode} (safe mode {res.safe_mode}, "
-            f"{'confirmed' if res.confirmed else 'NOT confirmed'} by heartbeat)"
-        )
+        how = "confirmed" if res.confirmed else "NOT confirmed"
+        line = f"  safe mode: {res.safe_mode} ({how} by heartbeat)"
+        # PX4 returns to the user-intended mode once a landing has disarmed: the mode it
+        # reports at the end is then not the one the flight ended in (seen on PX4 SIH).
+        if res.final_mode and res.final_mode != res.safe_mode:
+            line += f"; the autopilot reports {res.final_mode} now"
+        out.append(line)
     if res.mission_rmse_m:
         r = res.mission_rmse_m
         out.append(

@@ -110,6 +110,7 @@ class AngleTuning:
     rate_tau_s: tuple[float, ...] = param(
         _ANGLE.rate_tau_s, lo=0.001, hi=1.0, length=3, unit="s", doc="roll, pitch, yaw"
     )
+    rate_delay_s: float = param(_ANGLE.rate_delay_s, lo=0.0, hi=0.25, unit="s")
     q_angle: tuple[float, ...] = param(_ANGLE.q_angle, lo=0.0, hi=1e6, length=3)
     q_rate: tuple[float, ...] = param(_ANGLE.q_rate, lo=0.0, hi=1e6, length=3)
     r_rate_sp: tuple[float, ...] = param(_ANGLE.r_rate_sp, lo=1e-9, hi=1e9, length=3)
@@ -120,6 +121,7 @@ class AngleTuning:
         return AngleLoopConfig(
             rate_hz=rate_hz,
             rate_tau_s=self.rate_tau_s,
+            rate_delay_s=self.rate_delay_s,
             q_angle=self.q_angle,
             q_rate=self.q_rate,
             r_rate_sp=self.r_rate_sp,
