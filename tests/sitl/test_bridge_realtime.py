@@ -14,18 +14,8 @@ sleep loop is sometimes woken tens of ms late there, which no process can stream
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location(
-    "telemetry_jitter", ROOT / "benchmarks/telemetry_jitter.py"
-)
-assert _spec is not None and _spec.loader is not None
-jitter = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(jitter)
+import telemetry_jitter as jitter  # benchmarks/ is on sys.path (tests/conftest.py)
 
 
 @pytest.mark.slow
