@@ -99,14 +99,16 @@ class Transition:
 
 
 class Takeoff:
-    """The take-off: climb along a `Transition` from where the vehicle stands to the
-    mission's start with the yaw held where it points, and turn to the start yaw only once
-    airborne, along a min-jerk blend whose peak rate is ``yaw_rate_max_rad_s``.
+    """The take-off: straight up from where the vehicle stands to the mission's start height,
+    then (airborne) across to the start, along `Transition` quintics; the yaw is held where
+    the vehicle points until lift-off, then turns to the start yaw along a min-jerk blend
+    whose peak rate is ``yaw_rate_max_rad_s``.
 
-    On the ground the vehicle cannot turn (the autopilot's spool-up, friction): a yaw
-    reference that rotates meanwhile becomes a large yaw error at lift-off (a 180 deg one
-    flipped ArduCopter). ``t`` is seconds since the take-off began; ``t_air`` is when lift-off
-    was detected (None: not yet).
+    On the ground the vehicle can neither turn nor tilt (the autopilot's spool-up and landed
+    logic): a reference that moves sideways or rotates meanwhile becomes a large attitude
+    error at lift-off, which the angle loop answers at full rate (a take-off toward the
+    helix's start, 2 m aside and 178 deg round, flipped ArduCopter SITL). ``t`` is seconds
+    since the take-off began; ``t_air`` is when lift-off was detected (None: not yet).
     """
 
     def __init__(
@@ -118,7 +120,11 @@ class Takeoff:
         speed_m_s: float,
         yaw_rate_max_rad_s: float = 0.8,
     ) -> None:
-        self.climb = Transition.for_speed(p0, p1, yaw0, yaw0, speed_m_s)
+        p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+        top = np.array([p0[0], p0[1], p1[2]])
+        self.climb = Transition.for_speed(p0, top, yaw0, yaw0, speed_m_s)
+        aside = float(np.linalg.norm(p1[:2] - p0[:2]))
+        self.move = Transition.for_speed(top, p1, yaw0, yaw0, speed_m_s) if aside > 0.01 else None
         self.yaw0 = float(yaw0)
         self.dyaw = float(wrap_pi(yaw1 - yaw0))
         # A min-jerk blend's peak rate is 1.875 x its mean rate.
@@ -126,14 +132,26 @@ class Takeoff:
 
     @property
     def T(self) -> float:
+        """The climb's duration: lift-off is expected within it."""
         return self.climb.T
 
+    def _move_start(self, t_air: float | None) -> float | None:
+        return None if t_air is None else max(self.climb.T, t_air)
+
     def end_s(self, t_air: float | None) -> float | None:
-        """When the climb and the turn are both done (None: not airborne yet)."""
-        return None if t_air is None else max(self.climb.T, t_air + self.turn_s)
+        """When the climb, the move across and the turn are done (None: not airborne yet)."""
+        t_move = self._move_start(t_air)
+        if t_move is None or t_air is None:
+            return None
+        moved = t_move + (self.move.T if self.move is not None else 0.0)
+        return max(moved, t_air + self.turn_s)
 
     def at(self, t: float, t_air: float | None) -> Reference:
-        ref = self.climb.at(t)
+        t_move = self._move_start(t_air)
+        if self.move is not None and t_move is not None and t >= t_move:
+            ref = self.move.at(t - t_move)
+        else:
+            ref = self.climb.at(t)
         if t_air is None:
             return ref
         f, df_ds, _ = min_jerk_blend((t - t_air) / self.turn_s)

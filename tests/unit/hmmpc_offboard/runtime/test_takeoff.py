@@ -53,6 +53,29 @@ def test_the_take_off_yaw_waits_for_lift_off_then_turns_within_its_rate():
     assert tk.at(1.3, t_air).pos_ned == pytest.approx(tk.climb.at(1.3).pos_ned)
 
 
+def test_the_take_off_goes_straight_up_and_across_only_once_airborne():
+    start = np.array([2.0, 0.0, -5.0])  # the helix's start: 2 m aside, 5 m up
+    tk = Takeoff(np.zeros(3), start, 0.0, 0.0, 1.0)
+    ts = np.linspace(0.0, 30.0, 3001)
+    # Not airborne (however long): the reference only climbs, never moves sideways.
+    aside = [np.linalg.norm(tk.at(t, None).pos_ned[:2]) for t in ts]
+    assert max(aside) == 0.0
+    assert tk.at(30.0, None).pos_ned[2] == pytest.approx(-5.0)
+    # Airborne at 1 s: across only after the climb, and the take-off ends at the start.
+    refs = [tk.at(t, 1.0) for t in ts]
+    climb_done = tk.T
+    assert all(
+        np.linalg.norm(r.pos_ned[:2]) == 0.0
+        for t, r in zip(ts, refs, strict=True)
+        if t <= climb_done
+    )
+    end = tk.end_s(1.0)
+    assert end is not None and tk.at(end, 1.0).pos_ned == pytest.approx(start)
+    # Continuous where the climb hands over to the move across.
+    gap = np.linalg.norm(tk.at(climb_done + 1e-6, 1.0).pos_ned - tk.at(climb_done, 1.0).pos_ned)
+    assert gap < 1e-6
+
+
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_a_take_off_heading_opposite_the_mission_completes_level(tmp_path, personality):
     params = {"GUID_OPTIONS": 8} if personality == "ardupilot" else None
