@@ -94,7 +94,18 @@ class FailsafeConfig:
     prearm_timeout_s: float = param(120.0, lo=5.0, hi=3600.0, unit="s")
 
 
-_ANGLE = AngleLoopConfig()
+# The angle loop over MAVLink sits on a real autopilot's rate loop, which answers late and
+# slowly: `hmmpc identify` measured 40-70 ms of delay and a 30-55 ms lag on roll / pitch of
+# real PX4 SIH (yaw: 150-200 ms, 120-240 ms). Designed for that, with weights that keep it
+# calm from 0 to 100 ms of delay (tests/unit/hmmpc_offboard/control/test_angle_delay.py);
+# the in-process simulator's own angle loop (`AngleLoopConfig` defaults, on our rate MPC)
+# is not this one.
+_ANGLE = AngleLoopConfig(
+    rate_tau_s=(0.045, 0.045, 0.15),
+    rate_delay_s=0.05,
+    q_angle=(300.0, 300.0, 30.0),
+    r_rate_sp=(8.0, 8.0, 8.0),
+)
 
 
 @dataclass(frozen=True)
@@ -102,9 +113,9 @@ class AngleTuning:
     """The angle loop's design over MAVLink (H-infinity / H-MMPC / LQR / MPC controllers).
 
     It runs at ``runner.rate_hz`` and is designed (discretised, DARE, MPC model) at that
-    rate. ``rate_tau_s`` is the lag of the rate loop it sits on -- the autopilot's: the
-    defaults fit the bundled SITL's PX4-like rate PID; a heavy or softly tuned airframe
-    wants its own (from a rate step in a flight log: time to 63 %).
+    rate. ``rate_tau_s`` and ``rate_delay_s`` are the lag and delay of the rate loop it sits
+    on -- the autopilot's, as seen over the link: the defaults fit real PX4 SIH (see
+    `_ANGLE`); `hmmpc identify LOG` fits your vehicle's from a flight log.
     """
 
     rate_tau_s: tuple[float, ...] = param(

@@ -4,7 +4,7 @@ GIVEN a rate loop that answers a setpoint only after a pure delay and then as a 
 lag (what `hmmpc identify` measured on real PX4 SIH: 40-70 ms and 30-55 ms on roll / pitch,
 150-200 ms and 120-240 ms on yaw), WHEN the angle loop is designed without the delay, THEN
 it limit-cycles (the 2.5-3 Hz roll / pitch oscillation seen on real PX4); WHEN designed with
-it (`rate_delay_s`, the robust weights of configs/controllers/hmmpc_real.toml), THEN it
+it (`rate_delay_s`, the robust weights `hmmpc fly` uses by default), THEN it
 settles everywhere in the stated envelope: roll / pitch lag 30-75 ms x delay 0-100 ms, yaw
 lag 100-250 ms x delay 50-250 ms, at 100 Hz.
 """
@@ -17,16 +17,11 @@ import numpy as np
 import pytest
 
 from hmmpc_offboard.control.attitude import AngleLoop, AngleLoopConfig
+from hmmpc_offboard.runtime.config import AngleTuning
 from hmmpc_offboard.types import AttitudeSetpoint, VehicleState
 
 HZ = 100.0
-ROBUST = AngleLoopConfig(
-    rate_hz=HZ,
-    rate_tau_s=(0.045, 0.045, 0.15),
-    rate_delay_s=0.05,
-    q_angle=(300.0, 300.0, 30.0),
-    r_rate_sp=(8.0, 8.0, 8.0),
-)
+ROBUST = AngleTuning().angle_config(HZ)  # what `hmmpc fly` designs by default
 LEVEL = AttitudeSetpoint(np.array([1.0, 0.0, 0.0, 0.0]), 10.0)
 
 

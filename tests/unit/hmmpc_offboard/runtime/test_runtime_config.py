@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from fakes.fake_autopilot import FakeAutopilot, Script
 
-from hmmpc_offboard.control.attitude import AngleLoopConfig, design_angle_loop
+from hmmpc_offboard.control.attitude import design_angle_loop
 from hmmpc_offboard.control.factory import build_controller
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.model import NominalModel
@@ -41,7 +41,7 @@ def test_angle_table_overrides_only_the_keys_given(tmp_path):
     p.write_text("[runner]\nrate_hz = 125.0\n[runner.angle]\nrate_tau_s = [0.05, 0.05, 0.08]\n")
     cfg = load_runner_config(p)
     assert cfg.angle.rate_tau_s == (0.05, 0.05, 0.08)
-    assert cfg.angle.q_angle == AngleLoopConfig().q_angle
+    assert cfg.angle.q_angle == AngleTuning().q_angle  # the default, untouched
     a = cfg.angle.angle_config(cfg.rate_hz)
     assert a.rate_hz == 125.0 and a.rate_tau_s == (0.05, 0.05, 0.08)
 
@@ -80,12 +80,13 @@ def test_runner_designs_its_angle_loop_at_its_own_tick_rate(rate_hz):
         assert ctrl.periods[1] == pytest.approx(1.0 / rate_hz)
         assert ctrl.attitude.cfg.rate_hz == rate_hz
         assert ctrl.attitude.cfg.rate_tau_s == tau
-        want = design_angle_loop(AngleLoopConfig(rate_hz=rate_hz, rate_tau_s=tau)).k_hinf
+        want = design_angle_loop(AngleTuning(rate_tau_s=tau).angle_config(rate_hz)).k_hinf
         np.testing.assert_allclose(ctrl.attitude.design.k_hinf, want)
     if rate_hz == 100.0:
         # ... a law about 5 % off the simulator's 250 Hz design (which it used to run).
-        k250 = design_angle_loop(AngleLoopConfig(rate_hz=250.0, rate_tau_s=tau)).k_hinf
-        assert not np.allclose(runner.ctrl.attitude.design.k_hinf, k250, rtol=0.02)
+        k250 = design_angle_loop(AngleTuning(rate_tau_s=tau).angle_config(250.0)).k_hinf
+        k100 = runner.ctrl.attitude.design.k_hinf
+        assert not np.allclose(k100[:, :6], k250[:, :6], rtol=0.02)  # the theta, omega gains
 
 
 def test_build_controller_discretises_every_loop_at_the_inner_rate():
