@@ -374,7 +374,8 @@ class Endpoint:
         if command == CMD_SET_MESSAGE_INTERVAL:
             self._ack(st, msg, command, self._set_interval(st, p[0], p[1]))
         elif command == CMD_GET_MESSAGE_INTERVAL:
-            if not math.isfinite(p[0]):
+            # MESSAGE_INTERVAL carries the id in 16 bits: anything else cannot be answered.
+            if not (math.isfinite(p[0]) and 0 <= p[0] <= 0xFFFF):
                 self.drops["invalid_field"] += 1
                 self._ack(st, msg, command, MAV_RESULT_DENIED)
                 return
@@ -666,7 +667,8 @@ class Endpoint:
     def _build_requested(self, mid: int, t: float) -> list[Any] | None:
         builder = outbound.REQUEST_ONLY_BUILDERS.get(mid)
         if builder is not None:
-            return [builder(self, t)]
+            m = builder(self, t)
+            return None if m is None else [m]
         if mid in DEFAULT_RATES_HZ or mid in self._optional:
             m = outbound.build_stream(self, mid, t)
             return None if m is None else [m]

@@ -386,7 +386,10 @@ def _autopilot_version(ctx: OutboundContext, t: float) -> Any:
 
 
 def _protocol_version(ctx: OutboundContext, t: float) -> Any:
-    return ctx.ml.MAVLink_protocol_version_message(200, 100, 200, bytes(8), bytes(8))
+    # pymavlink's dialects (2.4.50) lack PROTOCOL_VERSION: nothing to send (FAILED, not an
+    # exception inside the handler).
+    make = getattr(ctx.ml, "MAVLink_protocol_version_message", None)
+    return None if make is None else make(200, 100, 200, bytes(8), bytes(8))
 
 
 REQUEST_ONLY_BUILDERS: dict[int, RequestOnlyBuilder] = {

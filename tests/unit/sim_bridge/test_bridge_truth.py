@@ -152,3 +152,14 @@ def test_ardupilot_personality_does_not_offer_px4s_ground_truth_stream():
     assert acks(msgs, 511) == [2]  # DENIED
     assert acks(msgs, 512) == [3]  # UNSUPPORTED
     assert not of(msgs, "HIL_STATE_QUATERNION")
+
+
+def test_requests_the_bridge_cannot_answer_are_refused_not_errors():
+    rig = Rig()
+    rig.command(510, 70_000)  # GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL has a 16-bit id
+    rig.command(512, 300)  # REQUEST_MESSAGE PROTOCOL_VERSION: pymavlink cannot encode it
+    msgs = rig.run(0.1)
+    assert acks(msgs, 510) == [2]  # DENIED, and no MESSAGE_INTERVAL sent
+    assert not of(msgs, "MESSAGE_INTERVAL")
+    assert acks(msgs, 512) and acks(msgs, 512)[0] != 0
+    assert rig.ep.drops["handler_error"] == 0
