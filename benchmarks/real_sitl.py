@@ -207,10 +207,11 @@ def run_hmmpc(
     vehicle: Path,
     timeout_s: float,
     controller: Path | None = None,
+    connect: str = CONNECT,
 ) -> dict[str, Any]:
     """``hmmpc fly`` as a subprocess; its result from the log's metadata."""
     cmd = [
-        sys.executable, "-m", "hmmpc_offboard.cli", "fly", "--connect", CONNECT,
+        sys.executable, "-m", "hmmpc_offboard.cli", "fly", "--connect", connect,
         "--vehicle", str(vehicle), "--mission", str(mission), "--log", str(csv),
     ]  # fmt: skip
     if controller is not None:
@@ -347,10 +348,16 @@ def _fmt(x: float) -> str:
     return f"{x:.0f}" if abs(x) >= 100 else f"{x:.3g}"
 
 
-def summary_markdown(records: list[dict[str, Any]], header: str = "") -> str:
+def summary_markdown(
+    records: list[dict[str, Any]],
+    header: str = "",
+    *,
+    baseline: str = "px4-own",
+    title: str = "hmmpc vs PX4's own controller on PX4 SIH",
+) -> str:
     """Medians per mission x controller (completed flights with MISSION rows) and the
-    ratio hmmpc / px4-own of each metric; then every flight's outcome."""
-    lines = ["# hmmpc vs PX4's own controller on PX4 SIH", ""]
+    ratio hmmpc / ``baseline`` of each metric; then every flight's outcome."""
+    lines = [f"# {title}", ""]
     if header:
         lines += [header, ""]
     missions = list(dict.fromkeys(r["mission"] for r in records))
@@ -364,19 +371,19 @@ def summary_markdown(records: list[dict[str, Any]], header: str = "") -> str:
                 and r.get("outcome") == "completed"
                 and r.get("metrics", {}).get("samples", 0) > 0
             ]
-            for c in CONTROLLERS
+            for c in ("hmmpc", baseline)
         }
         lines += [
             f"## {mission}",
             "",
             f"Medians over completed flights (hmmpc n = {len(good['hmmpc'])}, "
-            f"px4-own n = {len(good['px4-own'])}); MISSION rows only.",
+            f"{baseline} n = {len(good[baseline])}); MISSION rows only.",
             "",
-            "| metric | hmmpc | px4-own | hmmpc / px4-own |",
+            f"| metric | hmmpc | {baseline} | hmmpc / {baseline} |",
             "|---|---|---|---|",
         ]
         for key, label in SUMMARY_METRICS:
-            a, b = _median(good["hmmpc"], key), _median(good["px4-own"], key)
+            a, b = _median(good["hmmpc"], key), _median(good[baseline], key)
             ratio = a / b if math.isfinite(a) and math.isfinite(b) and b != 0 else math.nan
             lines.append(f"| {label} | {_fmt(a)} | {_fmt(b)} | {_fmt(ratio)} |")
         lines.append("")
