@@ -42,7 +42,6 @@ from __future__ import annotations
 import argparse
 import atexit
 import contextlib
-import json
 import math
 import os
 import shutil
@@ -63,7 +62,6 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink
 import real_sitl  # noqa: E402
 from px4_own import fly_ap_own  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
-from real_sitl_metrics import flight_metrics  # noqa: E402
 
 from hmmpc_offboard.runtime.missions import load_mission  # noqa: E402
 
@@ -258,42 +256,25 @@ def fly_one(
     }  # fmt: skip
     duration = load_mission(mission).duration_s
     ap = ArduCopterSitl(ardupilot, out_dir / f"{name}.ap", out_dir / f"{name}.ap.log", heading_deg)
-    w0 = time.monotonic()
-    try:
+
+    def start() -> dict[str, Any]:
         ap.start()
-        rec["ap_listening_after_s"] = round(ap.listening_after_s, 2)
-        rec["ap_params_after_s"] = round(ap.params_after_s, 2)
-        w1 = time.monotonic()
-        if controller == "hmmpc":
-            res = real_sitl.run_hmmpc(
-                mission,
-                csv,
-                out_dir / f"{name}.out",
-                vehicle=vehicle,
-                timeout_s=duration + 240,
-                controller=hmmpc_controller,
-                connect=CONNECT,
-            )
-        elif controller == "ap-own":
-            res = fly_ap_own(mission, csv, connect=CONNECT)
-        else:
-            raise ValueError(f"controller {controller!r}: allowed {', '.join(CONTROLLERS)}")
-        rec["flight_wall_s"] = round(time.monotonic() - w1, 1)
-        rec.update(res)
-    except Exception as exc:  # recorded; the benchmark goes on
-        rec["outcome"], rec["reason"] = "error", f"{type(exc).__name__}: {exc}"
-    finally:
+        return {
+            "ap_listening_after_s": round(ap.listening_after_s, 2),
+            "ap_params_after_s": round(ap.params_after_s, 2),
+        }
+
+    def fly() -> dict[str, Any]:
+        hmmpc = {"vehicle": vehicle, "timeout_s": duration + 240, "controller": hmmpc_controller}
+        out = out_dir / f"{name}.out"
+        own = ("ap-own", fly_ap_own)
+        return real_sitl.fly_controller(controller, mission, csv, out, hmmpc, CONNECT, own)
+
+    def stop() -> dict[str, Any]:
         ap.stop()
-        rec["wall_s"] = round(time.monotonic() - w0, 1)
-        rec["ap_noteworthy"] = ap.noteworthy_lines()
-        rec["dataflash_log"] = ap.dataflash_log()
-    if csv.is_file():
-        try:
-            rec["metrics"] = flight_metrics(csv)
-        except Exception as exc:
-            rec["metrics_error"] = f"{type(exc).__name__}: {exc}"
-        rec["truth_samples"] = real_sitl._truth_samples(csv)
-    return rec
+        return {"ap_noteworthy": ap.noteworthy_lines(), "dataflash_log": ap.dataflash_log()}
+
+    return real_sitl.run_flight(rec, csv, start, fly, stop)
 
 
 def summary_markdown(records: list[dict[str, Any]], header: str = "") -> str:
@@ -304,11 +285,6 @@ def summary_markdown(records: list[dict[str, Any]], header: str = "") -> str:
         baseline="ap-own",
         title="hmmpc vs ArduCopter's own controller on ArduCopter SITL",
     )
-
-
-def _write(out: Path, records: list[dict[str, Any]], header: str) -> None:
-    (out / "results.json").write_text(json.dumps(records, indent=2, default=str))
-    (out / "summary.md").write_text(summary_markdown(records, header))
 
 
 def _args(argv: list[str] | None) -> argparse.Namespace:
@@ -351,41 +327,34 @@ def main(argv: list[str] | None = None) -> int:
         f"{a.home_heading_deg:g} deg; started {time.strftime('%Y-%m-%d %H:%M:%S')} on "
         f"checkout {real_sitl._tree_state()}."
     )
-    records: list[dict[str, Any]] = []
-    try:
-        for mission in missions:
-            for run in range(a.runs):
-                for ctrl in controllers:
-                    name = f"{mission.stem}-{ctrl}{suffix}-{run}"
-                    print(f"== {name}", flush=True)
-                    if a.wait_idle:
-                        wait_idle(say=lambda s: print(s, flush=True))
-                    rec = fly_one(
-                        Path(a.ardupilot),
-                        mission,
-                        ctrl,
-                        name,
-                        out,
-                        Path(a.vehicle),
-                        a.home_heading_deg,
-                        Path(a.hmmpc_controller) if a.hmmpc_controller else None,
-                    )
-                    records.append(rec)
-                    m = rec.get("metrics", {})
-                    print(
-                        f"   {rec.get('outcome')}: {rec.get('reason')}; RMSE "
-                        f"{m.get('rmse_m', math.nan):.3f} m, omega_x RMS "
-                        f"{m.get('omega_x_rms_rad_s', math.nan):.3f} rad/s, wall "
-                        f"{rec.get('wall_s')} s",
-                        flush=True,
-                    )
-                    _write(out, records, header)
-    finally:
-        ArduCopterSitl.stop_live()
-        header += f" Ended {time.strftime('%H:%M:%S')} on checkout {real_sitl._tree_state()}."
-        _write(out, records, header)
-    print((out / "summary.md").read_text())
-    return 0 if records and all(r.get("outcome") == "completed" for r in records) else 1
+
+    def one(mission: Path, ctrl: str, name: str) -> dict[str, Any]:
+        return fly_one(
+            Path(a.ardupilot),
+            mission,
+            ctrl,
+            name,
+            out,
+            Path(a.vehicle),
+            a.home_heading_deg,
+            Path(a.hmmpc_controller) if a.hmmpc_controller else None,
+        )
+
+    def idle() -> None:
+        wait_idle(say=lambda s: print(s, flush=True))
+
+    return real_sitl.run_campaign(
+        out,
+        missions,
+        controllers,
+        a.runs,
+        header,
+        one,
+        ArduCopterSitl.stop_live,
+        suffix=suffix,
+        summary=summary_markdown,
+        before_each=idle if a.wait_idle else None,
+    )
 
 
 if __name__ == "__main__":

@@ -42,6 +42,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -278,34 +279,62 @@ def fly_one(
     }  # fmt: skip
     duration = load_mission(mission).duration_s
     px4 = Px4Sih(px4_build, out_dir / f"{name}.px4.log")
+
+    def start() -> dict[str, Any]:
+        px4.start()
+        time.sleep(settle_s)
+        return {"px4_ready_after_s": round(px4.ready_after_s, 2)}
+
+    def fly() -> dict[str, Any]:
+        hmmpc = {"vehicle": vehicle, "timeout_s": duration + 240, "controller": hmmpc_controller}
+        return fly_controller(controller, mission, csv, out_dir / f"{name}.out", hmmpc, CONNECT)
+
+    def stop() -> dict[str, Any]:
+        px4.stop()
+        return {"px4_noteworthy": px4.noteworthy_lines(), "ulog": px4.newest_ulog()}
+
+    return run_flight(rec, csv, start, fly, stop)
+
+
+def fly_controller(
+    controller: str,
+    mission: Path,
+    csv: Path,
+    stdout_path: Path,
+    hmmpc: dict[str, Any],
+    connect: str,
+    own: tuple[str, Callable[..., dict[str, Any]]] = ("px4-own", fly_px4_own),
+) -> dict[str, Any]:
+    """One flight by ``controller``: hmmpc (``hmmpc``: `run_hmmpc`'s keywords) or the
+    autopilot's own position controller (``own``: its name and its flight function)."""
+    if controller == "hmmpc":
+        return run_hmmpc(mission, csv, stdout_path, connect=connect, **hmmpc)
+    if controller == own[0]:
+        return own[1](mission, csv, connect=connect)
+    raise ValueError(f"controller {controller!r}: allowed hmmpc, {own[0]}")
+
+
+def run_flight(
+    rec: dict[str, Any],
+    csv: Path,
+    start: Callable[[], dict[str, Any]],
+    fly: Callable[[], dict[str, Any]],
+    stop: Callable[[], dict[str, Any]],
+) -> dict[str, Any]:
+    """Start the SITL, fly, stop it whatever happened, score the log: the flight's record.
+    A failure is recorded in it (outcome "error"); the benchmark goes on."""
     w0 = time.monotonic()
     try:
-        px4.start()
-        rec["px4_ready_after_s"] = round(px4.ready_after_s, 2)
-        time.sleep(settle_s)
+        rec.update(start())
         w1 = time.monotonic()
-        if controller == "hmmpc":
-            res = run_hmmpc(
-                mission,
-                csv,
-                out_dir / f"{name}.out",
-                vehicle=vehicle,
-                timeout_s=duration + 240,
-                controller=hmmpc_controller,
-            )
-        elif controller == "px4-own":
-            res = fly_px4_own(mission, csv, connect=CONNECT)
-        else:
-            raise ValueError(f"controller {controller!r}: allowed {', '.join(CONTROLLERS)}")
+        res = fly()
         rec["flight_wall_s"] = round(time.monotonic() - w1, 1)
         rec.update(res)
-    except Exception as exc:  # recorded; the benchmark goes on
+    except Exception as exc:
         rec["outcome"], rec["reason"] = "error", f"{type(exc).__name__}: {exc}"
     finally:
-        px4.stop()
+        rec.update(stop())
         rec["wall_s"] = round(time.monotonic() - w0, 1)
-        rec["px4_noteworthy"] = px4.noteworthy_lines()
-        rec["ulog"] = px4.newest_ulog()
     if csv.is_file():
         try:
             rec["metrics"] = flight_metrics(csv)
@@ -398,11 +427,6 @@ def summary_markdown(
     return "\n".join(lines) + "\n"
 
 
-def _write(out: Path, records: list[dict[str, Any]], header: str) -> None:
-    (out / "results.json").write_text(json.dumps(records, indent=2, default=str))
-    (out / "summary.md").write_text(summary_markdown(records, header))
-
-
 def _args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--px4", default=os.environ.get("HMMPC_PX4_BUILD"),
@@ -462,23 +486,53 @@ def main(argv: list[str] | None = None) -> int:
         "after PX4's READY; started "
         f"{time.strftime('%Y-%m-%d %H:%M:%S')} on checkout {_tree_state()}."
     )
+
+    def one(mission: Path, ctrl: str, name: str) -> dict[str, Any]:
+        return fly_one(
+            Path(a.px4),
+            mission,
+            ctrl,
+            name,
+            out,
+            Path(a.vehicle),
+            a.settle_s,
+            Path(a.hmmpc_controller) if a.hmmpc_controller else None,
+        )
+
+    return run_campaign(out, missions, controllers, a.runs, header, one, Px4Sih.stop_live)
+
+
+def run_campaign(
+    out: Path,
+    missions: list[Path],
+    controllers: list[str],
+    runs: int,
+    header: str,
+    fly: Callable[[Path, str, str], dict[str, Any]],
+    stop_live: Callable[[], None],
+    *,
+    suffix: str = "",
+    summary: Callable[[list[dict[str, Any]], str], str] | None = None,
+    before_each: Callable[[], None] | None = None,
+) -> int:
+    """Every mission x run x controller, one clean SITL start each (``fly``); results and
+    summary rewritten after each flight. Exit 0 only if every flight completed."""
     records: list[dict[str, Any]] = []
+    write = summary or summary_markdown
+
+    def save(head: str) -> None:
+        (out / "results.json").write_text(json.dumps(records, indent=2, default=str))
+        (out / "summary.md").write_text(write(records, head))
+
     try:
         for mission in missions:
-            for run in range(a.runs):
+            for run in range(runs):
                 for ctrl in controllers:
-                    name = f"{mission.stem}-{ctrl}-{run}"
+                    name = f"{mission.stem}-{ctrl}{suffix}-{run}"
                     print(f"== {name}", flush=True)
-                    rec = fly_one(
-                        Path(a.px4),
-                        mission,
-                        ctrl,
-                        name,
-                        out,
-                        Path(a.vehicle),
-                        a.settle_s,
-                        Path(a.hmmpc_controller) if a.hmmpc_controller else None,
-                    )
+                    if before_each is not None:
+                        before_each()
+                    rec = fly(mission, ctrl, name)
                     records.append(rec)
                     m = rec.get("metrics", {})
                     print(
@@ -488,11 +542,11 @@ def main(argv: list[str] | None = None) -> int:
                         f"{rec.get('wall_s')} s",
                         flush=True,
                     )
-                    _write(out, records, header)
+                    save(header)
     finally:
-        Px4Sih.stop_live()
+        stop_live()
         header += f" Ended {time.strftime('%H:%M:%S')} on checkout {_tree_state()}."
-        _write(out, records, header)
+        save(header)
     print((out / "summary.md").read_text())
     return 0 if records and all(r.get("outcome") == "completed" for r in records) else 1
 

@@ -9,7 +9,6 @@ landing ~15 s. ArduCopter SITL listens on fixed TCP ports: one at a time on the 
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import pytest
@@ -17,19 +16,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(scope="module")
-def ardupilot_build() -> Path:
-    env = os.environ.get("HMMPC_ARDUPILOT_BUILD")
-    if not env:
-        pytest.skip("HMMPC_ARDUPILOT_BUILD is not set (an ArduPilot tree with a SITL copter build)")
-    tree = Path(env)
-    if not (tree / "build/sitl/bin/arducopter").is_file():
-        pytest.skip(f"HMMPC_ARDUPILOT_BUILD = {env}: no build/sitl/bin/arducopter there")
-    return tree
-
-
 @pytest.mark.slow
-def test_hmmpc_flies_a_hover_on_arducopter_sitl_to_completion(ardupilot_build, tmp_path):
+def test_hmmpc_flies_a_hover_on_arducopter_sitl_to_completion(
+    ardupilot_build, tmp_path, flew_the_hover
+):
     import real_ardupilot  # benchmarks/ is on sys.path (tests/conftest.py)
 
     rec = real_ardupilot.fly_one(
@@ -41,10 +31,5 @@ def test_hmmpc_flies_a_hover_on_arducopter_sitl_to_completion(ardupilot_build, t
         ROOT / "configs/vehicles/x500.toml",
     )
     assert rec.get("ap_params_after_s", math.inf) < 60, rec  # started clean, GUID_OPTIONS set
-    assert rec["outcome"] == "completed", (rec.get("reason"), rec.get("ap_noteworthy"))
-    m = rec["metrics"]
-    assert m["samples"] > 1000, m  # 30 s of MISSION ticks at 100 Hz: ~3000
-    keys = ("rmse_m", "omega_x_rms_rad_s", "roll_std_rad", "omega_x_peak_hz", "max_tilt_rad")
-    assert all(math.isfinite(m[k]) for k in keys), m
-    assert m["rmse_m"] < 2.0, m  # flew the hover, not somewhere else
+    flew_the_hover(rec, "ap_noteworthy")
     assert real_ardupilot.ArduCopterSitl._live is None  # ArduCopter stopped

@@ -15,7 +15,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.slow
-def test_hmmpc_flies_a_hover_on_px4_sih_to_completion(px4_build, real_sitl, tmp_path):
+def test_hmmpc_flies_a_hover_on_px4_sih_to_completion(
+    px4_build, real_sitl, tmp_path, flew_the_hover
+):
     rec = real_sitl.fly_one(
         px4_build,
         ROOT / "configs/missions/hover.toml",
@@ -25,10 +27,5 @@ def test_hmmpc_flies_a_hover_on_px4_sih_to_completion(px4_build, real_sitl, tmp_
         ROOT / "configs/vehicles/x500.toml",
     )
     assert rec.get("px4_ready_after_s", math.inf) < 60, rec  # PX4 started clean
-    assert rec["outcome"] == "completed", (rec.get("reason"), rec.get("px4_noteworthy"))
-    m = rec["metrics"]
-    assert m["samples"] > 1000, m  # 30 s of MISSION ticks at 100 Hz: ~3000
-    keys = ("rmse_m", "omega_x_rms_rad_s", "roll_std_rad", "omega_x_peak_hz", "max_tilt_rad")
-    assert all(math.isfinite(m[k]) for k in keys), m
-    assert m["rmse_m"] < 2.0, m  # flew the hover, not somewhere else
+    flew_the_hover(rec, "px4_noteworthy")
     assert real_sitl.Px4Sih._live is None  # PX4 stopped
