@@ -40,8 +40,6 @@ format, ap-own in the baseline's column).
 from __future__ import annotations
 
 import argparse
-import atexit
-import contextlib
 import math
 import os
 import shutil
@@ -95,11 +93,9 @@ def _tcp_port_free(port: int) -> bool:
         s.close()
 
 
-class ArduCopterSitl:
+class ArduCopterSitl(real_sitl.SitlProcess):
     """One ArduCopter SITL instance 0 from ``ardupilot``'s build, started clean in
     ``work_dir`` (see the module doc)."""
-
-    _live: ArduCopterSitl | None = None  # the instance the atexit / SIGTERM handlers stop
 
     def __init__(
         self,
@@ -108,12 +104,10 @@ class ArduCopterSitl:
         console_log: str | Path,
         heading_deg: float = HEADING_DEG,
     ) -> None:
+        super().__init__(console_log)
         self.ardupilot = Path(ardupilot).resolve()
         self.work_dir = Path(work_dir).resolve()
-        self.console_log = Path(console_log)
         self.heading_deg = heading_deg
-        self.proc: subprocess.Popen[bytes] | None = None
-        self.t_start_w = math.nan
         self.listening_after_s = math.nan
         self.params_after_s = math.nan
 
@@ -136,27 +130,9 @@ class ArduCopterSitl:
             time.sleep(1.0)
         shutil.rmtree(self.work_dir, ignore_errors=True)  # clean: no eeprom.bin, logs
         self.work_dir.mkdir(parents=True)
-        self.console_log.parent.mkdir(parents=True, exist_ok=True)
-        out = self.console_log.open("wb")
-        self.t_start_w = time.monotonic()
-        # A session of its own: a Ctrl-C here does not reach it; `stop` ends its group.
-        self.proc = subprocess.Popen(
-            self.command(),
-            cwd=self.work_dir,
-            stdin=subprocess.DEVNULL,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
+        self.listening_after_s = self._spawn(
+            self.command(), self.work_dir, LISTENING, listen_timeout_s
         )
-        out.close()
-        ArduCopterSitl._live = self
-        while LISTENING not in self.console_text():
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"ArduCopter exited with {self.proc.returncode} at start")
-            if time.monotonic() - self.t_start_w > listen_timeout_s:
-                raise RuntimeError(f"ArduCopter not listening within {listen_timeout_s:g} s")
-            time.sleep(0.1)
-        self.listening_after_s = time.monotonic() - self.t_start_w
         self.set_params(PARAMS)
         self.params_after_s = time.monotonic() - self.t_start_w
 
@@ -181,12 +157,6 @@ class ArduCopterSitl:
         finally:
             conn.close()
 
-    def console_text(self) -> str:
-        try:
-            return self.console_log.read_text(errors="replace")
-        except FileNotFoundError:
-            return ""
-
     def noteworthy_lines(self, limit: int = 40) -> list[str]:
         seen: list[str] = []
         for ln in self.console_text().splitlines():
@@ -198,30 +168,6 @@ class ArduCopterSitl:
     def dataflash_log(self) -> str | None:
         logs = sorted((self.work_dir / "logs").glob("*.BIN"))
         return str(logs[-1]) if logs else None
-
-    def stop(self) -> None:
-        """SIGTERM to the process group started here, SIGKILL after 5 s."""
-        p, self.proc = self.proc, None
-        if ArduCopterSitl._live is self:
-            ArduCopterSitl._live = None
-        if p is None or p.poll() is not None:
-            return
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, sig)
-            try:
-                p.wait(timeout=5.0)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-
-    @classmethod
-    def stop_live(cls) -> None:
-        if cls._live is not None:
-            cls._live.stop()
-
-
-atexit.register(ArduCopterSitl.stop_live)
 
 
 def wait_idle(poll_s: float = 20.0, say: Any = print) -> None:

@@ -91,16 +91,84 @@ def _port_free(port: int) -> bool:
         s.close()
 
 
-class Px4Sih:
-    """One PX4 SIH instance 0, started clean from ``build_dir`` (see the module doc)."""
+class SitlProcess:
+    """A real autopilot SITL run as a process group of its own (setsid: a Ctrl-C here does
+    not reach it, and `stop` ends its children with it), its console in ``console_log``.
+    Only one runs at a time (fixed ports): `_live` is the one atexit / SIGTERM stop."""
 
-    _live: Px4Sih | None = None  # the instance the atexit / SIGTERM handlers stop
+    _live: SitlProcess | None = None
 
-    def __init__(self, build_dir: str | Path, console_log: str | Path) -> None:
-        self.build = Path(build_dir).resolve()
+    def __init__(self, console_log: str | Path) -> None:
         self.console_log = Path(console_log)
         self.proc: subprocess.Popen[bytes] | None = None
         self.t_start_w = math.nan
+
+    def _spawn(
+        self, cmd: list[str], cwd: Path, marker: str, timeout_s: float, env: dict | None = None
+    ) -> float:
+        """Start ``cmd`` and wait until its console says ``marker``: seconds it took."""
+        self.console_log.parent.mkdir(parents=True, exist_ok=True)
+        out = self.console_log.open("wb")
+        self.t_start_w = time.monotonic()
+        self.proc = subprocess.Popen(
+            cmd,
+            cwd=cwd,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        out.close()
+        SitlProcess._live = self
+        while marker not in self.console_text():
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"{cmd[0]} exited with {self.proc.returncode} before {marker!r}")
+            if time.monotonic() - self.t_start_w > timeout_s:
+                raise RuntimeError(f"{cmd[0]}: no {marker!r} within {timeout_s:g} s")
+            time.sleep(0.1)
+        return time.monotonic() - self.t_start_w
+
+    def console_text(self) -> str:
+        try:
+            return self.console_log.read_text(errors="replace")
+        except FileNotFoundError:
+            return ""
+
+    def stop(self) -> None:
+        """SIGTERM to the process group started here, SIGKILL after 5 s."""
+        p, self.proc = self.proc, None
+        if SitlProcess._live is self:
+            SitlProcess._live = None
+        if p is None or p.poll() is not None:
+            return
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, sig)
+            try:
+                p.wait(timeout=5.0)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        # Children (PX4's rcS shell and px4-* clients) may outlive the leader briefly.
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGKILL)
+
+    @staticmethod
+    def stop_live() -> None:
+        if SitlProcess._live is not None:
+            SitlProcess._live.stop()
+
+
+atexit.register(SitlProcess.stop_live)
+
+
+class Px4Sih(SitlProcess):
+    """One PX4 SIH instance 0, started clean from ``build_dir`` (see the module doc)."""
+
+    def __init__(self, build_dir: str | Path, console_log: str | Path) -> None:
+        super().__init__(console_log)
+        self.build = Path(build_dir).resolve()
         self.ready_after_s = math.nan
 
     def clean(self) -> None:
@@ -120,35 +188,13 @@ class Px4Sih:
                 raise RuntimeError(f"UDP ports {busy} still taken: another PX4 or client runs")
             time.sleep(1.0)
         self.clean()
-        self.console_log.parent.mkdir(parents=True, exist_ok=True)
-        out = self.console_log.open("wb")
-        self.t_start_w = time.monotonic()
-        # A session of its own (setsid): its pid is its process group, which `stop` ends
-        # with the startup script's children, and a Ctrl-C here does not reach it.
-        self.proc = subprocess.Popen(
+        self.ready_after_s = self._spawn(
             ["./bin/px4", "-d", "-i", "0"],
-            cwd=self.build,
-            env={**os.environ, **PX4_ENV},
-            stdin=subprocess.DEVNULL,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
+            self.build,
+            READY,
+            ready_timeout_s,
+            {**os.environ, **PX4_ENV},
         )
-        out.close()
-        Px4Sih._live = self
-        while READY not in self.console_text():
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"PX4 exited with {self.proc.returncode} before {READY!r}")
-            if time.monotonic() - self.t_start_w > ready_timeout_s:
-                raise RuntimeError(f"PX4 not {READY!r} within {ready_timeout_s:g} s")
-            time.sleep(0.2)
-        self.ready_after_s = time.monotonic() - self.t_start_w
-
-    def console_text(self) -> str:
-        try:
-            return self.console_log.read_text(errors="replace")
-        except FileNotFoundError:
-            return ""
 
     def noteworthy_lines(self, limit: int = 40) -> list[str]:
         seen: list[str] = []
@@ -167,33 +213,6 @@ class Px4Sih:
         if logs and logs[-1].stat().st_mtime >= time.time() - (time.monotonic() - self.t_start_w):
             return str(logs[-1])
         return None
-
-    def stop(self) -> None:
-        """SIGTERM to the process group started here, SIGKILL after 5 s."""
-        p, self.proc = self.proc, None
-        if Px4Sih._live is self:
-            Px4Sih._live = None
-        if p is None or p.poll() is not None:
-            return
-        for sig, wait_s in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, sig)
-            try:
-                p.wait(timeout=wait_s)
-                break
-            except subprocess.TimeoutExpired:
-                continue
-        # Its children (the rcS shell, px4-* clients) may outlive the leader briefly.
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(p.pid, signal.SIGKILL)
-
-    @classmethod
-    def stop_live(cls) -> None:
-        if cls._live is not None:
-            cls._live.stop()
-
-
-atexit.register(Px4Sih.stop_live)
 
 
 def _on_sigterm(_sig: int, _frame: Any) -> None:
