@@ -159,7 +159,11 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_identify(args: argparse.Namespace) -> int:
     from hmmpc_offboard.identify import angle_tuning_toml, identify
     from hmmpc_offboard.runtime.config import AngleTuning
-    from hmmpc_offboard.runtime.flightlog import read_log
+
+    if Path(args.log).suffix.lower() == ".ulg":  # PX4's own log: mapped onto our columns
+        from hmmpc_offboard.ulog import read_ulog as read_log
+    else:
+        from hmmpc_offboard.runtime.flightlog import read_log
 
     ident = identify(read_log(args.log), max_delay_s=args.max_delay_s)
     print(f"{args.log}: {ident.rows} rows of body-rate setpoints, tick {1e3 * ident.dt_s:.1f} ms")
@@ -261,7 +265,7 @@ def _build_parser() -> argparse.ArgumentParser:
     pl.add_argument("log", help="flight log CSV written by hmmpc fly / demo")
     pl.add_argument("--out", default=None, help="directory (default: next to the log)")
     idn = sub.add_parser("identify", help="fit the autopilot's rate loop from a flight log")
-    idn.add_argument("log", help="flight log CSV written by hmmpc fly")
+    idn.add_argument("log", help="flight log CSV written by hmmpc fly, or a PX4 ULog (.ulg)")
     idn.add_argument("--max-delay-s", type=number(0.0, 0.5), default=0.2)
     idn.add_argument("--out", default=None, help="write the [runner.angle] lines here")
     d = sub.add_parser("design", help="H-infinity / MPC design report")
