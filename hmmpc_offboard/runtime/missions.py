@@ -21,6 +21,7 @@ import numpy as np
 
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.excitation import Excitation, ExcitationSpec
 from hmmpc_offboard.frames import wrap_pi
 from hmmpc_offboard.trajectory import Helix, Hover, Step, WaypointTrajectory, min_jerk_blend
 from hmmpc_offboard.types import Reference
@@ -40,6 +41,7 @@ class Mission:
     reference: ReferenceSource
     duration_s: float
     origin: str = "takeoff"  # or "local"
+    excitation: Excitation | None = None  # identification flights (`hmmpc_offboard.excitation`)
 
     def placed(self, origin_ned: np.ndarray) -> PlacedMission:
         off = np.zeros(3) if self.origin == "local" else np.asarray(origin_ned, float)
@@ -178,6 +180,7 @@ class _Common:
         None, lo=MIN_DURATION_S, hi=MAX_DURATION_S, unit="s", doc="default: the kind's own"
     )
     origin: str = param("takeoff", choices=("takeoff", "local"))
+    excitation: ExcitationSpec | None = None  # rate doublets / chirps on top
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -256,7 +259,13 @@ def load_mission(path: str | Path) -> Mission:
         ref = WaypointTrajectory.from_csv(fp, max_t_s=MAX_DURATION_S)
         default_t = _csv_duration(ref, fp)
     dur = default_t if spec.duration_s is None else spec.duration_s
-    return Mission(spec.name or p.stem, ref, float(dur), spec.origin)
+    exc = None if spec.excitation is None else Excitation(spec.excitation)
+    if exc is not None and exc.end_s > dur:
+        raise ConfigError(
+            f"{p}: the excitation ends {exc.end_s:.1f} s into the mission, after its "
+            f"duration_s = {dur:g} s: shorten it or lengthen the mission"
+        )
+    return Mission(spec.name or p.stem, ref, float(dur), spec.origin, exc)
 
 
 def _csv_duration(wp: WaypointTrajectory, path: Path) -> float:

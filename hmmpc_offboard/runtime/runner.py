@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from hmmpc_offboard.estimation import TelemetrySample
+from hmmpc_offboard.frames import euler_from_quat
 from hmmpc_offboard.mavlink.decode import (
     Ack,
     GroundTruth,
@@ -499,3 +500,11 @@ class Runner(FlightSupervisor):
             )
             if ref is not None:
                 row["truth_err_m"] = float(np.linalg.norm(g_ned - ref.pos_ned))
+            # The attitude too: how far the estimator's attitude is off shows only here.
+            rpy = euler_from_quat(g.q_ned_frd)
+            row["truth_roll_rad"], row["truth_pitch_rad"], row["truth_yaw_rad"] = (
+                float(x) for x in rpy
+            )
+            row["truth_omega_x_rad_s"], row["truth_omega_y_rad_s"], row["truth_omega_z_rad_s"] = (
+                float(x) for x in g.omega_frd
+            )

@@ -62,7 +62,7 @@ from hmmpc_offboard.runtime.sequence import (
     schedule_step,
 )
 from hmmpc_offboard.trajectory import Hover
-from hmmpc_offboard.types import Reference, VehicleState
+from hmmpc_offboard.types import RateSetpoint, Reference, VehicleState
 
 __all__ = ["FLYING", "LOG_COLUMNS", "FlightSupervisor", "Phase", "RunResult"]
 
@@ -82,6 +82,9 @@ LOG_COLUMNS = [
     "missed_ticks", "rx_bytes", "setpoints_sent", "att_age_s", "pos_age_s",
     "truth_pos_n_m", "truth_pos_e_m", "truth_pos_d_m",
     "truth_vel_n_m_s", "truth_vel_e_m_s", "truth_vel_d_m_s", "truth_err_m",
+    "truth_roll_rad", "truth_pitch_rad", "truth_yaw_rad",
+    "truth_omega_x_rad_s", "truth_omega_y_rad_s", "truth_omega_z_rad_s",
+    "excite_axis",
 ]  # fmt: skip
 
 
@@ -159,7 +162,13 @@ class FlightSupervisor(ABC):
                     angle=self.cfg.angle.angle_config(self.cfg.rate_hz),
                 )
 
+        if mission.excitation is not None and self.cfg.output != "rate":
+            raise ConfigError(
+                f"mission {mission.name!r} has an [excitation]: it needs body-rate setpoints "
+                f"([runner] output = 'rate'), not output = {self.cfg.output!r}"
+            )
         self._factory = controller_factory
+        self._excite_axis = -1  # the axis the mission's excitation drives this tick (-1: none)
         self.clock = RunnerClock(wall, time_scale)
         self.wall = wall
         self.progress = progress
@@ -344,7 +353,25 @@ class FlightSupervisor(ABC):
         c0 = time.perf_counter()
         out = ctrl.update(state, ref, t)
         ctrl_s = time.perf_counter() - c0
+        out = self._excite(out, t)
         return ref, ctrl, out, ctrl.solve_infos(), ctrl_s
+
+    def _excite(self, out: Any, t: float) -> Any:
+        """The mission's identification excitation on the controller's rate setpoint: only
+        while the mission flies on the primary controller (never in a fallback or hold)."""
+        exc = self.mission.excitation
+        self._excite_axis = -1
+        if (
+            exc is None
+            or self.phase != Phase.MISSION
+            or self.using_fallback
+            or self._hold_ref is not None
+            or self._t_mission0 is None
+            or not isinstance(out, RateSetpoint)
+        ):
+            return out
+        out, self._excite_axis = exc.apply(out, t - self._t_mission0)
+        return out
 
     def _score(self, state: VehicleState | None, ref: Reference | None) -> None:
         """Accumulate the mission's tracking error (estimate vs reference)."""
@@ -658,6 +685,7 @@ class FlightSupervisor(ABC):
             "setpoints_sent": self._setpoints_total(),
             "att_age_s": ages["attitude"],
             "pos_age_s": ages["position"],
+            "excite_axis": self._excite_axis,
         }
         if s is not None:
             rpy = euler_from_quat(s.q_ned_frd)
