@@ -51,6 +51,9 @@ class VehicleParams:
     drag_quadratic_n_s2_m2: tuple[float, ...] = param(
         (0.0, 0.0, 0.0), lo=0.0, hi=100.0, unit="N s^2/m^2", length=3, doc="body FRD"
     )
+    drag_angular_nm_s_rad: tuple[float, ...] = param(
+        (0.0, 0.0, 0.0), lo=0.0, hi=100.0, unit="N m s/rad", length=3, doc="body FRD, per axis"
+    )
     ground_friction_s: float = param(
         0.1, lo=0.001, hi=10.0, unit="s", doc="time constant of sliding velocity decay on ground"
     )

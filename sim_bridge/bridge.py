@@ -93,6 +93,8 @@ class BridgeConfig:
     # The heading the vehicle boots with (real autopilots start wherever the airframe
     # points: ArduCopter SITL's home heading was -88 deg when a take-off flipped).
     initial_yaw_rad: float = 0.0
+    # Autopilot parameters set at boot (name, value), as a real SITL's parameter file would.
+    params: tuple[tuple[str, float], ...] = ()
 
     def validate(self) -> None:
         if self.personality not in ("px4", "ardupilot"):
@@ -130,6 +132,12 @@ class SimCore(TelemetrySource):
             boot_time_s=c.boot_time_s,
             rate_controller=c.rate_controller,
         )
+        for name, value in c.params:
+            if not self.autopilot.params.set(name, float(value)):
+                raise ConfigError(
+                    f"params.{name} = {value!r}: not a {c.personality} parameter of the bridge, "
+                    "or out of its range"
+                )
         self.dt_s = 1.0 / c.control_rate_hz
         self.plant_dt_s = 1.0 / c.plant_rate_hz
         self.n_sub = round(c.plant_rate_hz / c.control_rate_hz)
@@ -158,8 +166,9 @@ class SimCore(TelemetrySource):
 
     def _estimate(self) -> Estimate:
         q = self.quad
+        armed = self.autopilot.flight.armed if hasattr(self, "autopilot") else False
         return self.sensors.estimate(
-            self.t_s, self.dt_s, q.pos_ned, q.vel_ned, q.q_ned_frd, q.omega_frd
+            self.t_s, self.dt_s, q.pos_ned, q.vel_ned, q.q_ned_frd, q.omega_frd, armed
         )
 
     def step(self) -> None:

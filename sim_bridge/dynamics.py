@@ -15,8 +15,9 @@ Model
 - Translational: m v' = m g e_z + R F_b + f_ext, with F_b = -T e_z + drag on the relative
   airspeed v_air = R^T (v - w_wind) (linear + quadratic per body axis).
 - Rotational (Newton-Euler): J omega' = tau - omega x J omega - omega x h_r - J_m sum(s_i W_i') e_z
-  + tau_ext, where h_r = J_m sum(s_i W_i) e_z is the rotors' angular momentum (gyroscopic
-  term) and the last term is the reaction to rotor spin-up.
+  + tau_ext - D_w omega, where h_r = J_m sum(s_i W_i) e_z is the rotors' angular momentum
+  (gyroscopic term), the J_m term is the reaction to rotor spin-up and D_w (per body axis,
+  `drag_angular_nm_s_rad`) a linear rotational damper, as PX4 SIH's SIH_KDW.
 - Rotors: first-order lag W' = (sat(W_cmd) - W) / tau_motor, commands saturated to
   [W_min, W_max].
 - Ground: inelastic contact. When the vehicle touches z = 0 and the forces do not lift it,
@@ -44,8 +45,8 @@ POS, VEL, QUAT, OMEGA, ROTOR = slice(0, 3), slice(3, 6), slice(6, 10), slice(10,
 
 # Layout of the packed parameter vector handed to the compiled kernels.
 _P_M, _P_G, _P_J, _P_CT, _P_CM, _P_JM, _P_TAU, _P_WMIN, _P_WMAX = 0, 1, 2, 5, 6, 7, 8, 9, 10
-_P_DL, _P_DQ, _P_FRIC, _P_RX, _P_RY, _P_DIR = 11, 14, 17, 18, 22, 26
-_P_LEN = 30
+_P_DL, _P_DQ, _P_FRIC, _P_RX, _P_RY, _P_DIR, _P_DA = 11, 14, 17, 18, 22, 26, 30
+_P_LEN = 33
 
 
 def pack_params(p: VehicleParams) -> np.ndarray:
@@ -67,6 +68,7 @@ def pack_params(p: VehicleParams) -> np.ndarray:
     out[_P_RX : _P_RX + 4] = pos[:, 0]
     out[_P_RY : _P_RY + 4] = pos[:, 1]
     out[_P_DIR : _P_DIR + 4] = p.rotor_direction
+    out[_P_DA : _P_DA + 3] = p.drag_angular_nm_s_rad
     return out
 
 
@@ -133,9 +135,9 @@ def _deriv(x, w_cmd, wind, f_ext, tau_ext, p, grounded, out):  # pragma: no cove
     az = (r[2, 0] * fb0 + r[2, 1] * fb1 + r[2, 2] * fb2 + f_ext[2]) / m + g
 
     # Euler's equations with gyroscopic and spin-up reaction terms.
-    mx = tx + tau_ext[0] - (wy * (jz * wz) - wz * (jy * wy)) - wy * h_r
-    my = ty + tau_ext[1] - (wz * (jx * wx) - wx * (jz * wz)) + wx * h_r
-    mz = tzd + tau_ext[2] - (wx * (jy * wy) - wy * (jx * wx)) - spin_up
+    mx = tx + tau_ext[0] - (wy * (jz * wz) - wz * (jy * wy)) - wy * h_r - p[_P_DA] * wx
+    my = ty + tau_ext[1] - (wz * (jx * wx) - wx * (jz * wz)) + wx * h_r - p[_P_DA + 1] * wy
+    mz = tzd + tau_ext[2] - (wx * (jy * wy) - wy * (jx * wx)) - spin_up - p[_P_DA + 2] * wz
     dwx = mx / jx
     dwy = my / jy
     dwz = mz / jz

@@ -33,6 +33,7 @@ comes from the `numpy.random.Generator` passed to `reset`; nothing reads a globa
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -48,18 +49,34 @@ _MAG_NED_GAUSS = np.array([0.21, 0.015, 0.43])
 class SensorConfig:
     """Noise densities are per-sample standard deviations at the sample rate used."""
 
-    gyro_noise_rad_s: float = 0.003
+    gyro_noise_rad_s: float | tuple[float, float, float] = 0.003  # per axis, or one for all
+    gyro_noise_idle_rad_s: float | None = None  # disarmed (SIH: quieter); None: as armed
+    gyro_cutoff_hz: float = 0.0  # rate low-pass (PX4 IMU_GYRO_CUTOFF, 2nd order); 0: none
     gyro_bias_walk_rad_s2: float = 1.0e-4  # bias random walk, per sqrt(s)
     gyro_bias_init_rad_s: float = 0.002
     accel_noise_m_s2: float = 0.03
     accel_bias_walk_m_s3: float = 1.0e-3
     accel_bias_init_m_s2: float = 0.02
     mag_noise_gauss: float = 0.002
-    pos_error_m: float = 0.01  # correlated (Gauss-Markov) EKF position error, 1 sigma / axis
+    pos_error_m: float | tuple[float, float, float] = (
+        0.01  # correlated (Gauss-Markov) EKF position error, 1 sigma / axis
+    )
     pos_error_tau_s: float = 1.5  # its correlation time
     pos_noise_m: float = 0.002  # white part of the position error
     vel_noise_m_s: float = 0.005  # white part of the velocity error
-    att_error_rad: float = 0.002  # steady estimator attitude error (per axis, 1 sigma)
+    # A velocity error of its own (Gauss-Markov, per axis), independent of the position
+    # error: EKF2 on SIH reports a velocity that is not its position's derivative (their
+    # difference: 0.16 / 0.26 m/s std N / E against ground truth; see configs/bridge/).
+    vel_error_m_s: float | tuple[float, float, float] = 0.0
+    vel_error_tau_s: float | tuple[float, float, float] = 4.0
+    # First-order smoothing of that error (0: none): EKF2's falls off faster than a
+    # Gauss-Markov's 1/f^2 above ~1 Hz.
+    vel_error_smooth_s: float = 0.0
+    att_error_rad: float | tuple[float, float, float] = 0.002  # estimator attitude error, 1 sigma
+    att_error_tau_s: float = 10.0  # its (first-order) correlation time
+    # Axes of the position / velocity error: "ned", or "heading" (forward, right, down: the
+    # error rotates with the vehicle's yaw, as one from body-fixed sensor noise does).
+    error_axes: str = "ned"
     rate_residual_fraction: float = 0.1  # part of the gyro bias the estimator fails to remove
     latency_s: float = 0.0
     enabled: bool = True
@@ -93,31 +110,79 @@ class GaussMarkov:
     any ``dt``; `reset` draws the stationary initial state.
     """
 
-    def __init__(self, sigma: float, tau_s: float, shape: int | tuple[int, ...] = 3) -> None:
-        if not sigma >= 0.0:
+    def __init__(
+        self,
+        sigma: float | tuple[float, ...],
+        tau_s: float | tuple[float, ...],
+        shape: int | tuple[int, ...] = 3,
+    ) -> None:
+        sig = np.asarray(sigma, float)
+        if not np.all(sig >= 0.0):
             raise ValueError(f"sigma = {sigma!r}: must be >= 0")
-        if not tau_s > 0.0:
+        tau = np.asarray(tau_s, float)
+        if not np.all(tau > 0.0):
             raise ValueError(f"tau_s = {tau_s!r}: must be > 0")
-        self.sigma = float(sigma)
-        self.tau_s = float(tau_s)
+        self.sigma = float(sig) if sig.ndim == 0 else sig
+        self.tau_s = float(tau) if tau.ndim == 0 else tau
         self.x = np.zeros(shape)
         self._dt = -1.0
         self._phi = 1.0
         self._q = 0.0
 
     def reset(self, rng: np.random.Generator) -> np.ndarray:
-        self.x = rng.normal(0.0, self.sigma, self.x.shape) if self.sigma > 0 else self.x * 0.0
+        if np.any(np.asarray(self.sigma) > 0):
+            self.x = rng.normal(0.0, self.sigma, self.x.shape)
+        else:
+            self.x = self.x * 0.0
         return self.x
 
     def step(self, dt_s: float, rng: np.random.Generator) -> np.ndarray:
-        if self.sigma == 0.0:
+        if not np.any(np.asarray(self.sigma) > 0):
             return self.x
         if dt_s != self._dt:  # the bridge steps at a fixed dt: compute once
             self._dt = dt_s
-            self._phi = float(np.exp(-dt_s / self.tau_s))
-            self._q = self.sigma * float(np.sqrt(1.0 - self._phi * self._phi))
+            phi = np.exp(-dt_s / np.asarray(self.tau_s))
+            self._phi = float(phi) if phi.ndim == 0 else phi  # type: ignore[assignment]
+            self._q = self.sigma * np.sqrt(1.0 - phi * phi)  # type: ignore[assignment]
         self.x = self._phi * self.x + rng.normal(0.0, self._q, self.x.shape)
         return self.x
+
+
+class LowPass2p:
+    """Second-order Butterworth low-pass, one per element (PX4's ``math::LowPassFilter2p``,
+    direct form II), designed for sample rate ``fs_hz``; the first sample initialises it to
+    steady state so it starts without a transient."""
+
+    def __init__(self, fs_hz: float, cutoff_hz: float, shape: int = 3) -> None:
+        if not (0.0 < cutoff_hz < 0.5 * fs_hz):
+            raise ValueError(f"cutoff_hz = {cutoff_hz!r}: must be in (0, {0.5 * fs_hz:g}) Hz")
+        fr = fs_hz / cutoff_hz
+        ohm = math.tan(math.pi / fr)
+        c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
+        self.b = np.array([ohm * ohm / c, 2.0 * ohm * ohm / c, ohm * ohm / c])
+        self.a = np.array(
+            [
+                2.0 * (ohm * ohm - 1.0) / c,
+                (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c,
+            ]
+        )
+        self._d1 = np.zeros(shape)
+        self._d2 = np.zeros(shape)
+        self._primed = False
+
+    def reset(self) -> None:
+        self._primed = False
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        if not self._primed:
+            # Steady state for a constant input x: d = x / (1 + a1 + a2).
+            self._d1 = self._d2 = np.asarray(x, float) / (1.0 + self.a[0] + self.a[1])
+            self._primed = True
+        d0 = x - self._d1 * self.a[0] - self._d2 * self.a[1]
+        y = d0 * self.b[0] + self._d1 * self.b[1] + self._d2 * self.b[2]
+        self._d2 = self._d1
+        self._d1 = d0
+        return y
 
 
 @dataclass(frozen=True)
@@ -129,6 +194,9 @@ class Estimate:
     vel_ned: np.ndarray
     q_ned_frd: np.ndarray
     omega_frd: np.ndarray
+    # The gyro before the rate low-pass (None: no low-pass, the same as omega_frd): what a
+    # D term differentiates.
+    omega_raw_frd: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -194,6 +262,9 @@ class Sensors:
         self._accel_bias = np.zeros(3)
         self._att_err = np.zeros(3)
         self._pos_err = GaussMarkov(config.pos_error_m, config.pos_error_tau_s, 3)
+        self._vel_err = GaussMarkov(config.vel_error_m_s, config.vel_error_tau_s, 3)
+        self._vel_err_s = np.zeros(3)  # its smoothed value
+        self._gyro_lpf: LowPass2p | None = None  # built at the first step (needs its rate)
         self._delay: deque[Estimate] = deque()
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -205,8 +276,13 @@ class Sensors:
         self._att_err = rng.normal(0.0, c.att_error_rad, 3) if c.enabled else np.zeros(3)
         if c.enabled:
             self._pos_err.reset(rng)
+            self._vel_err.reset(rng)
+            self._vel_err_s = self._vel_err.x.copy()
         else:
             self._pos_err.x = np.zeros(3)
+            self._vel_err.x = np.zeros(3)
+
+        self._gyro_lpf = None
         self._delay.clear()
 
     def _walk(self, dt_s: float) -> None:
@@ -214,10 +290,10 @@ class Sensors:
         sq = np.sqrt(dt_s)
         self._gyro_bias += self._rng.normal(0.0, c.gyro_bias_walk_rad_s2 * sq, 3)
         self._accel_bias += self._rng.normal(0.0, c.accel_bias_walk_m_s3 * sq, 3)
-        # The attitude error wanders slowly (first-order, 10 s correlation) around zero.
-        a = min(1.0, dt_s / 10.0)
+        # The attitude error wanders slowly (first-order) around zero.
+        a = min(1.0, dt_s / c.att_error_tau_s)
         self._att_err += -a * self._att_err + self._rng.normal(
-            0.0, c.att_error_rad * np.sqrt(2 * a), 3
+            0.0, np.asarray(c.att_error_rad) * np.sqrt(2 * a), 3
         )
 
     def imu(
@@ -237,7 +313,7 @@ class Sensors:
                 _rot_t(q_ned_frd, _MAG_NED_GAUSS),
             )
         rng = self._rng
-        gyro = omega_frd + self._gyro_bias + rng.normal(0.0, c.gyro_noise_rad_s, 3)
+        gyro = omega_frd + self._gyro_bias + rng.normal(0.0, c.gyro_noise_rad_s, 3)  # raw
         acc = specific_force_frd + self._accel_bias + rng.normal(0.0, c.accel_noise_m_s2, 3)
         mag = _rot_t(q_ned_frd, _MAG_NED_GAUSS) + rng.normal(0.0, c.mag_noise_gauss, 3)
         return ImuSample(t_s, gyro, acc, mag)
@@ -250,8 +326,10 @@ class Sensors:
         vel_ned: np.ndarray,
         q_ned_frd: np.ndarray,
         omega_frd: np.ndarray,
+        armed: bool = True,
     ) -> Estimate:
-        """Estimator output for this step (delayed by ``latency_s`` if configured)."""
+        """Estimator output for this step (delayed by ``latency_s`` if configured).
+        ``armed``: the gyro noise is the armed one (spinning rotors shake the IMU)."""
         c = self.config
         if not c.enabled:
             est = Estimate(
@@ -265,15 +343,37 @@ class Sensors:
             self._walk(dt_s)
             rng = self._rng
             g = self._pos_err.step(dt_s, rng)
+            gv = self._vel_err.step(dt_s, rng)
+            if c.vel_error_smooth_s > 0.0:
+                self._vel_err_s = self._vel_err_s + (
+                    1.0 - math.exp(-dt_s / c.vel_error_smooth_s)
+                ) * (gv - self._vel_err_s)
+                gv = self._vel_err_s
+            if c.error_axes == "heading":
+                w, x, y, z = q_ned_frd
+                yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+                cy, sy = math.cos(yaw), math.sin(yaw)
+                g = np.array([cy * g[0] - sy * g[1], sy * g[0] + cy * g[1], g[2]])
+                gv = np.array([cy * gv[0] - sy * gv[1], sy * gv[0] + cy * gv[1], gv[2]])
+            noise = c.gyro_noise_rad_s
+            if not armed and c.gyro_noise_idle_rad_s is not None:
+                noise = c.gyro_noise_idle_rad_s
+            gyro = (
+                omega_frd + c.rate_residual_fraction * self._gyro_bias + rng.normal(0.0, noise, 3)
+            )
+            raw = None
+            if c.gyro_cutoff_hz > 0.0:
+                if self._gyro_lpf is None:
+                    self._gyro_lpf = LowPass2p(1.0 / dt_s, c.gyro_cutoff_hz)
+                raw, gyro = gyro, self._gyro_lpf.apply(gyro)
             est = Estimate(
                 t_s,
                 pos_ned + g + rng.normal(0.0, c.pos_noise_m, 3),
                 # The smooth part of the position error's motion shows in the velocity.
-                vel_ned - g / c.pos_error_tau_s + rng.normal(0.0, c.vel_noise_m_s, 3),
+                vel_ned - g / c.pos_error_tau_s + gv + rng.normal(0.0, c.vel_noise_m_s, 3),
                 _small_rotation(np.asarray(q_ned_frd, float), self._att_err),
-                omega_frd
-                + c.rate_residual_fraction * self._gyro_bias
-                + rng.normal(0.0, c.gyro_noise_rad_s, 3),
+                gyro,
+                raw,
             )
         if c.latency_s <= 0.0:
             return est

@@ -210,6 +210,7 @@ class Autopilot:
         self.last_gcs_heartbeat_t = -math.inf
         self._omega_prev: np.ndarray | None = None
         self._ang_accel = np.zeros(3)
+        self.dgyro_cutoff_hz = 30.0
         self._att_target: tuple[int, np.ndarray, np.ndarray, float] = (
             0,
             np.array([1.0, 0.0, 0.0, 0.0]),
@@ -419,12 +420,14 @@ class Autopilot:
             self._ready_announced = True
             for text in self._ready_texts():
                 self.emit(t_s, text, SEV_INFO)
-        # Angular acceleration for the D term: differentiated rate, low-passed (~30 Hz).
+        # Angular acceleration for the D term: the unfiltered gyro differentiated, then
+        # low-passed (PX4: IMU_DGYRO_CUTOFF, first order).
+        gyro = est.omega_frd if est.omega_raw_frd is None else est.omega_raw_frd
         if self._omega_prev is not None and dt_s > 0.0:
-            raw = (est.omega_frd - self._omega_prev) / dt_s
-            a = min(1.0, dt_s * 2.0 * math.pi * 30.0)
+            raw = (gyro - self._omega_prev) / dt_s
+            a = dt_s / (dt_s + 1.0 / (2.0 * math.pi * self.dgyro_cutoff_hz))
             self._ang_accel = self._ang_accel + a * (raw - self._ang_accel)
-        self._omega_prev = est.omega_frd.copy()
+        self._omega_prev = np.array(gyro, float)
 
         self._update_landed(t_s, est)
         self._supervise(t_s, est)

@@ -63,6 +63,28 @@ class ThrustCurve:
         return (-(1.0 - f) + math.sqrt((1.0 - f) ** 2 + 4.0 * f * rel)) / (2.0 * f)
 
 
+def px4_torque_per_unit(matrix: np.ndarray, w2_max: float) -> np.ndarray:
+    """Body torque (N m, FRD) one unit of PX4's normalised torque command produces, per axis.
+
+    PX4's control allocator inverts the rotors' effectiveness (torque per unit motor
+    command) and rescales the inverse's columns (``ControlAllocationPseudoInverse::
+    updateControlAllocationMatrixScale``): roll and pitch share the scale
+    ``sqrt(|col|^2 / (n / 2))`` (the larger of the two), yaw is scaled by its column's
+    largest entry. A unit command therefore yields ``1 / scale`` N m, more than hover's
+    symmetric authority on a quad X (2.83 vs 1.96 N m roll on SIH's quad): the rate loop's
+    real gain. ``matrix``: [T; tau] per rotor speed squared; a unit motor command is
+    ``w2_max`` (SIH's thrust is linear in the command).
+    """
+    eff = matrix[1:, :] * w2_max  # torque per unit motor command, (3, n)
+    mix = np.linalg.pinv(eff)  # (n, 3)
+    rp = [
+        math.sqrt(float(mix[:, k] @ mix[:, k]) / (np.count_nonzero(np.abs(mix[:, k]) > 1e-9) / 2))
+        for k in (0, 1)
+    ]
+    scale = np.array([max(rp), max(rp), float(np.max(mix[:, 2]))])
+    return 1.0 / scale
+
+
 # --- inner loops (PX4 AttitudeControl / RateControl) ----------------------------------------------
 
 
@@ -132,7 +154,9 @@ class RateControl:
 
     Derivative on the measurement (angular acceleration, not error) so setpoint steps do not
     kick; the integrator is limited per axis, shrinks its gain at large errors (PX4's
-    ``i_factor``) and is frozen while landed so it cannot wind up against the ground.
+    ``i_factor``) and is frozen while landed so it cannot wind up against the ground. The
+    yaw torque is low-passed (first order, ``yaw_tq_cutoff_hz``: PX4's MC_YAW_TQ_CUTOFF,
+    2 Hz by default, against rotor-acceleration torque): it is most of the yaw loop's lag.
     """
 
     def __init__(self) -> None:
@@ -141,10 +165,13 @@ class RateControl:
         self.d = np.array([0.003, 0.003, 0.0])
         self.ff = np.zeros(3)
         self.int_lim = np.array([0.3, 0.3, 0.3])
+        self.yaw_tq_cutoff_hz = 2.0  # <= 0: no filter
         self.integral = np.zeros(3)
+        self._yaw_tq = 0.0
 
     def reset(self) -> None:
         self.integral = np.zeros(3)
+        self._yaw_tq = 0.0
 
     def update(
         self,
@@ -161,6 +188,11 @@ class RateControl:
             self.integral = np.clip(
                 self.integral + i_factor * self.i * err * dt, -self.int_lim, self.int_lim
             )
+        if self.yaw_tq_cutoff_hz > 0.0 and dt > 0.0:
+            # PX4's AlphaFilter: alpha = dt / (dt + 1 / (2 pi fc)).
+            a = dt / (dt + 1.0 / (2.0 * math.pi * self.yaw_tq_cutoff_hz))
+            self._yaw_tq += a * (float(torque[2]) - self._yaw_tq)
+            torque[2] = self._yaw_tq
         return np.clip(torque, -1.0, 1.0)
 
 

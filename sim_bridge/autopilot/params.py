@@ -127,6 +127,8 @@ def _px4_params(vehicle: VehicleParams, hover: float) -> list[ParamSpec]:
         ParamSpec("MC_YAWRATE_I", 0.1, 0.0, 10.0),
         ParamSpec("MC_YAWRATE_D", 0.0, 0.0, 0.01),
         ParamSpec("MC_YR_INT_LIM", 0.3, 0.0, 1.0),
+        ParamSpec("MC_YAW_TQ_CUTOFF", 2.0, 0.0, 10.0, unit="Hz", doc="yaw torque low-pass"),
+        ParamSpec("IMU_DGYRO_CUTOFF", 20.0, 0.0, 1000.0, unit="Hz", doc="D-term low-pass"),
         ParamSpec("MC_ROLLRATE_MAX", 220.0, 0.0, 1800.0, unit="deg/s"),
         ParamSpec("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0, unit="deg/s"),
         ParamSpec("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, unit="deg/s"),

@@ -54,7 +54,7 @@ from sim_bridge.autopilot.constants import (
     SEV_INFO,
     SEV_WARNING,
 )
-from sim_bridge.autopilot.loops import RateControl, ThrustCurve
+from sim_bridge.autopilot.loops import RateControl, ThrustCurve, px4_torque_per_unit
 from sim_bridge.autopilot.modes import (
     PX4_MAIN_ACRO,
     PX4_MAIN_ALTCTL,
@@ -109,6 +109,8 @@ class Px4Autopilot(Autopilot):
         self._stream_start_t = -math.inf
         self._rtl_phase = "climb"
         super().__init__(vehicle, mixer, **kw)  # type: ignore[arg-type]
+        # PX4's normalised torque is scaled by its allocator, not by hover authority.
+        self.tau_max = px4_torque_per_unit(mixer.matrix, mixer.w2_max)
 
     def _make_params(self) -> ParamStore:
         hover = self.vehicle.weight_n / self.vehicle.max_thrust_n
@@ -135,6 +137,8 @@ class Px4Autopilot(Autopilot):
             rc.i = np.array([p["MC_ROLLRATE_I"], p["MC_PITCHRATE_I"], p["MC_YAWRATE_I"]])
             rc.d = np.array([p["MC_ROLLRATE_D"], p["MC_PITCHRATE_D"], p["MC_YAWRATE_D"]])
             rc.int_lim = np.array([p["MC_RR_INT_LIM"], p["MC_PR_INT_LIM"], p["MC_YR_INT_LIM"]])
+            rc.yaw_tq_cutoff_hz = p["MC_YAW_TQ_CUTOFF"]
+        self.dgyro_cutoff_hz = p["IMU_DGYRO_CUTOFF"]
 
     def _ready_texts(self) -> tuple[str, ...]:
         return ("Ready for takeoff!",)

@@ -1,0 +1,111 @@
+"""Bridge profiles: what makes the bundled SITL behave like one particular real autopilot.
+
+Owns `BridgeProfile` (a ``configs/bridge/*.toml`` file, validated at load: a wrong value
+names its key and the allowed range) and `load_bridge_profile`, which turns one into a
+`BridgeConfig`. A profile holds what was read off a real SITL's source or measured on its
+recordings: IMU noise (armed and idle), the rate low-pass, the estimator's position error
+(magnitude and correlation time, against the SITL's ground truth), and autopilot
+parameters the bridge models (``[params]``: the rate loop's gains and filters). Without a
+profile the bridge runs its clean defaults.
+
+Units SI; FRD body axes, NED world axes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from hmmpc_common.configschema import from_table, load_toml, param
+from hmmpc_common.errors import ConfigError
+from sim_bridge.bridge import BridgeConfig
+from sim_bridge.sensors import SensorConfig
+
+__all__ = ["BridgeProfile", "ProfileSensors", "load_bridge_profile"]
+
+_V3 = {"length": 3}
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProfileSensors:
+    """The IMU and estimator model (`sim_bridge.sensors.SensorConfig`), per axis."""
+
+    gyro_noise_rad_s: tuple[float, ...] = param((0.003,) * 3, lo=0.0, hi=1.0, unit="rad/s", **_V3)
+    gyro_noise_idle_rad_s: float | None = param(None, lo=0.0, hi=1.0, unit="rad/s")
+    gyro_cutoff_hz: float = param(0.0, lo=0.0, hi=120.0, unit="Hz", doc="0: no low-pass")
+    accel_noise_m_s2: float = param(0.03, lo=0.0, hi=10.0, unit="m/s^2")
+    pos_error_m: tuple[float, ...] = param((0.01,) * 3, lo=0.0, hi=10.0, unit="m", **_V3)
+    pos_error_tau_s: float = param(1.5, lo=0.01, hi=600.0, unit="s")
+    pos_noise_m: float = param(0.002, lo=0.0, hi=1.0, unit="m")
+    vel_noise_m_s: float = param(0.005, lo=0.0, hi=1.0, unit="m/s")
+    vel_error_m_s: tuple[float, ...] = param((0.0,) * 3, lo=0.0, hi=10.0, unit="m/s", **_V3)
+    vel_error_tau_s: tuple[float, ...] = param((4.0,) * 3, lo=0.01, hi=600.0, unit="s", **_V3)
+    vel_error_smooth_s: float = param(0.0, lo=0.0, hi=10.0, unit="s")
+    att_error_rad: tuple[float, ...] = param((0.002,) * 3, lo=0.0, hi=0.2, unit="rad", **_V3)
+    att_error_tau_s: float = param(10.0, lo=0.01, hi=600.0, unit="s")
+    error_axes: str = param("ned", choices=("ned", "heading"))
+    latency_s: float = param(0.0, lo=0.0, hi=1.0, unit="s")
+
+    def sensor_config(self) -> SensorConfig:
+        return SensorConfig(
+            gyro_noise_rad_s=tuple(self.gyro_noise_rad_s),  # type: ignore[arg-type]
+            gyro_noise_idle_rad_s=self.gyro_noise_idle_rad_s,
+            gyro_cutoff_hz=self.gyro_cutoff_hz,
+            accel_noise_m_s2=self.accel_noise_m_s2,
+            pos_error_m=tuple(self.pos_error_m),  # type: ignore[arg-type]
+            pos_error_tau_s=self.pos_error_tau_s,
+            pos_noise_m=self.pos_noise_m,
+            vel_noise_m_s=self.vel_noise_m_s,
+            vel_error_m_s=tuple(self.vel_error_m_s),  # type: ignore[arg-type]
+            vel_error_tau_s=tuple(self.vel_error_tau_s),  # type: ignore[arg-type]
+            vel_error_smooth_s=self.vel_error_smooth_s,
+            att_error_tau_s=self.att_error_tau_s,
+            error_axes=self.error_axes,
+            att_error_rad=tuple(self.att_error_rad),  # type: ignore[arg-type]
+            latency_s=self.latency_s,
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class BridgeProfile:
+    name: str = param("")
+    personality: str = param("px4", choices=("px4", "ardupilot"))
+    sensors: ProfileSensors = field(default_factory=ProfileSensors)
+    params: tuple[tuple[str, float], ...] = ()
+
+
+def load_bridge_profile(
+    path: str | Path | None, *, seed: int = 0, **overrides: Any
+) -> BridgeConfig:
+    """The `BridgeConfig` a profile file describes (None: the bridge's defaults); keyword
+    arguments override `BridgeConfig` fields (ports, ``initial_yaw_rad``, ...)."""
+    if path is None:
+        return BridgeConfig(seed=seed, **overrides)
+    p = Path(path)
+    table = dict(load_toml(p))
+    raw_params = table.pop("params", {})
+    if not isinstance(raw_params, dict):
+        raise ConfigError(f"{p}: params = {raw_params!r}: expected a table of name = number")
+    pairs: list[tuple[str, float]] = []
+    for name, value in raw_params.items():
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{p}: params.{name} = {value!r}: expected a number")
+        pairs.append((str(name), float(value)))
+    try:
+        prof = from_table(BridgeProfile, table)
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+    known = {f.name for f in fields(BridgeConfig)}
+    bad = sorted(set(overrides) - known)
+    if bad:
+        raise TypeError(f"load_bridge_profile: unknown BridgeConfig field {bad[0]!r}")
+    cfg = BridgeConfig(
+        personality=prof.personality,
+        seed=seed,
+        sensors=prof.sensors.sensor_config(),
+        params=tuple(pairs),
+        **overrides,
+    )
+    cfg.validate()
+    return cfg
