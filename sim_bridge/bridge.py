@@ -446,11 +446,23 @@ def run_from_args(args: Any) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
     key = load_signing_key(args.signing_key) if args.signing_key is not None else None
+    base = BridgeConfig(personality=args.personality or "px4")
+    if getattr(args, "profile", None):
+        from sim_bridge.profile import load_bridge_profile
+
+        base = load_bridge_profile(args.profile)
+        if args.personality not in (None, base.personality):
+            raise ConfigError(
+                f"--personality {args.personality}: profile {args.profile} emulates "
+                f"{base.personality!r}"
+            )
+    sensors = base.sensors if not args.ideal_sensors else SensorConfig.ideal()
     tcp_port = args.tcp_port
-    if tcp_port is None and args.personality == "ardupilot":
+    if tcp_port is None and base.personality == "ardupilot":
         tcp_port = 5760  # ArduPilot SITL's default endpoint
     cfg = BridgeConfig(
-        personality=args.personality,
+        personality=base.personality,
+        params=base.params,
         seed=args.seed,
         boot_time_s=args.boot_time,
         host=args.host,
@@ -461,7 +473,7 @@ def run_from_args(args: Any) -> int:
         tcp_port=tcp_port,
         links=tuple(args.connect or ()),
         signing_key=key,
-        sensors=SensorConfig() if not args.ideal_sensors else SensorConfig.ideal(),
+        sensors=sensors,
     )
     speed = math.inf if args.speed == 0 else args.speed
     bridge = Bridge(args.vehicle, wind=args.wind, config=cfg, speed=speed)

@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from sitl_helpers import free_port
@@ -86,3 +87,19 @@ def test_cli_run_rejects_bad_personality():
         timeout=30,
     )
     assert proc.returncode == 2 and "invalid choice" in proc.stderr
+
+
+def test_cli_run_profile_errors_name_the_problem(tmp_path):
+    """--profile: a personality that contradicts the profile, and a bad profile value,
+    are refused before anything is served."""
+    root = Path(__file__).resolve().parents[2]
+    run = [sys.executable, "-m", "sim_bridge.cli", "run", "--no-gcs", "--onboard-port", "0"]
+    proc = subprocess.run(
+        [*run, "--profile", str(root / "configs/bridge/px4_sih.toml"), "--personality",
+         "ardupilot"], capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 2 and "emulates 'px4'" in proc.stderr, proc.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sensors]\ngyro_noise_rad_s = [0.1, -0.1, 0.1]\n")
+    proc = subprocess.run([*run, "--profile", str(bad)], capture_output=True, text=True,
+                          timeout=60)  # fmt: skip
+    assert proc.returncode == 2 and "sensors.gyro_noise_rad_s[1]" in proc.stderr, proc.stderr
