@@ -177,7 +177,7 @@ def _add_run(subparsers: Any) -> None:
     p.add_argument("--personality", choices=("px4", "ardupilot"), default=None,
                    help="autopilot to emulate (default: the profile's, else px4)")  # fmt: skip
     p.add_argument("--profile", default=None, metavar="FILE.toml",
-                   help="bridge profile: configs/bridge/px4_sih.toml predicts real PX4 SIH")  # fmt: skip
+                   help="bridge profile (configs/bridge/px4_sih.toml: real PX4 SIH)")  # fmt: skip
     p.add_argument("--speed", type=number(0.0, 1000.0), default=1.0, help="x real time (0 = max)")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--boot-time", type=number(0.0, 3600.0), default=None, help="s until ready")

@@ -35,6 +35,7 @@ Conventions: FRD, rad, rad/s; ``t`` in seconds. Pure: no clocks, no I/O.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -85,6 +86,14 @@ class AngleLoopConfig:
         2.0, lo=0.01, hi=100.0, unit="rad/s", doc="|delta u| per tick"
     )
     soft_rate_factor: float = param(1.2, lo=1.0, hi=10.0, doc="soft |omega| bound / rate_max")
+    rate_observer_hz: float = param(
+        0.0,
+        lo=0.0,
+        hi=1000.0,
+        unit="Hz",
+        doc="0: feed back the measured body rate; > 0: a model-based estimate of it, "
+        "corrected by the measurement at this bandwidth (a noisy gyro)",
+    )
     max_iter: int = param(60, lo=1, hi=10000)
     mpc_form: str = param(
         "prestabilised",
@@ -193,6 +202,11 @@ class AngleLoop:
         self._n_delay = delay_ticks(cfg)
         self.k = d.k_hinf if mode in ("hmmpc", "hinf") else d.k_lqr
         self.rate_max = np.asarray(cfg.rate_max_rad_s, float)
+        dt = 1.0 / cfg.rate_hz
+        # Rate observer: the design's own rate-loop model (lag after the delay) predicts the
+        # body rate from the setpoints sent; the measurement corrects it at rate_observer_hz.
+        self._obs_a = np.exp(-dt / np.asarray(cfg.rate_tau_s, float))
+        self._obs_gain = 1.0 - math.exp(-2.0 * math.pi * cfg.rate_observer_hz * dt)
         self.mpc: IncrementalMPC | PrestabilisedMPC | None = None
         if mode in ("hmmpc", "mpc"):
             value = d.x_hinf if mode == "hmmpc" else d.p_lqr
@@ -240,6 +254,19 @@ class AngleLoop:
         self._in_flight = np.zeros(3 * self._n_delay)
         self.last_info = SolveInfo(status="law", ok=True)
         self.fallback_count = 0
+        self._omega_hat: np.ndarray | None = None
+
+    def _rate_estimate(self, omega_meas: np.ndarray) -> np.ndarray:
+        """The body rate the law feeds back: measured, or observed (`rate_observer_hz`)."""
+        if self.cfg.rate_observer_hz <= 0.0:
+            return omega_meas
+        if self._omega_hat is None:
+            self._omega_hat = np.array(omega_meas, float)
+            return self._omega_hat
+        arriving = self._in_flight[-3:] if self._n_delay else self._u_prev
+        pred = self._obs_a * self._omega_hat + (1.0 - self._obs_a) * arriving
+        self._omega_hat = pred + self._obs_gain * (omega_meas - pred)
+        return self._omega_hat
 
     def _law(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
         return np.clip(u_ref - self.k @ (x - x_ref), -self.rate_max, self.rate_max)
@@ -247,11 +274,12 @@ class AngleLoop:
     def update(self, state: VehicleState, sp: AttitudeSetpoint, t: float) -> RateSetpoint:
         theta = -quat_error_rotvec(state.q_ned_frd, sp.q_ned_frd)
         ff = np.array([0.0, 0.0, sp.yaw_rate_ff_rad_s])
+        omega = self._rate_estimate(state.omega_frd)
         if self._n_delay:
-            x = np.concatenate([theta, state.omega_frd, self._in_flight])
+            x = np.concatenate([theta, omega, self._in_flight])
             x_ref = np.concatenate([np.zeros(3), ff, np.tile(ff, self._n_delay)])
         else:
-            x = np.concatenate([theta, state.omega_frd])
+            x = np.concatenate([theta, omega])
             x_ref = np.concatenate([np.zeros(3), ff])
         if self.mpc is None:
             u = self._law(x, x_ref, ff)

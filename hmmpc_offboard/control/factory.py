@@ -49,6 +49,7 @@ def build_controller(
     output: OutputLevel = "torque",
     inner_hz: float = 250.0,
     angle: AngleLoopConfig | None = None,
+    position: PositionMPCConfig | None = None,
 ) -> Cascade:
     """A ready-to-step controller stack: ``u = ctrl.update(state, ref, t)``.
 
@@ -58,7 +59,8 @@ def build_controller(
     stepped every 10 ms is not the designed law (at 100 Hz its gains are about 5 % off).
     ``angle`` overrides the angle-loop
     tuning (e.g. ``rate_tau_s`` for an autopilot's rate loop); its ``rate_hz`` is replaced
-    by ``inner_hz``.
+    by ``inner_hz``. ``position`` overrides the position MPC's tuning (its ``rate_hz`` is
+    the position loop's).
     """
     if name not in CONTROLLERS:
         raise ConfigError(f"controller = {name!r}: allowed {', '.join(CONTROLLERS)}")
@@ -68,7 +70,8 @@ def build_controller(
     if name == "px4":
         position = PositionPID(model)
     else:
-        position = PositionMPC(model, PositionMPCConfig(rate_hz=position_hz))
+        pos_cfg = replace(position or PositionMPCConfig(), rate_hz=position_hz)
+        position = PositionMPC(model, pos_cfg)
     if name in ("px4", "pid"):
         attitude, rate = AttitudeP(), RatePID(model.torque_max_nm)
     elif name == "adrc":

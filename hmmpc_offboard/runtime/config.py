@@ -17,6 +17,7 @@ import numpy as np
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_offboard.control.attitude import AngleLoopConfig
 from hmmpc_offboard.control.factory import CONTROLLERS
+from hmmpc_offboard.control.position import PositionMPCConfig
 from hmmpc_offboard.errors import ConfigError
 
 __all__ = [
@@ -127,6 +128,7 @@ class AngleTuning:
     r_rate_sp: tuple[float, ...] = param(_ANGLE.r_rate_sp, lo=1e-9, hi=1e9, length=3)
     gamma_margin: float = param(_ANGLE.gamma_margin, lo=1.0, lo_open=True, hi=10.0)
     horizon: int = param(_ANGLE.horizon, lo=1, hi=200)
+    rate_observer_hz: float = param(_ANGLE.rate_observer_hz, lo=0.0, hi=1000.0, unit="Hz")
 
     def angle_config(self, rate_hz: float) -> AngleLoopConfig:
         return AngleLoopConfig(
@@ -138,6 +140,38 @@ class AngleTuning:
             r_rate_sp=self.r_rate_sp,
             gamma_margin=self.gamma_margin,
             horizon=self.horizon,
+            rate_observer_hz=self.rate_observer_hz,
+        )
+
+
+_POS = PositionMPCConfig()
+
+
+@dataclass(frozen=True)
+class PositionTuning:
+    """The position MPC's weights and disturbance observer over MAVLink (the MPC-based
+    controllers). The trade it sets on a real autopilot: the autopilot's estimate wanders
+    (EKF2 on PX4 SIH: 0.2 m/s velocity error), and tracking it tightly (low ``r_acc``, a
+    fast observer) is low RMSE against the estimate bought with body-rate motion; measured
+    on the bridge's PX4 SIH profile in docs/real-sitl.md."""
+
+    q_pos: tuple[float, ...] = param(_POS.q_pos, lo=0.0, hi=1e6, length=3)
+    q_vel: tuple[float, ...] = param(_POS.q_vel, lo=0.0, hi=1e6, length=3)
+    r_acc: tuple[float, ...] = param(_POS.r_acc, lo=1e-9, hi=1e6, length=3)
+    rd_acc: tuple[float, ...] = param(_POS.rd_acc, lo=0.0, hi=1e6, length=3)
+    disturbance_tau_s: float = param(_POS.disturbance_tau_s, lo=0.01, hi=100.0, unit="s")
+    disturbance_max_m_s2: float = param(
+        _POS.disturbance_max_m_s2, lo=0.0, hi=50.0, unit="m/s^2", doc="0: no observer"
+    )
+
+    def mpc_config(self) -> PositionMPCConfig:
+        return PositionMPCConfig(
+            q_pos=self.q_pos,
+            q_vel=self.q_vel,
+            r_acc=self.r_acc,
+            rd_acc=self.rd_acc,
+            disturbance_tau_s=self.disturbance_tau_s,
+            disturbance_max_m_s2=self.disturbance_max_m_s2,
         )
 
 
@@ -160,6 +194,7 @@ class RunnerConfig:
     ground_truth: bool = param(False)
     ardupilot_thrust: str = param("require-thrust", choices=("require-thrust", "climb-rate"))
     angle: AngleTuning = field(default_factory=AngleTuning)
+    position: PositionTuning = field(default_factory=PositionTuning)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     geofence: Geofence = field(default_factory=Geofence)

@@ -160,6 +160,7 @@ class FlightSupervisor(ABC):
                     output=self._controller_output(),  # type: ignore[arg-type]
                     inner_hz=self.cfg.rate_hz,
                     angle=self.cfg.angle.angle_config(self.cfg.rate_hz),
+                    position=self.cfg.position.mpc_config(),
                 )
 
         if mission.excitation is not None and self.cfg.output != "rate":
