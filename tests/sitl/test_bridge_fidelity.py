@@ -77,3 +77,34 @@ def test_yaw_step_matches_real_px4(responses: tuple[dict, dict]) -> None:
     tr, tb = reach(real), reach(bridge)
     assert 0.15 < tr < 0.3
     assert abs(tb - tr) <= 0.075, (tr, tb)
+
+
+HOVER_METRICS = ("rmse_m", "omega_x_rms_rad_s", "omega_y_rms_rad_s", "omega_z_rms_rad_s")
+
+
+@pytest.mark.slow
+def test_hover_predicts_real_px4_within_35_percent(tmp_path: Path) -> None:
+    """Issue 12's acceptance, in CI: the bridge's hover (PX4 SIH profile and vehicle file,
+    default controller) against the medians of 5 real SIH hovers
+    (`tests/data/px4_sih_flight_metrics.json`). Two seeds here (lockstep: deterministic);
+    `benchmarks/bridge_vs_real.py --seeds 5` is the full comparison."""
+    import json
+    import statistics
+
+    from real_sitl_metrics import flight_metrics
+
+    data = json.loads((ROOT / "tests/data/px4_sih_flight_metrics.json").read_text())
+    real = [m for name, m in data["flights"].items() if name.startswith("hover-")]
+    assert len(real) == 5
+    bridge = []
+    for seed in (1, 2):
+        csv = tmp_path / f"hover_{seed}.csv"
+        res = fly_bridge(ROOT / "configs/vehicles/px4_sih_quadx.toml",
+                         ROOT / "configs/missions/hover.toml", None,
+                         ROOT / "configs/bridge/px4_sih.toml", seed, csv)  # fmt: skip
+        assert res["outcome"] == "completed", res
+        bridge.append(flight_metrics(csv))
+    for key in HOVER_METRICS:
+        r = statistics.median(m[key] for m in real)
+        b = statistics.median(m[key] for m in bridge)
+        assert abs(b / r - 1.0) <= 0.35, (key, r, b)
