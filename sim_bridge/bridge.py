@@ -166,9 +166,14 @@ class SimCore(TelemetrySource):
 
     def _estimate(self) -> Estimate:
         q = self.quad
-        armed = self.autopilot.flight.armed if hasattr(self, "autopilot") else False
         return self.sensors.estimate(
-            self.t_s, self.dt_s, q.pos_ned, q.vel_ned, q.q_ned_frd, q.omega_frd, armed
+            self.t_s,
+            self.dt_s,
+            q.pos_ned,
+            q.vel_ned,
+            q.q_ned_frd,
+            q.omega_frd,
+            self.autopilot.flight.armed,
         )
 
     def step(self) -> None:
@@ -447,7 +452,7 @@ def run_from_args(args: Any) -> int:
     )
     key = load_signing_key(args.signing_key) if args.signing_key is not None else None
     base = BridgeConfig(personality=args.personality or "px4")
-    if getattr(args, "profile", None):
+    if args.profile:
         from sim_bridge.profile import load_bridge_profile
 
         base = load_bridge_profile(args.profile)

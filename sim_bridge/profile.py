@@ -48,23 +48,8 @@ class ProfileSensors:
     latency_s: float = param(0.0, lo=0.0, hi=1.0, unit="s")
 
     def sensor_config(self) -> SensorConfig:
-        return SensorConfig(
-            gyro_noise_rad_s=tuple(self.gyro_noise_rad_s),  # type: ignore[arg-type]
-            gyro_noise_idle_rad_s=self.gyro_noise_idle_rad_s,
-            gyro_cutoff_hz=self.gyro_cutoff_hz,
-            accel_noise_m_s2=self.accel_noise_m_s2,
-            pos_error_m=tuple(self.pos_error_m),  # type: ignore[arg-type]
-            pos_error_tau_s=self.pos_error_tau_s,
-            pos_noise_m=self.pos_noise_m,
-            vel_noise_m_s=self.vel_noise_m_s,
-            vel_error_m_s=tuple(self.vel_error_m_s),  # type: ignore[arg-type]
-            vel_error_tau_s=tuple(self.vel_error_tau_s),  # type: ignore[arg-type]
-            vel_error_smooth_s=self.vel_error_smooth_s,
-            att_error_tau_s=self.att_error_tau_s,
-            error_axes=self.error_axes,
-            att_error_rad=tuple(self.att_error_rad),  # type: ignore[arg-type]
-            latency_s=self.latency_s,
-        )
+        # Same field names as SensorConfig, which has no validation of its own.
+        return SensorConfig(**{f.name: getattr(self, f.name) for f in fields(self)})
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -124,20 +124,21 @@ class GaussMarkov:
             raise ValueError(f"tau_s = {tau_s!r}: must be > 0")
         self.sigma = float(sig) if sig.ndim == 0 else sig
         self.tau_s = float(tau) if tau.ndim == 0 else tau
+        self.active = bool(np.any(sig > 0.0))  # a zero process never draws from the RNG
         self.x = np.zeros(shape)
         self._dt = -1.0
         self._phi = 1.0
         self._q = 0.0
 
     def reset(self, rng: np.random.Generator) -> np.ndarray:
-        if np.any(np.asarray(self.sigma) > 0):
+        if self.active:
             self.x = rng.normal(0.0, self.sigma, self.x.shape)
         else:
             self.x = self.x * 0.0
         return self.x
 
     def step(self, dt_s: float, rng: np.random.Generator) -> np.ndarray:
-        if not np.any(np.asarray(self.sigma) > 0):
+        if not self.active:
             return self.x
         if dt_s != self._dt:  # the bridge steps at a fixed dt: compute once
             self._dt = dt_s

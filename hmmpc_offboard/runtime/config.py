@@ -9,7 +9,7 @@ key says so (they are converted once, here).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -165,14 +165,8 @@ class PositionTuning:
     )
 
     def mpc_config(self) -> PositionMPCConfig:
-        return PositionMPCConfig(
-            q_pos=self.q_pos,
-            q_vel=self.q_vel,
-            r_acc=self.r_acc,
-            rd_acc=self.rd_acc,
-            disturbance_tau_s=self.disturbance_tau_s,
-            disturbance_max_m_s2=self.disturbance_max_m_s2,
-        )
+        """The position MPC's config (same field names; the rest keep its defaults)."""
+        return PositionMPCConfig(**{f.name: getattr(self, f.name) for f in fields(self)})
 
 
 @dataclass(frozen=True)
