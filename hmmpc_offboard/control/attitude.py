@@ -254,6 +254,10 @@ class AngleLoop:
         self._in_flight = np.zeros(3 * self._n_delay)
         self.last_info = SolveInfo(status="law", ok=True)
         self.fallback_count = 0
+        # Whether a limit shaped the last output: for the MPC modes the law's own prediction
+        # left the bounds somewhere on the horizon (the QP ran); for the law modes the clip
+        # changed the law. The campaigns report its time fraction (where the MPC can matter).
+        self.constraint_active = False
         self._omega_hat: np.ndarray | None = None
 
     def _rate_estimate(self, omega_meas: np.ndarray) -> np.ndarray:
@@ -271,6 +275,12 @@ class AngleLoop:
     def _law(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
         return np.clip(u_ref - self.k @ (x - x_ref), -self.rate_max, self.rate_max)
 
+    def _clipped_law(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+        raw = u_ref - self.k @ (x - x_ref)
+        u = np.clip(raw, -self.rate_max, self.rate_max)
+        self.constraint_active = bool(np.any(u != raw))
+        return u
+
     def update(self, state: VehicleState, sp: AttitudeSetpoint, t: float) -> RateSetpoint:
         theta = -quat_error_rotvec(state.q_ned_frd, sp.q_ned_frd)
         ff = np.array([0.0, 0.0, sp.yaw_rate_ff_rad_s])
@@ -282,12 +292,13 @@ class AngleLoop:
             x = np.concatenate([theta, omega])
             x_ref = np.concatenate([np.zeros(3), ff])
         if self.mpc is None:
-            u = self._law(x, x_ref, ff)
+            u = self._clipped_law(x, x_ref, ff)
         else:
             if isinstance(self.mpc, PrestabilisedMPC):
                 u, info = self.mpc.solve(x, x_ref, ff, self._u_prev)
             else:
                 u, info = self.mpc.solve(x, self._u_prev, x_ref, ff)
+            self.constraint_active = info.status != "law_feasible"
             if u is None:
                 u = self._law(x, x_ref, ff)
                 info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)

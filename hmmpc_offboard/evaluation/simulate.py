@@ -5,12 +5,15 @@ Owns the fixed-step co-simulation (plant at ``plant_dt_s`` with RK4, controller 
 recorded time history (`SimResult`, exportable to CSV / NPZ).
 
 Conventions: NED/FRD, ``q_ned_frd`` [w, x, y, z], SI units, simulated time in seconds.
-The controller sees the true state (sensor models live in the bridge).
+The controller sees the true state (sensor models live in the bridge), optionally
+``sensor_delay_s`` old; its command reaches the rotors ``actuator_delay_s`` late (a link or
+an ESC), both whole control ticks.
 """
 
 from __future__ import annotations
 
 import csv
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,6 +83,9 @@ class SimResult:
     omega_sp_frd: np.ndarray
     solve_time_s: dict[str, np.ndarray] = field(default_factory=dict)
     solve_ok: dict[str, np.ndarray] = field(default_factory=dict)
+    # Per tick, whether a limit shaped the angle loop's output (`AngleLoop.constraint_active`);
+    # None when the controller has no such angle loop.
+    angle_constraint_active: np.ndarray | None = None
     wall_time_s: float = 0.0
 
     def columns(self) -> dict[str, np.ndarray]:
@@ -106,6 +112,8 @@ class SimResult:
             cols[f"solve_{k}_s"] = v
         for k, v in self.solve_ok.items():
             cols[f"solve_{k}_ok"] = v.astype(float)
+        if self.angle_constraint_active is not None:
+            cols["angle_constraint_active"] = self.angle_constraint_active.astype(float)
         return cols
 
     def to_csv(self, path: str | Path) -> None:
@@ -142,6 +150,8 @@ def simulate(
     initial_q_ned_frd: np.ndarray | None = None,
     initial_vel_ned: np.ndarray | None = None,
     on_ground: bool = False,
+    sensor_delay_s: float = 0.0,
+    actuator_delay_s: float = 0.0,
     progress: Callable[[float], None] | None = None,
     wall_clock: Callable[[], float] | None = None,
 ) -> SimResult:
@@ -151,9 +161,16 @@ def simulate(
     ``initial_pos_ned`` and ``initial_vel_ned`` (default: the reference at t = 0, so a
     "clean" start is on the path at the path's speed) with hover rotor speeds, or at rest on
     the ground when ``on_ground``. ``wall_clock`` (e.g. ``time.perf_counter``) only fills
-    `SimResult.wall_time_s`; simulated time never depends on it.
+    `SimResult.wall_time_s`; simulated time never depends on it. ``sensor_delay_s`` /
+    ``actuator_delay_s`` are rounded to whole control ticks (the state and the command are
+    held in FIFOs that start filled with the initial state and the first command).
     """
     n_sub = _substeps(control_dt_s, plant_dt_s)
+    delays = []
+    for key, val in (("sensor_delay_s", sensor_delay_s), ("actuator_delay_s", actuator_delay_s)):
+        if not (0.0 <= val <= 1.0):
+            raise ValueError(f"{key} = {val!r}: allowed [0, 1] s")
+        delays.append(round(val / control_dt_s))
     n = round(duration_s / control_dt_s)
     # Every kernel compiled (or loaded) before the loop, so no run pays a mid-flight JIT.
     precompile()
@@ -181,6 +198,8 @@ def simulate(
         wind=wind,
         disturbance=disturbance,
         progress=progress,
+        sensor_delay_ticks=delays[0],
+        actuator_delay_ticks=delays[1],
     )
     wall = (wall_clock() - t0_wall) if wall_clock else 0.0
     return tape.result(control_dt_s, wall)
@@ -238,6 +257,7 @@ class _Tape:
     thrust: np.ndarray
     solve_t: dict[str, np.ndarray] = field(default_factory=dict)
     solve_ok: dict[str, np.ndarray] = field(default_factory=dict)
+    active: np.ndarray | None = None
 
     @classmethod
     def zeros(cls, n: int) -> _Tape:
@@ -270,6 +290,7 @@ class _Tape:
             omega_sp_frd=self.wsp,
             solve_time_s=self.solve_t,
             solve_ok=self.solve_ok,
+            angle_constraint_active=self.active,
             wall_time_s=wall_time_s,
         )
 
@@ -286,6 +307,8 @@ def _fly_ticks(
     wind: WindModel | None,
     disturbance: Disturbance | None,
     progress: Callable[[float], None] | None,
+    sensor_delay_ticks: int = 0,
+    actuator_delay_ticks: int = 0,
 ) -> None:
     """The co-simulation loop: every control tick records the true state, asks the
     controller, samples the wind (held over the tick), then steps the plant ``n_sub`` times."""
@@ -301,15 +324,34 @@ def _fly_ticks(
     solve_t, solve_ok = tape.solve_t, tape.solve_ok
     has_sp = hasattr(controller, "attitude_sp") and hasattr(controller, "rate_sp")
     infos = getattr(controller, "solve_infos", None)
+    angle_loop = getattr(controller, "attitude", None)
+    if not hasattr(angle_loop, "constraint_active"):
+        angle_loop = None
+    else:
+        tape.active = np.zeros(n, bool)
+    sensor_fifo: deque[np.ndarray] = deque()
+    cmd_fifo: deque[TorqueCommand] = deque()
     for k in range(n):
         t = k * control_dt_s
         xs = x.copy()  # one copy; the state's fields are views into it
         xrec[k] = xs
+        if sensor_delay_ticks:
+            sensor_fifo.append(xs)
+            while len(sensor_fifo) <= sensor_delay_ticks:
+                sensor_fifo.appendleft(sensor_fifo[0])
+            xs = sensor_fifo.popleft()
         state = VehicleState(
             t_s=t, pos_ned=xs[0:3], vel_ned=xs[3:6], q_ned_frd=xs[6:10], omega_frd=xs[10:13]
         )
         ref = reference.at(t)
         cmd = controller.update(state, ref, t)
+        if angle_loop is not None:
+            tape.active[k] = angle_loop.constraint_active  # type: ignore[index]
+        if actuator_delay_ticks:
+            cmd_fifo.append(cmd)
+            while len(cmd_fifo) <= actuator_delay_ticks:
+                cmd_fifo.appendleft(cmd_fifo[0])
+            cmd = cmd_fifo.popleft()
         rotor_cmd = mixer.allocate(cmd.thrust_n, cmd.tau_frd)
         if wind is not None:
             wind_now = wind.wind_ned(t, state.pos_ned, state.vel_ned)
