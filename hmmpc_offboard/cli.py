@@ -1,4 +1,4 @@
-"""`hmmpc` command line: demo, fly, plot, simulate, compare, design.
+"""`hmmpc` command line: demo, fly, plot, simulate, compare, campaign, design.
 
 Owns argument parsing and user-facing messages only; the work lives in the modules it calls.
 Bad arguments or configs print one clear line and exit with code 2.
@@ -114,6 +114,30 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         f"\n{len(summary['seeds']) * len(summary['controllers'])} runs in "
         f"{summary['wall_time_s']:.1f} s wall; wrote {args.out}/: {', '.join(summary['files'])}"
     )
+    return 0
+
+
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.evaluation.campaign import run_campaign
+    from hmmpc_offboard.evaluation.campaign_config import load_campaign
+    from hmmpc_offboard.evaluation.engines import make_engine
+
+    camp = load_campaign(args.campaign)
+    engine = make_engine(args.engine, args.workers, args.address)
+    try:
+        s = run_campaign(camp, args.out, engine=engine, max_runs=args.max_runs)
+    finally:
+        getattr(engine, "shutdown", lambda: None)()
+    print(
+        f"{s['campaign']}: {s['runs_done_now']} runs now ({s['runs_skipped']} already done) "
+        f"of {s['runs_total']} on {s['engine']} x{s['workers']} in {s['wall_time_s']:.1f} s "
+        f"({s['runs_per_s']:.2f} runs/s); outcomes {s['outcomes']}"
+    )
+    if s["torn_journal_lines"]:
+        print(f"  dropped {s['torn_journal_lines']} torn journal line(s) (a killed run)")
+    print(f"wrote {args.out}/: {', '.join(s['files'])}")
+    if (Path(args.out) / "report.md").exists() and s["runs_in_table"] == s["runs_total"]:
+        print((Path(args.out) / "report.md").read_text(encoding="utf-8"))
     return 0
 
 
@@ -282,6 +306,21 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--inertia-scale", type=number(0.1, 10.0), default=1.0, help="plant inertia x")
     p.add_argument("--jobs", type=number(1, 256, integer=True), default=2, help="processes")
     p.add_argument("--duration-s", type=DURATION, default=None, help="override the scenario's")
+
+    c = sub.add_parser("campaign", help="a Monte Carlo campaign: controllers x seeds x sweep")
+    c.add_argument("campaign", help="campaign TOML (configs/campaigns/*.toml)")
+    c.add_argument("--out", required=True, help="output directory (rerun on it to resume)")
+    c.add_argument("--engine", choices=("local", "ray"), default="local")
+    c.add_argument("--address", default=None, help="ray: an existing cluster (ray start --head)")
+    c.add_argument(
+        "--workers", type=number(1, 100_000, integer=True), default=None, help="default: CPUs"
+    )
+    c.add_argument(
+        "--max-runs",
+        type=number(1, 10_000_000, integer=True),
+        default=None,
+        help="stop after this many new runs (resume later)",
+    )
     return ap
 
 
@@ -307,6 +346,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_identify(args)
         if args.cmd == "compare":
             return _cmd_compare(args)
+        if args.cmd == "campaign":
+            return _cmd_campaign(args)
         if args.cmd == "design":
             return _cmd_design(args)
     except (ConfigError, DesignError, ValueError) as exc:

@@ -31,7 +31,7 @@ from dataclasses import replace
 from hmmpc_offboard.control.adrc import ADRCAttitude, ADRCConfig
 from hmmpc_offboard.control.attitude import AngleLoop, AngleLoopConfig
 from hmmpc_offboard.control.cascade import Cascade, OutputLevel
-from hmmpc_offboard.control.pid import AttitudeP, PositionPID, RatePID
+from hmmpc_offboard.control.pid import AttitudeP, AttitudePGains, PositionPID, RatePID
 from hmmpc_offboard.control.position import PositionMPC, PositionMPCConfig
 from hmmpc_offboard.control.rate import RateMPC, RateMPCConfig
 from hmmpc_offboard.errors import ConfigError
@@ -50,6 +50,7 @@ def build_controller(
     inner_hz: float = 250.0,
     angle: AngleLoopConfig | None = None,
     position: PositionMPCConfig | None = None,
+    rate_max_rad_s: tuple[float, float, float] | None = None,
 ) -> Cascade:
     """A ready-to-step controller stack: ``u = ctrl.update(state, ref, t)``.
 
@@ -60,7 +61,9 @@ def build_controller(
     ``angle`` overrides the angle-loop
     tuning (e.g. ``rate_tau_s`` for an autopilot's rate loop); its ``rate_hz`` is replaced
     by ``inner_hz``. ``position`` overrides the position MPC's tuning (its ``rate_hz`` is
-    the position loop's).
+    the position loop's). ``rate_max_rad_s`` (roll, pitch, yaw) replaces the angle loop's
+    body-rate setpoint limit (``MC_*RATE_MAX`` for ``px4``/``pid``); ``adrc`` maps angles
+    straight to torques and ignores it.
     """
     if name not in CONTROLLERS:
         raise ConfigError(f"controller = {name!r}: allowed {', '.join(CONTROLLERS)}")
@@ -73,7 +76,11 @@ def build_controller(
         pos_cfg = replace(position or PositionMPCConfig(), rate_hz=position_hz)
         position = PositionMPC(model, pos_cfg)
     if name in ("px4", "pid"):
-        attitude, rate = AttitudeP(), RatePID(model.torque_max_nm)
+        gains = AttitudePGains()
+        if rate_max_rad_s is not None:
+            r, p, y = rate_max_rad_s
+            gains = replace(gains, rollrate_max_rad_s=r, pitchrate_max_rad_s=p, yawrate_max_rad_s=y)
+        attitude, rate = AttitudeP(gains), RatePID(model.torque_max_nm)
     elif name == "adrc":
         if output == "rate":
             raise ConfigError(
@@ -83,6 +90,8 @@ def build_controller(
         attitude, rate = ADRCAttitude(model, ADRCConfig(rate_hz=inner_hz)), None
     else:
         angle_cfg = replace(angle or AngleLoopConfig(), rate_hz=inner_hz)
+        if rate_max_rad_s is not None:
+            angle_cfg = replace(angle_cfg, rate_max_rad_s=tuple(rate_max_rad_s))
         # Over MAVLink (output "rate"/"attitude") the autopilot closes the rate loop.
         rate_mpc = RateMPC(model, RateMPCConfig(rate_hz=inner_hz)) if output == "torque" else None
         attitude, rate = AngleLoop(angle_cfg, mode=name), rate_mpc  # type: ignore[arg-type]

@@ -29,6 +29,7 @@ from typing import Any
 
 from hmmpc_common.vehicle import VehicleParams, load_vehicle
 from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.evaluation.engines import Engine, LocalEngine
 from hmmpc_offboard.evaluation.metrics import merge_events
 from hmmpc_offboard.evaluation.montecarlo import RunOutput, make_tasks, run_tasks
 from hmmpc_offboard.evaluation.report import PAPER, json_safe, write_report
@@ -155,10 +156,12 @@ def run_comparison(
     plots: bool = True,
     csv: bool = True,
     wall_clock: Callable[[], float] = time.perf_counter,
+    engine: Engine | None = None,
 ) -> dict[str, Any]:
     """Fly every controller on every seed; returns (and writes to ``out_dir/metrics.json``)
     the summary. ``seeds``: a count N (seeds 1..N) or explicit seeds. The history of the first
-    seed is kept per controller for the plots and the CSV files."""
+    seed is kept per controller for the plots and the CSV files. The runs go to ``engine``
+    (default: the local one with ``jobs`` workers), as a campaign's do."""
     cfg = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
     names = _check_controllers(controllers)
     seed_list = _check_seeds(seeds)
@@ -176,13 +179,12 @@ def run_comparison(
         names,
         seed_list,
         variant=v,
-        mass_scale=mass_scale,
-        inertia_scale=inertia_scale,
+        point={"mass_scale": mass_scale, "inertia_scale": inertia_scale},
         duration_s=dur,
         csv_dir=out if csv else None,
     )
     t0 = wall_clock()
-    outputs = run_tasks(tasks, cfg, nominal, names, jobs=jobs, progress=progress)
+    outputs = run_tasks(tasks, engine or LocalEngine(jobs), progress=progress)
     wall = wall_clock() - t0
     runs = {(r.controller, r.seed): r for r in outputs}
 
@@ -199,7 +201,8 @@ def run_comparison(
         "crn": _crn_section(runs, names, seed_list),
         "paper": PAPER,
         "wall_time_s": wall,
-        "jobs": jobs,
+        "jobs": jobs if engine is None else engine.workers,
+        "engine": "local" if engine is None else engine.name,
         "files": [],
     }
     if out is not None:

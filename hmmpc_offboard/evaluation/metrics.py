@@ -37,6 +37,9 @@ Definitions (time step dt = the recorded control period; all angles in rad):
   and the fraction of ticks whose input came from the optimiser. Ticks where a slower loop
   did not run repeat its last value; with loop rates that divide the control rate every
   solve is repeated equally often, so the quantiles are unchanged.
+- Tilt: the largest angle between body z and NED down over the run.
+- Angle-loop constraint activity: the fraction of ticks on which a limit shaped the angle
+  loop's output (`SimResult.angle_constraint_active`; NaN for stacks without that loop).
 """
 
 from __future__ import annotations
@@ -62,6 +65,7 @@ __all__ = [
     "attitude_errors",
     "control_effort",
     "event_windows",
+    "max_tilt",
     "merge_events",
     "quiet_mask",
     "rmse",
@@ -234,6 +238,17 @@ def solve_time_stats(
     return out
 
 
+def max_tilt(q_ned_frd: np.ndarray) -> float:
+    """Largest angle between body z and NED down (rad); NaN for an empty or non-finite run."""
+    q = np.asarray(q_ned_frd, float)
+    if q.size == 0 or not np.all(np.isfinite(q)):
+        return math.nan
+    n2 = np.sum(q * q, axis=1)
+    # cos(tilt) = R[2, 2] = 1 - 2 (x^2 + y^2) for a unit quaternion (normalised here).
+    c = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2) / n2
+    return float(np.arccos(np.clip(c, -1.0, 1.0)).max())
+
+
 def _peak(x: np.ndarray) -> tuple[float, float]:
     """(max |x|, the signed value where it occurs); NaNs for an empty array."""
     if x.size == 0:
@@ -333,5 +348,12 @@ def run_metrics(
             cfg.saturation_tol_frac,
         ),
         "solve_time": solve_time_stats(res.solve_time_s, res.solve_ok),
+        "tilt": {"max_rad": max_tilt(res.q_ned_frd)},
+        # Fraction of ticks a limit shaped the angle loop's output (NaN: no such loop).
+        "angle_constraint_active_frac": (
+            math.nan
+            if res.angle_constraint_active is None or not len(t)
+            else float(np.mean(res.angle_constraint_active))
+        ),
         "max_wind_m_s": float(np.max(np.linalg.norm(res.wind_ned, axis=1))) if len(t) else 0.0,
     }

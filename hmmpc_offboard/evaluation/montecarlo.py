@@ -1,17 +1,18 @@
-"""The comparison's Monte Carlo runner: controllers x seeds, sequential or in a process pool.
+"""One Monte Carlo run and the runs of a comparison: controllers x seeds (x sweep points).
 
-Owns `RunTask` / `RunOutput` (one (controller, seed) run and what it sends back), the
-per-run work (`run_task`: build the plant, controller, reference, wind and disturbance,
-simulate, score), the warm-up that keeps one-off compilation out of the first run's times,
-and `run_tasks` (the pool and its progress bar).
+Owns `RunTask` / `RunOutput` (one (controller, seed, point) run and what it sends back), the
+per-run work (`run_task`: apply the sweep point, build the plant, controller, reference, wind
+and disturbance, simulate, score), the warm-up that keeps one-off compilation out of the
+first run's times, and `run_tasks` (a comparison's runs on an engine, with a progress bar;
+`hmmpc_offboard.evaluation.engines` owns where they execute).
 
 Common random numbers: run (controller, seed) draws everything from
 ``numpy.random.default_rng(seed)``, and the scenario's Dryden layer has fixed altitude and
 airspeed, so seed s gives every controller the same wind sample path bit for bit (checked
 through `RunOutput.wind_sha256`, the SHA-256 of the recorded wind).
 
-Robustness: ``mass_scale`` / ``inertia_scale`` scale the flown plant only; controllers are
-always designed on the nominal vehicle (the mismatch case).
+Robustness: ``mass_scale`` / ``inertia_scale`` (sweep parameters, `sweep.PARAMS`) scale the
+flown plant only; controllers are always designed on the nominal vehicle (the mismatch case).
 
 Conventions: NED/FRD, SI units, simulated time in seconds.
 """
@@ -23,14 +24,14 @@ import hashlib
 import math
 import sys
 import time
-from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hmmpc_common.vehicle import VehicleParams
+from hmmpc_offboard.evaluation.engines import Engine, RunFailure
 from hmmpc_offboard.evaluation.metrics import run_metrics, running_rmse
 from hmmpc_offboard.evaluation.scenario_build import (
     build_disturbance,
@@ -40,6 +41,7 @@ from hmmpc_offboard.evaluation.scenario_build import (
 )
 from hmmpc_offboard.evaluation.scenario_config import ScenarioConfig
 from hmmpc_offboard.evaluation.simulate import SimResult
+from hmmpc_offboard.evaluation.sweep import apply_point
 from hmmpc_offboard.frames import quat_from_euler
 
 __all__ = [
@@ -57,18 +59,19 @@ RMSE_DECIMATE = 25  # running-RMSE curves kept at 10 Hz for the plots (250 Hz / 
 
 @dataclasses.dataclass(frozen=True)
 class RunTask:
-    """One (controller, seed) run, picklable for a worker process."""
+    """One (controller, seed, point) run, picklable for a worker process. ``point``: the
+    sweep parameters' values (`sweep.PARAMS`), sorted by name; empty = the base scenario."""
 
     cfg: ScenarioConfig
     nominal: VehicleParams
     controller: str
     seed: int
     variant: str
-    mass_scale: float
-    inertia_scale: float
     duration_s: float
-    keep_history: bool
-    csv_path: str | None
+    point: tuple[tuple[str, float], ...] = ()
+    keep_history: bool = False
+    csv_path: str | None = None
+    run_id: str = ""
 
 
 @dataclasses.dataclass
@@ -113,10 +116,15 @@ def run_task(task: RunTask) -> RunOutput:
     from hmmpc_offboard.evaluation.simulate import simulate
     from hmmpc_offboard.model import NominalModel
 
-    cfg = task.cfg
+    setup = apply_point(task.cfg, dict(task.point))
+    cfg = setup.cfg
     start = cfg.start(task.variant)
-    plant = task.nominal.scaled(mass=task.mass_scale, inertia=task.inertia_scale)
-    ctrl = build_controller(task.controller, NominalModel.from_params(task.nominal))
+    plant = task.nominal.scaled(mass=setup.mass_scale, inertia=setup.inertia_scale)
+    ctrl = build_controller(
+        task.controller,
+        NominalModel.from_params(task.nominal),
+        rate_max_rad_s=setup.rate_max_rad_s,
+    )
     ref = build_reference(cfg, task.variant)
     q0 = None
     if not start.on_ground or start.start_yaw_rad is not None:
@@ -135,6 +143,8 @@ def run_task(task: RunTask) -> RunOutput:
         initial_pos_ned=None if start.pos_ned is None else np.asarray(start.pos_ned, float),
         initial_q_ned_frd=q0,
         on_ground=start.on_ground,
+        sensor_delay_s=setup.sensor_delay_s,
+        actuator_delay_s=setup.actuator_delay_s,
         wall_clock=time.perf_counter,
     )
     m = run_metrics(res, plant, scenario_events(cfg), cfg.metrics)
@@ -162,8 +172,7 @@ def make_tasks(
     seeds: Sequence[int],
     *,
     variant: str,
-    mass_scale: float,
-    inertia_scale: float,
+    point: Mapping[str, float],
     duration_s: float,
     csv_dir: Path | None,
 ) -> list[RunTask]:
@@ -177,8 +186,7 @@ def make_tasks(
             controller=c,
             seed=s,
             variant=variant,
-            mass_scale=mass_scale,
-            inertia_scale=inertia_scale,
+            point=tuple(sorted(point.items())),
             duration_s=duration_s,
             keep_history=(s == first),
             csv_path=(
@@ -193,38 +201,28 @@ def make_tasks(
 
 
 def run_tasks(
-    tasks: Sequence[RunTask],
-    cfg: ScenarioConfig,
-    nominal: VehicleParams,
-    controllers: Sequence[str],
-    *,
-    jobs: int,
-    progress: bool,
+    tasks: Sequence[RunTask], engine: Engine, *, progress: bool, desc: str = "compare"
 ) -> list[RunOutput]:
-    """Run ``tasks`` in order in this process (``jobs == 1`` or a single task) or in a pool of
-    ``jobs`` workers (outputs in completion order), each warmed up first."""
+    """Run ``tasks`` on ``engine``; outputs in completion order (in task order in this
+    process). A run that fails raises, naming it: a comparison needs every run."""
     from tqdm import tqdm
 
     outputs: list[RunOutput] = []
-    bar = tqdm(total=len(tasks), desc="compare", unit="run", file=sys.stderr, disable=not progress)
-    try:
-        if jobs == 1 or len(tasks) == 1:
-            warm_up(cfg, nominal, controllers)
-            for task in tasks:
-                outputs.append(run_task(task))
-                bar.update(1)
+    failures: list[str] = []
+    bar = tqdm(total=len(tasks), desc=desc, unit="run", file=sys.stderr, disable=not progress)
+
+    def done(task: RunTask, out: RunOutput | RunFailure) -> None:
+        if isinstance(out, RunFailure):
+            failures.append(f"{task.controller} seed {task.seed}: {out.kind}: {out.message}")
         else:
-            with ProcessPoolExecutor(
-                max_workers=min(jobs, len(tasks)),
-                initializer=warm_up,
-                initargs=(cfg, nominal, controllers),
-            ) as pool:
-                futs = [pool.submit(run_task, task) for task in tasks]
-                for fut in as_completed(futs):
-                    r = fut.result()
-                    outputs.append(r)
-                    bar.set_postfix_str(f"{r.controller} seed {r.seed}")
-                    bar.update(1)
+            outputs.append(out)
+            bar.set_postfix_str(f"{out.controller} seed {out.seed}")
+        bar.update(1)
+
+    try:
+        engine.run(tasks, done)
     finally:
         bar.close()
+    if failures:
+        raise RuntimeError(f"{len(failures)} run(s) failed: " + "; ".join(failures[:5]))
     return outputs
