@@ -131,7 +131,8 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     print(
         f"{s['campaign']}: {s['runs_done_now']} runs now ({s['runs_skipped']} already done) "
         f"of {s['runs_total']} on {s['engine']} x{s['workers']} in {s['wall_time_s']:.1f} s "
-        f"({s['runs_per_s']:.2f} runs/s); outcomes {s['outcomes']}"
+        f"({s['runs_per_s']:.2f} runs/s); outcomes {s['outcomes']}; peak RSS "
+        f"{s['peak_rss_mb']:.0f} MB (largest worker {s['peak_child_rss_mb']:.0f} MB)"
     )
     if s["torn_journal_lines"]:
         print(f"  dropped {s['torn_journal_lines']} torn journal line(s) (a killed run)")

@@ -125,7 +125,8 @@ def run_id(
 
 def expand(camp: CampaignConfig) -> tuple[ScenarioConfig, VehicleParams, list[CampaignRun]]:
     """The base scenario, the nominal vehicle and every run, point-major then seed, then
-    controller (so a partial campaign covers points evenly... as evenly as its order)."""
+    controller: the controllers of one (point, seed) run next to each other, so a partial
+    campaign still pairs."""
     cfg = load_scenario(camp.scenario_ref())
     variant = cfg.variant if camp.variant is None else camp.variant
     cfg.start(variant)
@@ -351,6 +352,7 @@ def run_campaign(
             write_parquet(_ordered(rows, runs), out / TABLE)
     wall = clock() - t0
     summary: dict[str, Any] = {
+        **_peak_memory_mb(),
         "campaign": camp.name,
         "runs_total": len(runs),
         "runs_skipped": len(finished),
@@ -369,6 +371,18 @@ def run_campaign(
 
         summary["files"] += write_campaign_report(camp, list(_ordered(rows, runs)), out)
     return summary
+
+
+def _peak_memory_mb() -> dict[str, float]:
+    """Peak resident memory of this process and of its largest finished child (the local
+    pool's workers; Ray's workers are not our children and are not counted)."""
+    import resource
+
+    kb = 1024.0  # ru_maxrss is in KiB on Linux
+    return {
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / kb,
+        "peak_child_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / kb,
+    }
 
 
 def _end_torn_line(path: Path) -> None:

@@ -58,8 +58,12 @@ def _levels(camp: CampaignConfig, rows: Sequence[Mapping[str, Any]], name: str) 
     return [med[i] for i in idx]
 
 
+# Lower is better for these; a lost run is their worst value. Others are reported as flown.
+_WORST_WHEN_LOST = {"rmse_3d_m", "max_att_err_rad", "max_tilt_rad"}
+
+
 def _value(r: Mapping[str, Any], key: str) -> float:
-    if r["outcome"] == "lost":
+    if r["outcome"] == "lost" and key in _WORST_WHEN_LOST:
         return math.inf
     v = r.get(key)
     return math.nan if v is None else float(v)
