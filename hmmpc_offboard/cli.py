@@ -96,19 +96,27 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from hmmpc_offboard.evaluation.compare import run_comparison
+    from hmmpc_offboard.evaluation.engines import make_engine
     from hmmpc_offboard.evaluation.report import format_table
 
-    summary = run_comparison(
-        args.scenario,
-        controllers=args.controllers.split(","),
-        seeds=args.seeds,
-        out_dir=Path(args.out),
-        variant=args.variant,
-        mass_scale=args.mass_scale,
-        inertia_scale=args.inertia_scale,
-        jobs=args.jobs,
-        duration_s=args.duration_s,
-    )
+    engine = None
+    if args.engine != "local" or args.address is not None:
+        engine = make_engine(args.engine, args.jobs, args.address)
+    try:
+        summary = run_comparison(
+            args.scenario,
+            controllers=args.controllers.split(","),
+            seeds=args.seeds,
+            out_dir=Path(args.out),
+            variant=args.variant,
+            mass_scale=args.mass_scale,
+            inertia_scale=args.inertia_scale,
+            jobs=args.jobs,
+            duration_s=args.duration_s,
+            engine=engine,
+        )
+    finally:
+        getattr(engine, "shutdown", lambda: None)()
     print(format_table(summary))
     print(
         f"\n{len(summary['seeds']) * len(summary['controllers'])} runs in "
@@ -307,6 +315,8 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--inertia-scale", type=number(0.1, 10.0), default=1.0, help="plant inertia x")
     p.add_argument("--jobs", type=number(1, 256, integer=True), default=2, help="processes")
     p.add_argument("--duration-s", type=DURATION, default=None, help="override the scenario's")
+    p.add_argument("--engine", choices=("local", "ray"), default="local", help="where runs go")
+    p.add_argument("--address", default=None, help="ray: an existing cluster")
 
     c = sub.add_parser("campaign", help="a Monte Carlo campaign: controllers x seeds x sweep")
     c.add_argument("campaign", help="campaign TOML (configs/campaigns/*.toml)")
