@@ -25,6 +25,7 @@ __all__ = [
     "euler_from_quat_array",
     "quat_conj",
     "quat_error_rotvec",
+    "quat_error_xyz",
     "quat_from_euler",
     "quat_from_rot",
     "quat_mul",
@@ -54,11 +55,23 @@ def euler_from_quat_array(q: np.ndarray) -> np.ndarray:
     return np.column_stack([roll, pitch, yaw])
 
 
+def _floats(a: np.ndarray) -> list[float]:
+    # tolist is the cheap way from a small array to Python floats; sequences work too.
+    return a.tolist() if isinstance(a, np.ndarray) else [float(v) for v in a]
+
+
 def quat_error_rotvec(q: np.ndarray, q_sp: np.ndarray) -> np.ndarray:
     """Rotation vector (FRD, rad) taking attitude q to q_sp the shortest way (angle-axis of
-    q^-1 (x) q_sp). Written out in scalars: it runs in every attitude-loop tick."""
-    aw, ax, ay, az = float(q[0]), -float(q[1]), -float(q[2]), -float(q[3])
-    bw, bx, by, bz = float(q_sp[0]), float(q_sp[1]), float(q_sp[2]), float(q_sp[3])
+    q^-1 (x) q_sp)."""
+    return np.array(quat_error_xyz(q, q_sp))
+
+
+def quat_error_xyz(q: np.ndarray, q_sp: np.ndarray) -> tuple[float, float, float]:
+    """`quat_error_rotvec` as three Python floats. Written out in scalars: it runs in every
+    attitude-loop tick, whose callers go on in scalars too."""
+    aw, ax, ay, az = _floats(q)
+    ax, ay, az = -ax, -ay, -az
+    bw, bx, by, bz = _floats(q_sp)
     ew = aw * bw - ax * bx - ay * by - az * bz
     ex = aw * bx + ax * bw + ay * bz - az * by
     ey = aw * by - ax * bz + ay * bw + az * bx
@@ -67,7 +80,7 @@ def quat_error_rotvec(q: np.ndarray, q_sp: np.ndarray) -> np.ndarray:
         ew, ex, ey, ez = -ew, -ex, -ey, -ez
     s = math.sqrt(ex * ex + ey * ey + ez * ez)
     k = 2.0 if s < 1e-9 else 2.0 * math.atan2(s, ew) / s
-    return np.array([k * ex, k * ey, k * ez])
+    return k * ex, k * ey, k * ez
 
 
 def deg_from_rad(a: float) -> float:

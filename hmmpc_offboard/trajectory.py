@@ -118,16 +118,16 @@ class Helix:
         tc = min(max(t, 0.0), self.duration_s)
         c, s = math.cos(w * tc), math.sin(w * tc)
         vz = -climb if 0.0 <= t <= self.duration_s else 0.0
+        # Floats first, arrays last: `at` runs every control tick.
+        vn, ve = -r * w * s, r * w * c
         pos = np.array([r * c, r * s, -(self.alt_start_m + climb * tc)])
-        vel = np.array([-r * w * s, r * w * c, vz])
+        vel = np.array([vn, ve, vz])
         acc = np.array([-r * w * w * c, -r * w * w * s, 0.0])
         yaw, yaw_rate = 0.0, 0.0
         if self.yaw_from_velocity:
-            yaw = math.atan2(vel[1], vel[0])
+            yaw = math.atan2(ve, vn)
             yaw_rate = w
-        return Reference(
-            t_s=t, pos_ned=pos, vel_ned=vel, acc_ned=acc, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate
-        )
+        return Reference(t, pos, vel, acc, yaw, yaw_rate)
 
 
 def _waypoint_row(row: dict, cols: tuple[str, ...], where: str, max_t_s: float) -> list[float]:

@@ -289,6 +289,53 @@ def _allocate(inv, thrust, tau, lo, hi):  # pragma: no cover - compiled
     return out
 
 
+@njit(cache=True)
+def _mix_integrate(
+    x,
+    p,
+    inv,
+    w2_min,
+    w2_max,
+    cmd,
+    thrust,
+    tau_x,
+    tau_y,
+    tau_z,
+    wind_n,
+    wind_e,
+    wind_d,
+    f_n,
+    f_e,
+    f_d,
+    m_x,
+    m_y,
+    m_z,
+    dt,
+    n_steps,
+):  # pragma: no cover - compiled
+    # `Mixer.allocate` then `Quadrotor.step` in one call, with the same arithmetic. The
+    # vector inputs arrive as float64 scalars: a scalar crosses numba's dispatcher ~5x
+    # cheaper than an array and needs no defensive copy into an owned buffer.
+    tau = np.empty(3)
+    tau[0], tau[1], tau[2] = tau_x, tau_y, tau_z
+    if not math.isfinite(thrust + (tau_x + tau_y + tau_z)):
+        cmd[:] = math.sqrt(w2_min)
+    else:
+        cmd[:] = _allocate(inv, thrust, tau, w2_min, w2_max)
+    wind = np.empty(3)
+    wind[0], wind[1], wind[2] = wind_n, wind_e, wind_d
+    f_ext = np.empty(3)
+    f_ext[0], f_ext[1], f_ext[2] = f_n, f_e, f_d
+    tau_ext = np.empty(3)
+    tau_ext[0], tau_ext[1], tau_ext[2] = m_x, m_y, m_z
+    _integrate(x, cmd, wind, f_ext, tau_ext, p, dt, n_steps)
+
+
+def _floats3(a: np.ndarray) -> list[float]:
+    """A 3-vector as Python floats (float64 whatever the caller's dtype: one signature)."""
+    return np.asarray(a, dtype=np.float64).tolist()
+
+
 class Mixer(MixerGeometry):
     """The plant's mixer: `MixerGeometry` plus `allocate`, the compiled inversion with
     saturation handling that protects roll/pitch first, then collective thrust, and gives
@@ -368,6 +415,37 @@ class Quadrotor:
         tau_ext[:] = 0.0 if tau_ext_frd is None else tau_ext_frd
         _integrate(self.x, self._cmd, wind, f_ext, tau_ext, self.p, float(dt_s), int(n_steps))
         return self.x
+
+    def step_wrench(
+        self,
+        thrust_n: float,
+        tau_frd: np.ndarray,
+        dt_s: float,
+        n_steps: int,
+        wind_ned: np.ndarray,
+        f_ext_ned: np.ndarray,
+        tau_ext_frd: np.ndarray,
+    ) -> np.ndarray:
+        """`mixer.allocate(thrust_n, tau_frd)` then `step` with that rotor command, in one
+        compiled call (the in-process simulator's tick; bit-identical to the two calls).
+        Returns the rotor command (an owned buffer, overwritten by the next call)."""
+        mixer = self.mixer
+        _mix_integrate(
+            self.x,
+            self.p,
+            mixer.inverse,
+            mixer.w2_min,
+            mixer.w2_max,
+            self._cmd,
+            float(thrust_n),
+            *_floats3(tau_frd),
+            *_floats3(wind_ned),
+            *_floats3(f_ext_ned),
+            *_floats3(tau_ext_frd),
+            float(dt_s),
+            int(n_steps),
+        )
+        return self._cmd
 
     def accel_ned(self, wind_ned: np.ndarray | None = None) -> np.ndarray:
         """True kinematic acceleration (m/s^2, NED; 0 at rest, gravity not included)."""

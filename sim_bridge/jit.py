@@ -45,6 +45,11 @@ KERNELS = {
     "dynamics._deriv": (dynamics._deriv, ((_V, _V, _V, _V, _V, _V, types.boolean, _V),)),
     "dynamics._integrate": (dynamics._integrate, ((_V, _V, _V, _V, _V, _V, _F8, _I8),)),
     "dynamics._allocate": (dynamics._allocate, ((_M, _F8, _V, _F8, _F8),)),
+    # x, p, inverse, w2_min, w2_max, cmd, thrust, tau(3), wind(3), f_ext(3), tau_ext(3), dt, n
+    "dynamics._mix_integrate": (
+        dynamics._mix_integrate,
+        ((_V, _V, _M, _F8, _F8, _V, *([_F8] * 13), _F8, _I8),),
+    ),
     "wind._dryden_run_last": (
         wind._dryden_run_last,
         ((_MRO, _MRO, _MRO, _V, _V, _M, _I8, _I8, _V),),

@@ -45,7 +45,7 @@ from hmmpc_common.configschema import param
 from hmmpc_offboard.control.hinf import HinfDesign, lqr, synthesize
 from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 from hmmpc_offboard.control.prestab import PrestabilisedMPC
-from hmmpc_offboard.frames import quat_error_rotvec
+from hmmpc_offboard.frames import quat_error_xyz
 from hmmpc_offboard.model import angle_model, zoh
 from hmmpc_offboard.types import AttitudeSetpoint, RateSetpoint, SolveInfo, VehicleState
 
@@ -202,6 +202,8 @@ class AngleLoop:
         self._n_delay = delay_ticks(cfg)
         self.k = d.k_hinf if mode in ("hmmpc", "hinf") else d.k_lqr
         self.rate_max = np.asarray(cfg.rate_max_rad_s, float)
+        self._rate_max_l = self.rate_max.tolist()
+        self._neg_rate_max_l = (-self.rate_max).tolist()
         dt = 1.0 / cfg.rate_hz
         # Rate observer: the design's own rate-loop model (lag after the delay) predicts the
         # body rate from the setpoints sent; the measurement corrects it at rate_observer_hz.
@@ -276,21 +278,27 @@ class AngleLoop:
         return np.clip(u_ref - self.k @ (x - x_ref), -self.rate_max, self.rate_max)
 
     def _clipped_law(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
-        raw = u_ref - self.k @ (x - x_ref)
-        u = np.clip(raw, -self.rate_max, self.rate_max)
-        self.constraint_active = bool(np.any(u != raw))
-        return u
+        raw = (u_ref - self.k @ (x - x_ref)).tolist()
+        # The clip in floats (np.clip's wrapper costs ~4 us on a 3-vector). NaN stays NaN and
+        # counts as "shaped" (nan != nan), as it did with np.clip and np.any(u != raw).
+        lo, hi = self._neg_rate_max_l, self._rate_max_l
+        u = [min(max(raw[i], lo[i]), hi[i]) for i in range(3)]
+        self.constraint_active = any(a != b for a, b in zip(u, raw, strict=True))
+        return np.array(u)
 
     def update(self, state: VehicleState, sp: AttitudeSetpoint, t: float) -> RateSetpoint:
-        theta = -quat_error_rotvec(state.q_ned_frd, sp.q_ned_frd)
-        ff = np.array([0.0, 0.0, sp.yaw_rate_ff_rad_s])
+        ex, ey, ez = quat_error_xyz(state.q_ned_frd, sp.q_ned_frd)
+        ff_z = sp.yaw_rate_ff_rad_s
+        ff = np.array([0.0, 0.0, ff_z])
         omega = self._rate_estimate(state.omega_frd)
         if self._n_delay:
+            theta = np.array([-ex, -ey, -ez])
             x = np.concatenate([theta, omega, self._in_flight])
             x_ref = np.concatenate([np.zeros(3), ff, np.tile(ff, self._n_delay)])
         else:
-            x = np.concatenate([theta, omega])
-            x_ref = np.concatenate([np.zeros(3), ff])
+            # [theta, omega] and [0, ff] built in one go (np.concatenate per tick costs more).
+            x = np.array([-ex, -ey, -ez, *np.asarray(omega, dtype=float).tolist()])
+            x_ref = np.array([0.0, 0.0, 0.0, 0.0, 0.0, ff_z])
         if self.mpc is None:
             u = self._clipped_law(x, x_ref, ff)
         else:

@@ -48,45 +48,50 @@ class RateLoop(Protocol):
     def reset(self) -> None: ...
 
 
-def _finite_vec(a: np.ndarray) -> bool:
-    # a @ a is non-finite if any element is (or is so large its square overflows, which is
-    # garbage too); one BLAS call is ~5x cheaper than np.isfinite(a).all() on tiny vectors.
-    return math.isfinite(float(a @ a))
+def _sum_sq(a: np.ndarray) -> float:
+    # The guards below run on every tick. On 3- and 4-vectors ``a @ a`` costs ~1.5 us of
+    # numpy dispatch; tolist + float arithmetic ~0.2 us. Same left-to-right sum as BLAS's
+    # ddot at these lengths, though only the finiteness / size of the result matters here.
+    s = 0.0
+    for v in a.tolist():
+        s += v * v
+    return s
 
 
 _VECTOR_OF = {TorqueCommand: "tau_frd", RateSetpoint: "omega_frd", AttitudeSetpoint: "q_ned_frd"}
 
 
 def _finite(cmd: Any) -> bool:
-    # One float sum: non-finite iff some term is (inf - inf is nan). Runs on every output.
+    # One float sum: non-finite iff some term is (inf - inf is nan; a square that overflows
+    # is garbage too). Runs on every output.
     name = _VECTOR_OF.get(type(cmd))
     if name is None:
         return False
-    v = getattr(cmd, name)
     extra = cmd.yaw_rate_ff_rad_s if name == "q_ned_frd" else 0.0
-    return math.isfinite(float(v @ v) + cmd.thrust_n + extra)
+    return math.isfinite(_sum_sq(getattr(cmd, name)) + cmd.thrust_n + extra)
 
 
 # Physically implausible magnitudes are treated like NaN: finite garbage (1e308) would
 # overflow inside the loops just the same.
 _POS_MAX_M, _VEL_MAX_M_S, _OMEGA_MAX_RAD_S = 1e6, 500.0, 100.0
+_POS_MAX_SQ, _VEL_MAX_SQ, _OMEGA_MAX_SQ = _POS_MAX_M**2, _VEL_MAX_M_S**2, _OMEGA_MAX_RAD_S**2
 
 
 def _state_finite(s: VehicleState) -> bool:
-    # Squared norms: one dot product per vector, and "not (nan < x)" rejects NaN and inf.
-    p, v, w, q = s.pos_ned, s.vel_ned, s.omega_frd, s.q_ned_frd
+    # Squared norms, and "not (nan < x)" rejects NaN and inf.
     return (
         math.isfinite(s.t_s)
-        and float(p @ p) < _POS_MAX_M**2
-        and float(v @ v) < _VEL_MAX_M_S**2
-        and float(w @ w) < _OMEGA_MAX_RAD_S**2
-        and abs(float(q @ q) - 1.0) < 0.1
+        and _sum_sq(s.pos_ned) < _POS_MAX_SQ
+        and _sum_sq(s.vel_ned) < _VEL_MAX_SQ
+        and _sum_sq(s.omega_frd) < _OMEGA_MAX_SQ
+        and abs(_sum_sq(s.q_ned_frd) - 1.0) < 0.1
     )
 
 
 def _ref_finite(r: Reference) -> bool:
-    p, v, acc = r.pos_ned, r.vel_ned, r.acc_ned
-    return math.isfinite(float(p @ p + v @ v + acc @ acc) + r.yaw_rad + r.yaw_rate_rad_s)
+    return math.isfinite(
+        _sum_sq(r.pos_ned) + _sum_sq(r.vel_ned) + _sum_sq(r.acc_ned) + r.yaw_rad + r.yaw_rate_rad_s
+    )
 
 
 class Cascade:

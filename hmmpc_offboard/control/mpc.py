@@ -156,6 +156,7 @@ Conventions and guarantees
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import KW_ONLY, dataclass, fields
 from types import MappingProxyType
@@ -198,6 +199,17 @@ else:  # pragma: no cover - osqp 0.6 status values
         -7: "non_cvx",
         -10: "unsolved",
     }
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()`` in one BLAS call, ~3x cheaper on these small vectors:
+    0 * x is 0 for every finite x and NaN for inf and NaN, so the dot with zeros is finite
+    exactly when every element is (no overflow is possible)."""
+    return math.isfinite(float(np.dot(a, np.zeros(a.shape[0]))))
+
+
+# Frozen: one instance serves every step on which the unconstrained optimum is feasible.
+_UNCONSTRAINED = SolveInfo(status="unconstrained_optimum", ok=True)
 
 
 class UnconstrainedGain(NamedTuple):
@@ -803,6 +815,7 @@ class IncrementalMPC:
         self._umin, self._umax = spec.u_min, spec.u_max
         self._umin_s, self._umax_s = qp.umin_s, qp.umax_s
         self._dumax = np.full(m, np.inf) if spec.du_max is None else spec.du_max
+        self._has_du = spec.du_max is not None
         self._w = spec.affine
         self._H = qp.H
         # The unconstrained optimum and the constraint rows it must satisfy: when no
@@ -973,9 +986,9 @@ class IncrementalMPC:
         R_traj, U_traj = self._load_step(x0, u_prev, x_ref, u_ref, affine)
         self._last_ok = False
         if not (
-            np.isfinite(self._v).all()
-            and (R_traj is None or np.isfinite(R_traj).all())
-            and (U_traj is None or np.isfinite(U_traj).all())
+            _all_finite(self._v)
+            and (R_traj is None or _all_finite(R_traj))
+            and (U_traj is None or _all_finite(U_traj))
         ):
             return None, SolveInfo(status="non_finite", ok=False)
         up = self._v[self._sl_u]
@@ -1082,16 +1095,23 @@ class IncrementalMPC:
             return None
         z = self._z
         z[: self._nz] = zu
-        z[self._nz :] = 0.0
-        self._y[:] = 0.0
+        if self._ns:
+            z[self._nz :] = 0.0
+        self._y.fill(0.0)
         self._have_ws = True
         self._last_ok = True
         u0 = up + self._s * zu[: self._m]
         self._clip_output(u0, up)
-        return u0, SolveInfo(status="unconstrained_optimum", ok=True)
+        return u0, _UNCONSTRAINED
 
     def _clip_output(self, u0: np.ndarray, up: np.ndarray) -> None:
         """Clip ``u0`` in place into the input bounds and the increment bound about ``up``."""
+        if not self._has_du:
+            # The increment bound is infinite: max(u_min, up - inf) is u_min exactly, so
+            # the four ufunc calls that would compute it are skipped.
+            np.maximum(u0, self._umin, out=u0)
+            np.minimum(u0, self._umax, out=u0)
+            return
         dum = self._dumax
         np.maximum(u0, np.maximum(self._umin, up - dum), out=u0)
         np.minimum(u0, np.minimum(self._umax, up + dum), out=u0)

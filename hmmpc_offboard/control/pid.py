@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hmmpc_common.configschema import param
-from hmmpc_offboard.frames import cross3, quat_error_rotvec, quat_from_rot
+from hmmpc_offboard.frames import quat_error_xyz, quat_from_rot
 from hmmpc_offboard.model import NominalModel, thrust_bounds
 from hmmpc_offboard.types import (
     AttitudeSetpoint,
@@ -49,24 +49,32 @@ def attitude_from_thrust_vector(
 ) -> tuple[np.ndarray, float]:
     """Desired attitude (``q_ned_frd``) and collective thrust (N) from a desired force vector
     in NED, as PX4's ``bodyzToAttitude``: body z opposite the force, heading from yaw,
-    tilt limited to ``tilt_max_rad`` (the vertical component wins)."""
-    norm = math.sqrt(f_ned[0] ** 2 + f_ned[1] ** 2 + f_ned[2] ** 2)
+    tilt limited to ``tilt_max_rad`` (the vertical component wins).
+
+    In Python floats (it runs on every position-loop tick): the same IEEE operations, in the
+    same order, as the vector form ``zb = -f / |f|``, ``x_b = y_c x zb / |.|``,
+    ``y_b = zb x x_b``, ``R = [x_b y_b zb]``, ``thrust = -f . zb``."""
+    f0, f1, f2 = np.asarray(f_ned, dtype=float).tolist()
+    norm = math.sqrt(f0**2 + f1**2 + f2**2)
     # Thrust acts along -z_FRD, so the body z axis (in NED) points opposite the force.
-    zb = np.array([0.0, 0.0, 1.0]) if norm < 1e-6 else -f_ned / norm
-    if zb[2] < math.cos(tilt_max_rad):
-        horiz = math.hypot(zb[0], zb[1])
-        s = math.sin(tilt_max_rad) / max(horiz, 1e-9)
-        zb = np.array([zb[0] * s, zb[1] * s, math.cos(tilt_max_rad)])
-    y_c = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
-    x_b = cross3(y_c, zb)
-    nx = math.sqrt(x_b[0] ** 2 + x_b[1] ** 2 + x_b[2] ** 2)
-    if nx < 1e-6:
-        x_b = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    if norm < 1e-6:
+        z0, z1, z2 = 0.0, 0.0, 1.0
     else:
-        x_b = x_b / nx
-    y_b = cross3(zb, x_b)
-    rot = np.column_stack([x_b, y_b, zb])
-    thrust = max(0.0, float(-(f_ned @ zb)))
+        z0, z1, z2 = -f0 / norm, -f1 / norm, -f2 / norm
+    if z2 < math.cos(tilt_max_rad):
+        horiz = math.hypot(z0, z1)
+        s = math.sin(tilt_max_rad) / max(horiz, 1e-9)
+        z0, z1, z2 = z0 * s, z1 * s, math.cos(tilt_max_rad)
+    y0, y1, y2 = -math.sin(yaw), math.cos(yaw), 0.0
+    x0, x1, x2 = y1 * z2 - y2 * z1, y2 * z0 - y0 * z2, y0 * z1 - y1 * z0  # y_c x zb
+    nx = math.sqrt(x0**2 + x1**2 + x2**2)
+    if nx < 1e-6:
+        x0, x1, x2 = math.cos(yaw), math.sin(yaw), 0.0
+    else:
+        x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+    b0, b1, b2 = z1 * x2 - z2 * x1, z2 * x0 - z0 * x2, z0 * x1 - z1 * x0  # y_b = zb x x_b
+    rot = np.array([[x0, b0, z0], [x1, b1, z1], [x2, b2, z2]])
+    thrust = max(0.0, -(f0 * z0 + f1 * z1 + f2 * z2))
     return quat_from_rot(rot), thrust
 
 
@@ -174,7 +182,7 @@ class AttitudeP:
         """Stateless: nothing to reset."""
 
     def update(self, state: VehicleState, sp: AttitudeSetpoint, t: float) -> RateSetpoint:
-        ex, ey, ez = quat_error_rotvec(state.q_ned_frd, sp.q_ned_frd).tolist()
+        ex, ey, ez = quat_error_xyz(state.q_ned_frd, sp.q_ned_frd)
         kr, kq, ky = self._kp_l
         mr, mq, my = self._max_l
         rate = [
@@ -240,17 +248,18 @@ class RatePID:
         last = self._omega_last
         alpha = dt / (dt + 1.0 / (2 * math.pi * g.dterm_cutoff_hz)) if dt > 0 else 0.0
         lim = g.int_lim
+        kp, ki, kd, tmax = self._kp_l, self._ki_l, self._kd_l, self._tmax_l
         out = [0.0, 0.0, 0.0]
         for i in range(3):
             if dt > 0 and last is not None:
                 acc[i] += alpha * ((omega[i] - last[i]) / dt - acc[i])
             err = w_sp[i] - omega[i]
-            u = self._kp_l[i] * err + integ[i] - self._kd_l[i] * acc[i]
+            u = kp[i] * err + integ[i] - kd[i] * acc[i]
             if dt > 0:
                 # PX4 shrinks the integrator gain as the error grows (i_factor) against windup
                 i_factor = max(0.0, 1.0 - err * err * _INV_400DEG2)
-                integ[i] = min(max(integ[i] + i_factor * dt * self._ki_l[i] * err, -lim), lim)
-            out[i] = min(max(u, -1.0), 1.0) * self._tmax_l[i]
+                integ[i] = min(max(integ[i] + i_factor * dt * ki[i] * err, -lim), lim)
+            out[i] = min(max(u, -1.0), 1.0) * tmax[i]
         self._omega_last = omega
         self._t_last = t
         return TorqueCommand(tau_frd=np.array(out), thrust_n=sp.thrust_n)

@@ -92,6 +92,12 @@ class PositionMPC:
         self._e_d = self.bd.copy()  # the disturbance acts where the input does
         k = np.arange(cfg.horizon + 1) * self.dt
         self._k, self._k2 = k[:, None], 0.5 * k[:, None] ** 2
+        # Per-call constants and the reference-trajectory buffer [p_ref, v_ref] (N+1, 6),
+        # filled in place: this runs at 50 Hz inside a simulator meant to run at 100x.
+        self._obs_gain = self.dt / cfg.disturbance_tau_s
+        self._g_ned = np.array([0.0, 0.0, model.gravity_m_s2])
+        self._x_ref = np.zeros((cfg.horizon + 1, 6))
+        self._p_ref, self._v_ref = self._x_ref[:, :3], self._x_ref[:, 3:]
         self.reset()
 
     def reset(self) -> None:
@@ -112,17 +118,20 @@ class PositionMPC:
         v = np.asarray(state.vel_ned, float)
         if self._v_last is not None and self._u_prev is not None and not self.grounded:
             resid = (v - self._v_last) / self.dt - self._u_prev - self.d_hat
-            self.d_hat = np.clip(
-                self.d_hat + (self.dt / cfg.disturbance_tau_s) * resid,
-                -cfg.disturbance_max_m_s2,
-                cfg.disturbance_max_m_s2,
-            )
+            d_max = cfg.disturbance_max_m_s2
+            # np.clip's wrapper costs more than the two ufuncs it runs.
+            self.d_hat = np.minimum(np.maximum(self.d_hat + self._obs_gain * resid, -d_max), d_max)
         self._v_last = v.copy()
         x0 = np.concatenate([state.pos_ned, v])
-        # Constant-acceleration extrapolation of the reference over the horizon.
-        p_ref = ref.pos_ned + self._k * ref.vel_ned + self._k2 * ref.acc_ned
-        v_ref = ref.vel_ned + self._k * ref.acc_ned
-        x_ref = np.hstack([p_ref, v_ref])
+        # Constant-acceleration extrapolation of the reference over the horizon:
+        # p_ref = p + k v + k2 a, v_ref = v + k a, evaluated in that order into the buffer.
+        p_ref, v_ref = self._p_ref, self._v_ref
+        np.multiply(self._k, ref.vel_ned, out=p_ref)
+        np.add(ref.pos_ned, p_ref, out=p_ref)
+        p_ref += self._k2 * ref.acc_ned
+        np.multiply(self._k, ref.acc_ned, out=v_ref)
+        np.add(ref.vel_ned, v_ref, out=v_ref)
+        x_ref = self._x_ref
         u_ref = ref.acc_ned - self.d_hat
         u_prev = u_ref if self._u_prev is None else self._u_prev
         u, info = self.mpc.solve(x0, u_prev, x_ref, u_ref, affine=self._e_d @ self.d_hat)
@@ -132,8 +141,7 @@ class PositionMPC:
             self.fallback_count += 1
         self.last_info = info
         self._u_prev = u
-        m, g = self.model.mass_kg, self.model.gravity_m_s2
-        f = m * (u - np.array([0.0, 0.0, g]))
+        f = self.model.mass_kg * (u - self._g_ned)
         q_sp, thrust = attitude_from_thrust_vector(f, ref.yaw_rad, cfg.tilt_max_rad)
         thrust = min(thrust, self.model.max_thrust_n)
         return AttitudeSetpoint(

@@ -34,6 +34,8 @@ __all__ = ["PrestabilisedMPC"]
 
 _SOLVED = {int(osqp.SolverStatus.OSQP_SOLVED), int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)}
 _NAMES = {int(v): v.name.removeprefix("OSQP_").lower() for v in osqp.SolverStatus}
+# Frozen, so one instance serves every tick on which the law is feasible.
+_LAW_FEASIBLE = SolveInfo("law_feasible", True)
 
 
 class PrestabilisedMPC:
@@ -124,6 +126,16 @@ class PrestabilisedMPC:
         self._shift = np.concatenate(
             [np.arange(m, horizon * m), np.arange(horizon * m - m, horizon * m)]
         )
+        # Per-step constants and buffers: `solve` runs every angle-loop tick (250 Hz), where
+        # np.tile / np.diff / np.all on these small vectors cost more than the arithmetic.
+        self._ws_mask = np.repeat(np.arange(horizon) < horizon - 1, m)
+        self._dm_t = None if self.du_max is None else np.tile(self.du_max, horizon)
+        self._ur_t = np.zeros((horizon, m))  # u_ref repeated over the horizon
+        self._ur_flat = self._ur_t.reshape(-1)
+        # The feasibility test of the law works on Python floats (see `_law_feasible`).
+        self._umin_l, self._umax_l = self._umin_t.tolist(), self._umax_t.tolist()
+        self._du_l = None if self.du_max is None else self.du_max.tolist()
+        self._dm_l = None if self._dm_t is None else self._dm_t.tolist()
 
     def reset(self) -> None:
         self._c[:] = 0.0
@@ -134,37 +146,24 @@ class PrestabilisedMPC:
         """First input ``u_0`` (or None when OSQP did not solve) for state error ``x - x_ref``."""
         e0 = x - x_ref
         nm = self.N * self.m
-        ur_t = np.tile(u_ref, self.N)
-        free = self._gu @ e0 + ur_t
+        ur_t = self._ur_t
+        ur_t[:] = u_ref  # np.tile(u_ref, N) without the allocation
+        free = self._gu @ e0 + self._ur_flat
         law = free[: self.m]
-        if (
-            np.all(free >= self._umin_t)
-            and np.all(free <= self._umax_t)
-            and (
-                self.du_max is None
-                or (
-                    np.all(np.abs(law - u_prev) <= self.du_max)
-                    and np.all(np.abs(np.diff(free.reshape(self.N, self.m), axis=0)) <= self.du_max)
-                )
-            )
-        ):
+        if self._law_feasible(free.tolist(), u_prev):
             # The law itself is feasible over the horizon: c = 0 is the optimum, no QP needed.
             self._c[:] = 0.0
-            return np.minimum(np.maximum(law, self.u_min), self.u_max), SolveInfo(
-                "law_feasible", True
-            )
+            return np.minimum(np.maximum(law, self.u_min), self.u_max), _LAW_FEASIBLE
         self._l[:nm] = self._umin_t - free
         self._u[:nm] = self._umax_t - free
         if self._gd is not None:
             dfree = self._gd @ e0
             dfree[: self.m] += u_ref - u_prev
-            dm = np.tile(self.du_max, self.N)
+            dm = self._dm_t
             self._l[nm:] = -dm - dfree
             self._u[nm:] = dm - dfree
         self._solver.update(l=self._l, u=self._u)
-        self._solver.warm_start(
-            x=self._c[self._shift] * np.repeat(np.arange(self.N) < self.N - 1, self.m)
-        )
+        self._solver.warm_start(x=self._c[self._shift] * self._ws_mask)
         res = self._solver.solve(raise_error=False)
         st = int(res.info.status_val)
         t_s = float(res.info.solve_time + res.info.update_time)
@@ -174,3 +173,28 @@ class PrestabilisedMPC:
         self._c[:] = res.x
         u0 = np.minimum(np.maximum(law + res.x[: self.m], self.u_min), self.u_max)
         return u0, SolveInfo(_NAMES[st], True, int(res.info.iter), t_s)
+
+    def _law_feasible(self, free: list[float], u_prev: np.ndarray) -> bool:
+        """Whether the law's own predicted inputs ``free`` (flat, N x m) keep every bound:
+        input bounds at every step, increment bounds from ``u_prev`` and between steps.
+
+        Plain floats: ~30 comparisons cost ~3 us this way, ~15 us as numpy calls on tiny
+        arrays. The differences are the same IEEE subtractions as ``np.diff``; a NaN fails
+        every comparison, so it is infeasible here as it was for ``np.all``.
+        """
+        for v, lo, hi in zip(free, self._umin_l, self._umax_l, strict=True):
+            if not lo <= v <= hi:
+                return False
+        du = self._du_l
+        if du is None:
+            return True
+        m = self.m
+        prev = np.asarray(u_prev, dtype=float).tolist()
+        for v, p, d in zip(free[:m], prev, du, strict=True):
+            if not abs(v - p) <= d:
+                return False
+        # Step k + 1 against step k; the bound cycles with the input index.
+        for v, p, d in zip(free[m:], free, self._dm_l[m:], strict=False):
+            if not abs(v - p) <= d:
+                return False
+        return True

@@ -20,7 +20,6 @@ import numpy as np
 from hmmpc_common.configschema import param
 from hmmpc_offboard.control.hinf import lqr
 from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
-from hmmpc_offboard.frames import cross3
 from hmmpc_offboard.model import NominalModel, rate_model, zoh
 from hmmpc_offboard.types import RateSetpoint, SolveInfo, TorqueCommand, VehicleState
 
@@ -82,40 +81,45 @@ class RateMPC:
         self._inv_dt = 1.0 / self.dt
         self._obs_gain = self.dt / cfg.disturbance_tau_s
         self._lag = float(np.exp(-self.dt / model.motor_tau_s))
+        # `update` runs at 250-500 Hz on 3-vectors, where numpy's per-call overhead is ~10x
+        # the arithmetic: it works on Python floats (the same IEEE operations in the same
+        # order as the array expressions they replace) and builds one array per output.
+        self._j_l = j.tolist()
+        self._dt_over_j_l = self._dt_over_j.tolist()
+        self._tau_max_l = self.tau_max.tolist()
+        self._neg_tau_max_l = (-self.tau_max).tolist()
         self.reset()
 
     def reset(self) -> None:
         self.mpc.reset()
-        self._tau_act = np.zeros(3)
+        self._tau_act = [0.0, 0.0, 0.0]
         self._tau_cmd = np.zeros(3)
-        self._d_hat = np.zeros(3)
-        self._omega_last: np.ndarray | None = None
+        self._d_hat = [0.0, 0.0, 0.0]
+        self._omega_last: list[float] | None = None
         self.last_info = SolveInfo()
         self.fallback_count = 0
-        # Work buffers: this runs at 250-500 Hz, where allocating six small arrays per call
-        # costs as much as the QP itself.
-        self._x0 = np.zeros(6)
-        self._x_ref = np.zeros(6)
-        self._w = np.zeros(6)
 
     def update(self, state: VehicleState, sp: RateSetpoint, t: float) -> TorqueCommand:
-        omega = state.omega_frd
-        j = self._j
-        gyro = cross3(omega, j * omega)
-        d_hat = self._d_hat
-        if self._omega_last is not None:
+        omega = np.asarray(state.omega_frd, dtype=float).tolist()
+        w0, w1, w2 = omega
+        j = self._j_l
+        jw0, jw1, jw2 = j[0] * w0, j[1] * w1, j[2] * w2
+        gyro = (w1 * jw2 - w2 * jw1, w2 * jw0 - w0 * jw2, w0 * jw1 - w1 * jw0)  # omega x J omega
+        tau_act, d_hat, last = self._tau_act, self._d_hat, self._omega_last
+        if last is not None:
             # Observer: measured angular acceleration vs the torque we believe acts.
-            resid = j * (omega - self._omega_last) * self._inv_dt + gyro - self._tau_act - d_hat
-            d_hat += self._obs_gain * resid
-            np.minimum(np.maximum(d_hat, -self.tau_max, out=d_hat), self.tau_max, out=d_hat)
-        self._omega_last = omega.copy()
-        x0, x_ref, w = self._x0, self._x_ref, self._w
-        x0[:3] = omega
-        x0[3:] = self._tau_act
-        x_ref[:3] = sp.omega_frd
-        np.negative(d_hat, out=x_ref[3:])
+            inv_dt, gain = self._inv_dt, self._obs_gain
+            lo, hi = self._neg_tau_max_l, self._tau_max_l
+            for i in range(3):
+                resid = j[i] * (omega[i] - last[i]) * inv_dt + gyro[i] - tau_act[i] - d_hat[i]
+                d_hat[i] = min(max(d_hat[i] + gain * resid, lo[i]), hi[i])
+        self._omega_last = omega
+        d0, d1, d2 = d_hat
+        x0 = np.array([w0, w1, w2, *tau_act])
+        x_ref = np.array([*np.asarray(sp.omega_frd, dtype=float).tolist(), -d0, -d1, -d2])
         u_ref = x_ref[3:]
-        np.multiply(self._dt_over_j, d_hat, out=w[:3])
+        dj = self._dt_over_j_l
+        w = np.array([dj[0] * d0, dj[1] * d1, dj[2] * d2, 0.0, 0.0, 0.0])
         u, info = self.mpc.solve(x0, self._tau_cmd, x_ref, u_ref, affine=w)
         if u is None:
             u = np.clip(u_ref - self.k_lqr @ (x0 - x_ref), -self.tau_max, self.tau_max)
@@ -124,5 +128,10 @@ class RateMPC:
         self.last_info = info
         self._tau_cmd = u
         # Predict the achieved torque one step ahead through the rotor lag.
-        self._tau_act = self._lag * self._tau_act + (1.0 - self._lag) * u
-        return TorqueCommand(tau_frd=u + gyro, thrust_n=sp.thrust_n)
+        lag = self._lag
+        u_l = u.tolist()
+        self._tau_act = [lag * tau_act[i] + (1.0 - lag) * u_l[i] for i in range(3)]
+        return TorqueCommand(
+            tau_frd=np.array([u_l[0] + gyro[0], u_l[1] + gyro[1], u_l[2] + gyro[2]]),
+            thrust_n=sp.thrust_n,
+        )

@@ -311,24 +311,29 @@ def _fly_ticks(
     actuator_delay_ticks: int = 0,
 ) -> None:
     """The co-simulation loop: every control tick records the true state, asks the
-    controller, samples the wind (held over the tick), then steps the plant ``n_sub`` times."""
+    controller, samples the wind (held over the tick), then steps the plant ``n_sub`` times.
+
+    At 100x real time a tick has 40 us for everything, so the loop resolves attribute and
+    method lookups once, keeps per-tick work to what changes, and hands the mixer and the
+    RK4 steps to one compiled call (`Quadrotor.step_wrench`)."""
     n = len(tape.x)
-    mixer = plant.mixer
     zero3 = np.zeros(3)
     wind_now = zero3
+    f_ext, tau_ext = zero3, zero3
     x = plant.x
-    # Resolved once: attribute lookups per tick are a measurable share of a 250 Hz loop.
     xrec, ref_yaw, thrust = tape.x, tape.ref_yaw, tape.thrust
     rec_ref, rec_tau, rec_wind = tape.ref, tape.tau, tape.wind
     rec_qsp, rec_wsp = tape.qsp, tape.wsp
     solve_t, solve_ok = tape.solve_t, tape.solve_ok
+    update, ref_at, step = controller.update, reference.at, plant.step_wrench
+    wind_at = None if wind is None else wind.wind_ned
+    wrench = None if disturbance is None else disturbance.wrench
     has_sp = hasattr(controller, "attitude_sp") and hasattr(controller, "rate_sp")
     infos = getattr(controller, "solve_infos", None)
     angle_loop = getattr(controller, "attitude", None)
-    if not hasattr(angle_loop, "constraint_active"):
-        angle_loop = None
-    else:
-        tape.active = np.zeros(n, bool)
+    active = None
+    if hasattr(angle_loop, "constraint_active"):
+        active = tape.active = np.zeros(n, bool)
     sensor_fifo: deque[np.ndarray] = deque()
     cmd_fifo: deque[TorqueCommand] = deque()
     for k in range(n):
@@ -340,22 +345,21 @@ def _fly_ticks(
             while len(sensor_fifo) <= sensor_delay_ticks:
                 sensor_fifo.appendleft(sensor_fifo[0])
             xs = sensor_fifo.popleft()
-        state = VehicleState(
-            t_s=t, pos_ned=xs[0:3], vel_ned=xs[3:6], q_ned_frd=xs[6:10], omega_frd=xs[10:13]
-        )
-        ref = reference.at(t)
-        cmd = controller.update(state, ref, t)
-        if angle_loop is not None:
-            tape.active[k] = angle_loop.constraint_active  # type: ignore[index]
+        pos, vel = xs[0:3], xs[3:6]
+        state = VehicleState(t, pos, vel, xs[6:10], xs[10:13])
+        ref = ref_at(t)
+        cmd = update(state, ref, t)
+        if active is not None:
+            active[k] = angle_loop.constraint_active  # type: ignore[union-attr]
         if actuator_delay_ticks:
             cmd_fifo.append(cmd)
             while len(cmd_fifo) <= actuator_delay_ticks:
                 cmd_fifo.appendleft(cmd_fifo[0])
             cmd = cmd_fifo.popleft()
-        rotor_cmd = mixer.allocate(cmd.thrust_n, cmd.tau_frd)
-        if wind is not None:
-            wind_now = wind.wind_ned(t, state.pos_ned, state.vel_ned)
-        f_ext, tau_ext = (zero3, zero3) if disturbance is None else disturbance.wrench(t)
+        if wind_at is not None:
+            wind_now = wind_at(t, pos, vel)
+        if wrench is not None:
+            f_ext, tau_ext = wrench(t)
 
         rec_ref[k] = ref.pos_ned
         ref_yaw[k] = ref.yaw_rad
@@ -371,12 +375,13 @@ def _fly_ticks(
                 rec_wsp[k] = rate_sp.omega_frd
         if infos is not None:
             for name, info in infos().items():
-                if name not in solve_t:
-                    solve_t[name] = np.zeros(n)
+                col = solve_t.get(name)
+                if col is None:
+                    col = solve_t[name] = np.zeros(n)
                     solve_ok[name] = np.ones(n, bool)
-                solve_t[name][k] = info.solve_time_s
+                col[k] = info.solve_time_s
                 solve_ok[name][k] = info.ok
 
-        plant.step(rotor_cmd, plant_dt_s, n_sub, wind_now, f_ext, tau_ext)
+        step(cmd.thrust_n, cmd.tau_frd, plant_dt_s, n_sub, wind_now, f_ext, tau_ext)
         if progress is not None and k % 250 == 0:
             progress(t)

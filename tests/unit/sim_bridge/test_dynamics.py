@@ -160,3 +160,22 @@ def test_motor_lag_and_saturation(paper_params):
     w = quad.rotor_speed_rad_s[0]
     w_max = paper_params.rotor_speed_max_rad_s
     assert w == pytest.approx(w_max - (w_max - 400) * math.exp(-1), rel=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("thrust", "tau"),
+    [(6.0, (0.02, -0.01, 0.005)), (40.0, (0.5, 0.5, 0.3)), (float("nan"), (0.0, 0.0, 0.0))],
+)
+def test_step_wrench_is_allocate_then_step_bit_for_bit(paper_params, thrust, tau):
+    # The simulator's fused mixer + RK4 call must be exactly the two calls it replaces,
+    # including the saturated and the non-finite (idle command) cases.
+    a, b = Quadrotor(paper_params), Quadrotor(paper_params)
+    for q in (a, b):
+        q.reset(pos_ned=[0.0, 0.0, -5.0], vel_ned=[1.0, -0.5, 0.2], omega_frd=[0.1, -0.2, 0.3])
+    wind, f_ext, tau_ext = np.array([2.0, -1.0, 0.5]), np.array([0.1, 0, 0]), np.zeros(3)
+    for _ in range(50):
+        cmd = a.mixer.allocate(thrust, np.array(tau))
+        a.step(cmd, 0.001, 4, wind, f_ext, tau_ext)
+        cmd_b = b.step_wrench(thrust, np.array(tau), 0.001, 4, wind, f_ext, tau_ext)
+        assert np.array_equal(cmd, cmd_b)
+    assert np.array_equal(a.x, b.x)
