@@ -85,6 +85,15 @@ class AngleLoopConfig:
     rate_sp_step_max_rad_s: float = param(
         2.0, lo=0.01, hi=100.0, unit="rad/s", doc="|delta u| per tick"
     )
+    accel_max_rad_s2: tuple[float, ...] | None = param(
+        None,
+        lo=0.1,
+        hi=1e5,
+        length=3,
+        unit="rad/s^2",
+        doc="MPC modes: bound on the predicted angular acceleration (the rate loop's torque "
+        "authority / J; `build_controller(accel_limit_frac=)` derives it); None: no bound",
+    )
     soft_rate_factor: float = param(1.2, lo=1.0, hi=10.0, doc="soft |omega| bound / rate_max")
     rate_observer_hz: float = param(
         0.0,
@@ -214,6 +223,17 @@ class AngleLoop:
             value = d.x_hinf if mode == "hmmpc" else d.p_lqr
             du = np.full(3, cfg.rate_sp_step_max_rad_s)
             if cfg.mpc_form == "prestabilised":
+                accel: dict[str, object] = {}
+                if cfg.accel_max_rad_s2 is not None:
+                    # Bound the predicted body-rate increments (rows 3:6 of the state) from
+                    # the first step the setpoints can still change (after the delay).
+                    sel = np.zeros((3, d.ad.shape[0]))
+                    sel[:, 3:6] = np.eye(3)
+                    accel = {
+                        "dx_select": sel,
+                        "dx_max": np.asarray(cfg.accel_max_rad_s2, float) * dt,
+                        "dx_from": min(self._n_delay, cfg.horizon - 1),
+                    }
                 self.mpc = PrestabilisedMPC(
                     d.ad,
                     d.bd,
@@ -225,6 +245,7 @@ class AngleLoop:
                     u_max=self.rate_max,
                     du_max=du,
                     max_iter=cfg.max_iter,
+                    **accel,  # type: ignore[arg-type]
                 )
             else:
                 soft = self.rate_max * cfg.soft_rate_factor

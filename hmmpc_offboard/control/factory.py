@@ -26,7 +26,10 @@ designs) to the caller's tick, e.g. the runner's 100 Hz setpoint stream.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
+
+import numpy as np
 
 from hmmpc_offboard.control.adrc import ADRCAttitude, ADRCConfig
 from hmmpc_offboard.control.attitude import AngleLoop, AngleLoopConfig
@@ -51,6 +54,7 @@ def build_controller(
     angle: AngleLoopConfig | None = None,
     position: PositionMPCConfig | None = None,
     rate_max_rad_s: tuple[float, float, float] | None = None,
+    accel_limit_frac: float = 0.0,
 ) -> Cascade:
     """A ready-to-step controller stack: ``u = ctrl.update(state, ref, t)``.
 
@@ -63,8 +67,13 @@ def build_controller(
     by ``inner_hz``. ``position`` overrides the position MPC's tuning (its ``rate_hz`` is
     the position loop's). ``rate_max_rad_s`` (roll, pitch, yaw) replaces the angle loop's
     body-rate setpoint limit (``MC_*RATE_MAX`` for ``px4``/``pid``); ``adrc`` maps angles
-    straight to torques and ignores it.
+    straight to torques and ignores it. ``accel_limit_frac`` > 0 gives the angle MPC
+    (``mpc``, ``hmmpc``) the bound ``accel_limit_frac x torque_max / J`` on its predicted
+    angular acceleration: the torque authority at hover, which the clipped laws (``lqr``,
+    ``hinf``) cannot respect; the other stacks ignore it.
     """
+    if not (math.isfinite(accel_limit_frac) and 0.0 <= accel_limit_frac <= 1.0):
+        raise ConfigError(f"accel_limit_frac = {accel_limit_frac!r}: allowed [0, 1]")
     if name not in CONTROLLERS:
         raise ConfigError(f"controller = {name!r}: allowed {', '.join(CONTROLLERS)}")
     # The position MPC's model is discretised at its own rate, 50 Hz or the inner rate if
@@ -92,6 +101,13 @@ def build_controller(
         angle_cfg = replace(angle or AngleLoopConfig(), rate_hz=inner_hz)
         if rate_max_rad_s is not None:
             angle_cfg = replace(angle_cfg, rate_max_rad_s=tuple(rate_max_rad_s))
+        if accel_limit_frac > 0.0 and name in ("mpc", "hmmpc"):
+            alpha = accel_limit_frac * model.torque_max_nm / model.inertia_kg_m2
+            # Hover needs no angular acceleration, so any positive authority keeps the
+            # equilibrium feasible; a vehicle without authority on an axis cannot fly.
+            if not np.all(alpha > 0.0):
+                raise ConfigError(f"accel_limit_frac: torque authority {alpha} rad/s^2 at hover")
+            angle_cfg = replace(angle_cfg, accel_max_rad_s2=tuple(float(a) for a in alpha))
         # Over MAVLink (output "rate"/"attitude") the autopilot closes the rate loop.
         rate_mpc = RateMPC(model, RateMPCConfig(rate_hz=inner_hz)) if output == "torque" else None
         attitude, rate = AngleLoop(angle_cfg, mode=name), rate_mpc  # type: ignore[arg-type]

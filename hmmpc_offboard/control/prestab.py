@@ -49,6 +49,8 @@ class PrestabilisedMPC:
     R : (m, m) input weight the law was designed with.
     horizon : number of perturbation moves.
     u_min, u_max : (m,) input bounds; du_max : (m,) bound on |u_k - u_{k-1}| or None.
+    dx_select, dx_max, dx_from : optional (p, n) selection S and (p,) bound on the predicted
+        state increments, |S (x_{k+1} - x_k)| <= dx_max for k = dx_from .. horizon - 1.
     """
 
     def __init__(
@@ -63,6 +65,9 @@ class PrestabilisedMPC:
         u_min: np.ndarray,
         u_max: np.ndarray,
         du_max: np.ndarray | None = None,
+        dx_select: np.ndarray | None = None,
+        dx_max: np.ndarray | None = None,
+        dx_from: int = 0,
         eps_abs: float = 1e-4,
         eps_rel: float = 1e-4,
         max_iter: int = 100,
@@ -83,10 +88,11 @@ class PrestabilisedMPC:
         self.du_max = None if du_max is None else np.asarray(du_max, float)
         self.K = K
         # x_k = F_k e0 + G_k c ; u_k = -K x_k + c_k  =>  u_k = Gu_k e0 + Hu_k c
-        F = np.zeros((horizon, n, n))
-        G = np.zeros((horizon, n, horizon * m))
+        # One step beyond the horizon too: the state-increment rows need x_N.
+        F = np.zeros((horizon + 1, n, n))
+        G = np.zeros((horizon + 1, n, horizon * m))
         F[0] = np.eye(n)
-        for k in range(1, horizon):
+        for k in range(1, horizon + 1):
             F[k] = phi @ F[k - 1]
             G[k] = phi @ G[k - 1]
             G[k][:, (k - 1) * m : k * m] += B
@@ -99,6 +105,18 @@ class PrestabilisedMPC:
             d = np.eye(horizon * m) - np.eye(horizon * m, k=-m)
             rows.append(d @ hu)
             self._gd = d @ self._gu
+        # State increments S (x_{k+1} - x_k) bounded by dx_max for k >= dx_from: with S the
+        # body rates, the angular acceleration the rate loop can deliver (torque authority),
+        # a limit the clipped law cannot respect and the MPC can plan for.
+        self._gx = None
+        if dx_select is not None:
+            if dx_max is None or not 0 <= dx_from < horizon:
+                raise ValueError(f"dx_max with dx_select, and dx_from in [0, {horizon})")
+            sel = np.asarray(dx_select, float)
+            steps = range(dx_from, horizon)
+            self._gx = np.concatenate([sel @ (F[k + 1] - F[k]) for k in steps])
+            rows.append(np.concatenate([sel @ (G[k + 1] - G[k]) for k in steps]))
+            self._dx_t = np.tile(np.asarray(dx_max, float), len(steps))
         amat = np.vstack(rows)
         w = R + B.T @ X @ B
         self.hessian_condition = float(np.linalg.cond(w))
@@ -150,7 +168,10 @@ class PrestabilisedMPC:
         ur_t[:] = u_ref  # np.tile(u_ref, N) without the allocation
         free = self._gu @ e0 + self._ur_flat
         law = free[: self.m]
-        if self._law_feasible(free.tolist(), u_prev):
+        dxfree = None if self._gx is None else self._gx @ e0
+        if self._law_feasible(free.tolist(), u_prev) and (
+            dxfree is None or bool(np.all(np.abs(dxfree) <= self._dx_t))
+        ):
             # The law itself is feasible over the horizon: c = 0 is the optimum, no QP needed.
             self._c[:] = 0.0
             return np.minimum(np.maximum(law, self.u_min), self.u_max), _LAW_FEASIBLE
@@ -160,8 +181,12 @@ class PrestabilisedMPC:
             dfree = self._gd @ e0
             dfree[: self.m] += u_ref - u_prev
             dm = self._dm_t
-            self._l[nm:] = -dm - dfree
-            self._u[nm:] = dm - dfree
+            self._l[nm : 2 * nm] = -dm - dfree
+            self._u[nm : 2 * nm] = dm - dfree
+        if dxfree is not None:
+            nx = len(dxfree)
+            self._l[-nx:] = -self._dx_t - dxfree
+            self._u[-nx:] = self._dx_t - dxfree
         self._solver.update(l=self._l, u=self._u)
         self._solver.warm_start(x=self._c[self._shift] * self._ws_mask)
         res = self._solver.solve(raise_error=False)

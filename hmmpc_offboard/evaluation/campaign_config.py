@@ -99,6 +99,7 @@ class CampaignConfig:
     controllers: tuple[str, ...] = param(("pid", "adrc", "hmmpc"))
     seeds: int = param(5, lo=1, hi=1_000_000, doc="seeds 1..N")
     champion: str = param("hmmpc", doc="paired against every other controller")
+    pairs: tuple[str, ...] = param((), doc='more pairs "a-b", also per swept level')
     sweep: SweepConfig = dataclasses.field(default_factory=SweepConfig)
     outcome: OutcomeConfig = dataclasses.field(default_factory=OutcomeConfig)
     tolerance: ToleranceConfig = dataclasses.field(default_factory=ToleranceConfig)
@@ -117,6 +118,13 @@ class CampaignConfig:
             )
         if len(set(self.controllers)) != len(self.controllers):
             raise ConfigError(f"controllers: {list(self.controllers)} names one twice")
+        for i, spec in enumerate(self.pairs):
+            a, _, b = spec.partition("-")
+            if a not in self.controllers or b not in self.controllers or a == b:
+                raise ConfigError(
+                    f"pairs[{i}] = {spec!r}: expected 'a-b' with a != b among the controllers "
+                    f"{', '.join(self.controllers)}"
+                )
 
     def scenario_ref(self) -> str | Path:
         """The scenario as `load_scenario` takes it: a name, or a path resolved against the

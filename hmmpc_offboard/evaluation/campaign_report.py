@@ -80,6 +80,25 @@ def _pair_key(r: Mapping[str, Any]) -> tuple[Any, ...]:
     return pt, r["seed"]
 
 
+def _pair(
+    ra: Sequence[Mapping[str, Any]], rb: Sequence[Mapping[str, Any]], rng: np.random.Generator
+) -> dict[str, Any]:
+    """`_paired` per metric over the runs of ``ra`` and ``rb`` sharing point and seed."""
+    a_by = {_pair_key(r): r for r in ra}
+    b_by = {_pair_key(r): r for r in rb}
+    common = [k for k in a_by if k in b_by]
+    out: dict[str, Any] = {}
+    for m in PAIRED_METRICS:
+        a = np.array([_value(a_by[k], m) for k in common])
+        b = np.array([_value(b_by[k], m) for k in common])
+        out[m] = _paired(a, b, rng)
+    act = [a_by[k].get("angle_constraint_active_frac") for k in common]
+    out["angle_constraint_active_frac_median"] = _median(
+        [math.nan if v is None else float(v) for v in act]
+    )
+    return out
+
+
 def _paired(a: np.ndarray, b: np.ndarray, rng: np.random.Generator) -> dict[str, float]:
     from scipy.stats import wilcoxon
 
@@ -144,29 +163,43 @@ def summarise(camp: CampaignConfig, rows: Sequence[Mapping[str, Any]]) -> dict[s
                 ),
                 None,
             )
-            env[c] = {"first_loss": first_lost, "first_out_of_tolerance": first_out}
+            if PARAMS[name].severity:
+                env[c] = {"first_loss": first_lost, "first_out_of_tolerance": first_out}
         per_param[name] = {
             "unit": PARAMS[name].unit,
             "harder_when_higher": PARAMS[name].harder_when_higher,
             "levels": levels,
             "controllers": table,
         }
-        envelope[name] = env
+        if env:
+            envelope[name] = env
 
     paired: dict[str, Any] = {"champion": camp.champion, "vs": {}}
     if camp.champion in ctrls:
-        champ = {_pair_key(r): r for r in by_c[camp.champion]}
         for c in ctrls:
-            if c == camp.champion:
-                continue
-            other = {_pair_key(r): r for r in by_c[c]}
-            common = [k for k in champ if k in other]
-            res: dict[str, Any] = {}
-            for m in PAIRED_METRICS:
-                a = np.array([_value(champ[k], m) for k in common])
-                b = np.array([_value(other[k], m) for k in common])
-                res[m] = _paired(a, b, rng)
-            paired["vs"][c] = res
+            if c != camp.champion:
+                paired["vs"][c] = _pair(by_c[camp.champion], by_c[c], rng)
+    # Extra pairs (``pairs = ["mpc-lqr", ...]``): overall and at every level of every
+    # swept parameter, i.e. where one beats the other and where it does not.
+    extra: dict[str, Any] = {}
+    for spec in camp.pairs:
+        a_name, b_name = spec.split("-", 1)
+        entry: dict[str, Any] = {"overall": _pair(by_c[a_name], by_c[b_name], rng), "by": {}}
+        for name in _swept(camp):
+            lv = dict(zip(map(id, rows), _levels(camp, rows, name), strict=True))
+            levels = sorted({lv[id(r)] for r in rows})
+            entry["by"][name] = [
+                {
+                    "level": x,
+                    **_pair(
+                        [r for r in by_c[a_name] if lv[id(r)] == x],
+                        [r for r in by_c[b_name] if lv[id(r)] == x],
+                        rng,
+                    ),
+                }
+                for x in levels
+            ]
+        extra[spec] = entry
     return {
         "campaign": camp.name,
         "scenario": camp.scenario,
@@ -176,6 +209,7 @@ def summarise(camp: CampaignConfig, rows: Sequence[Mapping[str, Any]]) -> dict[s
         "overall": overall,
         "per_param": per_param,
         "paired": paired,
+        "pairs": extra,
         "envelope": envelope,
         "tolerance": {
             "rmse_3d_m": camp.tolerance.rmse_3d_m,
@@ -230,7 +264,7 @@ def format_report(s: Mapping[str, Any]) -> str:
         ]
         for c, res in pr["vs"].items():
             for m, v in res.items():
-                if not v.get("n"):
+                if not isinstance(v, dict) or not v.get("n"):
                     continue
                 ci = v.get("ci95")
                 cis = f" [{_f(ci[0])}, {_f(ci[1])}]" if ci else ""
@@ -238,6 +272,32 @@ def format_report(s: Mapping[str, Any]) -> str:
                     f"| {c} | {m} | {v['n']} | {_f(v.get('median_diff'))}{cis} | "
                     f"{v['win_fraction']:.2f} | {_f(v.get('wilcoxon_p'), 2)} |"
                 )
+    for spec, entry in s.get("pairs", {}).items():
+        a_name, b_name = spec.split("-", 1)
+        lines += [
+            "",
+            f"## Paired: {a_name} - {b_name} (< 0: {a_name} better), overall and per level",
+            "",
+            "| where | angle limits active | RMSE diff (m) / win | max att. err diff (rad) / win "
+            "| max tilt diff (rad) / win | n |",
+            "|---|---|---|---|---|---|",
+        ]
+        rows_ = [("all", entry["overall"])]
+        for name, per in entry["by"].items():
+            rows_ += [(f"{name} = {_f(e['level'], 4)}", e) for e in per]
+        for where, e in rows_:
+            cells = []
+            for m in PAIRED_METRICS:
+                v = e[m]
+                cells.append(
+                    f"{_f(v.get('median_diff'))} / {v['win_fraction']:.2f}" if v.get("n") else "-"
+                )
+            n = e[PAIRED_METRICS[0]].get("n", 0)
+            lines.append(
+                f"| {where} | {_f(e['angle_constraint_active_frac_median'])} | "
+                + " | ".join(cells)
+                + f" | {n} |"
+            )
     if s["envelope"]:
         lines += [
             "",

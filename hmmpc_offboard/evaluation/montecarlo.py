@@ -124,6 +124,7 @@ def run_task(task: RunTask) -> RunOutput:
         task.controller,
         NominalModel.from_params(task.nominal),
         rate_max_rad_s=setup.rate_max_rad_s,
+        accel_limit_frac=setup.accel_limit_frac,
     )
     ref = build_reference(cfg, task.variant)
     q0 = None

@@ -9,7 +9,8 @@ limits) and the two designs of experiments, `grid` (every combination) and `lati
 Every parameter has a neutral value (1 for scales, the base scenario's value otherwise) so a
 point need not name all of them. Severity grows with the value for every parameter except
 ``rate_max_rad_s`` (a lower rate limit is harder), which the envelope report knows
-(`SweepParam.harder_when_higher`).
+(`SweepParam.harder_when_higher`), and ``accel_limit_frac``, a controller option rather
+than a severity (`SweepParam.severity`).
 
 Robustness: ``mass_scale`` / ``inertia_scale`` scale the flown plant only; controllers are
 designed on the nominal vehicle (the mismatch case), as in `hmmpc compare`.
@@ -53,6 +54,7 @@ class RunSetup:
     sensor_delay_s: float = 0.0
     actuator_delay_s: float = 0.0
     rate_max_rad_s: tuple[float, float, float] | None = None
+    accel_limit_frac: float = 0.0
 
 
 Apply = Callable[[RunSetup, float], RunSetup]
@@ -67,6 +69,8 @@ class SweepParam:
     doc: str
     apply: Apply
     harder_when_higher: bool = True
+    # False for a controller option (not a disturbance): the envelope does not rank it.
+    severity: bool = True
 
 
 def _w20(s: RunSetup, v: float) -> RunSetup:
@@ -131,6 +135,15 @@ PARAMS: dict[str, SweepParam] = {
             "angle loop's roll/pitch rate limit (yaw x 200/220, as PX4's defaults)",
             _rate_max,
             harder_when_higher=False,
+        ),
+        SweepParam(
+            "accel_limit_frac",
+            "-",
+            0.0,
+            1.0,
+            "angle MPC's angular-acceleration bound / torque authority (0: none; mpc, hmmpc)",
+            _field("accel_limit_frac"),
+            severity=False,
         ),
         SweepParam("helix_radius_m", "m", 0.0, 100.0, "helix radius", _helix("radius_m")),
         SweepParam("helix_freq_hz", "Hz", 0.0, 2.0, "helix revolutions / s", _helix("freq_hz")),

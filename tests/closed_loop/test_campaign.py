@@ -21,6 +21,7 @@ duration_s = {dur}
 controllers = ["pid", "hinf"]
 seeds = {seeds}
 champion = "hinf"
+pairs = ["pid-hinf"]
 [sweep]
 design = "grid"
 [[sweep.params]]
@@ -71,6 +72,10 @@ def test_campaign_writes_one_row_per_run_and_a_report(tmp_path):
     assert (out / "report.md").exists() and (out / "envelope_mass_scale.png").exists()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["paired"]["vs"]["pid"]["rmse_3d_m"]["n"] == 8
+    by_mass = summary["pairs"]["pid-hinf"]["by"]["mass_scale"]
+    assert [e["level"] for e in by_mass] == [1.0, 1.4]
+    assert all(e["max_att_err_rad"]["n"] == 4 for e in by_mass)
+    assert "## Paired: pid - hinf" in (out / "report.md").read_text()
 
 
 def test_rerun_skips_finished_runs_and_a_torn_line_is_dropped(tmp_path):

@@ -44,6 +44,7 @@ def _write(tmp_path, text):
         ),
         ('[[sweep.params]]\nname = "wind"\nvalues = [1.0]', "sweep.params\\[0\\].name = 'wind'"),
         ("[tolerance]\nrmse_3d_m = 0", r"tolerance.rmse_3d_m = 0: out of range"),
+        ('pairs = ["hmmpc-lqr"]', r"pairs\[0\] = 'hmmpc-lqr': expected 'a-b'"),
     ],
 )
 def test_bad_campaign_files_name_the_key(tmp_path, text, msg):
