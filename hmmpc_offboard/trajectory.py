@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hmmpc_offboard.errors import ConfigError
-from hmmpc_offboard.types import Reference
+from hmmpc_offboard.types import Reference, slot_constructor
 
 __all__ = [
     "MIN_JERK",
@@ -60,6 +60,11 @@ def quintic_eval(c: Sequence[float], t: float) -> tuple[float, float, float]:
 MIN_JERK: tuple[float, ...] = (0.0, 0.0, 0.0, 10.0, -15.0, 6.0)
 
 
+# `Reference(t, pos, vel, acc, yaw, yaw_rate)` without the frozen dataclass's per-field
+# ``object.__setattr__``: `Helix.at` runs every control tick.
+_make_reference = slot_constructor(Reference)
+
+
 def min_jerk_blend(s: float) -> tuple[float, float, float]:
     """The minimum-jerk blend f(s) and its first two derivatives in ``s``, normalised time
     clamped to [0, 1] (held at rest outside). Divide by T and T^2 for a blend lasting T s."""
@@ -81,7 +86,7 @@ class Hover:
 
     def at(self, t: float) -> Reference:
         p, v, a = self._arrays  # type: ignore[attr-defined]
-        return Reference(t_s=t, pos_ned=p, vel_ned=v, acc_ned=a, yaw_rad=self.yaw_rad)
+        return _make_reference(t, p, v, a, self.yaw_rad, 0.0)
 
 
 @dataclass(frozen=True)
@@ -127,7 +132,7 @@ class Helix:
         if self.yaw_from_velocity:
             yaw = math.atan2(ve, vn)
             yaw_rate = w
-        return Reference(t, pos, vel, acc, yaw, yaw_rate)
+        return _make_reference(t, pos, vel, acc, yaw, yaw_rate)
 
 
 def _waypoint_row(row: dict, cols: tuple[str, ...], where: str, max_t_s: float) -> list[float]:

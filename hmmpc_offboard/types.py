@@ -7,9 +7,13 @@ the sample (simulation time or autopilot time, never wall time inside control co
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import Any, TypeVar
 
 import numpy as np
+
+_T = TypeVar("_T")
 
 __all__ = [
     "AttitudeSetpoint",
@@ -18,6 +22,7 @@ __all__ = [
     "SolveInfo",
     "TorqueCommand",
     "VehicleState",
+    "slot_constructor",
 ]
 
 
@@ -88,3 +93,75 @@ class SolveInfo:
     iterations: int = 0
     solve_time_s: float = 0.0
     fallback: bool = False
+
+
+def slot_constructor(cls: type[_T]) -> Callable[..., _T]:
+    """A positional constructor for one of the frozen slotted value types above that sets
+    every field through its slot descriptor: the same object as ``cls(*args)`` with all
+    fields given, for a third of the cost (a frozen dataclass's ``__init__`` pays
+    ``object.__setattr__`` per field, ~0.3 us each). For per-tick loops (the simulator's
+    state, a trajectory's reference); no defaults, no conversion, no ``__post_init__``
+    (refused if the class has one)."""
+    names = tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+    if getattr(cls, "__slots__", None) != names or hasattr(cls, "__post_init__"):
+        raise TypeError(f"{cls.__name__}: not a plain frozen slotted dataclass")
+    setters = tuple(getattr(cls, n).__set__ for n in names)
+    new = object.__new__
+    if len(names) == 2:
+        s0, s1 = setters
+
+        def make2(a: Any, b: Any) -> _T:
+            obj = new(cls)
+            s0(obj, a)
+            s1(obj, b)
+            return obj
+
+        return make2
+    if len(names) == 3:
+        s0, s1, s2 = setters
+
+        def make3(a: Any, b: Any, c: Any) -> _T:
+            obj = new(cls)
+            s0(obj, a)
+            s1(obj, b)
+            s2(obj, c)
+            return obj
+
+        return make3
+    if len(names) == 5:
+        s0, s1, s2, s3, s4 = setters
+
+        def make5(a: Any, b: Any, c: Any, d: Any, e: Any) -> _T:
+            obj = new(cls)
+            s0(obj, a)
+            s1(obj, b)
+            s2(obj, c)
+            s3(obj, d)
+            s4(obj, e)
+            return obj
+
+        return make5
+    if len(names) == 6:
+        s0, s1, s2, s3, s4, s5 = setters
+
+        def make6(a: Any, b: Any, c: Any, d: Any, e: Any, f: Any) -> _T:
+            obj = new(cls)
+            s0(obj, a)
+            s1(obj, b)
+            s2(obj, c)
+            s3(obj, d)
+            s4(obj, e)
+            s5(obj, f)
+            return obj
+
+        return make6
+
+    def make(*args: Any) -> _T:
+        if len(args) != len(setters):
+            raise TypeError(f"{cls.__name__}: {len(setters)} fields, {len(args)} given")
+        obj = new(cls)
+        for setter, value in zip(setters, args, strict=True):
+            setter(obj, value)
+        return obj
+
+    return make

@@ -31,6 +31,8 @@ the in-process simulator near 12x real time at 1 kHz.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 from numba import njit
@@ -446,6 +448,19 @@ class Quadrotor:
             int(n_steps),
         )
         return self._cmd
+
+    def wrench_stepper(self) -> Callable[..., None]:
+        """`step_wrench` as one compiled call on Python floats, bound to the current state
+        buffer: ``stepper(thrust_n, tau_x, tau_y, tau_z, wind_n, wind_e, wind_d, f_n, f_e,
+        f_d, tau_ext_x, tau_ext_y, tau_ext_z, dt_s, n_steps)`` (floats, ``n_steps`` an int).
+
+        For a loop that already holds its inputs as floats: it skips `step_wrench`'s argument
+        conversion (~3 us a call). Same kernel, same arithmetic. Invalid after `reset`
+        (which replaces the state buffer)."""
+        mixer = self.mixer
+        return partial(
+            _mix_integrate, self.x, self.p, mixer.inverse, mixer.w2_min, mixer.w2_max, self._cmd
+        )
 
     def accel_ned(self, wind_ned: np.ndarray | None = None) -> np.ndarray:
         """True kinematic acceleration (m/s^2, NED; 0 at rest, gravity not included)."""

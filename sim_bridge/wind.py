@@ -98,7 +98,8 @@ class WindModel(Protocol):
     ``wind_ned`` is called with non-decreasing ``t_s`` at the plant rate (250 Hz-1 kHz). It
     returns the air velocity in NED (m/s) as a length-3 array that the caller must not
     modify (layers here return read-only arrays and may hand back the same object while
-    the value is held).
+    the value is held; a read-only array once returned never changes, so callers may
+    reuse what they derived from it while they get the same object back).
     """
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -836,9 +837,14 @@ class WindSum:
         self.layers: dict[str, WindModel] = named
         self._list = tuple(named.values())
         self._zero = _frozen(np.zeros(3))
+        # The layer outputs the cached sum was made of and the sum; reused while every layer
+        # hands back the same (identical object) read-only array.
+        self._parts: list[np.ndarray] = []
+        self._sum = self._zero
 
     def reset(self, rng: np.random.Generator) -> None:
         """Reset every layer with its own child generator derived from ``rng``."""
+        self._parts = []
         bitgen = rng.bit_generator
         seed_seq = getattr(bitgen, "seed_seq", None)
         if isinstance(seed_seq, np.random.SeedSequence):
@@ -858,9 +864,29 @@ class WindSum:
         layers = self._list
         if not layers:
             return self._zero
-        acc = layers[0].wind_ned(t_s, pos_ned, vel_ned)
-        for layer in layers[1:]:
-            acc = acc + layer.wind_ned(t_s, pos_ned, vel_ned)
+        if len(layers) == 1:
+            return layers[0].wind_ned(t_s, pos_ned, vel_ned)
+        parts = [layer.wind_ned(t_s, pos_ned, vel_ned) for layer in layers]
+        # Layers hold their value between samples (Dryden at its dt, a gust outside its
+        # window) and return the same read-only array meanwhile: then so does the sum. A
+        # writeable part may change in place, so its sum is never reused.
+        old = self._parts
+        if old:
+            for a, b in zip(parts, old, strict=True):
+                if a is not b:
+                    break
+            else:
+                return self._sum
+        acc = parts[0]
+        reuse = not acc.flags.writeable
+        for part in parts[1:]:
+            acc = acc + part
+            reuse = reuse and not part.flags.writeable
+        if not reuse:
+            self._parts = []
+            return acc
+        self._parts = parts
+        self._sum = _frozen(acc)
         return acc
 
 

@@ -52,8 +52,17 @@ def _sum_sq(a: np.ndarray) -> float:
     # The guards below run on every tick. On 3- and 4-vectors ``a @ a`` costs ~1.5 us of
     # numpy dispatch; tolist + float arithmetic ~0.2 us. Same left-to-right sum as BLAS's
     # ddot at these lengths, though only the finiteness / size of the result matters here.
+    # The unrolled 3- and 4-term sums are the loop's sum exactly: 0.0 + v * v == v * v
+    # (a square is +0, positive, inf or nan).
+    vals = a.tolist()
+    if len(vals) == 3:
+        x, y, z = vals
+        return x * x + y * y + z * z
+    if len(vals) == 4:
+        w, x, y, z = vals
+        return w * w + x * x + y * y + z * z
     s = 0.0
-    for v in a.tolist():
+    for v in vals:
         s += v * v
     return s
 
@@ -236,6 +245,12 @@ class Cascade:
                 self.torque = self._guard(out_t, self.torque, self._safe_torque)
         assert self.torque is not None
         return self.torque
+
+    @property
+    def reporting_loops(self) -> tuple[tuple[str, Any], ...]:
+        """(name, loop) of every loop with a ``last_info``, in `solve_infos` order: a
+        recorder can read ``loop.last_info`` itself instead of building the dict per tick."""
+        return self._reporting
 
     def solve_infos(self) -> dict[str, SolveInfo]:
         """The latest `SolveInfo` of every loop that reports one (MPC loops do)."""

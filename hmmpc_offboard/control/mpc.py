@@ -826,6 +826,13 @@ class IncrementalMPC:
         self._neg_inv_P = qp.neg_inv_2H
         self._az = np.zeros(qp.n_con)
         self._zu = np.zeros(nz)
+        self._az_ok = np.zeros(qp.n_con, bool)
+        # The shortcut's first input and its clip on Python floats (m is 3 or 4): the same
+        # IEEE operations as the array expressions in `_clip_output`, without ~8 ufunc calls.
+        self._s_l = np.broadcast_to(np.asarray(self._s, float), (m,)).tolist()
+        self._umin_l = np.broadcast_to(np.asarray(self._umin, float), (m,)).tolist()
+        self._umax_l = np.broadcast_to(np.asarray(self._umax, float), (m,)).tolist()
+        self._dumax_l = np.broadcast_to(np.asarray(self._dumax, float), (m,)).tolist()
         self._warm = spec.warm_start
         self._have_ws = False
         # Slices of the step-data vector v = [x0, u_prev, r, u_ref, w].
@@ -1088,10 +1095,16 @@ class IncrementalMPC:
 
     def _unconstrained_step(self, up: np.ndarray) -> tuple[np.ndarray, SolveInfo] | None:
         """The unconstrained optimum when it keeps every constraint row, else None."""
-        zu, az = self._zu, self._az
+        zu, az, ok = self._zu, self._az, self._az_ok
         np.dot(self._neg_inv_P, self._q_g, out=zu)
         np.dot(self._A_du, zu, out=az)
-        if not ((az >= self._l).all() and (az <= self._u).all()):
+        # ``(az >= l).all() and (az <= u).all()`` (NaN fails both) with count_nonzero:
+        # ndarray.all's Python wrapper costs ~1 us a call on these short rows.
+        n_con = az.shape[0]
+        if not (
+            np.count_nonzero(np.greater_equal(az, self._l, out=ok)) == n_con
+            and np.count_nonzero(np.less_equal(az, self._u, out=ok)) == n_con
+        ):
             return None
         z = self._z
         z[: self._nz] = zu
@@ -1100,9 +1113,24 @@ class IncrementalMPC:
         self._y.fill(0.0)
         self._have_ws = True
         self._last_ok = True
-        u0 = up + self._s * zu[: self._m]
-        self._clip_output(u0, up)
-        return u0, _UNCONSTRAINED
+        # u0 = up + s * zu[:m], then `_clip_output`, element by element on floats (max/min
+        # pass NaN through as np.maximum/np.minimum do).
+        m = self._m
+        up_l = up.tolist()
+        zu_l = zu[:m].tolist()
+        s_l, lo_l, hi_l = self._s_l, self._umin_l, self._umax_l
+        if self._has_du:
+            du_l = self._dumax_l
+            out = [
+                min(
+                    max(up_l[i] + s_l[i] * zu_l[i], max(lo_l[i], up_l[i] - du_l[i])),
+                    min(hi_l[i], up_l[i] + du_l[i]),
+                )
+                for i in range(m)
+            ]
+        else:
+            out = [min(max(up_l[i] + s_l[i] * zu_l[i], lo_l[i]), hi_l[i]) for i in range(m)]
+        return np.array(out), _UNCONSTRAINED
 
     def _clip_output(self, u0: np.ndarray, up: np.ndarray) -> None:
         """Clip ``u0`` in place into the input bounds and the increment bound about ``up``."""

@@ -26,6 +26,7 @@ from hmmpc_offboard.types import (
     Reference,
     TorqueCommand,
     VehicleState,
+    slot_constructor,
 )
 
 __all__ = [
@@ -37,6 +38,13 @@ __all__ = [
     "RatePIDGains",
     "attitude_from_thrust_vector",
 ]
+
+
+# The loops' outputs built without the frozen dataclasses' per-field ``object.__setattr__``
+# (`slot_constructor`): positional, every field given. They run every control tick.
+_make_att_sp = slot_constructor(AttitudeSetpoint)
+_make_rate_sp = slot_constructor(RateSetpoint)
+_make_torque = slot_constructor(TorqueCommand)
 
 
 def _clip(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
@@ -152,9 +160,7 @@ class PositionPID:
             self._int = _clip(
                 self._int + self._kiv * err * dt, -g.int_acc_max_m_s2, g.int_acc_max_m_s2
             )
-        return AttitudeSetpoint(
-            q_ned_frd=q_sp, thrust_n=thrust, yaw_rate_ff_rad_s=ref.yaw_rate_rad_s
-        )
+        return _make_att_sp(q_sp, thrust, ref.yaw_rate_rad_s)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -190,7 +196,7 @@ class AttitudeP:
             min(max(kq * ey, -mq), mq),
             min(max(ky * ez + sp.yaw_rate_ff_rad_s, -my), my),
         ]
-        return RateSetpoint(omega_frd=np.array(rate), thrust_n=sp.thrust_n)
+        return _make_rate_sp(np.array(rate), sp.thrust_n)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -262,4 +268,4 @@ class RatePID:
             out[i] = min(max(u, -1.0), 1.0) * tmax[i]
         self._omega_last = omega
         self._t_last = t
-        return TorqueCommand(tau_frd=np.array(out), thrust_n=sp.thrust_n)
+        return _make_torque(np.array(out), sp.thrust_n)

@@ -21,9 +21,19 @@ from hmmpc_common.configschema import param
 from hmmpc_offboard.control.hinf import lqr
 from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 from hmmpc_offboard.model import NominalModel, rate_model, zoh
-from hmmpc_offboard.types import RateSetpoint, SolveInfo, TorqueCommand, VehicleState
+from hmmpc_offboard.types import (
+    RateSetpoint,
+    SolveInfo,
+    TorqueCommand,
+    VehicleState,
+    slot_constructor,
+)
 
 __all__ = ["RateMPC", "RateMPCConfig"]
+
+# `TorqueCommand(tau, thrust)` without the frozen dataclass's per-field ``object.__setattr__``
+# (`update` runs every control tick).
+_make_torque = slot_constructor(TorqueCommand)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -131,7 +141,6 @@ class RateMPC:
         lag = self._lag
         u_l = u.tolist()
         self._tau_act = [lag * tau_act[i] + (1.0 - lag) * u_l[i] for i in range(3)]
-        return TorqueCommand(
-            tau_frd=np.array([u_l[0] + gyro[0], u_l[1] + gyro[1], u_l[2] + gyro[2]]),
-            thrust_n=sp.thrust_n,
+        return _make_torque(
+            np.array([u_l[0] + gyro[0], u_l[1] + gyro[1], u_l[2] + gyro[2]]), sp.thrust_n
         )

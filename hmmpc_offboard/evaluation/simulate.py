@@ -12,17 +12,26 @@ an ESC), both whole control ticks.
 
 from __future__ import annotations
 
+import bisect
 import csv
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from hmmpc_common.vehicle import VehicleParams
-from hmmpc_offboard.types import Reference, TorqueCommand, VehicleState
+from hmmpc_offboard.control.cascade import Cascade
+from hmmpc_offboard.types import (
+    Reference,
+    SolveInfo,
+    TorqueCommand,
+    VehicleState,
+    slot_constructor,
+)
 from sim_bridge.dynamics import N_STATE, OMEGA, POS, QUAT, ROTOR, VEL, Quadrotor
 from sim_bridge.jit import precompile
 
@@ -50,17 +59,43 @@ class Disturbance(Protocol):
 @dataclass(frozen=True)
 class TorquePulses:
     """Rectangular body-torque (and optional force) pulses: ``(t_start_s, duration_s,
-    tau_frd_nm, force_ned_n)`` each."""
+    tau_frd_nm, force_ned_n)`` each.
+
+    `wrench` returns read-only arrays that are reused while the set of active pulses does
+    not change (the simulator calls it every control tick; the set changes only at pulse
+    edges): the arrays of one interval between edges are computed once, with the same sums
+    in the same order as summing the active pulses afresh."""
 
     pulses: tuple[tuple[float, float, tuple[float, float, float], tuple[float, float, float]], ...]
 
-    def wrench(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+    def __post_init__(self) -> None:
+        edges = sorted({e for t0, dur, _tq, _fo in self.pulses for e in (t0, t0 + dur)})
+        # The interval [lo, hi) between neighbouring edges that `wrench` last served, and
+        # its (force, torque): inside it no pulse condition ``t0 <= t < t0 + dur`` changes.
+        object.__setattr__(self, "_edges", tuple(edges))
+        object.__setattr__(self, "_held", (math.inf, -math.inf, None, None))
+
+    def _sum_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         f = np.zeros(3)
         tau = np.zeros(3)
         for t0, dur, tq, fo in self.pulses:
             if t0 <= t < t0 + dur:
                 tau += tq
                 f += fo
+        f.flags.writeable = False
+        tau.flags.writeable = False
+        return f, tau
+
+    def wrench(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi, f, tau = self._held  # type: ignore[attr-defined]
+        if lo <= t < hi:
+            return f, tau
+        f, tau = self._sum_at(t)
+        edges = self._edges  # type: ignore[attr-defined]
+        i = bisect.bisect_right(edges, t)
+        lo = edges[i - 1] if i > 0 else -math.inf
+        hi = edges[i] if i < len(edges) else math.inf
+        object.__setattr__(self, "_held", (lo, hi, f, tau))
         return f, tau
 
 
@@ -243,37 +278,43 @@ def _start_plant(
     return plant
 
 
+# Layout of `_Tape.rows`: what the loop records per tick besides the state, in one row.
+_R_REF, _R_YAW, _R_THRUST, _R_TAU, _R_WIND, _R_QSP, _R_WSP = (
+    slice(0, 3),
+    3,
+    4,
+    slice(5, 8),
+    slice(8, 11),
+    slice(11, 15),
+    slice(15, 18),
+)
+_N_ROW = 18
+
+
 @dataclass
 class _Tape:
-    """Recording buffers, one row per control tick; solver logs appear as loops report."""
+    """Recording buffers, one row per control tick; solver logs appear as loops report.
+
+    ``x`` holds the true state, ``rows`` everything else (`_R_*` columns), so a tick records
+    with two row assignments; `result` splits ``rows`` into contiguous arrays."""
 
     x: np.ndarray
-    ref: np.ndarray
-    tau: np.ndarray
-    wind: np.ndarray
-    qsp: np.ndarray
-    wsp: np.ndarray
-    ref_yaw: np.ndarray
-    thrust: np.ndarray
+    rows: np.ndarray
     solve_t: dict[str, np.ndarray] = field(default_factory=dict)
     solve_ok: dict[str, np.ndarray] = field(default_factory=dict)
     active: np.ndarray | None = None
 
     @classmethod
     def zeros(cls, n: int) -> _Tape:
-        return cls(
-            x=np.zeros((n, N_STATE)),
-            ref=np.zeros((n, 3)),
-            tau=np.zeros((n, 3)),
-            wind=np.zeros((n, 3)),
-            qsp=np.zeros((n, 4)),
-            wsp=np.zeros((n, 3)),
-            ref_yaw=np.zeros(n),
-            thrust=np.zeros(n),
-        )
+        return cls(x=np.zeros((n, N_STATE)), rows=np.zeros((n, _N_ROW)))
 
     def result(self, control_dt_s: float, wall_time_s: float) -> SimResult:
         n = len(self.x)
+        r = self.rows
+
+        def col(c: slice | int) -> np.ndarray:
+            return np.ascontiguousarray(r[:, c])
+
         return SimResult(
             t_s=np.arange(n) * control_dt_s,
             pos_ned=self.x[:, POS],
@@ -281,18 +322,27 @@ class _Tape:
             q_ned_frd=self.x[:, QUAT],
             omega_frd=self.x[:, OMEGA],
             rotor_speed_rad_s=self.x[:, ROTOR],
-            ref_pos_ned=self.ref,
-            ref_yaw_rad=self.ref_yaw,
-            thrust_cmd_n=self.thrust,
-            tau_cmd_nm=self.tau,
-            wind_ned=self.wind,
-            q_sp_ned_frd=self.qsp,
-            omega_sp_frd=self.wsp,
+            ref_pos_ned=col(_R_REF),
+            ref_yaw_rad=col(_R_YAW),
+            thrust_cmd_n=col(_R_THRUST),
+            tau_cmd_nm=col(_R_TAU),
+            wind_ned=col(_R_WIND),
+            q_sp_ned_frd=col(_R_QSP),
+            omega_sp_frd=col(_R_WSP),
             solve_time_s=self.solve_t,
             solve_ok=self.solve_ok,
             angle_constraint_active=self.active,
             wall_time_s=wall_time_s,
         )
+
+
+def _solve_columns(controller: Controller) -> tuple[tuple[str, Any], ...] | None:
+    """The (name, loop) pairs whose ``last_info`` `Cascade.solve_infos` would report, when
+    the loop may read them directly (a `Cascade` that does not override `solve_infos`);
+    None: call ``solve_infos()`` every tick."""
+    if isinstance(controller, Cascade) and type(controller).solve_infos is Cascade.solve_infos:
+        return controller.reporting_loops
+    return None
 
 
 def _fly_ticks(
@@ -314,28 +364,38 @@ def _fly_ticks(
     controller, samples the wind (held over the tick), then steps the plant ``n_sub`` times.
 
     At 100x real time a tick has 40 us for everything, so the loop resolves attribute and
-    method lookups once, keeps per-tick work to what changes, and hands the mixer and the
-    RK4 steps to one compiled call (`Quadrotor.step_wrench`)."""
+    method lookups once, keeps per-tick work to what changes (the wind and the disturbance
+    are converted to floats only when their read-only arrays change), records a tick with
+    two row assignments, and hands the mixer and the RK4 steps to one compiled call on
+    floats (`Quadrotor.wrench_stepper`, the arithmetic of `Quadrotor.step_wrench`)."""
     n = len(tape.x)
-    zero3 = np.zeros(3)
-    wind_now = zero3
-    f_ext, tau_ext = zero3, zero3
     x = plant.x
-    xrec, ref_yaw, thrust = tape.x, tape.ref_yaw, tape.thrust
-    rec_ref, rec_tau, rec_wind = tape.ref, tape.tau, tape.wind
-    rec_qsp, rec_wsp = tape.qsp, tape.wsp
+    xrec, rows = tape.x, tape.rows
     solve_t, solve_ok = tape.solve_t, tape.solve_ok
-    update, ref_at, step = controller.update, reference.at, plant.step_wrench
+    update, ref_at = controller.update, reference.at
+    step = plant.wrench_stepper()
+    make_state = slot_constructor(VehicleState)
     wind_at = None if wind is None else wind.wind_ned
     wrench = None if disturbance is None else disturbance.wrench
     has_sp = hasattr(controller, "attitude_sp") and hasattr(controller, "rate_sp")
-    infos = getattr(controller, "solve_infos", None)
+    loops = _solve_columns(controller)
+    infos = None if loops is not None else getattr(controller, "solve_infos", None)
+    # Per reporting loop: [name, loop, time column, ok column] (columns made on first report,
+    # so `SimResult.solve_time_s` keeps the order in which loops first reported).
+    slots = [[name, loop, None, None] for name, loop in (loops or ())]
     angle_loop = getattr(controller, "attitude", None)
     active = None
     if hasattr(angle_loop, "constraint_active"):
         active = tape.active = np.zeros(n, bool)
     sensor_fifo: deque[np.ndarray] = deque()
     cmd_fifo: deque[TorqueCommand] = deque()
+    zero3 = [0.0, 0.0, 0.0]
+    q_none, w_none = [0.0, 0.0, 0.0, 0.0], zero3
+    wind_l, ext_l = zero3, zero3 + zero3
+    wind_arr: np.ndarray | None = None  # the array wind_l came from (read-only ones only)
+    ext_arrs: tuple[np.ndarray, np.ndarray] | None = None
+    info_cls = SolveInfo
+    plant_dt_s, n_sub = float(plant_dt_s), int(n_sub)  # the kernel's float64 / int64 args
     for k in range(n):
         t = k * control_dt_s
         xs = x.copy()  # one copy; the state's fields are views into it
@@ -346,9 +406,8 @@ def _fly_ticks(
                 sensor_fifo.appendleft(sensor_fifo[0])
             xs = sensor_fifo.popleft()
         pos, vel = xs[0:3], xs[3:6]
-        state = VehicleState(t, pos, vel, xs[6:10], xs[10:13])
         ref = ref_at(t)
-        cmd = update(state, ref, t)
+        cmd = update(make_state(t, pos, vel, xs[6:10], xs[10:13]), ref, t)
         if active is not None:
             active[k] = angle_loop.constraint_active  # type: ignore[union-attr]
         if actuator_delay_ticks:
@@ -357,23 +416,41 @@ def _fly_ticks(
                 cmd_fifo.appendleft(cmd_fifo[0])
             cmd = cmd_fifo.popleft()
         if wind_at is not None:
-            wind_now = wind_at(t, pos, vel)
+            w = wind_at(t, pos, vel)
+            # A read-only array is never changed in place (`WindModel`): same object,
+            # same floats.
+            if w is not wind_arr:
+                wind_l = _floats(w)
+                wind_arr = None if w.flags.writeable else w
         if wrench is not None:
-            f_ext, tau_ext = wrench(t)
+            fe = wrench(t)
+            if ext_arrs is None or fe[0] is not ext_arrs[0] or fe[1] is not ext_arrs[1]:
+                ext_l = _floats(fe[0]) + _floats(fe[1])
+                ro = not (fe[0].flags.writeable or fe[1].flags.writeable)
+                ext_arrs = (fe[0], fe[1]) if ro else None
 
-        rec_ref[k] = ref.pos_ned
-        ref_yaw[k] = ref.yaw_rad
-        thrust[k] = cmd.thrust_n
-        rec_tau[k] = cmd.tau_frd
-        rec_wind[k] = wind_now
+        thrust_n = float(cmd.thrust_n)
+        tau_l = _floats(cmd.tau_frd)
+        q_l, w_l = q_none, w_none
         if has_sp:
             att_sp = controller.attitude_sp  # type: ignore[attr-defined]
             if att_sp is not None:
-                rec_qsp[k] = att_sp.q_ned_frd
+                q_l = att_sp.q_ned_frd.tolist()
             rate_sp = controller.rate_sp  # type: ignore[attr-defined]
             if rate_sp is not None:
-                rec_wsp[k] = rate_sp.omega_frd
-        if infos is not None:
+                w_l = rate_sp.omega_frd.tolist()
+        rows[k] = [*ref.pos_ned.tolist(), ref.yaw_rad, thrust_n, *tau_l, *wind_l, *q_l, *w_l]
+        if loops is not None:
+            for slot in slots:
+                info = slot[1].last_info
+                if isinstance(info, info_cls):
+                    col = slot[2]
+                    if col is None:
+                        col = slot[2] = solve_t[slot[0]] = np.zeros(n)
+                        slot[3] = solve_ok[slot[0]] = np.ones(n, bool)
+                    col[k] = info.solve_time_s
+                    slot[3][k] = info.ok
+        elif infos is not None:
             for name, info in infos().items():
                 col = solve_t.get(name)
                 if col is None:
@@ -382,6 +459,17 @@ def _fly_ticks(
                 col[k] = info.solve_time_s
                 solve_ok[name][k] = info.ok
 
-        step(cmd.thrust_n, cmd.tau_frd, plant_dt_s, n_sub, wind_now, f_ext, tau_ext)
+        step(thrust_n, *tau_l, *wind_l, *ext_l, plant_dt_s, n_sub)
         if progress is not None and k % 250 == 0:
             progress(t)
+
+
+def _floats(a: np.ndarray) -> list[float]:
+    """A vector as Python float64 values (what the compiled plant takes), whatever its
+    dtype; ``tolist`` alone on a float64 array."""
+    if a.dtype != _F64:
+        a = np.asarray(a, dtype=_F64)
+    return a.tolist()  # type: ignore[no-any-return]
+
+
+_F64 = np.dtype(np.float64)

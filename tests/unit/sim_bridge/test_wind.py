@@ -469,3 +469,32 @@ def test_load_wind_error_names_file(tmp_path):
     bad.write_text("[dryden]\nw20_m_s = 5.0\ndt_s = 0.0\n")
     with pytest.raises(ConfigError, match=r"bad\.toml.*dryden\.dt_s"):
         load_wind(bad)
+
+
+def test_wind_sum_reuses_its_sum_only_while_every_layer_holds():
+    # Dryden held between its 10 ms samples, gusts inside / outside their windows: the
+    # returned sum equals adding the layers afresh bit for bit, and it is the same
+    # (read-only) object exactly while no layer changed.
+    wind = build_wind(
+        {
+            "dryden": {"w20_m_s": 3.0, "altitude_m": 10.0, "airspeed_m_s": 2.0, "dt_s": 0.01},
+            "gusts": [
+                {"t_start_s": 0.1, "peak_m_s": 2.0, "direction_ned": [1, 0, 0], "rise_time_s": 0.1}
+            ],
+        }
+    )
+    wind.reset(np.random.default_rng(3))
+    layers = list(wind.layers.values())
+    pos, vel = np.array([0.0, 0.0, -10.0]), np.zeros(3)
+    prev = None
+    prev_parts = None
+    for k in range(150):
+        t = k * 0.004
+        out = wind.wind_ned(t, pos, vel)
+        parts = [layer.wind_ned(t, pos, vel) for layer in layers]  # held: same objects
+        expect = parts[0] + parts[1]
+        assert out.tobytes() == expect.tobytes(), t
+        assert not out.flags.writeable
+        if prev_parts is not None and all(a is b for a, b in zip(parts, prev_parts, strict=True)):
+            assert out is prev
+        prev, prev_parts = out, parts

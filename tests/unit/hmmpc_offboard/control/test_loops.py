@@ -139,3 +139,46 @@ def test_every_controller_tracks_the_helix(name, paper_params, model):
     ctrl = build_controller(name, model)
     res = simulate(ctrl, paper_params, Helix(), duration_s=10.0, rng=np.random.default_rng(1))
     assert np.all(res.position_rmse_m() < 0.1), res.position_rmse_m()
+
+
+def _summed_afresh(pulses: TorquePulses, t: float) -> tuple[np.ndarray, np.ndarray]:
+    f, tau = np.zeros(3), np.zeros(3)
+    for t0, dur, tq, fo in pulses.pulses:
+        if t0 <= t < t0 + dur:
+            tau += tq
+            f += fo
+    return f, tau
+
+
+def test_torque_pulses_reuse_equals_summing_afresh():
+    # Overlapping pulses, edges on and off the query grid: the cached interval arrays are
+    # bit for bit the sums the old per-call loop made, and read-only.
+    pulses = TorquePulses(
+        (
+            (0.1, 0.3, (0.1, -0.2, 0.3), (1.0, 0.0, -0.5)),
+            (0.3, 0.25, (-0.05, 0.07, -0.0), (0.0, 2.0, 0.0)),
+            (0.9, 0.004, (0.2, 0.2, 0.2), (0.0, 0.0, 0.0)),
+        )
+    )
+    times = [k * 0.004 for k in range(300)] + [0.1, 0.4, 0.3, 0.55, 0.9, 0.904, 0.0, 1e9]
+    for t in times:
+        f, tau = pulses.wrench(t)
+        f_ref, tau_ref = _summed_afresh(pulses, t)
+        assert f.tobytes() == f_ref.tobytes() and tau.tobytes() == tau_ref.tobytes(), t
+        assert not f.flags.writeable and not tau.flags.writeable
+
+
+def test_slot_constructor_builds_the_same_frozen_value():
+    from hmmpc_offboard.types import Reference, SolveInfo, TorqueCommand, slot_constructor
+
+    p, v = np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.2, 0.3])
+    ref = slot_constructor(Reference)(0.5, p, v, v, 0.2, 0.1)
+    assert ref == Reference(0.5, p, v, v, 0.2, 0.1) or ref.pos_ned is p
+    assert (ref.t_s, ref.yaw_rad, ref.yaw_rate_rad_s, ref.acc_ned is v) == (0.5, 0.2, 0.1, True)
+    cmd = slot_constructor(TorqueCommand)(v, 4.0)
+    assert type(cmd) is TorqueCommand and cmd.tau_frd is v and cmd.thrust_n == 4.0
+    with pytest.raises(AttributeError):
+        cmd.thrust_n = 1.0  # type: ignore[misc]
+    assert slot_constructor(SolveInfo)("solved", True, 3, 1e-5, False) == SolveInfo(
+        "solved", True, 3, 1e-5, False
+    )
