@@ -4,8 +4,8 @@ Owns the orchestration, `run_comparison`: argument checks, the (controller, seed
 (`montecarlo`), the per-controller statistics and the paired comparison of a champion
 against every other controller (`stats`), the common-random-numbers check, the summary and,
 with an output folder, the report (`report`: ``metrics.json``, ``table.md``, plots, one
-seed's CSV per controller). The scenario file is `scenario_config`, what it builds
-`scenario_build`.
+seed's CSV per controller) and ``runs.parquet``, the runs as a campaign's rows. The
+scenario file is `scenario_config`, what it builds `scenario_build`.
 
 Common random numbers: seed s gives every controller the same wind sample path bit for bit
 (checked: ``crn.ok`` in metrics.json compares SHA-256 digests of the recorded wind), so
@@ -21,6 +21,7 @@ Conventions: NED/FRD, SI units, simulated time in seconds; plots use ENU.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -31,7 +32,7 @@ from hmmpc_common.vehicle import VehicleParams, load_vehicle
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.evaluation.engines import Engine, LocalEngine
 from hmmpc_offboard.evaluation.metrics import merge_events
-from hmmpc_offboard.evaluation.montecarlo import RunOutput, make_tasks, run_tasks
+from hmmpc_offboard.evaluation.montecarlo import RunOutput, RunTask, make_tasks, run_tasks
 from hmmpc_offboard.evaluation.report import PAPER, json_safe, write_report
 from hmmpc_offboard.evaluation.scenario_build import scenario_events
 from hmmpc_offboard.evaluation.scenario_config import ScenarioConfig, load_scenario
@@ -208,4 +209,36 @@ def run_comparison(
     if out is not None:
         title = f"{cfg.name}/{v} seed {seed_list[0]}"
         write_report(summary, runs, out, csv=csv, plots=plots, title=title)
+        _write_table(cfg, tasks, runs, summary, out)
     return summary
+
+
+def _write_table(
+    cfg: ScenarioConfig,
+    tasks: Sequence[RunTask],
+    runs: Mapping[tuple[str, int], RunOutput],
+    summary: dict[str, Any],
+    out: Path,
+) -> None:
+    """``runs.parquet``: the comparison's runs as a campaign's rows (one table format for
+    both, so a comparison opens in the same notebook as a campaign)."""
+    from hmmpc_offboard.evaluation.campaign import TABLE, CampaignRun, make_row, write_parquet
+    from hmmpc_offboard.evaluation.campaign_config import CampaignConfig
+
+    camp = CampaignConfig(
+        name=f"compare-{cfg.name}",
+        scenario=cfg.source or cfg.name,
+        controllers=tuple(summary["controllers"]),
+        seeds=len(summary["seeds"]),
+    )
+    rows = [
+        make_row(
+            camp, CampaignRun(t, dict(t.point)), runs[(t.controller, t.seed)], summary["engine"]
+        )
+        for t in tasks
+    ]
+    write_parquet(rows, out / TABLE)
+    summary["files"].append(TABLE)
+    (out / "metrics.json").write_text(
+        json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n"
+    )

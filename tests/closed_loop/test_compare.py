@@ -71,6 +71,22 @@ def test_writes_metrics_table_plots_and_csv(short_run):
     assert set(data["files"]) <= {p.name for p in out.iterdir()}
 
 
+def test_runs_table_has_a_row_per_run_agreeing_with_metrics_json(short_run):
+    import pyarrow.parquet as pq
+
+    out, _ = short_run
+    data = json.loads((out / "metrics.json").read_text())
+    assert "runs.parquet" in data["files"]
+    rows = pq.read_table(out / "runs.parquet").to_pylist()
+    assert sorted((r["controller"], r["seed"]) for r in rows) == sorted(
+        (c, s) for c in PAIR for s in (1, 2)
+    )
+    for r in rows:
+        m = data["results"][r["controller"]]["per_seed"][str(r["seed"])]
+        assert r["rmse_3d_m"] == m["position"]["rmse_3d_m"]
+        assert r["p_mass_scale"] == 1.0 and r["outcome"] == "ok"
+
+
 def test_common_random_numbers_same_wind_for_every_controller(short_run):
     out, summary = short_run
     digests = summary["crn"]["wind_sha256"]
