@@ -112,6 +112,7 @@ def warm_up(cfg: ScenarioConfig, nominal: VehicleParams, controllers: Sequence[s
 def run_task(task: RunTask) -> RunOutput:
     """Fly one (controller, seed) and score it; runs in a worker process."""
     # Imported here so a worker builds controllers from the same factory as the parent.
+    from hmmpc_offboard.control.attitude import AngleLoopConfig
     from hmmpc_offboard.control.factory import build_controller
     from hmmpc_offboard.evaluation.simulate import simulate
     from hmmpc_offboard.model import NominalModel
@@ -120,9 +121,11 @@ def run_task(task: RunTask) -> RunOutput:
     cfg = setup.cfg
     start = cfg.start(task.variant)
     plant = task.nominal.scaled(mass=setup.mass_scale, inertia=setup.inertia_scale)
+    angle = None if setup.angle_horizon is None else AngleLoopConfig(horizon=setup.angle_horizon)
     ctrl = build_controller(
         task.controller,
         NominalModel.from_params(task.nominal),
+        angle=angle,
         rate_max_rad_s=setup.rate_max_rad_s,
         accel_limit_frac=setup.accel_limit_frac,
     )

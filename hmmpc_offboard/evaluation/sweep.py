@@ -55,6 +55,7 @@ class RunSetup:
     actuator_delay_s: float = 0.0
     rate_max_rad_s: tuple[float, float, float] | None = None
     accel_limit_frac: float = 0.0
+    angle_horizon: int | None = None
 
 
 Apply = Callable[[RunSetup, float], RunSetup]
@@ -143,6 +144,15 @@ PARAMS: dict[str, SweepParam] = {
             1.0,
             "angle MPC's angular-acceleration bound / torque authority (0: none; mpc, hmmpc)",
             _field("accel_limit_frac"),
+            severity=False,
+        ),
+        SweepParam(
+            "angle_horizon",
+            "steps",
+            1.0,
+            200.0,
+            "angle MPC horizon in 250 Hz steps (default 10 = 40 ms; mpc, hmmpc), rounded",
+            lambda s, v: dataclasses.replace(s, angle_horizon=round(v)),
             severity=False,
         ),
         SweepParam("helix_radius_m", "m", 0.0, 100.0, "helix radius", _helix("radius_m")),

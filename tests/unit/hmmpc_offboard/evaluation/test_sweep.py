@@ -57,6 +57,8 @@ def test_apply_point_changes_what_it_names_and_nothing_else():
     assert (s.mass_scale, s.inertia_scale) == (1.2, 1.0)
     assert s.actuator_delay_s == 0.02 and s.sensor_delay_s == 0.0
     assert s.rate_max_rad_s == pytest.approx((2.2, 2.2, 2.0))
+    assert apply_point(cfg, {"angle_horizon": 49.6}).angle_horizon == 50
+    assert apply_point(cfg, {"accel_limit_frac": 0.8}).accel_limit_frac == 0.8
     assert apply_point(cfg, {}).cfg == cfg
 
 
