@@ -204,6 +204,14 @@ def _classify(values: Mapping[str, float], camp: CampaignConfig) -> tuple[str, b
     return "ok", inside
 
 
+def _reclassify(row: dict[str, Any], camp: CampaignConfig) -> dict[str, Any]:
+    if row.get("outcome") not in ("ok", "lost"):
+        return row
+    values = {k: (math.nan if row.get(k) is None else float(row[k])) for k, _ in METRIC_COLUMNS}
+    outcome, inside = _classify(values, camp)
+    return {**row, "outcome": outcome, "in_tolerance": inside}
+
+
 def make_row(
     camp: CampaignConfig, run: CampaignRun, out: RunOutput | RunFailure, engine: str
 ) -> dict[str, Any]:
@@ -318,7 +326,10 @@ def run_campaign(
         todo = todo[:max_runs]
     eng = engine or LocalEngine(1)
     by_id = {r.task.run_id: r for r in todo}
-    rows = {k: v for k, v in have.items() if k in ids}
+    # Outcome and tolerance follow the campaign file as it is now (its [outcome] and
+    # [tolerance] may have been edited since those runs): they are recomputed from the
+    # stored metrics, which do not depend on them.
+    rows = {k: _reclassify(v, camp) for k, v in have.items() if k in ids}
     t0 = clock()
     last_snapshot = [t0]
     bar = tqdm(

@@ -1,6 +1,7 @@
 """Campaigns end to end: the table, resuming, a SIGKILL halfway, faults isolated to their
 run, and the Ray engine giving the local engine's numbers."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -90,6 +91,19 @@ def test_rerun_skips_finished_runs_and_a_torn_line_is_dropped(tmp_path):
     assert second["torn_journal_lines"] == 1
     rows, _ = read_journal(out)
     assert len(rows) == 16
+
+
+def test_an_edited_tolerance_reclassifies_finished_runs(tmp_path):
+    out = tmp_path / "out"
+    run_campaign(_camp(tmp_path), out, progress=False, report=False)
+    camp = _camp(tmp_path)
+    strict = dataclasses.replace(
+        camp, tolerance=dataclasses.replace(camp.tolerance, rmse_3d_m=1e-6)
+    )
+    s = run_campaign(strict, out, progress=False)
+    assert s["runs_done_now"] == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert all(v["in_tolerance_rate"] == 0.0 for v in summary["overall"].values())
 
 
 def test_a_changed_scenario_is_not_mixed_with_old_results(tmp_path):
