@@ -69,9 +69,13 @@ def quat_error_rotvec(q: np.ndarray, q_sp: np.ndarray) -> np.ndarray:
 def quat_error_xyz(q: np.ndarray, q_sp: np.ndarray) -> tuple[float, float, float]:
     """`quat_error_rotvec` as three Python floats. Written out in scalars: it runs in every
     attitude-loop tick, whose callers go on in scalars too."""
-    aw, ax, ay, az = _floats(q)
+    if type(q) is np.ndarray and type(q_sp) is np.ndarray:  # the per-tick case
+        aw, ax, ay, az = q.tolist()
+        bw, bx, by, bz = q_sp.tolist()
+    else:
+        aw, ax, ay, az = _floats(q)
+        bw, bx, by, bz = _floats(q_sp)
     ax, ay, az = -ax, -ay, -az
-    bw, bx, by, bz = _floats(q_sp)
     ew = aw * bw - ax * bx - ay * by - az * bz
     ex = aw * bx + ax * bw + ay * bz - az * by
     ey = aw * by - ax * bz + ay * bw + az * bx

@@ -116,23 +116,32 @@ class Helix:
     duration_s: float = 100.0
     yaw_from_velocity: bool = True
 
-    def at(self, t: float) -> Reference:
+    def __post_init__(self) -> None:
+        # The per-tick constants of `at`, each formed as `at` would form it inline (same
+        # operations in the same order, so the same floats): `at` runs every control tick.
         w = 2 * math.pi * self.freq_hz
         r = self.radius_m
-        climb = (self.alt_end_m - self.alt_start_m) / self.duration_s
-        tc = min(max(t, 0.0), self.duration_s)
-        c, s = math.cos(w * tc), math.sin(w * tc)
-        vz = -climb if 0.0 <= t <= self.duration_s else 0.0
-        # Floats first, arrays last: `at` runs every control tick.
-        vn, ve = -r * w * s, r * w * c
-        pos = np.array([r * c, r * s, -(self.alt_start_m + climb * tc)])
-        vel = np.array([vn, ve, vz])
-        acc = np.array([-r * w * w * c, -r * w * w * s, 0.0])
-        yaw, yaw_rate = 0.0, 0.0
+        rw = -r * w
+        consts = (w, r, (self.alt_end_m - self.alt_start_m) / self.duration_s, rw, r * w, rw * w)
+        object.__setattr__(self, "_consts", consts)
+
+    def at(self, t: float) -> Reference:
+        w, r, climb, m_rw, rw, m_rww = self._consts  # type: ignore[attr-defined]
+        dur = self.duration_s
+        tc = min(max(t, 0.0), dur)
+        wt = w * tc
+        c, s = math.cos(wt), math.sin(wt)
+        vz = -climb if 0.0 <= t <= dur else 0.0
+        # Floats first, then one 9-array whose thirds are the three vectors (one array
+        # build instead of three; each tick's arrays are fresh, never reused).
+        vn, ve = m_rw * s, rw * c
+        pva = np.array(
+            [r * c, r * s, -(self.alt_start_m + climb * tc), vn, ve, vz, m_rww * c, m_rww * s, 0.0]
+        )
+        pos, vel, acc = pva[0:3], pva[3:6], pva[6:9]
         if self.yaw_from_velocity:
-            yaw = math.atan2(ve, vn)
-            yaw_rate = w
-        return _make_reference(t, pos, vel, acc, yaw, yaw_rate)
+            return _make_reference(t, pos, vel, acc, math.atan2(ve, vn), w)
+        return _make_reference(t, pos, vel, acc, 0.0, 0.0)
 
 
 def _waypoint_row(row: dict, cols: tuple[str, ...], where: str, max_t_s: float) -> list[float]:

@@ -100,6 +100,11 @@ class WindModel(Protocol):
     modify (layers here return read-only arrays and may hand back the same object while
     the value is held; a read-only array once returned never changes, so callers may
     reuse what they derived from it while they get the same object back).
+
+    Optionally a layer has a float attribute ``hold_until_s``: after a ``wind_ned(t, ...)``
+    call, every call with ``t <= t' < hold_until_s`` (any position and velocity) would
+    return the same read-only array without changing the layer, so a caller may skip those
+    calls (`WindSum` does). ``-inf`` (or no attribute): no such promise.
     """
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -168,6 +173,8 @@ class SteadyWind:
         self._const = _frozen(self.w20_m_s * self.to_unit_ned)
         self._h_last = math.nan
         self._out = self._const
+        # Without shear the value never changes; with it, it follows the altitude.
+        self.hold_until_s = -math.inf if self.shear else math.inf
 
     def speed_at(self, altitude_m: float) -> float:
         """Mean wind speed (m/s) at altitude ``altitude_m``."""
@@ -524,6 +531,7 @@ class DrydenWind:
         self._k = -1  # index of the current internal sample; -1 = grid not anchored yet
         self._t0 = 0.0
         self._out = _frozen(np.zeros(3))
+        self.hold_until_s = -math.inf  # see `WindModel`; set by `_held_until`
 
     # ---- parameters and discretisations -------------------------------------------------
 
@@ -596,6 +604,14 @@ class DrydenWind:
         self._ni = _NOISE_ROWS
         self._k = -1
         self._out = _frozen(np.zeros(3))
+        self.hold_until_s = -math.inf
+
+    def _held_until(self) -> None:
+        # wind_ned steps at t once floor((t - t0) / dt + 1e-6) > k. Below t0 + (k + 1 - 1e-5)
+        # dt that quotient stays short of k + 1 - 9e-6 (its rounding error is ~1e-16 (k + 1),
+        # far below 1e-6 for any reachable k), so no step, and the operating point, read only
+        # when stepping, does not matter: the held array is returned as is.
+        self.hold_until_s = self._t0 + (self._k + 1 - 1e-5) * self.dt_s
 
     def _update_operating_point(self, pos_ned: np.ndarray, vel_ned: np.ndarray) -> None:
         # Python floats throughout: numpy scalar arithmetic would dominate this path.
@@ -651,6 +667,7 @@ class DrydenWind:
             done += m
         self._k += n
         self._out = _frozen(last if out is None else out[out_row0 + n - 1].copy())
+        self._held_until()
 
     def _anchor(self, t_s: float) -> None:
         """Start the grid at t_s: sample 0 is the projection of the initial state."""
@@ -671,6 +688,7 @@ class DrydenWind:
         self._t0 = float(t_s)
         self._k = 0
         self._out = _frozen(last)
+        self._held_until()
 
     def wind_ned(self, t_s: float, pos_ned: np.ndarray, vel_ned: np.ndarray) -> np.ndarray:
         """Turbulence velocity in NED (m/s), held between internal samples."""
@@ -699,6 +717,7 @@ class DrydenWind:
             self._k = k + 1
             last.flags.writeable = False
             self._out = last
+            self.hold_until_s = self._t0 + (k + 2 - 1e-5) * self.dt_s  # `_held_until`
         else:
             self._advance(n)
         return self._out
@@ -778,6 +797,7 @@ class OneMinusCosineGust:
         self.t_end_s = self.t_start_s + 2.0 * self.rise_time_s if shape == "full" else math.inf
         self._zero = _frozen(np.zeros(3))
         self._peak = _frozen(self.peak_m_s * self.unit_ned)
+        self.hold_until_s = -math.inf  # see `WindModel`; set by `wind_ned`
 
     def magnitude(self, t_s: float) -> float:
         """Gust speed along ``unit_ned`` at time ``t_s``, m/s."""
@@ -793,13 +813,21 @@ class OneMinusCosineGust:
 
     def reset(self, rng: np.random.Generator) -> None:
         """Deterministic layer: nothing to draw."""
+        self.hold_until_s = -math.inf
 
     def wind_ned(self, t_s: float, pos_ned: np.ndarray, vel_ned: np.ndarray) -> np.ndarray:
         """Gust velocity in NED (m/s)."""
-        if t_s <= self.t_start_s or t_s >= self.t_end_s:
+        # hold_until_s: zero up to the onset, then zero (or the held peak) for good.
+        if t_s <= self.t_start_s:
+            self.hold_until_s = self.t_start_s
+            return self._zero
+        if t_s >= self.t_end_s:
+            self.hold_until_s = math.inf
             return self._zero
         if self.shape == "rise_hold" and t_s >= self.t_peak_s:
+            self.hold_until_s = math.inf
             return self._peak
+        self.hold_until_s = -math.inf
         return _frozen(self.magnitude(t_s) * self.unit_ned)
 
 
@@ -841,10 +869,17 @@ class WindSum:
         # hands back the same (identical object) read-only array.
         self._parts: list[np.ndarray] = []
         self._sum = self._zero
+        # Per layer, its ``hold_until_s`` after its last call (`WindModel`): before then the
+        # call is skipped (it would return parts[i] again). The sum itself holds until the
+        # earliest of them (only while it is cached).
+        self._until = [-math.inf] * len(self._list)
+        self._sum_until = -math.inf
 
     def reset(self, rng: np.random.Generator) -> None:
         """Reset every layer with its own child generator derived from ``rng``."""
         self._parts = []
+        self._until = [-math.inf] * len(self._list)
+        self._sum_until = -math.inf
         bitgen = rng.bit_generator
         seed_seq = getattr(bitgen, "seed_seq", None)
         if isinstance(seed_seq, np.random.SeedSequence):
@@ -861,21 +896,34 @@ class WindSum:
 
     def wind_ned(self, t_s: float, pos_ned: np.ndarray, vel_ned: np.ndarray) -> np.ndarray:
         """Sum of the layers' wind velocities in NED (m/s)."""
+        if t_s < self._sum_until:  # every layer holds: the cached sum stands
+            return self._sum
         layers = self._list
         if not layers:
             return self._zero
         if len(layers) == 1:
             return layers[0].wind_ned(t_s, pos_ned, vel_ned)
-        parts = [layer.wind_ned(t_s, pos_ned, vel_ned) for layer in layers]
+        old = self._parts
+        until = self._until
+        if old:
+            # Skip the layers that promised to hold (see `WindModel`): same array again.
+            parts = list(old)
+            for i, layer in enumerate(layers):
+                if not t_s < until[i]:
+                    parts[i] = layer.wind_ned(t_s, pos_ned, vel_ned)
+                    until[i] = getattr(layer, "hold_until_s", -math.inf)
+        else:
+            parts = [layer.wind_ned(t_s, pos_ned, vel_ned) for layer in layers]
+            self._until = until = [getattr(la, "hold_until_s", -math.inf) for la in layers]
         # Layers hold their value between samples (Dryden at its dt, a gust outside its
         # window) and return the same read-only array meanwhile: then so does the sum. A
         # writeable part may change in place, so its sum is never reused.
-        old = self._parts
         if old:
             for a, b in zip(parts, old, strict=True):
                 if a is not b:
                     break
             else:
+                self._sum_until = min(until)
                 return self._sum
         acc = parts[0]
         reuse = not acc.flags.writeable
@@ -884,9 +932,11 @@ class WindSum:
             reuse = reuse and not part.flags.writeable
         if not reuse:
             self._parts = []
+            self._sum_until = -math.inf
             return acc
         self._parts = parts
         self._sum = _frozen(acc)
+        self._sum_until = min(until)
         return acc
 
 

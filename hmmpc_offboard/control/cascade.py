@@ -103,6 +103,54 @@ def _ref_finite(r: Reference) -> bool:
     )
 
 
+def _inputs_finite(s: VehicleState, r: Reference) -> bool:
+    """``_state_finite(s) and _ref_finite(r)``, with the squared norms written out for the
+    usual 3- and 4-vectors (the same sums, so the same decision); anything else goes the
+    general way."""
+    try:
+        px, py, pz = s.pos_ned.tolist()
+        vx, vy, vz = s.vel_ned.tolist()
+        wx, wy, wz = s.omega_frd.tolist()
+        qw, qx, qy, qz = s.q_ned_frd.tolist()
+        ax, ay, az = r.pos_ned.tolist()
+        bx, by, bz = r.vel_ned.tolist()
+        cx, cy, cz = r.acc_ned.tolist()
+        return (
+            math.isfinite(s.t_s)
+            and px * px + py * py + pz * pz < _POS_MAX_SQ
+            and vx * vx + vy * vy + vz * vz < _VEL_MAX_SQ
+            and wx * wx + wy * wy + wz * wz < _OMEGA_MAX_SQ
+            and abs(qw * qw + qx * qx + qy * qy + qz * qz - 1.0) < 0.1
+            and math.isfinite(
+                (ax * ax + ay * ay + az * az)
+                + (bx * bx + by * by + bz * bz)
+                + (cx * cx + cy * cy + cz * cz)
+                + r.yaw_rad
+                + r.yaw_rate_rad_s
+            )
+        )
+    except (ValueError, TypeError):  # other lengths or shapes
+        return _state_finite(s) and _ref_finite(r)
+
+
+def _output_finite(cmd: Any) -> bool:
+    """`_finite` with the 3- and 4-vector sums written out for the three output types."""
+    tp = type(cmd)
+    if tp is TorqueCommand or tp is RateSetpoint:
+        vals = (cmd.tau_frd if tp is TorqueCommand else cmd.omega_frd).tolist()
+        if len(vals) == 3:
+            x, y, z = vals
+            return math.isfinite(x * x + y * y + z * z + cmd.thrust_n)
+    elif tp is AttitudeSetpoint:
+        vals = cmd.q_ned_frd.tolist()
+        if len(vals) == 4:
+            w, x, y, z = vals
+            return math.isfinite(
+                w * w + x * x + y * y + z * z + cmd.thrust_n + cmd.yaw_rate_ff_rad_s
+            )
+    return _finite(cmd)
+
+
 class Cascade:
     """Runs position, attitude and rate loops at their own rates.
 
@@ -215,34 +263,77 @@ class Cascade:
         held and `rejected_input_count` counted. A loop whose output is not finite
         (numerical failure) is replaced by its previous output, or a level/hover default.
         """
-        if not (_state_finite(state) and _ref_finite(ref)):
+        # Runs every control tick: the guards are one combined float check (`_inputs_finite`,
+        # `_output_finite`) and `_due` is written out, with the same decisions as the
+        # helper functions above.
+        if not _inputs_finite(state, ref):
             self.rejected_input_count += 1
             return self._held()
-        if self._due(0, t) or self.attitude_sp is None:
+        nxt, periods = self._next, self.periods
+        output = self.output
+        att_sp = self.attitude_sp
+        if not t + 1e-9 < nxt[0]:
+            n0 = nxt[0] + periods[0]
+            nxt[0] = n0 if n0 > t else t + periods[0]
+            due = True
+        else:
+            due = att_sp is None
+        if due:
             sp = self.position.update(state, ref, t)
-            self.attitude_sp = self._guard(sp, self.attitude_sp, self._safe_att)
-        if self.output == "attitude":
-            return self.attitude_sp
-        assert self.attitude is not None
-        if self._due(1, t) or (self.rate_sp is None and self.torque is None):
-            out = self.attitude.update(state, self.attitude_sp, t)
+            if _output_finite(sp):
+                att_sp = sp
+            else:
+                self.non_finite_count += 1
+                att_sp = att_sp if att_sp is not None else self._safe_att
+            self.attitude_sp = att_sp
+        if output == "attitude":
+            return att_sp  # type: ignore[return-value]
+        attitude = self.attitude
+        assert attitude is not None
+        rate_sp = self.rate_sp
+        if not t + 1e-9 < nxt[1]:
+            n1 = nxt[1] + periods[1]
+            nxt[1] = n1 if n1 > t else t + periods[1]
+            due = True
+        else:
+            due = rate_sp is None and self.torque is None
+        if due:
+            out = attitude.update(state, att_sp, t)  # type: ignore[arg-type]
             if isinstance(out, TorqueCommand):
-                if self.output == "rate":
+                if output == "rate":
                     raise ValueError("this angle loop outputs torques; it cannot serve 'rate'")
                 self.torque = self._guard(out, self.torque, self._safe_torque)
-                self.rate_sp = None
+                rate_sp = self.rate_sp = None
+            elif _output_finite(out):
+                rate_sp = self.rate_sp = out
             else:
-                self.rate_sp = self._guard(out, self.rate_sp, self._safe_rate)
-        if self.rate_sp is not None:
-            if self.output == "rate":
-                return self.rate_sp
+                self.non_finite_count += 1
+                if rate_sp is None:
+                    rate_sp = self._safe_rate
+                self.rate_sp = rate_sp
+        if rate_sp is not None:
+            if output == "rate":
+                return rate_sp
             if self.rate is None:
                 raise ValueError(
                     "output 'torque' with a rate-setpoint angle loop needs a rate loop"
                 )
-            if self._due(2, t) or self.torque is None:
-                out_t = self.rate.update(state, self.rate_sp, t)
-                self.torque = self._guard(out_t, self.torque, self._safe_torque)
+            torque = self.torque
+            if not t + 1e-9 < nxt[2]:
+                n2 = nxt[2] + periods[2]
+                nxt[2] = n2 if n2 > t else t + periods[2]
+                due = True
+            else:
+                due = torque is None
+            if due:
+                out_t = self.rate.update(state, rate_sp, t)
+                if _output_finite(out_t):
+                    torque = out_t
+                else:
+                    self.non_finite_count += 1
+                    if torque is None:
+                        torque = self._safe_torque
+                self.torque = torque
         assert self.torque is not None
         return self.torque
 

@@ -47,11 +47,6 @@ _make_rate_sp = slot_constructor(RateSetpoint)
 _make_torque = slot_constructor(TorqueCommand)
 
 
-def _clip(x: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
-    # np.clip's Python wrapper dominates on 3-vectors; the raw ufuncs are ~5x cheaper.
-    return np.minimum(np.maximum(x, lo), hi)
-
-
 def attitude_from_thrust_vector(
     f_ned: np.ndarray, yaw: float, tilt_max_rad: float
 ) -> tuple[np.ndarray, float]:
@@ -63,6 +58,13 @@ def attitude_from_thrust_vector(
     same order, as the vector form ``zb = -f / |f|``, ``x_b = y_c x zb / |.|``,
     ``y_b = zb x x_b``, ``R = [x_b y_b zb]``, ``thrust = -f . zb``."""
     f0, f1, f2 = np.asarray(f_ned, dtype=float).tolist()
+    return _attitude_from_force(f0, f1, f2, yaw, tilt_max_rad)
+
+
+def _attitude_from_force(
+    f0: float, f1: float, f2: float, yaw: float, tilt_max_rad: float
+) -> tuple[np.ndarray, float]:
+    """`attitude_from_thrust_vector` on the force's three floats."""
     norm = math.sqrt(f0**2 + f1**2 + f2**2)
     # Thrust acts along -z_FRD, so the body z axis (in NED) points opposite the force.
     if norm < 1e-6:
@@ -116,6 +118,9 @@ class PositionPID:
         self._kiv = np.array([g.xy_vel_i, g.xy_vel_i, g.z_vel_i])
         self._kdv = np.array([g.xy_vel_d, g.xy_vel_d, g.z_vel_d])
         self._g_ned = np.array([0.0, 0.0, model.gravity_m_s2])
+        self._kp_l, self._kpv_l = self._kp.tolist(), self._kpv.tolist()
+        self._kiv_l, self._kdv_l = self._kiv.tolist(), self._kdv.tolist()
+        self._g_l = self._g_ned.tolist()
         bounds = thrust_bounds(
             model, g.thrust_min_frac, None, keys=("position_pid.thrust_min_frac", "")
         )
@@ -124,10 +129,11 @@ class PositionPID:
         self.reset()
 
     def reset(self) -> None:
-        self._int = np.zeros(3)
+        # Floats (see `update`).
+        self._int = [0.0, 0.0, 0.0]
         self._t_last: float | None = None
-        self._vel_last = np.zeros(3)
-        self._acc_f = np.zeros(3)
+        self._vel_last = [0.0, 0.0, 0.0]
+        self._acc_f = [0.0, 0.0, 0.0]
         self.grounded = False
 
     def set_grounded(self, grounded: bool) -> None:
@@ -135,31 +141,60 @@ class PositionPID:
         self.grounded = grounded
 
     def update(self, state: VehicleState, ref: Reference, t: float) -> AttitudeSetpoint:
+        # Per axis in Python floats: the same IEEE operations, in the same order, as the
+        # vector form (vel_sp = v_ref + kp (p_ref - p), err = vel_sp - v, a_f += a (dv / dt
+        # - a_f), acc_sp = a_ref + kpv err + int - kdv a_f, f = m (acc_sp - g)); on
+        # 3-vectors numpy's per-call overhead is many times the arithmetic.
         g = self.gains
-        dt = 0.0 if self._t_last is None else min(max(t - self._t_last, 0.0), 0.1)
+        t_last = self._t_last
+        dt = 0.0 if t_last is None else min(max(t - t_last, 0.0), 0.1)
         self._t_last = t
-        vel_sp = ref.vel_ned + self._kp * (ref.pos_ned - state.pos_ned)
-        vxy = math.hypot(vel_sp[0], vel_sp[1])
+        kp0, kp1, kp2 = self._kp_l
+        rp0, rp1, rp2 = ref.pos_ned.tolist()
+        rv0, rv1, rv2 = ref.vel_ned.tolist()
+        p0, p1, p2 = state.pos_ned.tolist()
+        v0, v1, v2 = vel = state.vel_ned.tolist()
+        s0 = rv0 + kp0 * (rp0 - p0)
+        s1 = rv1 + kp1 * (rp1 - p1)
+        s2 = rv2 + kp2 * (rp2 - p2)
+        vxy = math.hypot(s0, s1)
         if vxy > g.vel_xy_max_m_s:
-            vel_sp[:2] *= g.vel_xy_max_m_s / vxy
-        vel_sp[2] = min(max(vel_sp[2], -g.vel_z_max_m_s), g.vel_z_max_m_s)
-        err = vel_sp - state.vel_ned
+            scale = g.vel_xy_max_m_s / vxy
+            s0, s1 = s0 * scale, s1 * scale
+        s2 = min(max(s2, -g.vel_z_max_m_s), g.vel_z_max_m_s)
+        e0, e1, e2 = s0 - v0, s1 - v1, s2 - v2
+        af0, af1, af2 = self._acc_f
         if dt > 0:
-            acc = (state.vel_ned - self._vel_last) / dt
+            l0, l1, l2 = self._vel_last
             a = dt / (dt + 1.0 / (2 * math.pi * 5.0))  # 5 Hz low-pass, as PX4's vel deriv
-            self._acc_f += a * (acc - self._acc_f)
-        self._vel_last = state.vel_ned.copy()
-        acc_sp = ref.acc_ned + self._kpv * err + self._int - self._kdv * self._acc_f
-        f = self.model.mass_kg * (acc_sp - self._g_ned)
+            af0 += a * ((v0 - l0) / dt - af0)
+            af1 += a * ((v1 - l1) / dt - af1)
+            af2 += a * ((v2 - l2) / dt - af2)
+            self._acc_f = [af0, af1, af2]
+        self._vel_last = vel
+        ra0, ra1, ra2 = ref.acc_ned.tolist()
+        kv0, kv1, kv2 = self._kpv_l
+        kd0, kd1, kd2 = self._kdv_l
+        i0, i1, i2 = self._int
+        g0, g1, g2 = self._g_l
+        m = self.model.mass_kg
+        f0 = m * ((ra0 + kv0 * e0 + i0 - kd0 * af0) - g0)
+        f1 = m * ((ra1 + kv1 * e1 + i1 - kd1 * af1) - g1)
+        f2 = m * ((ra2 + kv2 * e2 + i2 - kd2 * af2) - g2)
         t_max = self.model.max_thrust_n
-        f[2] = min(f[2], -self._thrust_min_n)
-        q_sp, thrust = attitude_from_thrust_vector(f, ref.yaw_rad, g.tilt_max_rad)
+        f2 = min(f2, -self._thrust_min_n)
+        q_sp, thrust = _attitude_from_force(f0, f1, f2, ref.yaw_rad, g.tilt_max_rad)
         saturated = thrust >= t_max
         thrust = min(thrust, t_max)
         if dt > 0 and not saturated and not self.grounded:
-            self._int = _clip(
-                self._int + self._kiv * err * dt, -g.int_acc_max_m_s2, g.int_acc_max_m_s2
-            )
+            # min(max(.)) is np.minimum(np.maximum(.)) on floats, NaN and signed zeros too.
+            lo, hi = -g.int_acc_max_m_s2, g.int_acc_max_m_s2
+            ki0, ki1, ki2 = self._kiv_l
+            self._int = [
+                min(max(i0 + ki0 * e0 * dt, lo), hi),
+                min(max(i1 + ki1 * e1 * dt, lo), hi),
+                min(max(i2 + ki2 * e2 * dt, lo), hi),
+            ]
         return _make_att_sp(q_sp, thrust, ref.yaw_rate_rad_s)
 
 
@@ -191,11 +226,12 @@ class AttitudeP:
         ex, ey, ez = quat_error_xyz(state.q_ned_frd, sp.q_ned_frd)
         kr, kq, ky = self._kp_l
         mr, mq, my = self._max_l
-        rate = [
-            min(max(kr * ex, -mr), mr),
-            min(max(kq * ey, -mq), mq),
-            min(max(ky * ez + sp.yaw_rate_ff_rad_s, -my), my),
-        ]
+        # min(max(x, -m), m) written out (`_SAT`): the builtins' exact choice, NaN included.
+        x, y, z = kr * ex, kq * ey, ky * ez + sp.yaw_rate_ff_rad_s
+        x = -mr if -mr > x else x
+        y = -mq if -mq > y else y
+        z = -my if -my > z else z
+        rate = [mr if mr < x else x, mq if mq < y else y, my if my < z else z]
         return _make_rate_sp(np.array(rate), sp.thrust_n)
 
 
@@ -217,6 +253,10 @@ class RatePIDGains:
 
 
 _INV_400DEG2 = 1.0 / math.radians(400.0) ** 2
+# _SAT: the per-tick loops clamp with conditional expressions instead of min/max calls.
+# CPython's two-argument max(a, b) is ``b if b > a else a`` and min(a, b) is
+# ``b if b < a else a`` (the first argument wins ties and NaN comparisons), so
+# ``lo if lo > x else x`` is max(x, lo) and ``hi if hi < y else y`` is min(y, hi) exactly.
 
 
 class RatePID:
@@ -243,29 +283,60 @@ class RatePID:
         self._accel = [0.0, 0.0, 0.0]
 
     def update(self, state: VehicleState, sp: RateSetpoint, t: float) -> TorqueCommand:
-        # Scalar arithmetic per axis: on 3-vectors numpy's per-call overhead is ~10x the
-        # arithmetic, and this runs every tick of the PX4-style baseline.
-        g = self.gains
-        omega = state.omega_frd.tolist()
-        w_sp = sp.omega_frd.tolist()
-        dt = 0.0 if self._t_last is None else min(max(t - self._t_last, 0.0), 0.05)
-        acc = self._accel
-        integ = self._int
-        last = self._omega_last
-        alpha = dt / (dt + 1.0 / (2 * math.pi * g.dterm_cutoff_hz)) if dt > 0 else 0.0
-        lim = g.int_lim
-        kp, ki, kd, tmax = self._kp_l, self._ki_l, self._kd_l, self._tmax_l
-        out = [0.0, 0.0, 0.0]
-        for i in range(3):
-            if dt > 0 and last is not None:
-                acc[i] += alpha * ((omega[i] - last[i]) / dt - acc[i])
-            err = w_sp[i] - omega[i]
-            u = kp[i] * err + integ[i] - kd[i] * acc[i]
-            if dt > 0:
-                # PX4 shrinks the integrator gain as the error grows (i_factor) against windup
-                i_factor = max(0.0, 1.0 - err * err * _INV_400DEG2)
-                integ[i] = min(max(integ[i] + i_factor * dt * ki[i] * err, -lim), lim)
-            out[i] = min(max(u, -1.0), 1.0) * tmax[i]
+        # Scalar arithmetic, the three axes written out: on 3-vectors numpy's per-call
+        # overhead is ~10x the arithmetic, and this runs every tick of the PX4-style
+        # baseline. Per axis, in this order: the D-term low-pass, u = P + I - D, the
+        # integrator step (PX4 shrinks its gain as the error grows, i_factor, against
+        # windup) and the normalised saturation x torque authority.
+        o0, o1, o2 = omega = state.omega_frd.tolist()
+        s0, s1, s2 = sp.omega_frd.tolist()
+        t_last = self._t_last
+        dt = 0.0 if t_last is None else min(max(t - t_last, 0.0), 0.05)
+        a0, a1, a2 = self._accel
+        i0, i1, i2 = self._int
+        kp0, kp1, kp2 = self._kp_l
+        kd0, kd1, kd2 = self._kd_l
+        if dt > 0:
+            last = self._omega_last
+            if last is not None:
+                alpha = dt / (dt + 1.0 / (2 * math.pi * self.gains.dterm_cutoff_hz))
+                l0, l1, l2 = last
+                a0 += alpha * ((o0 - l0) / dt - a0)
+                a1 += alpha * ((o1 - l1) / dt - a1)
+                a2 += alpha * ((o2 - l2) / dt - a2)
+                self._accel = [a0, a1, a2]
+        e0, e1, e2 = s0 - o0, s1 - o1, s2 - o2
+        u0 = kp0 * e0 + i0 - kd0 * a0
+        u1 = kp1 * e1 + i1 - kd1 * a1
+        u2 = kp2 * e2 + i2 - kd2 * a2
+        # Clamps as conditional expressions (`_SAT`).
+        if dt > 0:
+            lim = self.gains.int_lim
+            nlim = -lim
+            ki0, ki1, ki2 = self._ki_l
+            f0 = 1.0 - e0 * e0 * _INV_400DEG2  # PX4's i_factor = max(0, f)
+            f1 = 1.0 - e1 * e1 * _INV_400DEG2
+            f2 = 1.0 - e2 * e2 * _INV_400DEG2
+            i0 = i0 + (f0 if f0 > 0.0 else 0.0) * dt * ki0 * e0
+            i1 = i1 + (f1 if f1 > 0.0 else 0.0) * dt * ki1 * e1
+            i2 = i2 + (f2 if f2 > 0.0 else 0.0) * dt * ki2 * e2
+            i0 = nlim if nlim > i0 else i0
+            i1 = nlim if nlim > i1 else i1
+            i2 = nlim if nlim > i2 else i2
+            self._int = [
+                lim if lim < i0 else i0,
+                lim if lim < i1 else i1,
+                lim if lim < i2 else i2,
+            ]
+        u0 = -1.0 if -1.0 > u0 else u0
+        u1 = -1.0 if -1.0 > u1 else u1
+        u2 = -1.0 if -1.0 > u2 else u2
+        tm0, tm1, tm2 = self._tmax_l
+        out = [
+            (1.0 if 1.0 < u0 else u0) * tm0,
+            (1.0 if 1.0 < u1 else u1) * tm1,
+            (1.0 if 1.0 < u2 else u2) * tm2,
+        ]
         self._omega_last = omega
         self._t_last = t
         return _make_torque(np.array(out), sp.thrust_n)

@@ -395,6 +395,7 @@ def _fly_ticks(
     wind_arr: np.ndarray | None = None  # the array wind_l came from (read-only ones only)
     ext_arrs: tuple[np.ndarray, np.ndarray] | None = None
     info_cls = SolveInfo
+    f64 = _F64
     plant_dt_s, n_sub = float(plant_dt_s), int(n_sub)  # the kernel's float64 / int64 args
     for k in range(n):
         t = k * control_dt_s
@@ -430,7 +431,8 @@ def _fly_ticks(
                 ext_arrs = (fe[0], fe[1]) if ro else None
 
         thrust_n = float(cmd.thrust_n)
-        tau_l = _floats(cmd.tau_frd)
+        tau = cmd.tau_frd
+        tau_l = tau.tolist() if tau.dtype is f64 else _floats(tau)  # `_floats`, inline
         q_l, w_l = q_none, w_none
         if has_sp:
             att_sp = controller.attitude_sp  # type: ignore[attr-defined]
