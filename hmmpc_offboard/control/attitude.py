@@ -47,9 +47,18 @@ from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 from hmmpc_offboard.control.prestab import PrestabilisedMPC
 from hmmpc_offboard.frames import quat_error_xyz
 from hmmpc_offboard.model import angle_model, zoh
-from hmmpc_offboard.types import AttitudeSetpoint, RateSetpoint, SolveInfo, VehicleState
+from hmmpc_offboard.types import (
+    AttitudeSetpoint,
+    RateSetpoint,
+    SolveInfo,
+    VehicleState,
+    slot_constructor,
+)
 
 __all__ = ["AngleLoop", "AngleLoopConfig", "design_angle_loop"]
+
+# `RateSetpoint(u, thrust)` through its slots (`update` runs every angle-loop tick).
+_make_rate_sp = slot_constructor(RateSetpoint)
 
 Mode = Literal["hmmpc", "mpc", "hinf", "lqr"]
 
@@ -295,11 +304,11 @@ class AngleLoop:
         self._omega_hat = pred + self._obs_gain * (omega_meas - pred)
         return self._omega_hat
 
-    def _law(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
-        return np.clip(u_ref - self.k @ (x - x_ref), -self.rate_max, self.rate_max)
+    def _law(self, e0: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+        return np.clip(u_ref - self.k @ e0, -self.rate_max, self.rate_max)
 
-    def _clipped_law(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
-        raw = (u_ref - self.k @ (x - x_ref)).tolist()
+    def _clipped_law(self, e0: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+        raw = (u_ref - self.k @ e0).tolist()
         # The clip in floats (np.clip's wrapper costs ~4 us on a 3-vector). NaN stays NaN and
         # counts as "shaped" (nan != nan), as it did with np.clip and np.any(u != raw).
         lo, hi = self._neg_rate_max_l, self._rate_max_l
@@ -316,24 +325,31 @@ class AngleLoop:
             theta = np.array([-ex, -ey, -ez])
             x = np.concatenate([theta, omega, self._in_flight])
             x_ref = np.concatenate([np.zeros(3), ff, np.tile(ff, self._n_delay)])
+            e0 = x - x_ref
         else:
-            # [theta, omega] and [0, ff] built in one go (np.concatenate per tick costs more).
-            x = np.array([-ex, -ey, -ez, *np.asarray(omega, dtype=float).tolist()])
-            x_ref = np.array([0.0, 0.0, 0.0, 0.0, 0.0, ff_z])
-        if self.mpc is None:
-            u = self._clipped_law(x, x_ref, ff)
+            # e0 = [theta, omega] - [0, ff] in floats as one array (np.concatenate and the
+            # array difference per tick cost more): v - 0.0 is v exactly (-0.0 included), so
+            # only the yaw rate's subtraction is left.
+            w0, w1, w2 = np.asarray(omega, dtype=float).tolist()
+            e0 = np.array([-ex, -ey, -ez, w0, w1, w2 - ff_z])
+        mpc = self.mpc
+        if mpc is None:
+            u = self._clipped_law(e0, ff)
         else:
-            if isinstance(self.mpc, PrestabilisedMPC):
-                u, info = self.mpc.solve(x, x_ref, ff, self._u_prev)
+            if isinstance(mpc, PrestabilisedMPC):
+                u, info = mpc.solve_error(e0, ff, self._u_prev)
             else:
-                u, info = self.mpc.solve(x, self._u_prev, x_ref, ff)
+                if not self._n_delay:
+                    x = np.array([-ex, -ey, -ez, w0, w1, w2])
+                    x_ref = np.array([0.0, 0.0, 0.0, 0.0, 0.0, ff_z])
+                u, info = mpc.solve(x, self._u_prev, x_ref, ff)
             self.constraint_active = info.status != "law_feasible"
             if u is None:
-                u = self._law(x, x_ref, ff)
+                u = self._law(e0, ff)
                 info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)
                 self.fallback_count += 1
             self.last_info = info
         self._u_prev = u
         if self._n_delay:
             self._in_flight = np.concatenate([u, self._in_flight[:-3]])
-        return RateSetpoint(omega_frd=u, thrust_n=sp.thrust_n)
+        return _make_rate_sp(u, sp.thrust_n)

@@ -157,7 +157,7 @@ Conventions and guarantees
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import KW_ONLY, dataclass, fields
 from types import MappingProxyType
 from typing import Any, Literal, NamedTuple
@@ -201,11 +201,12 @@ else:  # pragma: no cover - osqp 0.6 status values
     }
 
 
-def _all_finite(a: np.ndarray) -> bool:
+def _all_finite(a: np.ndarray, zeros: np.ndarray | None = None) -> bool:
     """``np.isfinite(a).all()`` in one BLAS call, ~3x cheaper on these small vectors:
     0 * x is 0 for every finite x and NaN for inf and NaN, so the dot with zeros is finite
-    exactly when every element is (no overflow is possible)."""
-    return math.isfinite(float(np.dot(a, np.zeros(a.shape[0]))))
+    exactly when every element is (no overflow is possible). ``zeros``: a preallocated
+    zero vector of ``a``'s length (saves the allocation)."""
+    return math.isfinite(float(np.dot(a, np.zeros(a.shape[0]) if zeros is None else zeros)))
 
 
 # Frozen: one instance serves every step on which the unconstrained optimum is feasible.
@@ -787,9 +788,15 @@ class IncrementalMPC:
         """Per-step buffers (filled in place by solve) and the problem data solve reads."""
         n, m, N, ns, nz = qp.n, qp.m, qp.N, qp.n_soft, qp.nz
         self._v = np.zeros(3 * n + 2 * m)
+        self._v_zeros = np.zeros(3 * n + 2 * m)  # for `_all_finite`
+        self._up_view = self._v[n : n + m]  # u_prev inside v
         self._q = qp.q0.copy()
-        self._l = qp.l0.copy()
-        self._u = qp.u0.copy()
+        # [l, A z, u] in one buffer: the shortcut's feasibility test `l <= A z <= u` is then
+        # one comparison of its first two thirds against its last two.
+        nc = qp.n_con
+        self._lzu = np.concatenate([qp.l0, np.zeros(nc), qp.u0])
+        self._l = self._lzu[:nc]
+        self._u = self._lzu[2 * nc :]
         self._q_g = self._q[:nz]
         self._c = np.zeros(N * ns)
         self._tmp_m = np.zeros(m)
@@ -824,9 +831,10 @@ class IncrementalMPC:
         # are like that.
         self._skip = spec.skip_inactive
         self._neg_inv_P = qp.neg_inv_2H
-        self._az = np.zeros(qp.n_con)
+        self._az = self._lzu[nc : 2 * nc]
+        self._lz, self._zu_u = self._lzu[: 2 * nc], self._lzu[nc:]
         self._zu = np.zeros(nz)
-        self._az_ok = np.zeros(qp.n_con, bool)
+        self._az_ok = np.zeros(2 * nc, bool)
         # The shortcut's first input and its clip on Python floats (m is 3 or 4): the same
         # IEEE operations as the array expressions in `_clip_output`, without ~8 ufunc calls.
         self._s_l = np.broadcast_to(np.asarray(self._s, float), (m,)).tolist()
@@ -991,14 +999,35 @@ class IncrementalMPC:
             On wrongly shaped inputs only; never on solver outcomes or non-finite data.
         """
         R_traj, U_traj = self._load_step(x0, u_prev, x_ref, u_ref, affine)
+        return self._solve_loaded(R_traj, U_traj)
+
+    def solve_packed(self, step: Sequence[float]) -> tuple[np.ndarray | None, SolveInfo]:
+        """`solve` with constant references, the step data given flat as one sequence of
+        ``3 n + 2 m`` floats ``[x0, u_prev, x_ref, u_ref, affine]`` (the same values as the
+        arguments of `solve`): for per-tick callers that hold these as Python floats, one
+        buffer fill instead of an array per argument and the shape checks.
+
+        Raises ValueError when ``step`` has the wrong length.
+        """
+        v = self._v
+        v[:] = step
+        up = self._up_view
+        np.maximum(up, self._umin, out=up)
+        np.minimum(up, self._umax, out=up)  # NaN propagates to the finiteness check
+        return self._solve_loaded(None, None)
+
+    def _solve_loaded(
+        self, R_traj: np.ndarray | None, U_traj: np.ndarray | None
+    ) -> tuple[np.ndarray | None, SolveInfo]:
+        """The step whose data is in ``v`` (and the trajectories, None where constant)."""
         self._last_ok = False
         if not (
-            _all_finite(self._v)
+            _all_finite(self._v, self._v_zeros)
             and (R_traj is None or _all_finite(R_traj))
             and (U_traj is None or _all_finite(U_traj))
         ):
             return None, SolveInfo(status="non_finite", ok=False)
-        up = self._v[self._sl_u]
+        up = self._up_view
         self._update_qp_data(up, R_traj, U_traj)
         if self._skip:
             shortcut = self._unconstrained_step(up)
@@ -1095,16 +1124,13 @@ class IncrementalMPC:
 
     def _unconstrained_step(self, up: np.ndarray) -> tuple[np.ndarray, SolveInfo] | None:
         """The unconstrained optimum when it keeps every constraint row, else None."""
-        zu, az, ok = self._zu, self._az, self._az_ok
+        zu, ok = self._zu, self._az_ok
         np.dot(self._neg_inv_P, self._q_g, out=zu)
-        np.dot(self._A_du, zu, out=az)
-        # ``(az >= l).all() and (az <= u).all()`` (NaN fails both) with count_nonzero:
-        # ndarray.all's Python wrapper costs ~1 us a call on these short rows.
-        n_con = az.shape[0]
-        if not (
-            np.count_nonzero(np.greater_equal(az, self._l, out=ok)) == n_con
-            and np.count_nonzero(np.less_equal(az, self._u, out=ok)) == n_con
-        ):
+        np.dot(self._A_du, zu, out=self._az)
+        # ``(az >= l).all() and (az <= u).all()`` (NaN fails both) as one comparison of
+        # [l, az] with [az, u] (views of one buffer) and count_nonzero: ndarray.all's Python
+        # wrapper costs ~1 us a call on these short rows.
+        if np.count_nonzero(np.less_equal(self._lz, self._zu_u, out=ok)) != ok.shape[0]:
             return None
         z = self._z
         z[: self._nz] = zu

@@ -140,46 +140,79 @@ class PrestabilisedMPC:
             max_iter=max_iter,
             check_termination=5,
         )
-        self._c = np.zeros(horizon * m)
+        nm_total = horizon * m
+        self._c = np.zeros(nm_total)
         self._shift = np.concatenate(
             [np.arange(m, horizon * m), np.arange(horizon * m - m, horizon * m)]
         )
         # Per-step constants and buffers: `solve` runs every angle-loop tick (250 Hz), where
-        # np.tile / np.diff / np.all on these small vectors cost more than the arithmetic.
+        # numpy's per-call overhead on these small vectors costs more than the arithmetic.
         self._ws_mask = np.repeat(np.arange(horizon) < horizon - 1, m)
         self._dm_t = None if self.du_max is None else np.tile(self.du_max, horizon)
         self._ur_t = np.zeros((horizon, m))  # u_ref repeated over the horizon
         self._ur_flat = self._ur_t.reshape(-1)
-        # The feasibility test of the law works on Python floats (see `_law_feasible`).
-        self._umin_l, self._umax_l = self._umin_t.tolist(), self._umax_t.tolist()
-        self._du_l = None if self.du_max is None else self.du_max.tolist()
-        self._dm_l = None if self._dm_t is None else self._dm_t.tolist()
+        # The law's feasibility test in one comparison: `_w` holds, flat, the law's predicted
+        # inputs (N m), their increments from u_prev and between steps (N m, with increment
+        # bounds) and the predicted state increments (with dx rows), inside one buffer
+        # [lo, w, hi] of the combined bounds (|d| <= b written as -b <= d <= b, the same
+        # test): lo <= w <= hi is its first two thirds against its last two, elementwise.
+        lo, hi = [self._umin_t], [self._umax_t]
+        if self._dm_t is not None:
+            lo.append(-self._dm_t)
+            hi.append(self._dm_t)
+        if self._gx is not None:
+            lo.append(-self._dx_t)
+            hi.append(self._dx_t)
+        nw = sum(len(a) for a in lo)
+        self._lwh = np.concatenate([*lo, np.zeros(nw), *hi])
+        self._lw, self._wh = self._lwh[: 2 * nw], self._lwh[nw:]
+        self._w = self._lwh[nw : 2 * nw]
+        self._w_ok = np.zeros(2 * nw, dtype=bool)
+        self._free = self._w[:nm_total]
+        nd = nm_total if self._dm_t is not None else 0
+        self._dfree0 = self._w[nm_total : nm_total + m]  # u_0 - u_prev
+        self._dfree = self._w[nm_total + m : nm_total + nd]  # u_{k+1} - u_k
+        self._dxfree = None if self._gx is None else self._w[nm_total + nd :]
+        # Views of the law's inputs: u_0, steps 1.. and steps ..N-2 (slicing costs per tick).
+        self._free_0 = self._free[:m]
+        self._free_next, self._free_prev = self._free[m:], self._free[: nm_total - m]
+        self._c_zero = True  # whether `_c` (the warm start) is all zeros
 
     def reset(self) -> None:
         self._c[:] = 0.0
+        self._c_zero = True
 
     def solve(
         self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray, u_prev: np.ndarray
     ) -> tuple[np.ndarray | None, SolveInfo]:
         """First input ``u_0`` (or None when OSQP did not solve) for state error ``x - x_ref``."""
-        e0 = x - x_ref
-        nm = self.N * self.m
-        ur_t = self._ur_t
-        ur_t[:] = u_ref  # np.tile(u_ref, N) without the allocation
-        free = self._gu @ e0 + self._ur_flat
-        law = free[: self.m]
-        dxfree = None if self._gx is None else self._gx @ e0
-        if self._law_feasible(free.tolist(), u_prev) and (
-            dxfree is None or bool(np.all(np.abs(dxfree) <= self._dx_t))
-        ):
+        return self.solve_error(x - x_ref, u_ref, u_prev)
+
+    def solve_error(
+        self, e0: np.ndarray, u_ref: np.ndarray, u_prev: np.ndarray
+    ) -> tuple[np.ndarray | None, SolveInfo]:
+        """`solve` given the state error ``e0 = x - x_ref`` itself (n,)."""
+        m = self.m
+        nm = self.N * m
+        self._ur_t[:] = u_ref  # np.tile(u_ref, N) without the allocation
+        free = self._free
+        np.dot(self._gu, e0, out=free)
+        free += self._ur_flat
+        dxfree = self._dxfree
+        if dxfree is not None:
+            np.dot(self._gx, e0, out=dxfree)
+        if self._law_feasible(u_prev):
             # The law itself is feasible over the horizon: c = 0 is the optimum, no QP needed.
-            self._c[:] = 0.0
-            return np.minimum(np.maximum(law, self.u_min), self.u_max), _LAW_FEASIBLE
+            # Its first input is inside the input bounds then, so the clip is the identity.
+            if not self._c_zero:
+                self._c[:] = 0.0
+                self._c_zero = True
+            return self._free_0.copy(), _LAW_FEASIBLE
         self._l[:nm] = self._umin_t - free
         self._u[:nm] = self._umax_t - free
         if self._gd is not None:
             dfree = self._gd @ e0
-            dfree[: self.m] += u_ref - u_prev
+            dfree[:m] += u_ref - u_prev
             dm = self._dm_t
             self._l[nm : 2 * nm] = -dm - dfree
             self._u[nm : 2 * nm] = dm - dfree
@@ -194,32 +227,25 @@ class PrestabilisedMPC:
         t_s = float(res.info.solve_time + res.info.update_time)
         if st not in _SOLVED or not np.all(np.isfinite(res.x)):
             self._c[:] = 0.0
+            self._c_zero = True
             return None, SolveInfo(_NAMES.get(st, str(st)), False, int(res.info.iter), t_s)
         self._c[:] = res.x
-        u0 = np.minimum(np.maximum(law + res.x[: self.m], self.u_min), self.u_max)
+        self._c_zero = False
+        u0 = np.minimum(np.maximum(free[:m] + res.x[:m], self.u_min), self.u_max)
         return u0, SolveInfo(_NAMES[st], True, int(res.info.iter), t_s)
 
-    def _law_feasible(self, free: list[float], u_prev: np.ndarray) -> bool:
-        """Whether the law's own predicted inputs ``free`` (flat, N x m) keep every bound:
-        input bounds at every step, increment bounds from ``u_prev`` and between steps.
+    def _law_feasible(self, u_prev: np.ndarray) -> bool:
+        """Whether the law's own prediction (in `_free`, `_dxfree`) keeps every bound: input
+        bounds at every step, increment bounds from ``u_prev`` and between steps, the
+        state-increment bounds.
 
-        Plain floats: ~30 comparisons cost ~3 us this way, ~15 us as numpy calls on tiny
-        arrays. The differences are the same IEEE subtractions as ``np.diff``; a NaN fails
-        every comparison, so it is infeasible here as it was for ``np.all``.
+        One vectorised test over `_w` against the combined bounds (one comparison into a
+        preallocated mask) instead of a Python loop over ~60 floats. The increments
+        are the same IEEE subtractions as ``np.diff``, and ``-b <= d <= b`` is
+        ``|d| <= b``; a NaN fails every comparison, so it is infeasible as with ``np.all``.
         """
-        for v, lo, hi in zip(free, self._umin_l, self._umax_l, strict=True):
-            if not lo <= v <= hi:
-                return False
-        du = self._du_l
-        if du is None:
-            return True
-        m = self.m
-        prev = np.asarray(u_prev, dtype=float).tolist()
-        for v, p, d in zip(free[:m], prev, du, strict=True):
-            if not abs(v - p) <= d:
-                return False
-        # Step k + 1 against step k; the bound cycles with the input index.
-        for v, p, d in zip(free[m:], free, self._dm_l[m:], strict=False):
-            if not abs(v - p) <= d:
-                return False
-        return True
+        if self._dm_t is not None:
+            np.subtract(self._free_0, u_prev, out=self._dfree0)
+            np.subtract(self._free_next, self._free_prev, out=self._dfree)
+        ok = self._w_ok
+        return np.count_nonzero(np.less_equal(self._lw, self._wh, out=ok)) == ok.shape[0]

@@ -34,6 +34,7 @@ __all__ = ["RateMPC", "RateMPCConfig"]
 # `TorqueCommand(tau, thrust)` without the frozen dataclass's per-field ``object.__setattr__``
 # (`update` runs every control tick).
 _make_torque = slot_constructor(TorqueCommand)
+_ZEROS3 = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -104,6 +105,7 @@ class RateMPC:
         self.mpc.reset()
         self._tau_act = [0.0, 0.0, 0.0]
         self._tau_cmd = np.zeros(3)
+        self._tau_cmd_l = [0.0, 0.0, 0.0]  # the same as floats, for the MPC's step data
         self._d_hat = [0.0, 0.0, 0.0]
         self._omega_last: list[float] | None = None
         self.last_info = SolveInfo()
@@ -114,33 +116,49 @@ class RateMPC:
         w0, w1, w2 = omega
         j = self._j_l
         jw0, jw1, jw2 = j[0] * w0, j[1] * w1, j[2] * w2
-        gyro = (w1 * jw2 - w2 * jw1, w2 * jw0 - w0 * jw2, w0 * jw1 - w1 * jw0)  # omega x J omega
+        # omega x J omega
+        g0, g1, g2 = w1 * jw2 - w2 * jw1, w2 * jw0 - w0 * jw2, w0 * jw1 - w1 * jw0
         tau_act, d_hat, last = self._tau_act, self._d_hat, self._omega_last
+        a0, a1, a2 = tau_act
         if last is not None:
             # Observer: measured angular acceleration vs the torque we believe acts.
+            # Unrolled over the three axes (a Python loop with indexing costs ~2 us a tick).
             inv_dt, gain = self._inv_dt, self._obs_gain
             lo, hi = self._neg_tau_max_l, self._tau_max_l
-            for i in range(3):
-                resid = j[i] * (omega[i] - last[i]) * inv_dt + gyro[i] - tau_act[i] - d_hat[i]
-                d_hat[i] = min(max(d_hat[i] + gain * resid, lo[i]), hi[i])
+            j0, j1, j2 = j
+            dh0, dh1, dh2 = d_hat
+            r0 = j0 * (w0 - last[0]) * inv_dt + g0 - a0 - dh0
+            r1 = j1 * (w1 - last[1]) * inv_dt + g1 - a1 - dh1
+            r2 = j2 * (w2 - last[2]) * inv_dt + g2 - a2 - dh2
+            d_hat[0] = min(max(dh0 + gain * r0, lo[0]), hi[0])
+            d_hat[1] = min(max(dh1 + gain * r1, lo[1]), hi[1])
+            d_hat[2] = min(max(dh2 + gain * r2, lo[2]), hi[2])
         self._omega_last = omega
         d0, d1, d2 = d_hat
-        x0 = np.array([w0, w1, w2, *tau_act])
-        x_ref = np.array([*np.asarray(sp.omega_frd, dtype=float).tolist(), -d0, -d1, -d2])
-        u_ref = x_ref[3:]
+        s0, s1, s2 = np.asarray(sp.omega_frd, dtype=float).tolist()
         dj = self._dt_over_j_l
-        w = np.array([dj[0] * d0, dj[1] * d1, dj[2] * d2, 0.0, 0.0, 0.0])
-        u, info = self.mpc.solve(x0, self._tau_cmd, x_ref, u_ref, affine=w)
+        n0, n1, n2 = -d0, -d1, -d2
+        c0, c1, c2 = self._tau_cmd_l
+        e0, e1, e2 = dj[0] * d0, dj[1] * d1, dj[2] * d2
+        # The MPC's step data as floats in one go: x0 = [omega, tau_act], u_prev = the last
+        # command, x_ref = [omega_sp, -d], u_ref = -d, affine w = [dt/J d; 0].
+        step = [w0, w1, w2, a0, a1, a2, c0, c1, c2, s0, s1, s2, n0, n1, n2, n0, n1, n2, e0, e1, e2]
+        step += _ZEROS3
+        u, info = self.mpc.solve_packed(step)
         if u is None:
+            x0 = np.array([w0, w1, w2, a0, a1, a2])
+            x_ref = np.array([s0, s1, s2, n0, n1, n2])
+            u_ref = x_ref[3:]
             u = np.clip(u_ref - self.k_lqr @ (x0 - x_ref), -self.tau_max, self.tau_max)
             info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)
             self.fallback_count += 1
         self.last_info = info
         self._tau_cmd = u
+        u_l = u.tolist()
+        self._tau_cmd_l = u_l
         # Predict the achieved torque one step ahead through the rotor lag.
         lag = self._lag
-        u_l = u.tolist()
-        self._tau_act = [lag * tau_act[i] + (1.0 - lag) * u_l[i] for i in range(3)]
-        return _make_torque(
-            np.array([u_l[0] + gyro[0], u_l[1] + gyro[1], u_l[2] + gyro[2]]), sp.thrust_n
-        )
+        lag1 = 1.0 - lag
+        u0, u1, u2 = u_l
+        self._tau_act = [lag * a0 + lag1 * u0, lag * a1 + lag1 * u1, lag * a2 + lag1 * u2]
+        return _make_torque(np.array([u0 + g0, u1 + g1, u2 + g2]), sp.thrust_n)
