@@ -131,10 +131,14 @@ def measure(
         return hover_run(controller, vehicle, seed, duration or 100.0, timed=timed)
 
     run(0, 2.0)  # warm-up: numba cache load, OSQP setup, imports
-    walls = []
+    walls, cpus = [], []
     sim_s = 0.0
     for seed in range(1, repeats + 1):
+        c0 = time.process_time()
         sim_s, wall, _ = run(seed, duration_s)
+        # CPU time of the whole run (set-up included): on a VM whose neighbours steal time,
+        # this tracks the code's cost when the wall clock does not.
+        cpus.append(time.process_time() - c0)
         walls.append(wall)
     _, _, times = run(1, duration_s, timed=True)
     med = statistics.median(walls)
@@ -147,6 +151,10 @@ def measure(
         "wall_s": med,
         "walls_s": walls,
         "x_real_time": sim_s / med,
+        # Best of the repeats: what the code does when nothing else takes the CPU (this VM's
+        # speed drifts by up to 2x within minutes; the median shows that, the best does not).
+        "x_real_time_best": sim_s / min(walls),
+        "x_real_time_cpu": sim_s / statistics.median(cpus),
         "update_median_us": float(np.median(upd)) if upd.size else float("nan"),
         "update_p99_us": float(np.percentile(upd, 99)) if upd.size else float("nan"),
     }
@@ -192,7 +200,8 @@ def _measure_in(src: Path, case: tuple[str, str], args: argparse.Namespace) -> d
 def _row(r: dict[str, Any]) -> str:
     return (
         f"| {r['scenario']} | {r['controller']} | {r['vehicle']} | {r['sim_s']:.0f} | 1000 | 250 "
-        f"| {r['wall_s']:.3f} (median of {len(r['walls_s'])}) | {r['x_real_time']:.1f} |"
+        f"| {r['wall_s']:.3f} (median of {len(r['walls_s'])}) | {r['x_real_time']:.1f} "
+        f"| {r['x_real_time_best']:.1f} | {r['x_real_time_cpu']:.1f} |"
     )
 
 
@@ -237,8 +246,11 @@ def main() -> None:
 def _report(
     new: list[dict[str, Any]], old: list[dict[str, Any] | None], baseline: str | None
 ) -> None:
-    print("| scenario | controller | vehicle | sim s | plant Hz | ctrl Hz | wall s | x real time |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "| scenario | controller | vehicle | sim s | plant Hz | ctrl Hz | wall s "
+        "| x real time (median) | x real time (best) | x real time (CPU s, median) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in new:
         print(_row(r))
     print()
@@ -257,15 +269,24 @@ def _report(
         print(line)
     if baseline:
         print()
-        print(f"Old = {baseline}, new = working tree; x real time = sim s / median wall s.")
+        print(
+            f"Old = {baseline}, new = working tree; x real time = sim s / wall s, median "
+            "(best) of the repeats; speed-up of the medians."
+        )
         print()
-        print("| scenario | controller | old x real time | new x real time | speed-up |")
-        print("|---|---|---|---|---|")
+        print(
+            "| scenario | controller | old x real time | new x real time | speed-up "
+            "| old / new x real time (CPU s) |"
+        )
+        print("|---|---|---|---|---|---|")
         for r, o in zip(new, old, strict=True):
             assert o is not None
             print(
                 f"| {r['scenario']} | {r['controller']} | {o['x_real_time']:.1f} "
-                f"| {r['x_real_time']:.1f} | {r['x_real_time'] / o['x_real_time']:.2f}x |"
+                f"({o.get('x_real_time_best', float('nan')):.1f}) "
+                f"| {r['x_real_time']:.1f} ({r['x_real_time_best']:.1f}) "
+                f"| {r['x_real_time'] / o['x_real_time']:.2f}x "
+                f"| {o.get('x_real_time_cpu', float('nan')):.1f} / {r['x_real_time_cpu']:.1f} |"
             )
 
 
