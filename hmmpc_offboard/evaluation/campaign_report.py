@@ -143,6 +143,13 @@ def summarise(camp: CampaignConfig, rows: Sequence[Mapping[str, Any]]) -> dict[s
     overall = {c: stats(by_c[c]) for c in ctrls}
     per_param: dict[str, Any] = {}
     envelope: dict[str, Any] = {}
+    # Each swept parameter's mildest value (its first listed value for a controller option).
+    mild: dict[str, float] = {}
+    for p in camp.sweep.params:
+        if p.values:
+            sev = PARAMS[p.name]
+            pick = min if sev.harder_when_higher else max
+            mild[p.name] = float(pick(p.values)) if sev.severity else float(p.values[0])
     for name in _swept(camp):
         levels_all = _levels(camp, rows, name)
         lv = {id(r): x for r, x in zip(rows, levels_all, strict=True)}
@@ -154,13 +161,18 @@ def summarise(camp: CampaignConfig, rows: Sequence[Mapping[str, Any]]) -> dict[s
             for r in by_c[c]:
                 rs_by_level[lv[id(r)]].append(r)
             table[c] = [{"level": x, **stats(rs_by_level[x])} for x in levels]
-            first_lost = next((x["level"] for x in table[c] if x["success_rate"] < 1.0), None)
+            # The edge along this parameter with every other one at its mildest (a grid's
+            # one-factor slice); pooled over the others for a hypercube, which has no slice.
+            sliced: dict[float, list[Mapping[str, Any]]] = defaultdict(list)
+            for r in by_c[c]:
+                if camp.sweep.design != "grid" or all(
+                    r[f"p_{o}"] == mild[o] for o in mild if o != name
+                ):
+                    sliced[lv[id(r)]].append(r)
+            edge = [stats(sliced[x]) | {"level": x} for x in levels if sliced[x]]
+            first_lost = next((x["level"] for x in edge if x["success_rate"] < 1.0), None)
             first_out = next(
-                (
-                    x["level"]
-                    for x in table[c]
-                    if x["in_tolerance_rate"] < camp.tolerance.envelope_rate
-                ),
+                (x["level"] for x in edge if x["in_tolerance_rate"] < camp.tolerance.envelope_rate),
                 None,
             )
             if PARAMS[name].severity:
@@ -302,8 +314,8 @@ def format_report(s: Mapping[str, Any]) -> str:
         lines += [
             "",
             "## Envelope (first level, from mild to severe, where a run is lost / the "
-            "in-tolerance rate falls below "
-            f"{tol['envelope_rate']:.0%})",
+            f"in-tolerance rate falls below {tol['envelope_rate']:.0%}; a grid's other "
+            "parameters at their mildest)",
             "",
             "| parameter | " + " | ".join(ctrls) + " |",
             "|---|" + "---|" * len(ctrls),
