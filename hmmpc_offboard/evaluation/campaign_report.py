@@ -148,12 +148,13 @@ def summarise(camp: CampaignConfig, rows: Sequence[Mapping[str, Any]]) -> dict[s
     for p in camp.sweep.params:
         if p.values:
             sev = PARAMS[p.name]
-            pick = min if sev.harder_when_higher else max
-            mild[p.name] = float(pick(p.values)) if sev.severity else float(p.values[0])
+            mild[p.name] = (
+                float(min(p.values, key=sev.severity_key)) if sev.severity else float(p.values[0])
+            )
     for name in _swept(camp):
         levels_all = _levels(camp, rows, name)
         lv = {id(r): x for r, x in zip(rows, levels_all, strict=True)}
-        levels = sorted(set(levels_all), reverse=not PARAMS[name].harder_when_higher)
+        levels = sorted(set(levels_all), key=PARAMS[name].severity_key)
         table: dict[str, Any] = {}
         env: dict[str, Any] = {}
         for c in ctrls:

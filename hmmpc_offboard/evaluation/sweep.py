@@ -9,8 +9,9 @@ limits) and the two designs of experiments, `grid` (every combination) and `lati
 Every parameter has a neutral value (1 for scales, the base scenario's value otherwise) so a
 point need not name all of them. Severity grows with the value for every parameter except
 ``rate_max_rad_s`` (a lower rate limit is harder), which the envelope report knows
-(`SweepParam.harder_when_higher`), and ``accel_limit_frac``, a controller option rather
-than a severity (`SweepParam.severity`).
+(`SweepParam.harder_when_higher`), the model-error scales, severe either way from 1
+(`SweepParam.two_sided`), and the controller options ``accel_limit_frac`` and
+``angle_horizon``, not severities (`SweepParam.severity`).
 
 Robustness: ``mass_scale`` / ``inertia_scale`` scale the flown plant only; controllers are
 designed on the nominal vehicle (the mismatch case), as in `hmmpc compare`.
@@ -72,6 +73,14 @@ class SweepParam:
     harder_when_higher: bool = True
     # False for a controller option (not a disturbance): the envelope does not rank it.
     severity: bool = True
+    # A model-error scale: 1 is nominal and severity is |log(value)| either way.
+    two_sided: bool = False
+
+    def severity_key(self, value: float) -> float:
+        """Orders values from mild to severe."""
+        if self.two_sided:
+            return abs(math.log(value)) if value > 0.0 else math.inf
+        return value if self.harder_when_higher else -value
 
 
 def _w20(s: RunSetup, v: float) -> RunSetup:
@@ -120,9 +129,23 @@ PARAMS: dict[str, SweepParam] = {
         SweepParam("wind_w20_m_s", "m/s", 0.0, 30.0, "Dryden W20 (MIL-HDBK-1797)", _w20),
         SweepParam("gust_scale", "-", 0.0, 10.0, "x every 1-cosine gust's peak", _gusts),
         SweepParam("pulse_scale", "-", 0.0, 20.0, "x every torque pulse", _pulses),
-        SweepParam("mass_scale", "-", 0.1, 10.0, "flown mass / nominal", _field("mass_scale")),
         SweepParam(
-            "inertia_scale", "-", 0.1, 10.0, "flown inertia / nominal", _field("inertia_scale")
+            "mass_scale",
+            "-",
+            0.1,
+            10.0,
+            "flown mass / nominal",
+            _field("mass_scale"),
+            two_sided=True,
+        ),
+        SweepParam(
+            "inertia_scale",
+            "-",
+            0.1,
+            10.0,
+            "flown inertia / nominal",
+            _field("inertia_scale"),
+            two_sided=True,
         ),
         SweepParam("sensor_delay_s", "s", 0.0, 0.2, "state seen late", _field("sensor_delay_s")),
         SweepParam(

@@ -79,3 +79,10 @@ def test_bad_points_name_the_parameter_and_range(point, text):
 def test_every_parameter_has_a_unit_and_a_sane_range():
     for p in PARAMS.values():
         assert p.lo < p.hi and p.unit and p.doc
+
+
+def test_severity_orders_model_errors_both_ways_and_rate_limits_downwards():
+    mass, rate = PARAMS["mass_scale"], PARAMS["rate_max_rad_s"]
+    assert sorted([1.3, 0.8, 1.0, 2.0], key=mass.severity_key) == [1.0, 0.8, 1.3, 2.0]
+    assert sorted([1.6, 3.84, 2.5], key=rate.severity_key) == [3.84, 2.5, 1.6]
+    assert sorted([4.0, 0.0, 2.0], key=PARAMS["wind_w20_m_s"].severity_key) == [0.0, 2.0, 4.0]
