@@ -337,6 +337,11 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = _build_parser()
+    # One BLAS thread: every matrix here is small, and OpenBLAS's pool only adds wake-ups
+    # (latency in `fly`, ~20 % CPU in the simulator; evaluation/simulate.py says the same).
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
     try:
         args = ap.parse_args(argv)
     except UsageError as exc:

@@ -77,6 +77,15 @@ def guarded_run(task: RunTask) -> RunOutput | RunFailure:
         return _failure(exc)
 
 
+def _single_threaded_blas() -> None:
+    """A pool worker's BLAS on one thread: ``workers`` processes each running OpenBLAS's
+    default pool oversubscribe the cores (measured: 1.9 vs 2.55 runs/s with 2 workers on 2
+    cores). Ray does the same for its workers (OMP_NUM_THREADS = 1)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
+
+
 def _failure(exc: BaseException) -> RunFailure:
     return RunFailure("error", traceback.format_exception_only(exc)[-1].strip())
 
@@ -118,7 +127,9 @@ class LocalEngine:
         """Run from ``pending`` (consumed) until it is empty or the pool breaks; returns the
         runs that were in flight when it broke (empty if it did not)."""
         window = 2 * workers
-        with ProcessPoolExecutor(max_workers=min(workers, len(pending))) as pool:
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(pending)), initializer=_single_threaded_blas
+        ) as pool:
             flying: dict[Future, RunTask] = {}
             while pending or flying:
                 while pending and len(flying) < window:

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from hmmpc_common.vehicle import VehicleParams
 from hmmpc_offboard.control.cascade import Cascade
@@ -222,20 +223,24 @@ def simulate(
     controller.reset()
     tape = _Tape.zeros(n)
     t0_wall = wall_clock() if wall_clock else 0.0
-    _fly_ticks(
-        controller,
-        plant,
-        reference,
-        tape,
-        n_sub=n_sub,
-        plant_dt_s=plant_dt_s,
-        control_dt_s=control_dt_s,
-        wind=wind,
-        disturbance=disturbance,
-        progress=progress,
-        sensor_delay_ticks=delays[0],
-        actuator_delay_ticks=delays[1],
-    )
+    # OpenBLAS wakes its thread pool for every small matrix-vector product the controllers
+    # make (none is above 100 x 100): one thread is measurably cheaper (~20 % CPU for
+    # hmmpc) and keeps parallel runs from oversubscribing the cores.
+    with threadpool_limits(limits=1, user_api="blas"):
+        _fly_ticks(
+            controller,
+            plant,
+            reference,
+            tape,
+            n_sub=n_sub,
+            plant_dt_s=plant_dt_s,
+            control_dt_s=control_dt_s,
+            wind=wind,
+            disturbance=disturbance,
+            progress=progress,
+            sensor_delay_ticks=delays[0],
+            actuator_delay_ticks=delays[1],
+        )
     wall = (wall_clock() - t0_wall) if wall_clock else 0.0
     return tape.result(control_dt_s, wall)
 
