@@ -26,8 +26,6 @@ Conventions: SI units in column names; angles in rad.
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -41,16 +39,14 @@ from hmmpc_common.vehicle import VehicleParams, load_vehicle
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.evaluation.campaign_config import CampaignConfig
 from hmmpc_offboard.evaluation.engines import Engine, LocalEngine, RunFailure
-from hmmpc_offboard.evaluation.montecarlo import RunOutput, RunTask
+from hmmpc_offboard.evaluation.montecarlo import RunOutput, RunTask, run_id
 from hmmpc_offboard.evaluation.scenario_config import ScenarioConfig, load_scenario
 from hmmpc_offboard.evaluation.sweep import PARAMS, apply_point
 
 __all__ = [
     "METRIC_COLUMNS",
-    "CampaignRun",
     "read_journal",
     "run_campaign",
-    "run_id",
     "write_parquet",
 ]
 
@@ -83,47 +79,7 @@ METRIC_COLUMNS: tuple[tuple[str, str], ...] = (
 )
 
 
-@dataclasses.dataclass(frozen=True)
-class CampaignRun:
-    """One run of a campaign: the task and the key columns of its row."""
-
-    task: RunTask
-    point: dict[str, float]
-
-
-def _digest(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
-
-
-def _scenario_content(cfg: ScenarioConfig) -> dict[str, Any]:
-    # The file's location is not its content: moving a checkout must not invalidate results.
-    return {k: v for k, v in dataclasses.asdict(cfg).items() if k != "source"}
-
-
-def run_id(
-    cfg: ScenarioConfig,
-    nominal: VehicleParams,
-    variant: str,
-    duration_s: float,
-    controller: str,
-    seed: int,
-    point: Mapping[str, float],
-) -> str:
-    """A stable digest of everything that determines the run's result."""
-    return _digest(
-        {
-            "scenario": _scenario_content(cfg),
-            "vehicle": dataclasses.asdict(nominal),
-            "variant": variant,
-            "duration_s": duration_s,
-            "controller": controller,
-            "seed": seed,
-            "point": sorted(point.items()),
-        }
-    )[:20]
-
-
-def expand(camp: CampaignConfig) -> tuple[ScenarioConfig, VehicleParams, list[CampaignRun]]:
+def expand(camp: CampaignConfig) -> tuple[ScenarioConfig, VehicleParams, list[RunTask]]:
     """The base scenario, the nominal vehicle and every run, point-major then seed, then
     controller: the controllers of one (point, seed) run next to each other, so a partial
     campaign still pairs."""
@@ -145,18 +101,18 @@ def expand(camp: CampaignConfig) -> tuple[ScenarioConfig, VehicleParams, list[Ca
     for pt in points:
         for seed in range(1, camp.seeds + 1):
             for c in camp.controllers:
-                rid = run_id(cfg, nominal, variant, dur, c, seed, pt)
-                task = RunTask(
-                    cfg=cfg,
-                    nominal=nominal,
-                    controller=c,
-                    seed=seed,
-                    variant=variant,
-                    duration_s=dur,
-                    point=tuple(sorted(pt.items())),
-                    run_id=rid,
+                runs.append(
+                    RunTask(
+                        cfg=cfg,
+                        nominal=nominal,
+                        controller=c,
+                        seed=seed,
+                        variant=variant,
+                        duration_s=dur,
+                        point=tuple(sorted(pt.items())),
+                        run_id=run_id(cfg, nominal, variant, dur, c, seed, pt),
+                    )
                 )
-                runs.append(CampaignRun(task, dict(pt)))
     return cfg, nominal, runs
 
 
@@ -213,10 +169,10 @@ def _reclassify(row: dict[str, Any], camp: CampaignConfig) -> dict[str, Any]:
 
 
 def make_row(
-    camp: CampaignConfig, run: CampaignRun, out: RunOutput | RunFailure, engine: str
+    camp: CampaignConfig, t: RunTask, out: RunOutput | RunFailure, engine: str
 ) -> dict[str, Any]:
     """The table row of one finished run (metrics None when the run produced none)."""
-    t = run.task
+    point = dict(t.point)
     row: dict[str, Any] = {
         "run_id": t.run_id,
         "campaign": camp.name,
@@ -227,7 +183,7 @@ def make_row(
         "seed": t.seed,
     }
     for name in PARAMS:
-        row[f"p_{name}"] = run.point.get(name)
+        row[f"p_{name}"] = point.get(name)
     if isinstance(out, RunFailure):
         row.update({"outcome": out.kind, "in_tolerance": False, "message": out.message})
         row.update({k: None for k, _ in METRIC_COLUMNS})
@@ -319,13 +275,12 @@ def run_campaign(
     out.mkdir(parents=True, exist_ok=True)
     _cfg, _nominal, runs = expand(camp)
     have, torn = read_journal(out)
-    ids = {r.task.run_id for r in runs}
+    ids = {r.run_id for r in runs}
     finished = {k for k, r in have.items() if k in ids and r.get("outcome") != "crashed"}
-    todo = [r for r in runs if r.task.run_id not in finished]
+    todo = [r for r in runs if r.run_id not in finished]
     if max_runs is not None:
         todo = todo[:max_runs]
     eng = engine or LocalEngine(1)
-    by_id = {r.task.run_id: r for r in todo}
     # Outcome and tolerance follow the campaign file as it is now (its [outcome] and
     # [tolerance] may have been edited since those runs): they are recomputed from the
     # stored metrics, which do not depend on them.
@@ -346,7 +301,7 @@ def run_campaign(
     with (out / JOURNAL).open("a", encoding="utf-8") as journal:
 
         def done(task: RunTask, res: RunOutput | RunFailure) -> None:
-            row = make_row(camp, by_id[task.run_id], res, eng.name)
+            row = make_row(camp, task, res, eng.name)
             journal.write(json.dumps(row, allow_nan=False) + "\n")
             journal.flush()
             os.fsync(journal.fileno())
@@ -357,7 +312,7 @@ def run_campaign(
                 last_snapshot[0] = clock()
 
         try:
-            eng.run([r.task for r in todo], done)
+            eng.run(todo, done)
         finally:
             bar.close()
             write_parquet(_ordered(rows, runs), out / TABLE)
@@ -406,9 +361,9 @@ def _end_torn_line(path: Path) -> None:
                 fh.write(b"\n")
 
 
-def _ordered(rows: Mapping[str, dict[str, Any]], runs: list[CampaignRun]) -> list[dict[str, Any]]:
+def _ordered(rows: Mapping[str, dict[str, Any]], runs: list[RunTask]) -> list[dict[str, Any]]:
     """The rows in the campaign's run order (the table does not depend on finishing order)."""
-    return [rows[r.task.run_id] for r in runs if r.task.run_id in rows]
+    return [rows[r.run_id] for r in runs if r.run_id in rows]
 
 
 def _count(rows: Iterable[Mapping[str, Any]], key: str) -> dict[str, int]:

@@ -222,7 +222,7 @@ def _write_table(
 ) -> None:
     """``runs.parquet``: the comparison's runs as a campaign's rows (one table format for
     both, so a comparison opens in the same notebook as a campaign)."""
-    from hmmpc_offboard.evaluation.campaign import TABLE, CampaignRun, make_row, write_parquet
+    from hmmpc_offboard.evaluation.campaign import TABLE, make_row, write_parquet
     from hmmpc_offboard.evaluation.campaign_config import CampaignConfig
 
     camp = CampaignConfig(
@@ -231,12 +231,7 @@ def _write_table(
         controllers=tuple(summary["controllers"]),
         seeds=len(summary["seeds"]),
     )
-    rows = [
-        make_row(
-            camp, CampaignRun(t, dict(t.point)), runs[(t.controller, t.seed)], summary["engine"]
-        )
-        for t in tasks
-    ]
+    rows = [make_row(camp, t, runs[(t.controller, t.seed)], summary["engine"]) for t in tasks]
     write_parquet(rows, out / TABLE)
     summary["files"].append(TABLE)
     (out / "metrics.json").write_text(

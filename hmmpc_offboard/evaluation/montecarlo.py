@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import math
 import sys
 import time
@@ -49,6 +50,7 @@ __all__ = [
     "RunOutput",
     "RunTask",
     "make_tasks",
+    "run_id",
     "run_task",
     "run_tasks",
     "warm_up",
@@ -86,6 +88,36 @@ class RunOutput:
     running_rmse_m: np.ndarray
     wind_sha256: str
     history: SimResult | None
+
+
+def _scenario_content(cfg: ScenarioConfig) -> dict[str, Any]:
+    # The file's location is not its content: moving a checkout must not invalidate results.
+    return {k: v for k, v in dataclasses.asdict(cfg).items() if k != "source"}
+
+
+def run_id(
+    cfg: ScenarioConfig,
+    nominal: VehicleParams,
+    variant: str,
+    duration_s: float,
+    controller: str,
+    seed: int,
+    point: Mapping[str, float],
+) -> str:
+    """A stable digest of everything that determines the run's result (a campaign resumes
+    by it)."""
+    content = {
+        "scenario": _scenario_content(cfg),
+        "vehicle": dataclasses.asdict(nominal),
+        "variant": variant,
+        "duration_s": duration_s,
+        "controller": controller,
+        "seed": seed,
+        "point": sorted(point.items()),
+    }
+    return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()[
+        :20
+    ]
 
 
 def warm_up(cfg: ScenarioConfig, nominal: VehicleParams, controllers: Sequence[str]) -> None:
@@ -192,6 +224,7 @@ def make_tasks(
             variant=variant,
             point=tuple(sorted(point.items())),
             duration_s=duration_s,
+            run_id=run_id(cfg, nominal, variant, duration_s, c, s, point),
             keep_history=(s == first),
             csv_path=(
                 str(csv_dir / f"history_{c}_seed{s}.csv")

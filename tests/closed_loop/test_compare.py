@@ -85,6 +85,7 @@ def test_runs_table_has_a_row_per_run_agreeing_with_metrics_json(short_run):
         m = data["results"][r["controller"]]["per_seed"][str(r["seed"])]
         assert r["rmse_3d_m"] == m["position"]["rmse_3d_m"]
         assert r["p_mass_scale"] == 1.0 and r["outcome"] == "ok"
+    assert len({r["run_id"] for r in rows}) == len(rows) and all(r["run_id"] for r in rows)
 
 
 def test_common_random_numbers_same_wind_for_every_controller(short_run):
