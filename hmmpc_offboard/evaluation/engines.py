@@ -133,8 +133,14 @@ class LocalEngine:
             flying: dict[Future, RunTask] = {}
             while pending or flying:
                 while pending and len(flying) < window:
-                    task = pending.pop()
-                    flying[pool.submit(self._fn, task)] = task
+                    try:
+                        fut = pool.submit(self._fn, task := pending.pop())
+                    except BrokenProcessPool:
+                        # The pool broke after the last wait (a worker died since): this
+                        # run never started, so it goes back to the queue, not to suspects.
+                        pending.append(task)
+                        return self._abandon(flying)
+                    flying[fut] = task
                 done, _ = wait(flying, return_when=FIRST_COMPLETED)
                 broken = []
                 for fut in done:
@@ -148,11 +154,14 @@ class LocalEngine:
                         out = _failure(exc)
                     on_done(task, out)
                 if broken:
-                    lost = broken + list(flying.values())
-                    for fut in flying:
-                        fut.cancel()
-                    return lost
+                    return broken + self._abandon(flying)
         return []
+
+    @staticmethod
+    def _abandon(flying: dict[Future, RunTask]) -> list[RunTask]:
+        for fut in flying:
+            fut.cancel()
+        return list(flying.values())
 
 
 class RayEngine:
