@@ -208,10 +208,62 @@ def _run_run(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------------------
+# px4-sim (the bridge as real PX4 SITL's simulator; sim_bridge.px4sim)
+# --------------------------------------------------------------------------------------
+
+
+def _add_px4sim(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "px4-sim",
+        help="be real PX4 SITL's simulator (simulator_mavlink, TCP 4560, lockstep)",
+        description="Plant + Dryden wind + raw sensors for a real PX4 SITL started with "
+        "PX4_SYS_AUTOSTART=10016 PX4_SIM_MODEL=none_iris (see docs/px4-hil.md). Listens on "
+        "127.0.0.1:PORT; PX4 connects, and its clock follows the bridge's HIL_SENSOR.",
+    )
+    p.add_argument("--vehicle", default="configs/vehicles/x500.toml", help="vehicle TOML")
+    p.add_argument("--wind", default=None, help="wind TOML (default: calm)")
+    p.add_argument("--config", default=None, metavar="FILE.toml",
+                   help="[sensors] and [faults] (configs/px4sim/*.toml)")  # fmt: skip
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--speed", type=number(0.0, 1000.0), default=1.0,
+                   help="x real time in lockstep (0 = as fast as possible)")  # fmt: skip
+    p.add_argument("--port", type=PORT, default=4560, help="TCP port (PX4: 4560 + instance)")
+    p.add_argument("--initial-yaw-deg", type=number(-180.0, 180.0), default=0.0)
+    p.add_argument("--truth-log", default=None, metavar="FILE.csv", help="truth at 50 Hz")
+    p.add_argument("--max-sim-s", type=number(0.0, 1e6, lo_open=True), default=None)
+    p.add_argument("--accept-timeout-s", type=number(0.0, 3600.0, lo_open=True), default=120.0)
+    p.add_argument("-v", "--verbose", action="store_true")
+    p.set_defaults(handler=_run_px4sim)
+
+
+def _run_px4sim(args: argparse.Namespace) -> int:
+    from sim_bridge.px4sim import run_from_args
+
+    return run_from_args(args)
+
+
+def _add_px4params(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "px4-params",
+        help="PX4 parameters (CA_ROTOR*, THR_MDL_FAC, MPC_THR_HOVER) for a vehicle file",
+    )
+    p.add_argument("--vehicle", default="configs/vehicles/x500.toml", help="vehicle TOML")
+    p.add_argument("--format", choices=("env", "nsh"), default="env",
+                   help="env: PX4_PARAM_* exports for PX4's rcS; nsh: param set lines")  # fmt: skip
+    p.set_defaults(handler=_run_px4params)
+
+
+def _run_px4params(args: argparse.Namespace) -> int:
+    from sim_bridge.px4sim import params_from_args
+
+    return params_from_args(args)
+
+
+# --------------------------------------------------------------------------------------
 # entry point
 # --------------------------------------------------------------------------------------
 
-SUBCOMMANDS: tuple[Callable[[Any], None], ...] = (_add_wind, _add_run)
+SUBCOMMANDS: tuple[Callable[[Any], None], ...] = (_add_wind, _add_run, _add_px4sim, _add_px4params)
 
 
 def build_parser() -> argparse.ArgumentParser:
