@@ -1,7 +1,8 @@
 """Vehicle parameters: the physical quadrotor the plant simulates and controllers design for.
 
-Owns `VehicleParams` (frozen, validated at load from ``configs/vehicles/*.toml``) and the
-derived quantities every other module must agree on (hover rotor speed, rotor positions).
+Owns `VehicleParams` (frozen, validated at load from ``configs/vehicles/*.toml``), the
+derived quantities every other module must agree on (hover rotor speed, rotor positions),
+and the writer back to that file format (`vehicle_toml`).
 
 Conventions: body frame FRD; rotor azimuths in degrees measured from the nose towards the
 right wing (clockwise seen from above); rotor direction +1 = spins clockwise seen from above
@@ -11,8 +12,9 @@ right wing (clockwise seen from above); rotor direction +1 = spins clockwise see
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +23,7 @@ import numpy as np
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_common.errors import ConfigError
 
-__all__ = ["VehicleParams", "load_vehicle"]
+__all__ = ["VehicleParams", "load_vehicle", "vehicle_toml"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -132,3 +134,35 @@ def load_vehicle(path: str | Path) -> VehicleParams:
         return from_table(VehicleParams, data["vehicle"], prefix="vehicle.")
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):  # before int: bool is an int
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ConfigError(f"{value!r}: not representable in a vehicle file")
+        return repr(value)  # shortest text that reads back as the same float
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string: JSON's escapes are TOML's
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"vehicle_toml: unsupported value {value!r}")  # pragma: no cover
+
+
+def vehicle_toml(params: VehicleParams, comment: str = "") -> str:
+    """``params`` as a ``[vehicle]`` TOML file that `load_vehicle` reads back equal.
+
+    Every field is written (defaults too, so the file does not change meaning when a default
+    does), with its unit as a trailing comment; ``comment`` goes first, each line as ``#``.
+    """
+    params.validate()
+    lines = [f"# {line}".rstrip() for line in comment.splitlines()]
+    lines.append("[vehicle]")
+    for f in fields(params):
+        text = f"{f.name} = {_toml_value(getattr(params, f.name))}"
+        unit = f.metadata.get("unit", "")
+        lines.append(f"{text:<40} # {unit}" if unit else text)
+    return "\n".join(lines) + "\n"

@@ -190,14 +190,28 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
-    from hmmpc_offboard.identify import angle_tuning_toml, identify
-    from hmmpc_offboard.runtime.config import AngleTuning
+    import hashlib
+
+    from hmmpc_common.vehicle import load_vehicle
+    from hmmpc_offboard.identify import (
+        angle_tuning_toml,
+        hover_throttle,
+        identified_controller_toml,
+        identified_vehicle_toml,
+        identify,
+    )
+    from hmmpc_offboard.runtime.config import AngleTuning, load_runner_config
 
     if Path(args.log).suffix.lower() == ".ulg":  # PX4's own log: mapped onto our columns
         from hmmpc_offboard.ulog import read_ulog as read_log
     else:
         from hmmpc_offboard.runtime.flightlog import read_log
 
+    # The base files are read (and validated) first: a wrong path fails before the fit.
+    if args.vehicle_out and not args.vehicle:
+        raise ConfigError("--vehicle-out needs --vehicle BASE.toml: the vehicle the log flew")
+    base = load_vehicle(args.vehicle) if args.vehicle else None
+    base_ctrl = load_runner_config(args.controller) if args.controller_out else None
     ident = identify(read_log(args.log), max_delay_s=args.max_delay_s)
     print(f"{args.log}: {ident.rows} rows of body-rate setpoints, tick {1e3 * ident.dt_s:.1f} ms")
     for f in ident.axes:
@@ -212,6 +226,47 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).write_text(snippet)
         print(f"written: {args.out}")
+    texts: list[tuple[str, str]] = []  # built (and refused) before anything is written
+    sha = hashlib.sha256(Path(args.log).read_bytes()).hexdigest()
+    log_name = Path(args.log).name
+    if base is not None:
+        if ident.hover_thrust is not None:
+            print(
+                f"  {args.vehicle} predicts hover thrust {hover_throttle(base):.4f} "
+                f"(weight / max thrust); identified {ident.hover_thrust:.4f}"
+            )
+        if args.vehicle_out:
+            text, vehicle = identified_vehicle_toml(
+                base,
+                ident,
+                base_name=Path(args.vehicle).name,
+                log_name=log_name,
+                sha256=sha,
+                force=args.force,
+            )
+            texts.append((args.vehicle_out, text))
+            print(
+                f"  vehicle: rotor_speed_max_rad_s {base.rotor_speed_max_rad_s:.6g} -> "
+                f"{vehicle.rotor_speed_max_rad_s:.6g} rad/s: predicts hover thrust "
+                f"{hover_throttle(vehicle):.4f}"
+            )
+    if base_ctrl is not None:
+        text, _ = identified_controller_toml(
+            base_ctrl,
+            ident,
+            base_name=Path(args.controller).name,
+            log_name=log_name,
+            sha256=sha,
+            force=args.force,
+        )
+        texts.append((args.controller_out, text))
+    for path, text in texts:
+        Path(path).write_text(text)
+        print(f"written: {path}")
+    if args.vehicle_out:  # what `hmmpc fly --vehicle` will read
+        load_vehicle(args.vehicle_out)
+    if args.controller_out:
+        load_runner_config(args.controller_out)
     return 0
 
 
@@ -301,6 +356,21 @@ def _build_parser() -> argparse.ArgumentParser:
     idn.add_argument("log", help="flight log CSV written by hmmpc fly, or a PX4 ULog (.ulg)")
     idn.add_argument("--max-delay-s", type=number(0.0, 0.5), default=0.2)
     idn.add_argument("--out", default=None, help="write the [runner.angle] lines here")
+    idn.add_argument("--vehicle", default=None, help="the vehicle TOML the log flew (base)")
+    idn.add_argument(
+        "--vehicle-out", default=None, help="write --vehicle with the identified hover thrust"
+    )
+    idn.add_argument(
+        "--controller",
+        default=str(REPO_CONFIGS / "controllers" / "hmmpc.toml"),
+        help="base controller TOML for --controller-out",
+    )
+    idn.add_argument(
+        "--controller-out", default=None, help="write --controller with the identified lag"
+    )
+    idn.add_argument(
+        "--force", action="store_true", help="write files from untrusted fits (R^2 < 0.8)"
+    )
     d = sub.add_parser("design", help="H-infinity / MPC design report")
     d.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
     d.add_argument("--json", action="store_true", help="full report as JSON")
