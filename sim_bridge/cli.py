@@ -231,6 +231,8 @@ def _add_px4sim(subparsers: Any) -> None:
     p.add_argument("--initial-yaw-deg", type=number(-180.0, 180.0), default=0.0)
     p.add_argument("--truth-log", default=None, metavar="FILE.csv", help="truth at 50 Hz")
     p.add_argument("--max-sim-s", type=number(0.0, 1e6, lo_open=True), default=None)
+    p.add_argument("--record", default=None, metavar="FILE.bin",
+                   help="the raw exchange with PX4, both directions (test fixtures)")  # fmt: skip
     p.add_argument("--accept-timeout-s", type=number(0.0, 3600.0, lo_open=True), default=120.0)
     p.add_argument("-v", "--verbose", action="store_true")
     p.set_defaults(handler=_run_px4sim)

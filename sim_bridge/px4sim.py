@@ -87,6 +87,7 @@ class Px4Sim:
         lockstep_timeout_s: float = 1.0,
         truth_log: str | Path | None = None,
         max_sim_s: float | None = None,
+        record: str | Path | None = None,
     ) -> None:
         if not (speed == 0 or 0.05 <= speed <= 1000):
             raise ValueError(f"speed = {speed!r}: allowed 0 (as fast as possible) or [0.05, 1000]")
@@ -107,6 +108,9 @@ class Px4Sim:
         self._got_controls = False
         self._server: socket.socket | None = None
         self._conn: socket.socket | None = None
+        # The raw exchange, both directions (`write_exchange` format), for test fixtures.
+        self._record = Path(record) if record else None
+        self._chunks: list[tuple[int, bytes]] = []
 
     # -- connection ---------------------------------------------------------------------------
     def listen(self) -> int:
@@ -144,6 +148,8 @@ class Px4Sim:
     def _send(self, msg: Any) -> None:
         assert self._conn is not None
         buf = msg.pack(self._mav)
+        if self._record is not None:
+            self._chunks.append((EXCHANGE_FROM_BRIDGE, bytes(buf)))
         view = memoryview(buf)
         while view:
             try:
@@ -273,6 +279,8 @@ class Px4Sim:
             return False
         if not data:
             return False
+        if self._record is not None:
+            self._chunks.append((EXCHANGE_FROM_PX4, data))
         try:
             msgs = self._rx.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some corrupt frames even when robust
@@ -344,9 +352,32 @@ class Px4Sim:
     def _finish(self, t0: float, fh: Any) -> Px4SimStats:
         if fh is not None and not fh.closed:
             fh.close()
+        if self._record is not None:
+            write_exchange(self._record, self._chunks)
         self.stats.wall_s = time.monotonic() - t0
         self.stats.sim_s = self.core.t_s
         return self.stats
+
+
+EXCHANGE_FROM_PX4, EXCHANGE_FROM_BRIDGE = 0x50, 0x42  # "P", "B"
+
+
+def write_exchange(path: str | Path, chunks: list[tuple[int, bytes]]) -> None:
+    """A recorded exchange: per chunk, one direction byte ("P" from PX4, "B" from the
+    bridge), a little-endian uint32 length and the bytes as they crossed the socket."""
+    with Path(path).open("wb") as f:
+        for direction, data in chunks:
+            f.write(bytes([direction]) + len(data).to_bytes(4, "little") + data)
+
+
+def read_exchange(path: str | Path) -> list[tuple[int, bytes]]:
+    raw = Path(path).read_bytes()
+    out, i = [], 0
+    while i + 5 <= len(raw):
+        n = int.from_bytes(raw[i + 1 : i + 5], "little")
+        out.append((raw[i], raw[i + 5 : i + 5 + n]))
+        i += 5 + n
+    return out
 
 
 _TRUTH_COLUMNS = [
@@ -435,6 +466,7 @@ def run_from_args(args: Any) -> int:
         speed=args.speed,
         truth_log=args.truth_log,
         max_sim_s=args.max_sim_s,
+        record=args.record,
     )
     port = sim.listen()
     signal.signal(signal.SIGTERM, lambda *_: sim.stop())
