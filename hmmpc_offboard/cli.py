@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -94,8 +95,35 @@ def _cmd_design(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare_hil(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.evaluation.hil_compare import run_hil_comparison, table_markdown
+
+    controllers = args.controllers.split(",") if args.controllers else ["px4-own", "hmmpc"]
+    summary = run_hil_comparison(
+        args.scenario,
+        controllers=controllers,
+        seeds=args.seeds,
+        out_dir=Path(args.out),
+        px4=args.px4 or os.environ.get("HMMPC_PX4_BUILD"),
+        wind=args.wind,
+        vehicle=args.vehicle,
+    )
+    print(table_markdown(summary))
+    print(f"wrote {args.out}/: {', '.join(summary['files'])}")
+    done = all(v["completed"] == v["flights"] for v in summary["controllers"].values())
+    return 0 if done else 1
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from hmmpc_offboard.evaluation.compare import run_comparison
+
+    if args.autopilot == "px4-sitl":
+        return _cmd_compare_hil(args)
+    for flag in ("px4", "wind", "vehicle"):
+        if getattr(args, flag) is not None:
+            raise ConfigError(f"--{flag} is for --autopilot px4-sitl")
+    if args.controllers is None:
+        args.controllers = "pid,adrc,hinf,mpc,hmmpc"
     from hmmpc_offboard.evaluation.engines import make_engine
     from hmmpc_offboard.evaluation.report import format_table
 
@@ -378,7 +406,11 @@ def _build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="controllers x seeds on a scenario (the paper's Table 3)")
     p.add_argument("--scenario", default="paper", help="name in configs/scenarios or a path")
     p.add_argument("--seeds", type=number(1, 10_000, integer=True), default=10, help="N seeds")
-    p.add_argument("--controllers", default="pid,adrc,hinf,mpc,hmmpc", help="comma-separated")
+    p.add_argument(
+        "--controllers",
+        default=None,
+        help="comma-separated (default pid,adrc,hinf,mpc,hmmpc; px4-sitl: px4-own,hmmpc)",
+    )
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--variant", default=None, help="clean | faithful (default: the scenario's)")
     p.add_argument("--mass-scale", type=number(0.1, 10.0), default=1.0, help="plant mass x")
@@ -387,6 +419,15 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration-s", type=DURATION, default=None, help="override the scenario's")
     p.add_argument("--engine", choices=("local", "ray"), default="local", help="where runs go")
     p.add_argument("--address", default=None, help="ray: an existing cluster")
+    p.add_argument(
+        "--autopilot",
+        choices=("sim", "px4-sitl"),
+        default="sim",
+        help="sim: in-process; px4-sitl: real PX4 firmware on the bridge (docs/px4-hil.md)",
+    )
+    p.add_argument("--px4", default=None, help="px4-sitl: PX4 build dir (default $HMMPC_PX4_BUILD)")
+    p.add_argument("--wind", default=None, help="px4-sitl: wind TOML (default W20 15 kt Dryden)")
+    p.add_argument("--vehicle", default=None, help="px4-sitl: vehicle TOML (default x500)")
 
     c = sub.add_parser("campaign", help="a Monte Carlo campaign: controllers x seeds x sweep")
     c.add_argument("campaign", help="campaign TOML (configs/campaigns/*.toml)")

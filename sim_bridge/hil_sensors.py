@@ -174,9 +174,6 @@ class HilSensors:
         self._accel_sigma = math.hypot(
             c.accel_noise_density / math.sqrt(dt_s), c.accel_vibration_m_s2
         )
-        self._every_baro = max(1, round(1.0 / (c.baro_rate_hz * dt_s)))
-        self._every_mag = max(1, round(1.0 / (c.mag_rate_hz * dt_s)))
-        self._every_gps = max(1, round(1.0 / (c.gps_rate_hz * dt_s)))
         self._rng = np.random.default_rng(0)
         self._n = 0
         self._turn_on_gyro = np.zeros(3)
@@ -213,18 +210,25 @@ class HilSensors:
         drift = float(self._baro.step(rng)[0])
         alt = c.home_alt_m - float(pos_ned[2])
         mag = None
-        if n % self._every_mag == 0:
+        if self._due(n, c.mag_rate_hz):
             mag = _rot_t(q_ned_frd, self._mag_ned) + rng.normal(0.0, c.mag_noise_gauss, 3)
         press = None
         baro_alt = alt + drift + (rng.normal(0.0, c.baro_noise_m) if c.baro_noise_m > 0 else 0.0)
-        if n % self._every_baro == 0:
+        if self._due(n, c.baro_rate_hz):
             press = isa_pressure_hpa(baro_alt)
         # ISA temperature: what a baro's thermometer reads in still air.
         return ImuReading(acc, gyro, mag, press, baro_alt, 15.0 - 0.0065 * alt)
 
     def gps_due(self) -> bool:
         """True on the IMU step (the last one `imu` produced) on which a GPS fix is due."""
-        return (self._n - 1) % self._every_gps == 0
+        return self._due(self._n - 1, self.config.gps_rate_hz)
+
+    def _due(self, n: int, rate_hz: float) -> bool:
+        """Whether step ``n`` starts a new period of ``rate_hz``: the exact mean rate even
+        when it does not divide the IMU rate (100 Hz on 250 Hz steps: 2, 3, 2, 3 ...)."""
+        return n == 0 or math.floor(n * self.dt_s * rate_hz + 1e-9) != math.floor(
+            (n - 1) * self.dt_s * rate_hz + 1e-9
+        )
 
     def gps(self, pos_ned: np.ndarray, vel_ned: np.ndarray) -> GpsFix:
         rng, c = self._rng, self.config
