@@ -144,32 +144,65 @@ class Px4Hil(Px4Sih):
         )
 
 
-def truth_metrics(csv: Path) -> dict[str, float]:
-    """Truth-based RMSE and EKF2's error against truth, MISSION rows with truth."""
-    cols = read_log(csv)
-    if "truth_pos_n_m" not in cols:
+def px4_origin(ulog: str | Path) -> tuple[float, float, float] | None:
+    """PX4's local-frame origin (lat deg, lon deg, alt m): EKF2's, from its ULog."""
+    from pyulog import ULog
+
+    d = ULog(str(ulog), ["vehicle_local_position"]).get_dataset("vehicle_local_position").data
+    ok = np.isfinite(d["ref_lat"]) & np.isfinite(d["ref_lon"]) & np.isfinite(d["ref_alt"])
+    if not ok.any():
+        return None
+    i = int(np.flatnonzero(ok)[-1])
+    return float(d["ref_lat"][i]), float(d["ref_lon"][i]), float(d["ref_alt"][i])
+
+
+def truth_metrics(csv: Path, truth_csv: Path, ulog: str | Path | None) -> dict[str, float]:
+    """Truth-based RMSE and EKF2's error against truth over the MISSION rows.
+
+    Truth is the bridge's plant (``--truth-log``, 50 Hz, home-relative NED), moved into
+    PX4's local frame (its origin: EKF2's first GPS fix, read from the ULog) and
+    interpolated at the log's times. Both clients log autopilot time, and PX4's clock is
+    the bridge's (lockstep: PX4 time = bridge time + one 4 ms step)."""
+    from sim_bridge.hil_sensors import HilSensorConfig
+
+    if ulog is None or not Path(truth_csv).is_file():
         return {}
-    m = (cols["phase"] == MISSION_PHASE) & np.isfinite(cols["truth_pos_n_m"])
+    origin = px4_origin(ulog)
+    if origin is None:
+        return {"truth_rows": 0}
+    home = HilSensorConfig()
+    r = 6378137.0
+    off = np.array([
+        math.radians(origin[0] - home.home_lat_deg) * r,
+        math.radians(origin[1] - home.home_lon_deg) * r * math.cos(math.radians(home.home_lat_deg)),
+        -(origin[2] - home.home_alt_m),
+    ])  # fmt: skip
+    tr = np.genfromtxt(truth_csv, delimiter=",", names=True)
+    t_truth = tr["t_s"] + 0.004
+    cols = read_log(csv)
+    m = cols["phase"] == MISSION_PHASE
     if not m.any():
         return {"truth_rows": 0}
+    t = cols["t_s"][m]
     out: dict[str, float] = {"truth_rows": int(m.sum())}
+    out["origin_offset_n_m"], out["origin_offset_e_m"], out["origin_offset_d_m"] = map(float, off)
     sq = 0.0
-    for ax in ("n", "e", "d"):
-        tr, ref, est = cols[f"truth_pos_{ax}_m"][m], cols[f"ref_{ax}_m"][m], cols[f"pos_{ax}_m"][m]
-        r = float(np.sqrt(np.mean((tr - ref) ** 2)))
-        out[f"truth_rmse_{ax}_m"] = r
-        sq += r * r
-        out[f"ekf_pos_err_{ax}_std_m"] = float(np.std(est - tr))
-        out[f"ekf_pos_err_{ax}_mean_m"] = float(np.mean(est - tr))
-        if f"truth_vel_{ax}_m_s" in cols and f"vel_{ax}_m_s" in cols:
-            out[f"ekf_vel_err_{ax}_std_m_s"] = float(
-                np.std(cols[f"vel_{ax}_m_s"][m] - cols[f"truth_vel_{ax}_m_s"][m])
-            )
+    for k, ax in enumerate(("n", "e", "d")):
+        truth = np.interp(t, t_truth, tr[f"pos_{ax}_m"]) - off[k]
+        ref, est = cols[f"ref_{ax}_m"][m], cols[f"pos_{ax}_m"][m]
+        rm = float(np.sqrt(np.mean((truth - ref) ** 2)))
+        out[f"truth_rmse_{ax}_m"] = rm
+        sq += rm * rm
+        out[f"ekf_pos_err_{ax}_std_m"] = float(np.std(est - truth))
+        out[f"ekf_pos_err_{ax}_mean_m"] = float(np.mean(est - truth))
+        if f"vel_{ax}_m_s" in cols:
+            vt = np.interp(t, t_truth, tr[f"vel_{ax}_m_s"])
+            out[f"ekf_vel_err_{ax}_std_m_s"] = float(np.std(cols[f"vel_{ax}_m_s"][m] - vt))
     out["truth_rmse_m"] = math.sqrt(sq)
     for ang in ("roll", "pitch", "yaw"):
-        if f"truth_{ang}_rad" in cols:
-            d = np.angle(np.exp(1j * (cols[f"{ang}_rad"][m] - cols[f"truth_{ang}_rad"][m])))
-            out[f"ekf_{ang}_err_rms_rad"] = float(np.sqrt(np.mean(d * d)))
+        at = np.interp(t, t_truth, np.unwrap(tr[f"{ang}_rad"]))
+        d = np.angle(np.exp(1j * (cols[f"{ang}_rad"][m] - at)))
+        out[f"ekf_{ang}_err_rms_rad"] = float(np.sqrt(np.mean(d * d)))
     return out
 
 
@@ -235,7 +268,7 @@ def fly_one(
     rec = run_flight(rec, csv, start, fly, stop)
     if csv.is_file():
         try:
-            rec["truth"] = truth_metrics(csv)
+            rec["truth"] = truth_metrics(csv, out / f"{name}.truth.csv", rec.get("ulog"))
         except Exception as exc:
             rec["truth_error"] = f"{type(exc).__name__}: {exc}"
     return rec

@@ -54,6 +54,10 @@ _SYSID, _COMPID = 1, 51  # what simulators use; PX4 does not check them on this 
 _TRUTH_LOG_EVERY = 5  # truth CSV at 50 Hz (every 5th 4 ms step)
 
 
+class _Disconnected(Exception):
+    """PX4 closed the link while the bridge was sending."""
+
+
 @dataclass
 class Px4SimStats:
     steps: int = 0
@@ -157,6 +161,8 @@ class Px4Sim:
             except BlockingIOError:
                 select.select([], [self._conn], [], 1.0)
                 continue
+            except OSError as exc:  # PX4 went away (stopped, crashed): the run ends
+                raise _Disconnected from exc
             view = view[n:]
 
     def sensor_messages(self, s: HilStep) -> list[Any]:
@@ -293,7 +299,6 @@ class Px4Sim:
     # -- the loop -----------------------------------------------------------------------------
     def run(self) -> Px4SimStats:
         """Serve PX4 until it disconnects, `stop` is called or ``max_sim_s`` is reached."""
-        core = self.core
         writer = None
         fh = None
         if self.truth_log is not None:
@@ -302,51 +307,57 @@ class Px4Sim:
             writer = csv.writer(fh)
             writer.writerow(_TRUTH_COLUMNS)
         t0 = time.monotonic()
-        wall_start_lockstep = None
-        sim_start_lockstep = 0.0
         try:
-            while not self._stop:
-                if self.max_sim_s is not None and core.t_s >= self.max_sim_s:
-                    break
-                s = core.sample()
-                for m in self.sensor_messages(s):
-                    self._send(m)
-                if core.n % self._truth_every == 0:
-                    self._send(self.truth_message())
-                if writer is not None and core.n % _TRUTH_LOG_EVERY == 0:
-                    writer.writerow(_truth_row(core))
-                self._fresh_controls = False
-                if self._got_controls:
-                    # Lockstep: PX4 answers this step's sensors before the plant moves on.
-                    deadline = time.monotonic() + self.lockstep_timeout_s
-                    while not self._fresh_controls:
-                        left = deadline - time.monotonic()
-                        if left <= 0:
-                            self.stats.lockstep_timeouts += 1
-                            break
-                        if not self._receive(left):
-                            return self._finish(t0, fh)
-                    if wall_start_lockstep is None:
-                        wall_start_lockstep, sim_start_lockstep = time.monotonic(), core.t_s
-                else:
-                    if not self._receive(0.0):
-                        return self._finish(t0, fh)
-                core.step()
-                self.stats.steps += 1
-                # Pacing: real time while PX4 boots, `speed` x real time in lockstep.
-                pace = self.speed if self._got_controls else 1.0
-                if pace > 0:
-                    ref_wall = wall_start_lockstep if wall_start_lockstep is not None else t0
-                    ref_sim = sim_start_lockstep if wall_start_lockstep is not None else 0.0
-                    ahead = (core.t_s - ref_sim) / pace - (time.monotonic() - ref_wall)
-                    if ahead > 0:
-                        if self._got_controls:
-                            time.sleep(ahead)
-                        elif not self._receive(ahead):
-                            return self._finish(t0, fh)
+            return self._loop(t0, writer, fh)
+        except _Disconnected:
+            return self._finish(t0, fh)
         finally:
             if fh is not None and not fh.closed:
                 fh.close()
+
+    def _loop(self, t0: float, writer: Any, fh: Any) -> Px4SimStats:
+        core = self.core
+        wall_start_lockstep = None
+        sim_start_lockstep = 0.0
+        while not self._stop:
+            if self.max_sim_s is not None and core.t_s >= self.max_sim_s:
+                break
+            s = core.sample()
+            for m in self.sensor_messages(s):
+                self._send(m)
+            if core.n % self._truth_every == 0:
+                self._send(self.truth_message())
+            if writer is not None and core.n % _TRUTH_LOG_EVERY == 0:
+                writer.writerow(_truth_row(core))
+            self._fresh_controls = False
+            if self._got_controls:
+                # Lockstep: PX4 answers this step's sensors before the plant moves on.
+                deadline = time.monotonic() + self.lockstep_timeout_s
+                while not self._fresh_controls:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        self.stats.lockstep_timeouts += 1
+                        break
+                    if not self._receive(left):
+                        return self._finish(t0, fh)
+                if wall_start_lockstep is None:
+                    wall_start_lockstep, sim_start_lockstep = time.monotonic(), core.t_s
+            else:
+                if not self._receive(0.0):
+                    return self._finish(t0, fh)
+            core.step()
+            self.stats.steps += 1
+            # Pacing: real time while PX4 boots, `speed` x real time in lockstep.
+            pace = self.speed if self._got_controls else 1.0
+            if pace > 0:
+                ref_wall = wall_start_lockstep if wall_start_lockstep is not None else t0
+                ref_sim = sim_start_lockstep if wall_start_lockstep is not None else 0.0
+                ahead = (core.t_s - ref_sim) / pace - (time.monotonic() - ref_wall)
+                if ahead > 0:
+                    if self._got_controls:
+                        time.sleep(ahead)
+                    elif not self._receive(ahead):
+                        return self._finish(t0, fh)
         return self._finish(t0, fh)
 
     def _finish(self, t0: float, fh: Any) -> Px4SimStats:
