@@ -6,9 +6,10 @@ Owns the socket and protocol side of `sim-bridge px4-sim` (the physics is
 TCP client to port 4560 + instance and retries every 0.5 ms until a simulator listens. Then,
 as PX4's source and a recorded exchange show (`tests/data/px4_hil_exchange.bin`):
 
-1. PX4 sends a HEARTBEAT and a COMMAND_LONG SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION,
-   5000 us): it wants ground truth at 200 Hz (it republishes it as its *_groundtruth
-   topics, which its MAVLink module streams to clients that ask for message 115).
+1. PX4 sends a COMMAND_LONG SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION, 5000 us) and a
+   HEARTBEAT, in that order on the wire: it wants ground truth at 200 Hz (it republishes it
+   as its *_groundtruth topics, which its MAVLink module streams to clients that ask for
+   message 115, at the rate they ask).
 2. The simulator sends HIL_SENSOR (IMU id 0: its ``time_usec`` *sets PX4's clock*),
    HIL_GPS and HIL_STATE_QUATERNION. PX4's time advances only when a HIL_SENSOR arrives.
 3. Once PX4's control allocation runs, it answers every HIL_SENSOR with one
@@ -110,6 +111,8 @@ class Px4Sim:
         self._stop = False
         self._lockstep = False
         self._got_controls = False
+        self._fresh_controls = False
+        self._waiting_for_us = 0
         self._server: socket.socket | None = None
         self._conn: socket.socket | None = None
         # The raw exchange, both directions (`write_exchange` format), for test fixtures.
@@ -260,7 +263,11 @@ class Px4Sim:
                 self.stats.first_controls_sim_s = self.core.t_s
                 log.info("first HIL_ACTUATOR_CONTROLS at t = %.3f s: lockstep on", self.core.t_s)
             self.core.set_controls(np.asarray(msg.controls, float), int(msg.mode))
-            self._fresh_controls = True
+            # PX4 stamps its answer with the sensor time it acted on: an answer to an older
+            # sensor (possible once, as lockstep starts while sensors stream) is applied
+            # but does not release the step that waits for the newest one.
+            if int(msg.time_usec) >= self._waiting_for_us:
+                self._fresh_controls = True
             return
         if name == "BAD_DATA":
             self.stats.bad_packets += 1
@@ -330,6 +337,11 @@ class Px4Sim:
             if writer is not None and core.n % _TRUTH_LOG_EVERY == 0:
                 writer.writerow(_truth_row(core))
             self._fresh_controls = False
+            self._waiting_for_us = s.time_us
+            if not self._got_controls and not self._receive(0.0):
+                return self._finish(t0, fh)
+            # (Re)checked after that receive: the first answer may arrive just now, for an
+            # older sensor; this step then waits for its own like every later one.
             if self._got_controls:
                 # Lockstep: PX4 answers this step's sensors before the plant moves on.
                 deadline = time.monotonic() + self.lockstep_timeout_s
@@ -342,9 +354,6 @@ class Px4Sim:
                         return self._finish(t0, fh)
                 if wall_start_lockstep is None:
                     wall_start_lockstep, sim_start_lockstep = time.monotonic(), core.t_s
-            else:
-                if not self._receive(0.0):
-                    return self._finish(t0, fh)
             core.step()
             self.stats.steps += 1
             # Pacing: real time while PX4 boots, `speed` x real time in lockstep.
