@@ -124,3 +124,11 @@ def test_config_file_errors_name_the_key(tmp_path):
     bad.write_text("[sensor]\n")
     with pytest.raises(ConfigError, match="unknown table 'sensor'"):
         load_px4sim_config(bad)
+
+
+def test_shipped_px4sim_configs_load_and_default_is_the_defaults():
+    from sim_bridge.hil_sensors import HilSensorConfig as S
+
+    for f in sorted((ROOT / "configs/px4sim").glob("*.toml")):
+        load_px4sim_config(f)
+    assert load_px4sim_config(ROOT / "configs/px4sim/default.toml") == (S(), HilFaults())
