@@ -92,6 +92,7 @@ class _FakePx4:
         self.garbage_after = garbage_after
         self.received: list[tuple[float, object]] = []
         self.sent_after_sensor_ok = True
+        self.linger_s = 0.0
         self.violation: tuple[int, int, int] | None = None
         self.error: BaseException | None = None
 
@@ -133,6 +134,7 @@ class _FakePx4:
                 s.sendall(buf)
                 pending_sensor = None
                 i += 1
+        time.sleep(self.linger_s)  # silent but connected, as a stalled PX4
         s.close()
 
 
@@ -166,3 +168,27 @@ def test_the_bridge_keeps_lockstep_with_a_replayed_px4(exchange):
     assert all(m.fix_type == 3 for m in gps)
     # The recorded armed outputs spun the rotors of the plant.
     assert core.armed and float(np.max(core.rotor_cmd)) > 0
+
+
+def test_a_px4_that_stops_answering_costs_timeouts_not_the_run(exchange):
+    """Lockstep waits for each answer only so long: a silent PX4 (stalled, or a frame lost
+    on the wire) is counted and the plant goes on; PX4 hanging up ends the run cleanly."""
+    core = HilCore(load_vehicle(ROOT / "configs/vehicles/x500.toml"), seed=3)
+    sim = Px4Sim(core, port=0, speed=0, lockstep_timeout_s=0.2, max_sim_s=1.0)
+    port = sim.listen()
+    fake = _FakePx4(port, exchange, garbage_after=-1)
+    fake.answers = fake.answers[:20]  # answers 20 sensors, then says nothing for 1 s
+    fake.linger_s = 1.0
+
+    def run():
+        fake.run()
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    sim.accept(10.0)
+    stats = sim.run()
+    sim.close()
+    th.join(10)
+    assert stats.controls_received == 20
+    assert 2 <= stats.lockstep_timeouts <= 6  # 0.2 s each over the 1 s of silence
+    assert stats.sim_s > 0.08 + 0.008  # the plant went on past the silence
