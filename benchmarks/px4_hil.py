@@ -72,6 +72,8 @@ from sim_bridge.px4sim import READY_LINE_PX4SIM  # noqa: E402
 __all__ = ["BridgeSim", "Px4Hil", "truth_metrics"]
 
 MISSION_PHASE = 6
+# ``--speed 0`` (as fast as it goes): the speed-up PX4's timeouts and hmmpc's watchdog assume.
+MAX_SPEED_GUESS = 4.0
 
 
 class BridgeSim(SitlProcess):
@@ -126,7 +128,8 @@ class Px4Hil(Px4Sih):
             "PX4_SYS_AUTOSTART": "10016",
             "PX4_SIM_MODEL": "none_iris",
             "HEADLESS": "1",
-            "PX4_SIM_SPEED_FACTOR": f"{speed:g}",
+            # PX4's rcS stretches its link-loss timeouts by this factor (0 would zero them).
+            "PX4_SIM_SPEED_FACTOR": f"{speed or MAX_SPEED_GUESS:g}",
         }
         for name, value in px4_airframe_params(load_vehicle(vehicle)).items():
             self.env[f"PX4_PARAM_{name}"] = f"{value:g}"
@@ -236,7 +239,7 @@ def fly_one(
             Path(a.config) if a.config else None,
         )
         px4.start()
-        time.sleep(a.settle_s / speed)
+        time.sleep(a.settle_s / (speed or MAX_SPEED_GUESS))
         return {"px4_ready_after_s": round(px4.ready_after_s, 2)}
 
     def fly() -> dict[str, Any]:
@@ -246,7 +249,9 @@ def fly_one(
             "controller": Path(a.hmmpc_controller) if a.hmmpc_controller else None,
         }
         if controller == "hmmpc" and speed != 1.0:
-            return _run_hmmpc_scaled(mission, csv, out / f"{name}.out", hm, speed)
+            return _run_hmmpc_scaled(
+                mission, csv, out / f"{name}.out", hm, speed or MAX_SPEED_GUESS
+            )
         return fly_controller(controller, mission, csv, out / f"{name}.out", hm, CONNECT)
 
     def stop() -> dict[str, Any]:
