@@ -245,7 +245,7 @@ def fly_one(
     def fly() -> dict[str, Any]:
         hm = {
             "vehicle": vehicle,
-            "timeout_s": (duration + 240) / speed,
+            "timeout_s": (duration + 240) / (speed or 1.0),
             "controller": Path(a.hmmpc_controller) if a.hmmpc_controller else None,
         }
         if controller == "hmmpc" and speed != 1.0:
