@@ -49,6 +49,7 @@ ROOT = HERE.parent
 sys.path[:0] = [str(HERE), str(ROOT)]
 
 import real_sitl  # noqa: E402
+from px4_own import fly_px4_own  # noqa: E402
 from real_sitl import (  # noqa: E402
     CONNECT,
     PX4_PORTS,
@@ -243,10 +244,16 @@ def fly_one(
         return {"px4_ready_after_s": round(px4.ready_after_s, 2)}
 
     def fly() -> dict[str, Any]:
+        if a.start_at_s > 0:  # both controllers leave the ground at the same simulated time
+            if controller == "px4-own":
+                return fly_px4_own(mission, csv, connect=CONNECT, start_at_autopilot_s=a.start_at_s)
+            ctrl = _with_start_time(a.hmmpc_controller, a.start_at_s, out / f"{name}.ctrl.toml")
+        else:
+            ctrl = Path(a.hmmpc_controller) if a.hmmpc_controller else None
         hm = {
             "vehicle": vehicle,
             "timeout_s": (duration + 240) / (speed or 1.0),
-            "controller": Path(a.hmmpc_controller) if a.hmmpc_controller else None,
+            "controller": ctrl,
         }
         if controller == "hmmpc" and speed != 1.0:
             return _run_hmmpc_scaled(
@@ -277,6 +284,20 @@ def fly_one(
         except Exception as exc:
             rec["truth_error"] = f"{type(exc).__name__}: {exc}"
     return rec
+
+
+def _with_start_time(base: str | None, start_s: float, path: Path) -> Path:
+    """A controller file: ``base`` (default: hmmpc's default config) with
+    ``[runner] start_at_autopilot_s`` set, written to ``path``."""
+    src = Path(base) if base else ROOT / "configs/controllers/hmmpc.toml"
+    lines = src.read_text().splitlines()
+    key = f"start_at_autopilot_s = {start_s:g}  # set by benchmarks/px4_hil.py --start-at-s"
+    if "[runner]" in lines:
+        lines.insert(lines.index("[runner]") + 1, key)
+    else:
+        lines = ["[runner]", key, *lines]
+    path.write_text("\n".join(lines) + "\n")
+    return path
 
 
 def _run_hmmpc_scaled(
@@ -389,6 +410,12 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--hmmpc-controller", default=None)
     ap.add_argument("--speed", type=float, default=1.0, help="lockstep pace for hmmpc flights")
     ap.add_argument("--settle-s", type=float, default=5.0)
+    ap.add_argument(
+        "--start-at-s",
+        type=float,
+        default=25.0,
+        help="both controllers start the flight at this simulated time (0: when ready)",
+    )
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     if not a.px4:

@@ -169,8 +169,11 @@ class OwnFlight:
         pos_hz: float = 50.0,
         progress: Callable[[str], None] | None = None,
         profile: OwnProfile = PX4,
+        start_at_autopilot_s: float = 0.0,
     ) -> None:
         self.mission = mission
+        # hmmpc's `start_at_autopilot_s`: on the ground until the autopilot's clock reads it.
+        self.start_at_autopilot_s = start_at_autopilot_s
         self.profile = profile
         self.log = FlightLog(log_path, LOG_COLUMNS, meta={"controller": profile.controller})
         self.connect = connect.replace("://", ":")
@@ -362,7 +365,7 @@ class OwnFlight:
     # -- the sequence -----------------------------------------------------------------------
     def _schedule(self, t: float, s: VehicleState) -> None:
         """Transitions on autopilot time (take-off -> mission -> land), as hmmpc's runner."""
-        if self.phase == Phase.WAIT_ESTIMATE and self._ready():
+        if self.phase == Phase.WAIT_ESTIMATE and self._ready() and t >= self.start_at_autopilot_s:
             self._hold_here(s)
             self._enter(Phase.PRESTREAM)
         elif self.phase == Phase.ARM and self._armed():

@@ -356,6 +356,9 @@ class FlightSequence:
                 return
             if not self._booted(obs) and obs.now_s - self.phase_since_s < BOOT_WAIT_S:
                 return
+            start = self.cfg.start_at_autopilot_s
+            if start > 0 and not obs.t_s >= start:  # NaN (no autopilot time yet) waits too
+                return
             # Tick statistics count the stream: the setup's blocking reads (params,
             # intervals) leave a backlog that is not a missed setpoint.
             self._stream("idle", reset_ticks=True)

@@ -28,6 +28,7 @@ def test_hmmpc_flies_a_hover_on_real_px4_in_the_bridges_wind(px4_build, tmp_path
         hmmpc_controller=None,
         speed=1.0,
         settle_s=5.0,
+        start_at_s=30.0,
     )
     rec = px4_hil.fly_one(
         a, ROOT / "configs/missions/hover.toml", "hmmpc", "hover-hil", 1, tmp_path

@@ -157,3 +157,14 @@ def test_nothing_is_decided_on_wall_time_the_sequence_was_not_given():
     (fin,) = of(seq.step(obs(wait + 1e-6, estimate_ok=False, estimate_problem="attitude")), Finish)
     assert fin.outcome == "aborted" and "attitude" in fin.reason
     assert math.isclose(wait, 30.0)
+
+
+def test_a_start_time_holds_the_flight_on_the_ground_until_the_autopilot_clock_reads_it():
+    seq = FlightSequence(RunnerConfig(start_at_autopilot_s=20.0))
+    seq.connected(PX4, obs(0.0, t_s=5.0))
+    for k, t_ap in enumerate((5.0, 12.0, 19.996)):
+        assert not of(seq.step(obs(0.1 + k, t_s=t_ap)), Enter), t_ap
+        assert seq.phase == Phase.WAIT_ESTIMATE
+    assert not of(seq.step(obs(4.0)), Enter)  # no autopilot time yet: it waits too
+    acts = seq.step(obs(5.0, t_s=20.0))
+    assert Enter(Phase.PRESTREAM) in acts
