@@ -19,6 +19,7 @@ from hmmpc_offboard.control.attitude import AngleLoopConfig
 from hmmpc_offboard.control.factory import CONTROLLERS
 from hmmpc_offboard.control.position import PositionMPCConfig
 from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.estimation import VELOCITY_SOURCES, EstimatorConfig
 
 __all__ = [
     "AngleTuning",
@@ -163,10 +164,35 @@ class PositionTuning:
     disturbance_max_m_s2: float = param(
         _POS.disturbance_max_m_s2, lo=0.0, hi=50.0, unit="m/s^2", doc="0: no observer"
     )
+    # The velocity the position loop flies (`estimation.PositionConsistentVelocity`):
+    # "autopilot" flies the reported one; "position" one consistent with the reported
+    # position below `velocity_filter_hz` (EKF2's velocity on PX4 SIH is not).
+    velocity_source: str = param("autopilot", choices=VELOCITY_SOURCES)
+    velocity_filter_hz: tuple[float, ...] = param(
+        (0.3, 0.3, 0.3), lo=0.01, hi=10.0, length=3, unit="Hz", doc="N, E, D crossover"
+    )
+    velocity_innovation_gain: float = param(
+        0.0, lo=0.0, hi=1.0, doc="0: reported velocity minus a bias; 1: full split"
+    )
 
     def mpc_config(self) -> PositionMPCConfig:
         """The position MPC's config (same field names; the rest keep its defaults)."""
-        return PositionMPCConfig(**{f.name: getattr(self, f.name) for f in fields(self)})
+        return PositionMPCConfig(
+            **{f.name: getattr(self, f.name) for f in fields(self) if f.name not in _ESTIMATOR}
+        )
+
+    def estimator_config(self, **base: float) -> EstimatorConfig:
+        """The state estimator's config: ``base`` (its staleness limits) plus the velocity
+        source options above."""
+        return EstimatorConfig(
+            **base,
+            velocity_source=self.velocity_source,
+            velocity_filter_hz=tuple(self.velocity_filter_hz),  # type: ignore[arg-type]
+            velocity_innovation_gain=self.velocity_innovation_gain,
+        )
+
+
+_ESTIMATOR = frozenset({"velocity_source", "velocity_filter_hz", "velocity_innovation_gain"})
 
 
 @dataclass(frozen=True)

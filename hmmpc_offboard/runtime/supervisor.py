@@ -33,7 +33,7 @@ import numpy as np
 
 from hmmpc_offboard.control.cascade import Cascade
 from hmmpc_offboard.errors import ConfigError
-from hmmpc_offboard.estimation import EstimatorConfig, StateEstimator, TelemetrySample
+from hmmpc_offboard.estimation import StateEstimator, TelemetrySample
 from hmmpc_offboard.frames import euler_from_quat
 from hmmpc_offboard.mavlink.decode import IN_AIR, ON_GROUND
 from hmmpc_offboard.mavlink.encode import AttitudeTarget, level_hover_target
@@ -176,7 +176,7 @@ class FlightSupervisor(ABC):
         self.connect_timeout_s = connect_timeout_s
         fs = self.cfg.failsafe
         self.est = StateEstimator(
-            EstimatorConfig(
+            self.cfg.position.estimator_config(
                 attitude_max_age_s=fs.attitude_max_age_s,
                 position_max_age_s=fs.position_max_age_s,
             )
