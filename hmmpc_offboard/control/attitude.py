@@ -228,6 +228,7 @@ class AngleLoop:
         self._obs_a = np.exp(-dt / np.asarray(cfg.rate_tau_s, float))
         self._obs_gain = 1.0 - math.exp(-2.0 * math.pi * cfg.rate_observer_hz * dt)
         self.mpc: IncrementalMPC | PrestabilisedMPC | None = None
+        self._affine_l: list[float] = []
         if mode in ("hmmpc", "mpc"):
             value = d.x_hinf if mode == "hmmpc" else d.p_lqr
             du = np.full(3, cfg.rate_sp_step_max_rad_s)
@@ -276,12 +277,14 @@ class AngleLoop:
                         max_iter=cfg.max_iter,
                     )
                 )
+                self._affine_l = self.mpc.spec.affine.tolist()
         self.reset()
 
     def reset(self) -> None:
         if self.mpc is not None:
             self.mpc.reset()
         self._u_prev = np.zeros(3)
+        self._u_prev_l = [0.0, 0.0, 0.0]  # the same as floats, for `solve_packed`
         # The setpoints still in flight to the rate loop, newest first (rate_delay_s).
         self._in_flight = np.zeros(3 * self._n_delay)
         self.last_info = SolveInfo(status="law", ok=True)
@@ -319,8 +322,33 @@ class AngleLoop:
     def update(self, state: VehicleState, sp: AttitudeSetpoint, t: float) -> RateSetpoint:
         ex, ey, ez = quat_error_xyz(state.q_ned_frd, sp.q_ned_frd)
         ff_z = sp.yaw_rate_ff_rad_s
-        ff = np.array([0.0, 0.0, ff_z])
         omega = self._rate_estimate(state.omega_frd)
+        mpc = self.mpc
+        if not self._n_delay and mpc is not None:
+            # The MPC modes without delay, every tick: the step data as floats in one go
+            # (`solve_packed`), arrays only when the solver fails. Pre-stabilised:
+            # p = [e0, u_ref, u_prev] with e0 = [theta, omega] - [0, ff] (v - 0.0 is v
+            # exactly, -0.0 included, so only the yaw rate's subtraction is left) and
+            # u_ref = ff. Terminal cost: [x, u_prev, x_ref, u_ref, affine] with
+            # x_ref = [0, ff], u_ref = ff and the spec's affine term.
+            w0, w1, w2 = np.asarray(omega, dtype=float).tolist()
+            if isinstance(mpc, PrestabilisedMPC):
+                p = [-ex, -ey, -ez, w0, w1, w2 - ff_z, 0.0, 0.0, ff_z, *self._u_prev_l]
+            else:
+                p = [-ex, -ey, -ez, w0, w1, w2, *self._u_prev_l, 0.0, 0.0, 0.0, 0.0, 0.0]
+                p += [ff_z, 0.0, 0.0, ff_z, *self._affine_l]
+            u, info = mpc.solve_packed(p)
+            self.constraint_active = info.status != "law_feasible"
+            if u is None:
+                e0 = np.array([-ex, -ey, -ez, w0, w1, w2 - ff_z])
+                u = self._law(e0, np.array([0.0, 0.0, ff_z]))
+                info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)
+                self.fallback_count += 1
+            self.last_info = info
+            self._u_prev = u
+            self._u_prev_l = u.tolist()
+            return _make_rate_sp(u, sp.thrust_n)
+        ff = np.array([0.0, 0.0, ff_z])
         if self._n_delay:
             theta = np.array([-ex, -ey, -ez])
             x = np.concatenate([theta, omega, self._in_flight])
@@ -332,7 +360,6 @@ class AngleLoop:
             # only the yaw rate's subtraction is left.
             w0, w1, w2 = np.asarray(omega, dtype=float).tolist()
             e0 = np.array([-ex, -ey, -ez, w0, w1, w2 - ff_z])
-        mpc = self.mpc
         if mpc is None:
             u = self._clipped_law(e0, ff)
         else:

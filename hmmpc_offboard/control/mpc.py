@@ -134,6 +134,15 @@ when it is available (osqp >= 1.0). The Python wrapper's ``update``/``solve`` co
 17 us per step in bookkeeping that this loop does not need. Older versions fall back to the
 public API.
 
+Fast path. Most steps of a well-tuned loop have no active constraint, and then the QP's
+solution is the unconstrained optimum, linear in the step data. `IncrementalMPC` folds it
+into one matrix at construction (`AffineBoundTest`): each step first does one mat-vec over
+``[1; v; R]`` that gives the first input and every constraint row, and one dot that shows
+them all inside their bounds (or one comparison when that does not settle it). Only a step
+that fails this test runs the general path above, unchanged. The answer is the general
+path's up to rounding (products of matrices formed once instead of per step); the warm
+start an accepted step leaves is formed lazily, exactly as the general path forms it.
+
 Conventions and guarantees
 --------------------------
 * ``x_ref`` is ``(n,)`` for a constant reference, ``(N, n)`` for :math:`r_1 \dots r_N`, or
@@ -157,6 +166,7 @@ Conventions and guarantees
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import KW_ONLY, dataclass, fields
 from types import MappingProxyType
@@ -169,7 +179,14 @@ from numpy.typing import ArrayLike
 
 from hmmpc_offboard.types import SolveInfo
 
-__all__ = ["CondensedQP", "IncrementalMPC", "MPCSpec", "UnconstrainedGain", "condense"]
+__all__ = [
+    "AffineBoundTest",
+    "CondensedQP",
+    "IncrementalMPC",
+    "MPCSpec",
+    "UnconstrainedGain",
+    "condense",
+]
 
 _OSQP_INF = 1e30
 # Largest input-bound violation (in half-range units) tolerated in a plan OSQP calls solved.
@@ -211,6 +228,81 @@ def _all_finite(a: np.ndarray, zeros: np.ndarray | None = None) -> bool:
 
 # Frozen: one instance serves every step on which the unconstrained optimum is feasible.
 _UNCONSTRAINED = SolveInfo(status="unconstrained_optimum", ok=True)
+
+# `AffineBoundTest`: a sum of squares of the normalised rows at most this puts every row
+# inside its bounds with a margin (|z| <= sqrt(1 - 1e-9) < 1 - 4e-10) far above rounding.
+_SOS_MAX = 1.0 - 1e-9
+# Bounds of the row of ones (the data's sum): finite data passes, NaN and inf fail. Its
+# normalised entries (1e-150) keep products with any datum above 1e-158 normal (no subnormal
+# arithmetic, which is slow on x86).
+_SUM_BOUND = 1e150
+
+
+class AffineBoundTest:
+    r"""Rows ``y = W d`` of a step's data ``d`` tested against constant bounds, with one
+    mat-vec: the per-tick fast paths of `IncrementalMPC` and `PrestabilisedMPC`.
+
+    ``d[0]`` is the constant 1 (column 0 carries the rows' constant terms). ``y`` holds,
+    in order, the ``head`` rows (outputs the caller reads, ``head_lo <= y <= head_hi``),
+    a row of ones (the sum of the data, finite exactly when every datum is, up to
+    overflow) and the test ``rows`` (``lo <= y <= hi``). A row with two finite bounds is
+    stored normalised, ``(W d - c) / r`` with ``c`` and ``r`` the bounds' centre and half
+    width, so that its test is ``|z| <= 1``. When every row is normalised a sum of squares
+    ``z . z <= 1 - 1e-9`` (one dot) passes them all with a margin, NaN and inf failing it;
+    otherwise (or when it does not hold) every row of ``y`` is compared with its bounds
+    (one comparison into a preallocated mask). The head rows are compared only then, so
+    they must follow from the test rows (as the first input follows from the input rows).
+    Normalising is exact up to rounding: the decision is that of the raw rows except for a
+    row within rounding of its bound.
+    """
+
+    def __init__(
+        self,
+        head: np.ndarray,
+        head_lo: np.ndarray,
+        head_hi: np.ndarray,
+        rows: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> None:
+        nd = rows.shape[1]
+        rows = np.vstack([np.ones((1, nd)), rows])
+        lo = np.concatenate([[-_SUM_BOUND], np.asarray(lo, float)])
+        hi = np.concatenate([[_SUM_BOUND], np.asarray(hi, float)])
+        both = np.isfinite(lo) & np.isfinite(hi) & (hi > lo)
+        lo_f, hi_f = np.where(both, lo, 0.0), np.where(both, hi, 0.0)
+        c = 0.5 * (lo_f + hi_f)
+        r = np.where(both, 0.5 * (hi_f - lo_f), 1.0)
+        rows = rows.copy()
+        rows[:, 0] -= c
+        rows /= r[:, None]
+        lo = np.where(both, -1.0, lo)
+        hi = np.where(both, 1.0, hi)
+        self.w = np.ascontiguousarray(np.vstack([head, rows]))
+        self.sos = bool(both.all())
+        h, k = head.shape[0], self.w.shape[0]
+        # [lo, y, hi] in one buffer: lo <= y <= hi is its first two thirds against its last
+        # two, elementwise.
+        self._lyh = np.concatenate([head_lo, lo, np.zeros(k), head_hi, hi])
+        self.y = self._lyh[k : 2 * k]
+        self.head = self.y[:h]
+        self._z = self.y[h:]
+        self._ly, self._yh = self._lyh[: 2 * k], self._lyh[k:]
+        self._ok = np.zeros(2 * k, bool)
+        self._k2 = 2 * k
+
+    def columns(self, n_cols: int) -> np.ndarray:
+        """The matrix for data of the first ``n_cols`` entries only (the others zero)."""
+        return np.ascontiguousarray(self.w[:, :n_cols])
+
+    def passes(self, w: np.ndarray, d: np.ndarray) -> bool:
+        """Fill ``y = w d`` (``w``: `w` or a `columns` matrix) and test it."""
+        w.dot(d, out=self.y)
+        if self.sos:
+            z = self._z
+            if z.dot(z) <= _SOS_MAX:
+                return True
+        return np.count_nonzero(np.less_equal(self._ly, self._yh, out=self._ok)) == self._k2
 
 
 class UnconstrainedGain(NamedTuple):
@@ -783,11 +875,20 @@ class IncrementalMPC:
         qp = condense(spec)
         self._init_buffers(spec, qp)
         self._init_solver(spec, qp)
+        self._init_fast(qp)
 
     def _init_buffers(self, spec: MPCSpec, qp: CondensedQP) -> None:
         """Per-step buffers (filled in place by solve) and the problem data solve reads."""
         n, m, N, ns, nz = qp.n, qp.m, qp.N, qp.n_soft, qp.nz
-        self._v = np.zeros(3 * n + 2 * m)
+        nv = 3 * n + 2 * m
+        # The fast path's data [1; v; R] (`_init_fast`): a constant 1, the step data v and a
+        # state-reference trajectory R.
+        self._vr = np.zeros(1 + nv + N * n)
+        self._vr[0] = 1.0
+        self._d_v = self._vr[: 1 + nv]
+        self._v = self._vr[1 : 1 + nv]
+        self._r_buf = self._vr[1 + nv :]
+        self._pack_v = struct.Struct(f"{nv}d").pack_into
         self._v_zeros = np.zeros(3 * n + 2 * m)  # for `_all_finite`
         self._up_view = self._v[n : n + m]  # u_prev inside v
         self._q = qp.q0.copy()
@@ -885,6 +986,131 @@ class IncrementalMPC:
             else None
         )
 
+    def _init_fast(self, qp: CondensedQP) -> None:
+        r"""The unconstrained step folded into one matrix, for the per-tick fast path.
+
+        With the data ``d = [1; v; R]`` (``R`` a state-reference trajectory, zero when the
+        reference is constant) the unconstrained optimum is :math:`z^* = -(2H)^{-1} (M_q v
+        + M_R R) = G d`, and every quantity `_unconstrained_step` tests or returns is
+        linear in ``d``:
+
+        * ``u0 = u_prev + s z*[:m]`` (the output, before its clip);
+        * the increment rows ``z*`` against their constant bounds;
+        * the input rows ``T z*`` against ``u_min/s - u_prev/s .. u_max/s - u_prev/s``,
+          i.e. ``T z* + u_prev/s`` against constant bounds;
+        * the soft rows ``S_x z*`` against ``x_min - c .. x_max - c`` with ``c = M_c v``,
+          i.e. ``S_x z* + M_c v`` against constant bounds (the lower and upper blocks have
+          the same rows; the slack rows are ``0 <= 0`` with zero slack).
+
+        So one `AffineBoundTest` (one mat-vec, then one dot or one comparison) decides the
+        step: the same decision and the same ``u0`` as the general path up to rounding
+        (the matrices are products formed once instead of per step). A step it does not
+        accept (a bound active, non-finite data, a value within rounding of a bound) goes
+        through the general path unchanged, so OSQP, the finiteness check and the fallbacks
+        behave as before. The accepted step's warm start (``z = [z*; 0]``, ``y = 0``) is
+        formed lazily, exactly as the general path forms it, from a copy of its data: only
+        an OSQP solve and `last_slack` / `last_input_plan` read it.
+        """
+        self._pending = None  # None, or whether the pending step had a trajectory R
+        self._vr_prev = np.zeros_like(self._vr)
+        self._zu_tmp = np.zeros(self._nz)
+        self._qg_tmp = np.zeros(self._nz)
+        if not self._skip:
+            self._fast = None
+            return
+        n, m, N, nz, ns = self._n, self._m, self._N, self._nz, self._ns
+        nv = 3 * n + 2 * m
+        nd = 1 + nv + N * n
+        # z* = G d, column 0 (the constant) zero.
+        G = np.hstack([np.zeros((nz, 1)), qp.neg_inv_2H @ np.hstack([qp.Mq, qp.MR])])
+        s = np.broadcast_to(np.asarray(qp.scale, float), (m,))
+        up = slice(1 + n, 1 + n + m)  # u_prev's columns
+        # Head: u0, held inside the input bounds (what makes the clip without an increment
+        # bound the identity; the input rows of step 0 imply it).
+        head = s[:, None] * G[:m]
+        head[:, up] += np.eye(m)
+        # u_prev inside the input bounds (`_load_packed` does not clip it).
+        e_up = np.zeros((m, nd))
+        e_up[:, up] = np.eye(m)
+        rows, lo, hi = [e_up], [self._umin], [self._umax]
+        A = self._A_du
+        if self._has_du:
+            rows.append(G)
+            lo.append(qp.l0[:nz])
+            hi.append(qp.u0[:nz])
+        r_u = slice(qp.row_u, qp.row_u + nz)
+        off_u = np.zeros((nz, nd))
+        off_u[:, up] = np.tile(np.diag(1.0 / s), (N, 1))
+        rows.append(A[r_u] @ G + off_u)
+        lo.append(np.tile(self._umin_s, N))
+        hi.append(np.tile(self._umax_s, N))
+        if ns:
+            r_x = slice(qp.row_x, qp.row_x + N * ns)
+            off_x = np.zeros((N * ns, nd))
+            off_x[:, 1 : 1 + nv] = qp.Mc
+            rows.append(A[r_x] @ G + off_x)
+            lo.append(qp.xmin_t)
+            hi.append(qp.xmax_t)
+        self._fast = test = AffineBoundTest(
+            head,
+            np.asarray(self._umin, float),
+            np.asarray(self._umax, float),
+            np.vstack(rows),
+            np.concatenate(lo),
+            np.concatenate(hi),
+        )
+        # The two data layouts: [1; v] (constant reference) and [1; v; R].
+        self._W_v = test.columns(1 + nv)
+        self._W_vr = test.w
+        self._f_u0 = test.head
+
+    def _fast_step(self, traj: bool) -> list[float] | None:
+        """The first input of the folded unconstrained step (`_init_fast`) on the loaded
+        data, as floats, or None when the general path must decide."""
+        test = self._fast
+        if not (test.passes(self._W_vr, self._vr) if traj else test.passes(self._W_v, self._d_v)):
+            return None
+        self._vr_prev[:] = self._vr
+        self._pending = traj
+        self._have_ws = True
+        self._last_ok = True
+        u_l = self._f_u0.tolist()
+        if not self._has_du:
+            # The test holds u0 inside [u_min, u_max]: `_clip_output` is the identity.
+            return u_l  # type: ignore[no-any-return]
+        # `_unconstrained_step`'s clip with the increment bound, on floats.
+        lo_l, hi_l = self._umin_l, self._umax_l
+        up_l = self._up_view.tolist()
+        du_l = self._dumax_l
+        return [
+            min(
+                max(u_l[i], max(lo_l[i], up_l[i] - du_l[i])),
+                min(hi_l[i], up_l[i] + du_l[i]),
+            )
+            for i in range(self._m)
+        ]
+
+    def _materialise(self) -> None:
+        """Form the warm start of a step the fast path accepted, exactly as
+        `_unconstrained_step` forms it (``z = [z*; 0]``, ``y = 0``)."""
+        traj = self._pending
+        if traj is None:
+            return
+        self._pending = None
+        nv = 3 * self._n + 2 * self._m
+        d = self._vr_prev
+        q_g = self._qg_tmp
+        np.dot(self._Mq, d[1 : 1 + nv], out=q_g)
+        if traj:
+            q_g += self._MR @ d[1 + nv :]
+        zu = self._zu_tmp
+        np.dot(self._neg_inv_P, q_g, out=zu)
+        z = self._z
+        z[: self._nz] = zu
+        if self._ns:
+            z[self._nz :] = 0.0
+        self._y.fill(0.0)
+
     # ------------------------------------------------------------------------------------
     @property
     def spec(self) -> MPCSpec:
@@ -921,6 +1147,7 @@ class IncrementalMPC:
         rows = self._N if self._per_step else 1
         if not self._last_ok:
             return np.full((rows, self._ns), np.nan)
+        self._materialise()
         return np.maximum(self._z[self._nz :] / self._sig, 0.0).reshape(rows, self._ns)
 
     @property
@@ -929,6 +1156,7 @@ class IncrementalMPC:
         all NaN when it returned None (or none has run)."""
         if not self._last_ok:
             return np.full((self._N, self._m), np.nan)
+        self._materialise()
         du = self._z[: self._nz].reshape(self._N, self._m) * self._s
         return self._v[self._sl_u] + np.cumsum(du, axis=0)
 
@@ -937,6 +1165,7 @@ class IncrementalMPC:
         self._z.fill(0.0)
         self._y.fill(0.0)
         self._have_ws = False
+        self._pending = None
 
     def unconstrained_gain(self) -> UnconstrainedGain:
         r"""Closed-form first move of the problem without any constraint.
@@ -1001,33 +1230,88 @@ class IncrementalMPC:
         R_traj, U_traj = self._load_step(x0, u_prev, x_ref, u_ref, affine)
         return self._solve_loaded(R_traj, U_traj)
 
-    def solve_packed(self, step: Sequence[float]) -> tuple[np.ndarray | None, SolveInfo]:
-        """`solve` with constant references, the step data given flat as one sequence of
-        ``3 n + 2 m`` floats ``[x0, u_prev, x_ref, u_ref, affine]`` (the same values as the
-        arguments of `solve`): for per-tick callers that hold these as Python floats, one
-        buffer fill instead of an array per argument and the shape checks.
+    def solve_packed(
+        self, step: Sequence[float], r_traj: np.ndarray | None = None
+    ) -> tuple[np.ndarray | None, SolveInfo]:
+        """`solve` with a constant input reference, the step data given flat as one
+        sequence of ``3 n + 2 m`` floats ``[x0, u_prev, x_ref, u_ref, affine]`` (the same
+        values as the arguments of `solve`): for per-tick callers that hold these as Python
+        floats, one buffer fill instead of an array per argument and the shape checks.
 
-        Raises ValueError when ``step`` has the wrong length.
+        ``r_traj``, optional: a state-reference trajectory, ``(N, n)`` or ``(N + 1, n)``
+        as `solve`'s ``x_ref``; the reference at step k is then ``x_ref + r_traj[k]``, so
+        pass zeros for ``x_ref`` to follow ``r_traj`` alone (what `solve` does with it).
+
+        Raises ValueError when ``step`` or ``r_traj`` has the wrong length or shape.
         """
+        traj = self._load_packed(step, r_traj)
+        return self._solve_loaded(self._r_buf if traj else None, None)
+
+    def solve_packed_floats(
+        self, step: Sequence[float], r_traj: np.ndarray | None = None
+    ) -> tuple[list[float] | None, SolveInfo]:
+        """`solve_packed` with the input returned as a list of ``m`` Python floats (the
+        same values), for callers that go on in floats."""
+        traj = self._load_packed(step, r_traj)
+        self._last_ok = False
+        if self._fast is not None:
+            u = self._fast_step(traj)
+            if u is not None:
+                return u, _UNCONSTRAINED
+        u0, info = self._solve_general(self._r_buf if traj else None, None)
+        return (None if u0 is None else u0.tolist()), info
+
+    def _load_packed(self, step: Sequence[float], r_traj: np.ndarray | None) -> bool:
+        """Fill ``v`` from ``step`` and the trajectory buffer from ``r_traj``; whether
+        there is a trajectory."""
         v = self._v
-        v[:] = step
-        up = self._up_view
-        np.maximum(up, self._umin, out=up)
-        np.minimum(up, self._umax, out=up)  # NaN propagates to the finiteness check
-        return self._solve_loaded(None, None)
+        if len(step) != v.shape[0]:
+            raise ValueError(f"step: expected {v.shape[0]} floats, got {len(step)}")
+        try:
+            # struct writes the floats straight into v: about half the cost of v[:] = step.
+            self._pack_v(v, 0, *step)
+        except struct.error as exc:
+            raise ValueError(f"step: {exc}") from None
+        # u_prev is not clipped here: the fast path's test holds it inside the input bounds
+        # (every step of a loop that applies this MPC's own output), and the general path
+        # clips it (`_solve_general`).
+        if r_traj is None:
+            return False
+        N, n = self._N, self._n
+        if r_traj.shape == (N + 1, n):
+            r_traj = r_traj[1:]
+        elif r_traj.shape != (N, n):
+            raise ValueError(f"r_traj: expected shape ({N}, {n}) or ({N + 1}, {n})")
+        self._r_buf.reshape(N, n)[:] = r_traj
+        return True
 
     def _solve_loaded(
         self, R_traj: np.ndarray | None, U_traj: np.ndarray | None
     ) -> tuple[np.ndarray | None, SolveInfo]:
         """The step whose data is in ``v`` (and the trajectories, None where constant)."""
         self._last_ok = False
+        if self._fast is not None and U_traj is None:
+            u = self._fast_step(R_traj is not None)
+            if u is not None:
+                return np.array(u), _UNCONSTRAINED
+        return self._solve_general(R_traj, U_traj)
+
+    def _solve_general(
+        self, R_traj: np.ndarray | None, U_traj: np.ndarray | None
+    ) -> tuple[np.ndarray | None, SolveInfo]:
+        """`_solve_loaded` without the fast path: ``u_prev`` clipped into the input bounds
+        (`_load_step` has; `_load_packed` leaves it to here), finiteness, the shortcut,
+        OSQP."""
+        self._last_ok = False
+        up = self._up_view
+        np.maximum(up, self._umin, out=up)
+        np.minimum(up, self._umax, out=up)  # NaN propagates to the finiteness check
         if not (
             _all_finite(self._v, self._v_zeros)
             and (R_traj is None or _all_finite(R_traj))
             and (U_traj is None or _all_finite(U_traj))
         ):
             return None, SolveInfo(status="non_finite", ok=False)
-        up = self._up_view
         self._update_qp_data(up, R_traj, U_traj)
         if self._skip:
             shortcut = self._unconstrained_step(up)
@@ -1086,7 +1370,9 @@ class IncrementalMPC:
             elif x_ref.shape != (N, n):
                 raise ValueError(f"x_ref: expected shape ({n},), ({N}, {n}) or ({N + 1}, {n})")
             v[self._sl_r] = 0.0
-            R_traj = np.ascontiguousarray(x_ref).reshape(-1)
+            # Into the buffer after v, where the fast path reads it.
+            R_traj = self._r_buf
+            R_traj.reshape(N, n)[:] = x_ref
         U_traj = None
         if u_ref is None:
             v[self._sl_ur] = 0.0
@@ -1137,6 +1423,7 @@ class IncrementalMPC:
         if self._ns:
             z[self._nz :] = 0.0
         self._y.fill(0.0)
+        self._pending = None  # z and y are this step's
         self._have_ws = True
         self._last_ok = True
         # u0 = up + s * zu[:m], then `_clip_output`, element by element on floats (max/min
@@ -1180,6 +1467,7 @@ class IncrementalMPC:
         """
         if not self._have_ws:
             return self._z, self._y
+        self._materialise()
         ws_x, ws_y = self._ws_x, self._ws_y
         np.take(self._z, self._shift_x, out=ws_x)
         ws_x[(self._N - 1) * self._m : self._N * self._m] = 0.0

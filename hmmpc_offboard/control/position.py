@@ -18,6 +18,7 @@ On solver failure the LQR law of the same weights is used. NED, SI units; pure.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,9 +28,18 @@ from hmmpc_offboard.control.hinf import lqr
 from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 from hmmpc_offboard.control.pid import attitude_from_thrust_vector
 from hmmpc_offboard.model import NominalModel, thrust_bounds, translational_model, zoh
-from hmmpc_offboard.types import AttitudeSetpoint, Reference, SolveInfo, VehicleState
+from hmmpc_offboard.types import (
+    AttitudeSetpoint,
+    Reference,
+    SolveInfo,
+    VehicleState,
+    slot_constructor,
+)
 
 __all__ = ["PositionMPC", "PositionMPCConfig"]
+
+# `AttitudeSetpoint(q, thrust, yaw_rate_ff)` through its slots (`update` runs every tick).
+_make_att_sp = slot_constructor(AttitudeSetpoint)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -90,21 +100,37 @@ class PositionMPC:
             )
         )
         self._e_d = self.bd.copy()  # the disturbance acts where the input does
+        # Constant-acceleration extrapolation of the reference over the horizon, linear in
+        # rho = [p, v, a] of the reference: p_ref(k) = p + k v + k2 a, v_ref(k) = v + k a
+        # (k = step time, k2 = k^2 / 2), as one (N+1) 6 x 9 matrix into the buffer
+        # [p_ref, v_ref] (N+1, 6), filled in place: this runs at 50 Hz inside a simulator
+        # meant to run at 100x.
         k = np.arange(cfg.horizon + 1) * self.dt
-        self._k, self._k2 = k[:, None], 0.5 * k[:, None] ** 2
-        # Per-call constants and the reference-trajectory buffer [p_ref, v_ref] (N+1, 6),
-        # filled in place: this runs at 50 Hz inside a simulator meant to run at 100x.
+        i3 = np.eye(3)
+        self._ref_basis = np.vstack(
+            [
+                np.block([[i3, kk * i3, 0.5 * kk**2 * i3], [np.zeros((3, 3)), i3, kk * i3]])
+                for kk in k
+            ]
+        )
+        self._rho = np.zeros(9)
+        self._pack_rho = struct.Struct("9d").pack_into
         self._obs_gain = self.dt / cfg.disturbance_tau_s
         self._g_ned = np.array([0.0, 0.0, model.gravity_m_s2])
         self._x_ref = np.zeros((cfg.horizon + 1, 6))
-        self._p_ref, self._v_ref = self._x_ref[:, :3], self._x_ref[:, 3:]
+        self._x_ref_flat = self._x_ref.reshape(-1)
+        # `update` works on Python floats where numpy's per-call overhead on 3-vectors is
+        # ~10x the arithmetic (the same IEEE operations, in the same order, as the array
+        # expressions they replace).
+        self._g_l = self._g_ned.tolist()
         self.reset()
 
     def reset(self) -> None:
         self.mpc.reset()
-        self._u_prev: np.ndarray | None = None
-        self._v_last: np.ndarray | None = None
+        self._u_prev: list[float] | None = None
+        self._v_last: list[float] | None = None
         self.d_hat = np.zeros(3)
+        self._d_hat_l = [0.0, 0.0, 0.0]  # the same as floats
         self.last_info = SolveInfo()
         self.fallback_count = 0
         self.grounded = False
@@ -115,35 +141,56 @@ class PositionMPC:
 
     def update(self, state: VehicleState, ref: Reference, t: float) -> AttitudeSetpoint:
         cfg = self.cfg
-        v = np.asarray(state.vel_ned, float)
-        if self._v_last is not None and self._u_prev is not None and not self.grounded:
-            resid = (v - self._v_last) / self.dt - self._u_prev - self.d_hat
-            d_max = cfg.disturbance_max_m_s2
-            # np.clip's wrapper costs more than the two ufuncs it runs.
-            self.d_hat = np.minimum(np.maximum(self.d_hat + self._obs_gain * resid, -d_max), d_max)
-        self._v_last = v.copy()
-        x0 = np.concatenate([state.pos_ned, v])
-        # Constant-acceleration extrapolation of the reference over the horizon:
-        # p_ref = p + k v + k2 a, v_ref = v + k a, evaluated in that order into the buffer.
-        p_ref, v_ref = self._p_ref, self._v_ref
-        np.multiply(self._k, ref.vel_ned, out=p_ref)
-        np.add(ref.pos_ned, p_ref, out=p_ref)
-        p_ref += self._k2 * ref.acc_ned
-        np.multiply(self._k, ref.acc_ned, out=v_ref)
-        np.add(ref.vel_ned, v_ref, out=v_ref)
-        x_ref = self._x_ref
-        u_ref = ref.acc_ned - self.d_hat
-        u_prev = u_ref if self._u_prev is None else self._u_prev
-        u, info = self.mpc.solve(x0, u_prev, x_ref, u_ref, affine=self._e_d @ self.d_hat)
+        v = np.asarray(state.vel_ned, float).tolist()
+        d_hat, last, u_prev = self._d_hat_l, self._v_last, self._u_prev
+        if last is not None and u_prev is not None and not self.grounded:
+            # resid = (v - v_last) / dt - u_prev - d_hat; d_hat += gain resid, clipped
+            # (max/min pass NaN through as np.maximum/np.minimum do).
+            # Unrolled over the three axes (a comprehension costs ~1 us more a call).
+            dt, gain, d_max = self.dt, self._obs_gain, cfg.disturbance_max_m_s2
+            v0, v1, v2 = v
+            h0, h1, h2 = d_hat
+            r0 = (v0 - last[0]) / dt - u_prev[0] - h0
+            r1 = (v1 - last[1]) / dt - u_prev[1] - h1
+            r2 = (v2 - last[2]) / dt - u_prev[2] - h2
+            d_hat = [
+                min(max(h0 + gain * r0, -d_max), d_max),
+                min(max(h1 + gain * r1, -d_max), d_max),
+                min(max(h2 + gain * r2, -d_max), d_max),
+            ]
+            self._d_hat_l = d_hat
+            self.d_hat = np.array(d_hat)
+        self._v_last = v
+        acc = np.asarray(ref.acc_ned, float).tolist()
+        rho = self._rho
+        self._pack_rho(
+            rho,
+            0,
+            *np.asarray(ref.pos_ned, float).tolist(),
+            *np.asarray(ref.vel_ned, float).tolist(),
+            *acc,
+        )
+        self._ref_basis.dot(rho, out=self._x_ref_flat)
+        u_ref = [acc[0] - d_hat[0], acc[1] - d_hat[1], acc[2] - d_hat[2]]
+        if u_prev is None:
+            u_prev = u_ref
+        affine = self._e_d.dot(self.d_hat).tolist()  # e_d @ d_hat, as before
+        pos = np.asarray(state.pos_ned, float).tolist()
+        # [x0, u_prev, x_ref (zero: the trajectory is r_traj), u_ref, affine]
+        step = [*pos, *v, *u_prev, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *u_ref, *affine]
+        u, info = self.mpc.solve_packed_floats(step, self._x_ref)
         if u is None:
-            u = np.clip(u_ref - self.k_lqr @ (x0 - x_ref[0]), self.u_min, self.u_max)
+            x0 = np.array([*pos, *v])
+            u_arr = np.clip(
+                np.array(u_ref) - self.k_lqr @ (x0 - self._x_ref[0]), self.u_min, self.u_max
+            )
             info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)
             self.fallback_count += 1
+            u = u_arr.tolist()
         self.last_info = info
         self._u_prev = u
-        f = self.model.mass_kg * (u - self._g_ned)
+        mass, g = self.model.mass_kg, self._g_l
+        f = np.array([mass * (u[0] - g[0]), mass * (u[1] - g[1]), mass * (u[2] - g[2])])
         q_sp, thrust = attitude_from_thrust_vector(f, ref.yaw_rad, cfg.tilt_max_rad)
         thrust = min(thrust, self.model.max_thrust_n)
-        return AttitudeSetpoint(
-            q_ned_frd=q_sp, thrust_n=thrust, yaw_rate_ff_rad_s=ref.yaw_rate_rad_s
-        )
+        return _make_att_sp(q_sp, thrust, ref.yaw_rate_rad_s)

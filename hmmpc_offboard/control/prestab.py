@@ -18,16 +18,23 @@ exactly and constraints only ever perturb it. Conditioning: the Hessian is block
 ``W`` (condition number of ``W`` itself, reported by `PrestabilisedMPC.hessian_condition`);
 the constraint matrix grows with ``||(A - B K)^k||``, bounded for a stabilising K.
 
-Only the bound vectors change per step (linear term zero), so OSQP factorises once.
+Only the bound vectors change per step (linear term zero), so OSQP factorises once. Per
+tick, `PrestabilisedMPC.solve_packed` first tests the law's own prediction against every
+bound with one mat-vec (`mpc.AffineBoundTest`) and returns the law when it is feasible;
+OSQP runs only when it is not.
 Conventions: discrete time, per-sample weights. Pure: no clocks, no I/O.
 """
 
 from __future__ import annotations
 
+import struct
+from collections.abc import Sequence
+
 import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from hmmpc_offboard.control.mpc import AffineBoundTest
 from hmmpc_offboard.types import SolveInfo
 
 __all__ = ["PrestabilisedMPC"]
@@ -177,6 +184,50 @@ class PrestabilisedMPC:
         self._free_0 = self._free[:m]
         self._free_next, self._free_prev = self._free[m:], self._free[: nm_total - m]
         self._c_zero = True  # whether `_c` (the warm start) is all zeros
+        self._init_packed(lo, hi)
+
+    def _init_packed(self, lo: list[np.ndarray], hi: list[np.ndarray]) -> None:
+        """`solve_packed`'s test: `_law_feasible`'s rows as one `AffineBoundTest` over the
+        data ``[1, e0, u_ref, u_prev]``.
+
+        Every row of that test is linear in the data: the law's inputs ``Gu e0 + u_ref``
+        (u_ref held over the horizon), their increments ``u_0 - u_prev`` and
+        ``u_{k+1} - u_k = (Gu_{k+1} - Gu_k) e0`` (u_ref cancels), the state increments
+        ``Gx e0``. One mat-vec then decides, against the same bounds: the same decision as
+        `solve_error` up to rounding (the increment rows are differences of gains formed
+        once instead of differences of inputs formed per step). A step it does not pass
+        goes to `solve_error` unchanged. The input it returns is computed as `solve_error`
+        computes it, ``Gu_0 e0 + u_ref`` (``Gu_0 = -K``), so it is the law's input to the
+        bit: H-MMPC and the H-infinity law fly identically while no limit is active.
+        """
+        n, m, N = self.n, self.m, self.N
+        nm = N * m
+        gu = self._gu
+        eye, one = np.eye(m), np.zeros((nm, 1))
+        zero = np.zeros((nm, m))
+        free = np.hstack([one, gu, np.tile(eye, (N, 1)), zero])
+        rows = [free]
+        if self._gd is not None:
+            rows.append(np.hstack([one[:m], gu[:m], eye, -eye]))
+            rows.append(np.hstack([one[m:], gu[m:] - gu[:-m], zero[m:], zero[m:]]))
+        if self._gx is not None:
+            gx = self._gx
+            rows.append(np.hstack([np.zeros((gx.shape[0], 1)), gx, np.zeros((gx.shape[0], 2 * m))]))
+        no_head = np.zeros((0, 1 + n + 2 * m))
+        self._p_test = AffineBoundTest(
+            no_head,
+            np.zeros(0),
+            np.zeros(0),
+            np.vstack(rows),
+            np.concatenate(lo),
+            np.concatenate(hi),
+        )
+        self._p_w = self._p_test.w
+        self._p = np.zeros(1 + n + 2 * m)
+        self._p[0] = 1.0
+        self._p_e0, self._p_ur = self._p[1 : 1 + n], self._p[1 + n : 1 + n + m]
+        self._gu0 = np.ascontiguousarray(gu[:m])
+        self._pack_p = struct.Struct(f"{n + 2 * m}d").pack_into
 
     def reset(self) -> None:
         self._c[:] = 0.0
@@ -187,6 +238,33 @@ class PrestabilisedMPC:
     ) -> tuple[np.ndarray | None, SolveInfo]:
         """First input ``u_0`` (or None when OSQP did not solve) for state error ``x - x_ref``."""
         return self.solve_error(x - x_ref, u_ref, u_prev)
+
+    def solve_packed(self, p: Sequence[float]) -> tuple[np.ndarray | None, SolveInfo]:
+        """`solve_error` with its arguments as one flat sequence of ``n + 2 m`` floats
+        ``p = [e0, u_ref, u_prev]``: for per-tick callers that hold them as Python floats.
+
+        The law's own prediction is tested by one mat-vec (`_init_packed`); when it keeps
+        every bound the law's input is returned (status ``"law_feasible"``), otherwise
+        `solve_error` decides (OSQP). Raises ValueError when ``p`` has the wrong length.
+        """
+        buf = self._p
+        n, m = self.n, self.m
+        if len(p) != n + 2 * m:
+            raise ValueError(f"p: expected {n + 2 * m} floats, got {len(p)}")
+        try:
+            self._pack_p(buf, 8, *p)  # after the constant 1.0 (8 bytes)
+        except struct.error as exc:
+            raise ValueError(f"p: {exc}") from None
+        if self._p_test.passes(self._p_w, buf):
+            if not self._c_zero:
+                self._c[:] = 0.0
+                self._c_zero = True
+            # `solve_error`'s u_0 = (Gu e0)[:m] + u_ref, the same two operations.
+            u0 = self._gu0.dot(self._p_e0)
+            u0 += self._p_ur
+            return u0, _LAW_FEASIBLE
+        e0, u_ref, u_prev = buf[1 : 1 + n], buf[1 + n : 1 + n + m], buf[1 + n + m :]
+        return self.solve_error(e0.copy(), u_ref.copy(), u_prev.copy())
 
     def solve_error(
         self, e0: np.ndarray, u_ref: np.ndarray, u_prev: np.ndarray

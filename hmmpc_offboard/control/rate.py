@@ -104,8 +104,7 @@ class RateMPC:
     def reset(self) -> None:
         self.mpc.reset()
         self._tau_act = [0.0, 0.0, 0.0]
-        self._tau_cmd = np.zeros(3)
-        self._tau_cmd_l = [0.0, 0.0, 0.0]  # the same as floats, for the MPC's step data
+        self._tau_cmd_l = [0.0, 0.0, 0.0]  # the last command, for the MPC's step data
         self._d_hat = [0.0, 0.0, 0.0]
         self._omega_last: list[float] | None = None
         self.last_info = SolveInfo()
@@ -144,17 +143,16 @@ class RateMPC:
         # command, x_ref = [omega_sp, -d], u_ref = -d, affine w = [dt/J d; 0].
         step = [w0, w1, w2, a0, a1, a2, c0, c1, c2, s0, s1, s2, n0, n1, n2, n0, n1, n2, e0, e1, e2]
         step += _ZEROS3
-        u, info = self.mpc.solve_packed(step)
-        if u is None:
+        u_l, info = self.mpc.solve_packed_floats(step)
+        if u_l is None:
             x0 = np.array([w0, w1, w2, a0, a1, a2])
             x_ref = np.array([s0, s1, s2, n0, n1, n2])
             u_ref = x_ref[3:]
             u = np.clip(u_ref - self.k_lqr @ (x0 - x_ref), -self.tau_max, self.tau_max)
             info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)
             self.fallback_count += 1
+            u_l = u.tolist()
         self.last_info = info
-        self._tau_cmd = u
-        u_l = u.tolist()
         self._tau_cmd_l = u_l
         # Predict the achieved torque one step ahead through the rotor lag.
         lag = self._lag

@@ -15,6 +15,7 @@ from __future__ import annotations
 import bisect
 import csv
 import math
+import struct
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -371,12 +372,20 @@ def _fly_ticks(
     At 100x real time a tick has 40 us for everything, so the loop resolves attribute and
     method lookups once, keeps per-tick work to what changes (the wind and the disturbance
     are converted to floats only when their read-only arrays change), records a tick with
-    two row assignments, and hands the mixer and the RK4 steps to one compiled call on
-    floats (`Quadrotor.wrench_stepper`, the arithmetic of `Quadrotor.step_wrench`)."""
+    one row assignment and one packed row of floats, keeps the loops' solve reports (frozen
+    `SolveInfo` objects) until the flight is over (`_fill_solve_columns`), and hands the
+    mixer and the RK4 steps to one compiled call on floats (`Quadrotor.wrench_stepper`, the
+    arithmetic of `Quadrotor.step_wrench`)."""
     n = len(tape.x)
     x = plant.x
     xrec, rows = tape.x, tape.rows
     solve_t, solve_ok = tape.solve_t, tape.solve_ok
+    # One tape row of floats written straight into the buffer (a third of the cost of
+    # ``rows[k] = [...]``, the same float64 values).
+    pack_row = struct.Struct(f"{_N_ROW}d").pack_into
+    row_bytes = rows.strides[0]
+    if not rows.flags.c_contiguous or row_bytes != 8 * _N_ROW:
+        raise ValueError("tape rows: expected a C-contiguous (n, 18) float64 array")
     update, ref_at = controller.update, reference.at
     step = plant.wrench_stepper()
     make_state = slot_constructor(VehicleState)
@@ -385,9 +394,10 @@ def _fly_ticks(
     has_sp = hasattr(controller, "attitude_sp") and hasattr(controller, "rate_sp")
     loops = _solve_columns(controller)
     infos = None if loops is not None else getattr(controller, "solve_infos", None)
-    # Per reporting loop: [name, loop, time column, ok column] (columns made on first report,
-    # so `SimResult.solve_time_s` keeps the order in which loops first reported).
-    slots = [[name, loop, None, None] for name, loop in (loops or ())]
+    # Per reporting loop: its ``last_info`` after every tick (turned into columns after the
+    # flight, `_fill_solve_columns`).
+    reports: list[list[Any]] = [[] for _ in (loops or ())]
+    report_slots = [(loop, lst.append) for (_, loop), lst in zip(loops or (), reports, strict=True)]
     angle_loop = getattr(controller, "attitude", None)
     active = None
     if hasattr(angle_loop, "constraint_active"):
@@ -446,17 +456,20 @@ def _fly_ticks(
             rate_sp = controller.rate_sp  # type: ignore[attr-defined]
             if rate_sp is not None:
                 w_l = rate_sp.omega_frd.tolist()
-        rows[k] = [*ref.pos_ned.tolist(), ref.yaw_rad, thrust_n, *tau_l, *wind_l, *q_l, *w_l]
+        pack_row(
+            rows,
+            k * row_bytes,
+            *ref.pos_ned.tolist(),
+            ref.yaw_rad,
+            thrust_n,
+            *tau_l,
+            *wind_l,
+            *q_l,
+            *w_l,
+        )
         if loops is not None:
-            for slot in slots:
-                info = slot[1].last_info
-                if isinstance(info, info_cls):
-                    col = slot[2]
-                    if col is None:
-                        col = slot[2] = solve_t[slot[0]] = np.zeros(n)
-                        slot[3] = solve_ok[slot[0]] = np.ones(n, bool)
-                    col[k] = info.solve_time_s
-                    slot[3][k] = info.ok
+            for loop, record in report_slots:
+                record(loop.last_info)
         elif infos is not None:
             for name, info in infos().items():
                 col = solve_t.get(name)
@@ -469,6 +482,36 @@ def _fly_ticks(
         step(thrust_n, *tau_l, *wind_l, *ext_l, plant_dt_s, n_sub)
         if progress is not None and k % 250 == 0:
             progress(t)
+    if loops is not None:
+        _fill_solve_columns(tape, [name for name, _ in loops], reports, info_cls)
+
+
+def _fill_solve_columns(
+    tape: _Tape, names: list[str], reports: list[list[Any]], info_cls: type
+) -> None:
+    """The solve-time and ok columns from the per-tick ``last_info`` of each loop: what the
+    tick loop wrote into them directly before. A column exists from a loop's first
+    `SolveInfo` on (zero time and ok before it, and on ticks whose report is not one), and
+    the columns are in the order in which the loops first reported (ties in loop order)."""
+    first: list[tuple[int, int]] = []
+    for i, infos in enumerate(reports):
+        k0 = next((k for k, info in enumerate(infos) if isinstance(info, info_cls)), None)
+        if k0 is not None:
+            first.append((k0, i))
+    n = len(tape.x)
+    for _, i in sorted(first):
+        infos = reports[i]
+        col, ok = np.zeros(n), np.ones(n, bool)
+        if set(map(type, infos)) == {info_cls}:  # the usual case, in one pass each
+            col[: len(infos)] = [info.solve_time_s for info in infos]
+            ok[: len(infos)] = [info.ok for info in infos]
+        else:
+            for k, info in enumerate(infos):
+                if isinstance(info, info_cls):
+                    col[k] = info.solve_time_s
+                    ok[k] = info.ok
+        tape.solve_t[names[i]] = col
+        tape.solve_ok[names[i]] = ok
 
 
 def _floats(a: np.ndarray) -> list[float]:
