@@ -4,9 +4,9 @@ Owns `BridgeProfile` (a ``configs/bridge/*.toml`` file, validated at load: a wro
 names its key and the allowed range) and `load_bridge_profile`, which turns one into a
 `BridgeConfig`. A profile holds what was read off a real SITL's source or measured on its
 recordings: IMU noise (armed and idle), the rate low-pass, the estimator's position error
-(magnitude and correlation time, against the SITL's ground truth), and autopilot
-parameters the bridge models (``[params]``: the rate loop's gains and filters). Without a
-profile the bridge runs its clean defaults.
+(magnitude and correlation time, against the SITL's ground truth), the autopilot's loop rate
+and the SITL's physics rate, and autopilot parameters the bridge models (``[params]``: the
+rate loop's gains and filters). Without a profile the bridge runs its clean defaults.
 
 Units SI; FRD body axes, NED world axes.
 """
@@ -15,10 +15,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_common.errors import ConfigError
+from hmmpc_common.vehicle import VehicleParams
+from sim_bridge.autopilot.ardupilot import _loop_params
+from sim_bridge.autopilot.params import ParamSpec, _ardupilot_params, _px4_params
 from sim_bridge.bridge import BridgeConfig
 from sim_bridge.sensors import SensorConfig
 
@@ -37,6 +40,9 @@ class ProfileSensors:
     accel_noise_m_s2: float = param(0.03, lo=0.0, hi=10.0, unit="m/s^2")
     pos_error_m: tuple[float, ...] = param((0.01,) * 3, lo=0.0, hi=10.0, unit="m", **_V3)
     pos_error_tau_s: float = param(1.5, lo=0.01, hi=600.0, unit="s")
+    pos_error_smooth_s: tuple[float, ...] = param(
+        (0.0,) * 3, lo=0.0, hi=600.0, unit="s", doc="0: none", **_V3
+    )
     pos_noise_m: float = param(0.002, lo=0.0, hi=1.0, unit="m")
     vel_noise_m_s: float = param(0.005, lo=0.0, hi=1.0, unit="m/s")
     vel_error_m_s: tuple[float, ...] = param((0.0,) * 3, lo=0.0, hi=10.0, unit="m/s", **_V3)
@@ -44,6 +50,8 @@ class ProfileSensors:
     vel_error_smooth_s: float = param(0.0, lo=0.0, hi=10.0, unit="s")
     att_error_rad: tuple[float, ...] = param((0.002,) * 3, lo=0.0, hi=0.2, unit="rad", **_V3)
     att_error_tau_s: float = param(10.0, lo=0.01, hi=600.0, unit="s")
+    att_error_smooth_s: float = param(0.0, lo=0.0, hi=600.0, unit="s", doc="0: none")
+    att_bias_rad: tuple[float, ...] = param((0.0,) * 3, lo=-0.2, hi=0.2, unit="rad", **_V3)
     error_axes: str = param("ned", choices=("ned", "heading"))
     latency_s: float = param(0.0, lo=0.0, hi=1.0, unit="s")
 
@@ -56,8 +64,37 @@ class ProfileSensors:
 class BridgeProfile:
     name: str = param("")
     personality: str = param("px4", choices=("px4", "ardupilot"))
+    # The autopilot's inner-loop rate and the plant's step rate (`BridgeConfig`'s); the plant
+    # rate must be a whole multiple of the loop rate (checked when the config is built).
+    control_rate_hz: float = param(250.0, lo=50.0, hi=2000.0, unit="Hz")
+    plant_rate_hz: float = param(1000.0, lo=50.0, hi=10000.0, unit="Hz")
     sensors: ProfileSensors = field(default_factory=ProfileSensors)
     params: tuple[tuple[str, float], ...] = ()
+
+
+def _param_specs(personality: str) -> dict[str, ParamSpec]:
+    """The parameter table of ``personality`` (names, ranges). The tables read the vehicle
+    only for the hover-thrust defaults, which this check does not use."""
+    no_vehicle = cast(VehicleParams, None)
+    if personality == "px4":
+        specs = _px4_params(no_vehicle, 0.5)
+    else:
+        specs = _ardupilot_params(no_vehicle, 0.5) + _loop_params()
+    return {s.name: s for s in specs}
+
+
+def _check_param(path: Path, personality: str, name: str, value: float) -> None:
+    spec = _param_specs(personality).get(name)
+    if spec is None:
+        return  # an unknown name: the bridge refuses it when it boots (`SimCore`)
+    if spec.is_int and value != int(value):
+        raise ConfigError(f"{path}: params.{name} = {value!r}: must be an integer")
+    if not spec.lo <= value <= spec.hi:
+        unit = f" {spec.unit}" if spec.unit else ""
+        raise ConfigError(
+            f"{path}: params.{name} = {value!r}: out of range, allowed [{spec.lo:g}, "
+            f"{spec.hi:g}]{unit}"
+        )
 
 
 def load_bridge_profile(
@@ -81,16 +118,22 @@ def load_bridge_profile(
         prof = from_table(BridgeProfile, table)
     except ConfigError as exc:
         raise ConfigError(f"{p}: {exc}") from None
+    for name, value in pairs:
+        _check_param(p, prof.personality, name, value)
     known = {f.name for f in fields(BridgeConfig)}
     bad = sorted(set(overrides) - known)
     if bad:
         raise TypeError(f"load_bridge_profile: unknown BridgeConfig field {bad[0]!r}")
+    rates = {"control_rate_hz": prof.control_rate_hz, "plant_rate_hz": prof.plant_rate_hz}
     cfg = BridgeConfig(
         personality=prof.personality,
         seed=seed,
         sensors=prof.sensors.sensor_config(),
         params=tuple(pairs),
-        **overrides,
+        **(rates | overrides),
     )
-    cfg.validate()
+    try:
+        cfg.validate()
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
     return cfg

@@ -62,6 +62,11 @@ class SensorConfig:
         0.01  # correlated (Gauss-Markov) EKF position error, 1 sigma / axis
     )
     pos_error_tau_s: float = 1.5  # its correlation time
+    # First-order smoothing of the position error, per axis (0: none). ArduCopter's EKF3
+    # error moves 5-10x slower than a first-order process of its std and correlation time;
+    # smoothed, its rate of change (what the velocity error then is) is
+    # pos_error_m / sqrt(smooth (tau + smooth)), its std pos_error_m sqrt(tau / (tau + smooth)).
+    pos_error_smooth_s: float | tuple[float, float, float] = 0.0
     pos_noise_m: float = 0.002  # white part of the position error
     vel_noise_m_s: float = 0.005  # white part of the velocity error
     # A velocity error of its own (Gauss-Markov, per axis), independent of the position
@@ -74,6 +79,14 @@ class SensorConfig:
     vel_error_smooth_s: float = 0.0
     att_error_rad: float | tuple[float, float, float] = 0.002  # estimator attitude error, 1 sigma
     att_error_tau_s: float = 10.0  # its (first-order) correlation time
+    # First-order smoothing of that error (0: none): ArduCopter's EKF3 attitude error moves
+    # ~10x slower than a first-order process of its std and correlation time (see
+    # configs/bridge/ardupilot_sitl.toml). The stationary std becomes
+    # att_error_rad * sqrt(tau / (tau + smooth)).
+    att_error_smooth_s: float = 0.0
+    # A constant attitude error on top (body-frame rotation vector, rad): ArduCopter SITL's
+    # EKF3 sits 2-3 mrad off level in hover, and the controllers level the estimate.
+    att_bias_rad: float | tuple[float, float, float] = 0.0
     # Axes of the position / velocity error: "ned", or "heading" (forward, right, down: the
     # error rotates with the vehicle's yaw, as one from body-fixed sensor noise does).
     error_axes: str = "ned"
@@ -262,9 +275,11 @@ class Sensors:
         self._gyro_bias = np.zeros(3)
         self._accel_bias = np.zeros(3)
         self._att_err = np.zeros(3)
+        self._att_err_s = np.zeros(3)  # its smoothed value (att_error_smooth_s > 0)
         self._pos_err = GaussMarkov(config.pos_error_m, config.pos_error_tau_s, 3)
         self._vel_err = GaussMarkov(config.vel_error_m_s, config.vel_error_tau_s, 3)
         self._vel_err_s = np.zeros(3)  # its smoothed value
+        self._pos_err_s = np.zeros(3)  # the smoothed position error (pos_error_smooth_s > 0)
         self._gyro_lpf: LowPass2p | None = None  # built at the first step (needs its rate)
         self._delay: deque[Estimate] = deque()
 
@@ -275,10 +290,12 @@ class Sensors:
         self._gyro_bias = rng.normal(0.0, c.gyro_bias_init_rad_s, 3) if c.enabled else np.zeros(3)
         self._accel_bias = rng.normal(0.0, c.accel_bias_init_m_s2, 3) if c.enabled else np.zeros(3)
         self._att_err = rng.normal(0.0, c.att_error_rad, 3) if c.enabled else np.zeros(3)
+        self._att_err_s = self._att_err.copy()
         if c.enabled:
             self._pos_err.reset(rng)
             self._vel_err.reset(rng)
             self._vel_err_s = self._vel_err.x.copy()
+            self._pos_err_s = self._pos_err.x.copy()
         else:
             self._pos_err.x = np.zeros(3)
             self._vel_err.x = np.zeros(3)
@@ -296,6 +313,17 @@ class Sensors:
         self._att_err += -a * self._att_err + self._rng.normal(
             0.0, np.asarray(c.att_error_rad) * np.sqrt(2 * a), 3
         )
+        if c.att_error_smooth_s > 0.0:
+            b = 1.0 - math.exp(-dt_s / c.att_error_smooth_s)
+            self._att_err_s = self._att_err_s + b * (self._att_err - self._att_err_s)
+
+    def _att_error(self) -> np.ndarray:
+        """This step's attitude error (body-frame rotation vector, rad)."""
+        c = self.config
+        err = self._att_err_s if c.att_error_smooth_s > 0.0 else self._att_err
+        if np.any(np.asarray(c.att_bias_rad) != 0.0):
+            err = err + np.asarray(c.att_bias_rad, float)
+        return err
 
     def imu(
         self,
@@ -350,11 +378,27 @@ class Sensors:
                     1.0 - math.exp(-dt_s / c.vel_error_smooth_s)
                 ) * (gv - self._vel_err_s)
                 gv = self._vel_err_s
+            # Smoothed (pos_error_smooth_s > 0), the position error's part of the velocity error
+            # is its own rate of change; otherwise its mean reversion (below).
+            g_rate: np.ndarray | None = None
+            if np.any(np.asarray(c.pos_error_smooth_s) > 0.0):
+                tau_s = np.asarray(c.pos_error_smooth_s, float)
+                b = np.where(tau_s > 0.0, 1.0 - np.exp(-dt_s / np.maximum(tau_s, 1e-9)), 1.0)
+                self._pos_err_s = self._pos_err_s + b * (g - self._pos_err_s)
+                g_rate = np.where(
+                    tau_s > 0.0,
+                    (g - self._pos_err_s) / np.maximum(tau_s, 1e-9),
+                    -g / c.pos_error_tau_s,
+                )
+                g = self._pos_err_s
             if c.error_axes == "heading":
                 w, x, y, z = q_ned_frd
                 yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
                 cy, sy = math.cos(yaw), math.sin(yaw)
                 g = np.array([cy * g[0] - sy * g[1], sy * g[0] + cy * g[1], g[2]])
+                if g_rate is not None:
+                    r = g_rate
+                    g_rate = np.array([cy * r[0] - sy * r[1], sy * r[0] + cy * r[1], r[2]])
                 gv = np.array([cy * gv[0] - sy * gv[1], sy * gv[0] + cy * gv[1], gv[2]])
             noise = c.gyro_noise_rad_s
             if not armed and c.gyro_noise_idle_rad_s is not None:
@@ -371,8 +415,10 @@ class Sensors:
                 t_s,
                 pos_ned + g + rng.normal(0.0, c.pos_noise_m, 3),
                 # The smooth part of the position error's motion shows in the velocity.
-                vel_ned - g / c.pos_error_tau_s + gv + rng.normal(0.0, c.vel_noise_m_s, 3),
-                _small_rotation(np.asarray(q_ned_frd, float), self._att_err),
+                (vel_ned - g / c.pos_error_tau_s if g_rate is None else vel_ned + g_rate)
+                + gv
+                + rng.normal(0.0, c.vel_noise_m_s, 3),
+                _small_rotation(np.asarray(q_ned_frd, float), self._att_error()),
                 gyro,
                 raw,
             )

@@ -1,4 +1,11 @@
-"""The ArduCopter 4.7 personality (its rules: the package docstring)."""
+"""The ArduCopter 4.7 personality (its rules: the package docstring).
+
+Body rates in GUIDED run through ArduCopter's own loops, not the shared PX4-style ones: its
+attitude controller's rate input (`loops.ArduAttitudeControl`), AC_PID's rate PID
+(`loops.ArduRateControl`) and AP_MotorsMatrix's torque scale, in ArduCopter's loop order;
+their parameters (ATC_*) are in the parameter table. Attitude setpoints and the position
+modes keep the shared angle loop with ArduCopter's ATC_ANG_*_P gains, on the same rate PID.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +14,7 @@ import math
 import numpy as np
 
 from hmmpc_common.quat import quat_from_euler as _quat_from_euler
-from hmmpc_common.quat import quat_mul as _qmul
+from hmmpc_common.quat import rot_from_quat as _rotmat
 from hmmpc_common.quat import yaw_from_quat as _yaw
 from hmmpc_common.vehicle import VehicleParams
 from sim_bridge.autopilot.base import (
@@ -18,7 +25,6 @@ from sim_bridge.autopilot.base import (
     _Demand,
     _Setpoint,
     _setpoint_demand,
-    climb_attitude_demand,
 )
 from sim_bridge.autopilot.constants import (
     ARDUPILOT_FORCE_ARM_MAGIC,
@@ -50,9 +56,15 @@ from sim_bridge.autopilot.constants import (
     SEV_INFO,
     SEV_WARNING,
 )
-from sim_bridge.autopilot.loops import RateControl, ThrustCurve
+from sim_bridge.autopilot.loops import (
+    ArduAttitudeControl,
+    ArduRateControl,
+    RateControl,
+    ThrustCurve,
+    ardupilot_torque_per_unit,
+)
 from sim_bridge.autopilot.modes import CopterMode
-from sim_bridge.autopilot.params import ParamStore, _ardupilot_params
+from sim_bridge.autopilot.params import ParamSpec, ParamStore, _ardupilot_params
 from sim_bridge.autopilot.px4 import _MAX_RATE_SP_RAD_S
 from sim_bridge.dynamics import Mixer
 from sim_bridge.sensors import Estimate
@@ -68,6 +80,29 @@ _COPTER_ARMABLE = {CopterMode.GUIDED, CopterMode.GUIDED_NOGPS, CopterMode.LOITER
 _COPTER_NEEDS_POSITION = {CopterMode.GUIDED, CopterMode.LOITER, CopterMode.BRAKE, CopterMode.RTL}
 
 
+def _loop_params() -> list[ParamSpec]:
+    """The attitude / rate loop parameters ArduCopter 4.7's loops are modelled with (defaults
+    and ranges: AC_AttitudeControl.cpp, AC_AttitudeControl_Multi.h, AC_PID's tables)."""
+    specs = [
+        ParamSpec("ATC_ACCEL_R_MAX", 110000.0, 0.0, 180000.0, unit="cdeg/s^2"),
+        ParamSpec("ATC_ACCEL_P_MAX", 110000.0, 0.0, 180000.0, unit="cdeg/s^2"),
+        ParamSpec("ATC_ACCEL_Y_MAX", 27000.0, 0.0, 72000.0, unit="cdeg/s^2"),
+        ParamSpec("ATC_RATE_FF_ENAB", 1, 0, 1, True, doc="body-rate feed-forward"),
+        ParamSpec("ATC_RATE_R_MAX", 0.0, 0.0, 1080.0, unit="deg/s", doc="0: no limit"),
+        ParamSpec("ATC_RATE_P_MAX", 0.0, 0.0, 1080.0, unit="deg/s", doc="0: no limit"),
+        ParamSpec("ATC_RATE_Y_MAX", 0.0, 0.0, 1080.0, unit="deg/s", doc="0: no limit"),
+        ParamSpec("ATC_ANGLE_BOOST", 1, 0, 1, True, doc="throttle / cos(tilt)"),
+    ]
+    for ax, flte in (("RLL", 0.0), ("PIT", 0.0), ("YAW", 2.5)):
+        specs += [
+            ParamSpec(f"ATC_RAT_{ax}_FF", 0.0, 0.0, 0.5),
+            ParamSpec(f"ATC_RAT_{ax}_FLTT", 20.0, 0.0, 100.0, unit="Hz", doc="target low-pass"),
+            ParamSpec(f"ATC_RAT_{ax}_FLTE", flte, 0.0, 100.0, unit="Hz", doc="error low-pass"),
+            ParamSpec(f"ATC_RAT_{ax}_FLTD", 20.0, 0.0, 100.0, unit="Hz", doc="D low-pass"),
+        ]
+    return specs
+
+
 class ArduCopterAutopilot(Autopilot):
     """ArduCopter 4.7 personality (GUIDED / GUIDED_NOGPS offboard)."""
 
@@ -80,7 +115,20 @@ class ArduCopterAutopilot(Autopilot):
         self._guided_timed_out = False
         self._takeoff_target: float | None = None
         self._aligned_announced = False
+        # ArduCopter's own loops for body-rate input (see `_control`); an injected rate
+        # controller replaces the PID as in the PX4 personality.
+        self.att_ap = ArduAttitudeControl()
+        self._ap_active = False
+        # One loop of ArduCopter's order (see `_control`): the rates and thrust received,
+        # and the rate target and throttle its attitude controller computed, last loop.
+        self._ap_rates_in = np.zeros(3)
+        self._ap_target = np.zeros(3)
+        self._ap_thrust = 0.0
+        kw["rate_controller"] = kw.get("rate_controller") or ArduRateControl()
         super().__init__(vehicle, mixer, **kw)  # type: ignore[arg-type]
+        # A unit of ArduCopter's roll / pitch / yaw output is a motor-thrust change, not
+        # hover's symmetric authority (AP_MotorsMatrix's factors).
+        self.tau_max = ardupilot_torque_per_unit(mixer.matrix, mixer.w2_max)
 
     def _ahrs_ready_t(self) -> float:
         return min(self.boot_time_s, 2.0)
@@ -106,13 +154,16 @@ class ArduCopterAutopilot(Autopilot):
 
     def _make_params(self) -> ParamStore:
         hover = self.vehicle.weight_n / self.vehicle.max_thrust_n
-        return ParamStore(_ardupilot_params(self.vehicle, hover), encoding="c_cast")
+        return ParamStore(
+            _ardupilot_params(self.vehicle, hover) + _loop_params(), encoding="c_cast"
+        )
 
     def reset(self, t_s: float, est: Estimate) -> None:
         super().reset(t_s, est)
         self.mode = CopterMode.STABILIZE
         self._guided_timed_out = False
         self._takeoff_target = None
+        self._ap_active = False
 
     def _apply_params(self) -> None:
         p = self.params
@@ -127,6 +178,24 @@ class ArduCopterAutopilot(Autopilot):
             rc.int_lim = np.array(
                 [p["ATC_RAT_RLL_IMAX"], p["ATC_RAT_PIT_IMAX"], p["ATC_RAT_YAW_IMAX"]]
             )
+        if isinstance(rc, ArduRateControl):
+            axes = ("RLL", "PIT", "YAW")
+            rc.p = np.array([p[f"ATC_RAT_{a}_P"] for a in axes])
+            rc.i = np.array([p[f"ATC_RAT_{a}_I"] for a in axes])
+            rc.d = np.array([p[f"ATC_RAT_{a}_D"] for a in axes])
+            rc.ff = np.array([p[f"ATC_RAT_{a}_FF"] for a in axes])
+            rc.int_lim = np.array([p[f"ATC_RAT_{a}_IMAX"] for a in axes])
+            rc.filt_t_hz = np.array([p[f"ATC_RAT_{a}_FLTT"] for a in axes])
+            rc.filt_e_hz = np.array([p[f"ATC_RAT_{a}_FLTE"] for a in axes])
+            rc.filt_d_hz = np.array([p[f"ATC_RAT_{a}_FLTD"] for a in axes])
+        ap = self.att_ap
+        ap.angle_p = self.att_ctrl.gain.copy()
+        ap.accel_max = (
+            np.radians([p["ATC_ACCEL_R_MAX"], p["ATC_ACCEL_P_MAX"], p["ATC_ACCEL_Y_MAX"]]) / 100.0
+        )
+        ap.rate_ff = bool(p["ATC_RATE_FF_ENAB"])
+        ap.rate_max = np.radians([p["ATC_RATE_R_MAX"], p["ATC_RATE_P_MAX"], p["ATC_RATE_Y_MAX"]])
+        ap.yaw_rate_p = p["ATC_RAT_YAW_P"]
 
     def _tilt_max(self) -> float:
         return math.radians(self.params["ANGLE_MAX"] / 100.0)
@@ -342,16 +411,71 @@ class ArduCopterAutopilot(Autopilot):
                 level = _quat_from_euler(0.0, 0.0, _yaw(est.q_ned_frd))
                 return _Demand("attitude", q_d=level, climb_rate=0.0, vmax_up=up, vmax_dn=dn)
             if sp.kind == "climb_rates":
-                # Integrate the body rates into the attitude target (ArduPilot's rate input).
-                assert sp.q_d is not None and sp.rates is not None
-                dt = self._dt
-                dq = np.array([1.0, *(0.5 * sp.rates * dt)])
-                sp.q_d = _qmul(sp.q_d, dq)
-                sp.q_d /= np.linalg.norm(sp.q_d)
-                return climb_attitude_demand(sp, up, dn)
+                # Body rates with a climb rate: ArduCopter's rate input (`_control`), the
+                # collective from the vertical velocity loop.
+                return _Demand(
+                    "rates", rates=sp.rates, climb_rate=sp.climb_rate, vmax_up=up, vmax_dn=dn
+                )
             if sp.kind == "climb_attitude":
                 if sp.climb_rate is not None and sp.climb_rate <= 0.0 and not f.in_air:
                     return _Demand("idle")
                 return _setpoint_demand(sp, up, dn)
             return _setpoint_demand(sp, up, dn)
         return _Demand("idle")
+
+    # -- ArduCopter's body-rate path -------------------------------------------------------------
+    def _control(self, t_s: float, dt_s: float, est: Estimate, d: _Demand) -> np.ndarray:
+        """Body rates in GUIDED run through ArduCopter's attitude controller
+        (`ArduAttitudeControl`: acceleration-limited into an attitude target, which the angle
+        P loop plus rate feed-forward follows) before the rate PID; every other demand is the
+        shared path's (PX4-style angle loop with ArduCopter's gains)."""
+        if d.kind != "rates" or d.rates is None:
+            self._ap_active = False
+            return super()._control(t_s, dt_s, est, d)
+        q, omega = est.q_ned_frd, est.omega_frd
+        landed = not self.flight.in_air
+        ap = self.att_ap
+        rates = np.asarray(d.rates, float)
+        fresh = not self._ap_active or landed
+        if fresh:
+            # Entering the rate input, or on the ground (ArduCopter relaxes its attitude
+            # controller while landed): the target starts at the current attitude and rates.
+            ap.reset(q, omega)
+            self._ap_active = True
+            self._ap_rates_in = rates
+        # ArduCopter's loop order: the rate PID and the motor output run first, on what the
+        # flight mode's attitude controller computed the loop before; its links are read
+        # after the flight mode, so a setpoint received now acts on the attitude target
+        # next loop. Two loops (5 ms at 400 Hz) from a setpoint to the rate PID.
+        ap.input_rate_bf(self._ap_rates_in, dt_s)
+        self._ap_rates_in = rates
+        target = ap.run(q, omega, dt_s)
+        rate_sp = target if fresh else self._ap_target
+        self._ap_target = target
+        veh = self.vehicle
+        if d.climb_rate is not None:
+            vel = np.array([est.vel_ned[0], est.vel_ned[1], -float(d.climb_rate)])
+            acc = self.pos_ctrl.update(
+                est, None, vel, None, dt_s, 1e9, d.vmax_up, d.vmax_dn, landed
+            )
+            thrust_in = veh.mass_kg * (veh.gravity_m_s2 - acc[2]) / max(0.5, _rotmat(q)[2, 2])
+        else:
+            thrust_in = float(d.thrust_n or 0.0)
+            if self.params["ATC_ANGLE_BOOST"]:
+                # set_throttle_out(..., apply_angle_boost): throttle / cos(tilt), fading to 0
+                # past 84 deg of tilt (ArduCopter's get_throttle_boosted).
+                cos_tilt = float(_rotmat(q)[2, 2])
+                thrust_in *= min(max(10.0 * cos_tilt, 0.0), 1.0) / min(max(cos_tilt, 0.1), 1.0)
+        thrust_now = min(max(thrust_in, 0.0), self.thrust_map.max_thrust_n)
+        thrust_n = thrust_now if fresh else self._ap_thrust
+        self._ap_thrust = thrust_now
+        u = self.rate_ctrl.update(omega, rate_sp, self._ang_accel, dt_s, landed)
+        tau = u * self.tau_max
+        # ArduCopter's ATTITUDE_TARGET: its attitude target and target rates, mask 0.
+        self._att_target = (
+            0,
+            ap.q_target.copy(),
+            ap.ang_vel_target.copy(),
+            self.thrust_map.to_norm(float(d.thrust_n or thrust_n)),
+        )
+        return self.mixer.allocate(thrust_n, tau)

@@ -1,0 +1,120 @@
+"""The bundled bridge against a recording of real ArduCopter 4.7 SITL: the same rate doublets,
+and the hover's metrics.
+
+`tests/data/ardupilot_sitl_rate_doublets.csv` holds the doublets of one `rate_steps` flight of
+`hmmpc fly` on real ArduCopter SITL (`configs/vehicles/ardupilot_sitl_quad.toml`,
+`configs/controllers/hmmpc_ardupilot.toml`; see tests/data/README.md). Here the bridge, with
+the ArduCopter SITL profile and the same vehicle and controller files, flies the same mission
+in-process and the mean step responses must agree per axis: delay to 50 %, 10-90 % rise and
+plateau on roll and pitch, and on yaw the part ArduCopter's attitude target makes: the yaw
+rate keeps rising after the setpoint reverses (body rates are integrated into an attitude
+target that the angle loop follows), to a peak about 0.16 s later. The personality before
+ArduCopter's loops were modelled (rates straight into a PX4-style PID, hover torque scale)
+rose too slowly on roll / pitch (0.11 s) and turned yaw back at once.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from pathlib import Path
+
+import numpy as np
+import pytest
+from bridge_vs_real import doublet_responses, fly_bridge, step_features
+
+from hmmpc_offboard.runtime.flightlog import read_log
+
+ROOT = Path(__file__).resolve().parents[2]
+REAL = ROOT / "tests" / "data" / "ardupilot_sitl_rate_doublets.csv"
+METRICS = ROOT / "tests" / "data" / "ardupilot_sitl_flight_metrics.json"
+VEHICLE = ROOT / "configs/vehicles/ardupilot_sitl_quad.toml"
+CONTROLLER = ROOT / "configs/controllers/hmmpc_ardupilot.toml"
+PROFILE = ROOT / "configs/bridge/ardupilot_sitl.toml"
+
+
+@pytest.fixture(scope="module")
+def responses(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, dict]:
+    """The real recording's mean doublet responses, and the bridge's (one flight: three
+    doublets per axis, as the recording; ArduCopter SITL's sensors are near-ideal, so one
+    flight's mean is as clean as the real one)."""
+    csv = tmp_path_factory.mktemp("fidelity_ap") / "rate_steps.csv"
+    res = fly_bridge(
+        VEHICLE, ROOT / "configs/missions/rate_steps.toml", CONTROLLER, PROFILE, 1, csv
+    )
+    assert res["outcome"] == "completed", res
+    return doublet_responses(read_log(REAL)), doublet_responses(read_log(csv))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("axis", [0, 1])
+def test_roll_pitch_steps_match_real_arducopter(responses: tuple[dict, dict], axis: int) -> None:
+    real, bridge = responses
+    assert int(real[axis]["n"]) == 3 and int(bridge[axis]["n"]) == 3
+    r, b = step_features(real[axis]), step_features(bridge[axis])
+    assert 0.04 < r["delay50_s"] < 0.08 and 0.04 < r["rise_s"] < 0.08, r  # the recording
+    # Two steps of the 4 ms grid (and float rounding); the peak to 0.05 (6.7 ms of motor lag,
+    # which SITL does not have, rises in 0.072-0.076 s and peaks at 1.09-1.12).
+    assert abs(b["delay50_s"] - r["delay50_s"]) <= 0.009, (r, b)
+    assert abs(b["rise_s"] - r["rise_s"]) <= 0.009, (r, b)
+    assert abs(b["level"] - r["level"]) <= 0.03, (r, b)
+    assert abs(b["peak"] - r["peak"]) <= 0.05, (r, b)
+
+
+def _yaw_peak(r: dict) -> tuple[float, float]:
+    """(time, value) of the yaw rate's maximum within the doublet (0-0.6 s)."""
+    t, om = r[2]["t"], r[2]["omega"]
+    inside = (t > 0.0) & (t < 0.6)
+    k = int(np.argmax(om[inside]))
+    return float(t[inside][k]), float(om[inside][k])
+
+
+@pytest.mark.slow
+def test_yaw_keeps_turning_after_reversal_as_real_arducopter(
+    responses: tuple[dict, dict],
+) -> None:
+    """The doublet reverses at 0.3 s; real ArduCopter's yaw rate peaks at 0.46 s (0.73 rad/s
+    for a 0.8 rad/s step). The bridge must peak after the reversal too, as late and as high."""
+    real, bridge = responses
+    tr, vr = _yaw_peak(real)
+    tb, vb = _yaw_peak(bridge)
+    assert tr > 0.4 and 0.6 < vr < 0.8, (tr, vr)  # the recording
+    assert abs(tb - tr) <= 0.04, (tr, tb)
+    assert abs(vb - vr) <= 0.1, (vr, vb)
+    # Before the doublet the yaw rate is still (the bridge hovers as quietly as the real one).
+    t, om = bridge[2]["t"], bridge[2]["omega"]
+    assert float(np.max(np.abs(om[t < 0.0]))) < 0.05
+
+
+HOVER_METRICS = ("rmse_m", "omega_x_rms_rad_s", "omega_y_rms_rad_s", "omega_z_rms_rad_s")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="not met yet: real ArduCopter SITL hovers with a steady 1.5 / -1.1 cm offset that "
+    "builds during hmmpc's climb (RMSE 19 mm; the bridge 1 mm) and 0.0026 rad/s of roll rate "
+    "(the bridge 0.007-0.009, from EKF3's errors as measured); docs/real-sitl.md",
+)
+def test_hover_predicts_real_arducopter_within_35_percent(tmp_path: Path) -> None:
+    """Issue 12's acceptance for ArduCopter, in CI: the bridge's hover against the medians of
+    5 real ArduCopter SITL hovers (`tests/data/ardupilot_sitl_flight_metrics.json`), same
+    vehicle and controller files. Two seeds here; `benchmarks/bridge_vs_real.py --seeds 5`
+    is the full comparison. Strict xfail: it fails the suite once the bridge meets it, so
+    the mark is removed then."""
+    from real_sitl_metrics import flight_metrics
+
+    data = json.loads(METRICS.read_text())
+    real = [m for name, m in data["flights"].items() if name.startswith("hover-")]
+    assert len(real) == 5
+    bridge = []
+    for seed in (1, 2):
+        csv = tmp_path / f"hover_{seed}.csv"
+        res = fly_bridge(VEHICLE, ROOT / "configs/missions/hover.toml", CONTROLLER, PROFILE,
+                         seed, csv)  # fmt: skip
+        assert res["outcome"] == "completed", res
+        bridge.append(flight_metrics(csv))
+    for key in HOVER_METRICS:
+        r = statistics.median(m[key] for m in real)
+        b = statistics.median(m[key] for m in bridge)
+        assert abs(b / r - 1.0) <= 0.35, (key, r, b)
