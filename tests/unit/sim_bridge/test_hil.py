@@ -92,7 +92,7 @@ def test_gps_fix_at_10_hz_near_the_true_position():
         if s.gps_due():
             fixes.append(s.gps(pos, np.zeros(3)))
     assert len(fixes) == 100
-    lat, lon, alt = ned_to_geodetic(pos, 47.397742, 8.545594, 488.0)
+    lat, _lon, alt = ned_to_geodetic(pos, 47.397742, 8.545594, 488.0)
     f = fixes[-1]
     assert abs(f.lat_e7 - lat * 1e7) < 3.0 / 0.0111  # within ~3 m (1e-7 deg ~ 1.1 cm)
     assert abs(f.alt_mm - alt * 1e3) < 3000
