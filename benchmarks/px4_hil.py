@@ -160,7 +160,9 @@ def px4_origin(ulog: str | Path) -> tuple[float, float, float] | None:
     return float(d["ref_lat"][i]), float(d["ref_lon"][i]), float(d["ref_alt"][i])
 
 
-def truth_metrics(csv: Path, truth_csv: Path, ulog: str | Path | None) -> dict[str, float]:
+def truth_metrics(
+    csv: Path, truth_csv: Path, ulog: str | Path | None, aligned_out: Path | None = None
+) -> dict[str, float]:
     """Truth-based RMSE and EKF2's error against truth over the MISSION rows.
 
     Truth is the bridge's plant (``--truth-log``, 50 Hz, home-relative NED), moved into
@@ -191,8 +193,11 @@ def truth_metrics(csv: Path, truth_csv: Path, ulog: str | Path | None) -> dict[s
     out: dict[str, float] = {"truth_rows": int(m.sum())}
     out["origin_offset_n_m"], out["origin_offset_e_m"], out["origin_offset_d_m"] = map(float, off)
     sq = 0.0
+    aligned = {"t_s": t}
     for k, ax in enumerate(("n", "e", "d")):
         truth = np.interp(t, t_truth, tr[f"pos_{ax}_m"]) - off[k]
+        aligned[f"truth_pos_{ax}_m"] = truth
+        aligned[f"ref_{ax}_m"] = cols[f"ref_{ax}_m"][m]
         ref, est = cols[f"ref_{ax}_m"][m], cols[f"pos_{ax}_m"][m]
         rm = float(np.sqrt(np.mean((truth - ref) ** 2)))
         out[f"truth_rmse_{ax}_m"] = rm
@@ -203,6 +208,10 @@ def truth_metrics(csv: Path, truth_csv: Path, ulog: str | Path | None) -> dict[s
             vt = np.interp(t, t_truth, tr[f"vel_{ax}_m_s"])
             out[f"ekf_vel_err_{ax}_std_m_s"] = float(np.std(cols[f"vel_{ax}_m_s"][m] - vt))
     out["truth_rmse_m"] = math.sqrt(sq)
+    if aligned_out is not None:  # MISSION rows, PX4's local frame: for plots
+        names = list(aligned)
+        np.savetxt(aligned_out, np.column_stack([aligned[n] for n in names]), delimiter=",",
+                   header=",".join(names), comments="", fmt="%.6g")  # fmt: skip
     for ang in ("roll", "pitch", "yaw"):
         at = np.interp(t, t_truth, np.unwrap(tr[f"{ang}_rad"]))
         d = np.angle(np.exp(1j * (cols[f"{ang}_rad"][m] - at)))
@@ -280,7 +289,9 @@ def fly_one(
     rec = run_flight(rec, csv, start, fly, stop)
     if csv.is_file():
         try:
-            rec["truth"] = truth_metrics(csv, out / f"{name}.truth.csv", rec.get("ulog"))
+            rec["truth"] = truth_metrics(
+                csv, out / f"{name}.truth.csv", rec.get("ulog"), out / f"{name}.truth_local.csv"
+            )
         except Exception as exc:
             rec["truth_error"] = f"{type(exc).__name__}: {exc}"
     return rec

@@ -32,6 +32,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.evaluation.report import json_safe
 
@@ -175,27 +177,21 @@ def plot_tracking(records: list[dict[str, Any]], seed: int, path: Path) -> Path 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hmmpc_offboard.runtime.flightlog import read_log
-
-    flights = [
-        r for r in records if r.get("seed") == seed and Path(str(r.get("csv", ""))).is_file()
-    ]
+    flights = []
+    for r in records:
+        aligned = Path(str(r.get("csv", ""))).with_suffix(".truth_local.csv")
+        if r.get("seed") == seed and aligned.is_file():
+            flights.append((r["controller"], np.genfromtxt(aligned, delimiter=",", names=True)))
     if not flights:
         return None
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
-    ref_done = False
-    for r in flights:
-        c = read_log(r["csv"])
-        m = c["phase"] == 6
-        if "truth_pos_n_m" not in c or not m.any():
-            continue
-        t = c["t_s"][m] - c["t_s"][m][0]
-        if not ref_done:
-            ax1.plot(c["ref_e_m"][m], c["ref_n_m"][m], "k--", lw=1, label="reference")
-            ax2.plot(t, -c["ref_d_m"][m], "k--", lw=1, label="reference")
-            ref_done = True
-        ax1.plot(c["truth_pos_e_m"][m], c["truth_pos_n_m"][m], lw=1, label=r["controller"])
-        ax2.plot(t, -c["truth_pos_d_m"][m], lw=1, label=r["controller"])
+    d = flights[0][1]
+    t0 = d["t_s"][0]
+    ax1.plot(d["ref_e_m"], d["ref_n_m"], "k--", lw=1, label="reference")
+    ax2.plot(d["t_s"] - t0, -d["ref_d_m"], "k--", lw=1, label="reference")
+    for ctrl, d in flights:
+        ax1.plot(d["truth_pos_e_m"], d["truth_pos_n_m"], lw=1, label=ctrl)
+        ax2.plot(d["t_s"] - d["t_s"][0], -d["truth_pos_d_m"], lw=1, label=ctrl)
     ax1.set(xlabel="E [m]", ylabel="N [m]", title=f"truth, seed {seed} (top view)")
     ax1.set_aspect("equal", adjustable="datalim")
     ax2.set(xlabel="mission time [s]", ylabel="altitude [m]", title="truth altitude")
