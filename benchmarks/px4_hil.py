@@ -216,6 +216,13 @@ def truth_metrics(
         at = np.interp(t, t_truth, np.unwrap(tr[f"{ang}_rad"]))
         d = np.angle(np.exp(1j * (cols[f"{ang}_rad"][m] - at)))
         out[f"ekf_{ang}_err_rms_rad"] = float(np.sqrt(np.mean(d * d)))
+        if ang == "yaw":
+            # Table 3's yaw entry: the largest true heading error against the reference.
+            e = np.angle(np.exp(1j * (at - cols["ref_yaw_rad"][m])))
+            out["truth_yaw_err_max_rad"] = float(np.max(np.abs(e)))
+        else:
+            # Table 3's roll / pitch entries: the largest true |angle| (paper-notes.md).
+            out[f"truth_{ang}_max_rad"] = float(np.max(np.abs(at)))
     return out
 
 

@@ -37,7 +37,13 @@ import numpy as np
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.evaluation.report import json_safe
 
-__all__ = ["AUTOPILOTS", "HIL_CONTROLLERS", "HIL_SCENARIOS", "run_hil_comparison"]
+__all__ = [
+    "AUTOPILOTS",
+    "HIL_CONTROLLERS",
+    "HIL_SCENARIOS",
+    "run_hil_comparison",
+    "write_hil_report",
+]
 
 ROOT = Path(__file__).resolve().parents[2]
 AUTOPILOTS = ("px4-sitl",)
@@ -56,6 +62,9 @@ METRICS = (
     ("omega_x_rms_rad_s", "metrics", "omega_x_rms_rad_s", "roll rate RMS [rad/s]"),
     ("omega_y_rms_rad_s", "metrics", "omega_y_rms_rad_s", "pitch rate RMS [rad/s]"),
     ("omega_z_rms_rad_s", "metrics", "omega_z_rms_rad_s", "yaw rate RMS [rad/s]"),
+    ("truth_roll_max_rad", "truth", "truth_roll_max_rad", "Table 3: max abs roll (truth) [rad]"),
+    ("truth_pitch_max_rad", "truth", "truth_pitch_max_rad", "Table 3: max abs pitch (truth) [rad]"),
+    ("truth_yaw_err_max_rad", "truth", "truth_yaw_err_max_rad", "Table 3: max abs yaw error [rad]"),
     ("roll_std_rad", "metrics", "roll_std_rad", "roll std [rad]"),
     ("pitch_std_rad", "metrics", "pitch_std_rad", "pitch std [rad]"),
     ("max_tilt_rad", "metrics", "max_tilt_rad", "max tilt [rad]"),
@@ -123,7 +132,7 @@ def summarise(records: list[dict[str, Any]], controllers: Sequence[str]) -> dict
     paired: dict[str, Any] = {}
     if {"hmmpc", "px4-own"} <= set(per):
         a, b = per["hmmpc"]["seeds"], per["px4-own"]["seeds"]
-        for k, *_ in METRICS[:12]:
+        for k, *_ in METRICS[:15]:
             d = [
                 a[s][k] - b[s][k]
                 for s in a
@@ -231,6 +240,23 @@ def run_hil_comparison(
     if not results.is_file():
         raise RuntimeError(f"px4_hil.py wrote no results (exit code {proc.returncode})")
     records = json.loads(results.read_text())
+    return write_hil_report(
+        out_dir, records, scenario, controllers, seeds, wind_path, vehicle_path, str(build)
+    )
+
+
+def write_hil_report(
+    out_dir: Path,
+    records: list[dict[str, Any]],
+    scenario: str,
+    controllers: Sequence[str],
+    seeds: int,
+    wind_path: str,
+    vehicle_path: str,
+    build: str,
+) -> dict[str, Any]:
+    """``metrics.json``, ``table.md`` and the seed-1 tracking plot from px4_hil.py's
+    flight records (also to re-report a finished run)."""
     summary: dict[str, Any] = {
         "autopilot": "px4-sitl",
         "autopilot_detail": f"real PX4 SITL ({build}), airframe 10016, simulator_mavlink in "
@@ -242,14 +268,14 @@ def run_hil_comparison(
         "vehicle": vehicle_path,
         "seeds": list(range(1, seeds + 1)),
         "setup": f"Mission `{HIL_SCENARIOS[scenario]}`, wind `{Path(wind_path).name}`, vehicle "
-        f"`{Path(vehicle_path).name}`, seeds 1..{seeds}; truth from the bridge's plant.",
+        f"`{Path(vehicle_path).name}`, seeds 1..{seeds}; truth from the bridge's plant. "
+        "Table 3's settling times need the paper's torque pulses, which are not flown here.",
         **summarise(records, controllers),
         "files": ["metrics.json", "table.md", "flights/"],
     }
-    for s in (1,):
-        p = plot_tracking(records, s, out_dir / f"tracking_seed{s}.png")
-        if p is not None:
-            summary["files"].append(p.name)
+    p = plot_tracking(records, 1, out_dir / "tracking_seed1.png")
+    if p is not None:
+        summary["files"].append(p.name)
     (out_dir / "metrics.json").write_text(
         json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n"
     )
