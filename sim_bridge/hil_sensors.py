@@ -30,8 +30,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from hmmpc_common.configschema import from_table, param
+from hmmpc_common.quat import rot_from_quat
 
-__all__ = ["GpsFix", "HilSensorConfig", "HilSensors", "ImuReading", "ned_to_geodetic"]
+__all__ = [
+    "GpsFix",
+    "HilSensorConfig",
+    "HilSensors",
+    "ImuReading",
+    "isa_pressure_hpa",
+    "ned_to_geodetic",
+]
 
 _R_EARTH_M = 6378137.0
 
@@ -124,19 +132,6 @@ def isa_pressure_hpa(alt_m: float) -> float:
     return 1013.25 * (1.0 - 2.25577e-5 * alt_m) ** 5.25588
 
 
-def _rot_t(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R(q)^T v: a world vector in body axes."""
-    w, x, y, z = (float(c) for c in q)
-    r = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    return r.T @ v
-
-
 class _GaussMarkov:
     """First-order Gauss-Markov process with a given stationary sigma and correlation time,
     exactly discretised (so the statistics do not depend on the step)."""
@@ -211,7 +206,7 @@ class HilSensors:
         alt = c.home_alt_m - float(pos_ned[2])
         mag = None
         if self._due(n, c.mag_rate_hz):
-            mag = _rot_t(q_ned_frd, self._mag_ned) + rng.normal(0.0, c.mag_noise_gauss, 3)
+            mag = rot_from_quat(q_ned_frd).T @ self._mag_ned + rng.normal(0.0, c.mag_noise_gauss, 3)
         press = None
         baro_alt = alt + drift + (rng.normal(0.0, c.baro_noise_m) if c.baro_noise_m > 0 else 0.0)
         if self._due(n, c.baro_rate_hz):

@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import common as _common
 
 from hmmpc_common.quat import euler_from_quat, rot_from_quat, yaw_from_quat
 from sim_bridge.autopilot import Autopilot
+from sim_bridge.hil_sensors import isa_pressure_hpa, ned_to_geodetic
 from sim_bridge.link.ids import (
     ALTITUDE,
     ATTITUDE,
@@ -68,7 +69,6 @@ __all__ = [
 HOME_LAT_DEG = 47.397742
 HOME_LON_DEG = 8.545594
 HOME_ALT_M = 488.0
-_R_EARTH = 6378137.0
 _G0 = 9.80665  # standard gravity, m/s^2 (1 m/s^2 = 1000 / g0 mG)
 
 
@@ -121,11 +121,8 @@ def _u16(v: float) -> int:
 
 def ned_to_geo(pos_ned: Any) -> tuple[int, int, float]:
     """Flat-earth NED -> (lat 1e7 deg, lon 1e7 deg, alt AMSL m) around the SITL home."""
-    lat = HOME_LAT_DEG + math.degrees(pos_ned[0] / _R_EARTH)
-    lon = HOME_LON_DEG + math.degrees(
-        pos_ned[1] / (_R_EARTH * math.cos(math.radians(HOME_LAT_DEG)))
-    )
-    return round(lat * 1e7), round(lon * 1e7), HOME_ALT_M - float(pos_ned[2])
+    lat, lon, alt = ned_to_geodetic(pos_ned, HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M)
+    return round(lat * 1e7), round(lon * 1e7), alt
 
 
 # -- streams: (ctx, estimate, t) -> message | None ----------------------------------------------
@@ -212,7 +209,7 @@ def _highres_imu(ctx: OutboundContext, est: Any, t: float) -> Any:
     imu = ctx.source.imu()
     a, g, m = imu.accel_frd_m_s2, imu.gyro_frd_rad_s, imu.mag_frd_gauss
     alt = HOME_ALT_M - est.pos_ned[2]
-    press = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+    press = isa_pressure_hpa(alt)
     return ctx.ml.MAVLink_highres_imu_message(
         _us(t),
         a[0],
