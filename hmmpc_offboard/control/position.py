@@ -6,7 +6,12 @@ confounds position and attitude control; we do not). Model (`model.translational
 ``p' = v``, ``v' = a + d`` per NED axis, with ``a`` the commanded acceleration (thrust/m plus
 gravity) and ``d`` an acceleration-disturbance estimate (wind drag, mass error, thrust
 mapping error) from a first-order observer, used as the MPC's affine term: offset-free
-tracking without an integrator that winds up on constraints. Constraints: box on ``a``
+tracking without an integrator that winds up on constraints. Optionally
+(``disturbance_heading_tau_s``) the estimate is the sum of a part fixed in NED (wind) and a
+part fixed in the heading frame (yaw-rotated NED, from the attitude estimate): an autopilot's
+tilt-estimate error, a CG offset or a canted motor push the vehicle along its own axes, so when
+the heading turns (the paper's helix yaws along its velocity at 0.16 rad/s) an NED observer
+chases a rotating disturbance and lags it. Constraints: box on ``a``
 (vertical from the thrust range, checked against hover for any thrust-to-weight ratio by
 `model.thrust_bounds`; horizontal from the tilt limit) and on its increments.
 Output: thrust vector ``f = m (a - g e_z)`` -> attitude (yaw from the reference) and
@@ -56,6 +61,14 @@ class PositionMPCConfig:
     jerk_max_m_s3: float = param(60.0, lo=0.1, hi=1e4, unit="m/s^3")
     disturbance_tau_s: float = param(0.5, lo=0.01, hi=100.0, unit="s")
     disturbance_max_m_s2: float = param(4.0, lo=0.0, hi=50.0, unit="m/s^2")
+    disturbance_heading_tau_s: float = param(
+        0.0,
+        lo=0.0,
+        hi=100.0,
+        unit="s",
+        doc="0: off; > 0: a second observer state fixed in the heading frame at this time "
+        "constant (the estimate's tilt error, a CG offset: they turn with the vehicle)",
+    )
     max_iter: int = param(100, lo=1, hi=10000)
 
 
@@ -116,6 +129,9 @@ class PositionMPC:
         self._rho = np.zeros(9)
         self._pack_rho = struct.Struct("9d").pack_into
         self._obs_gain = self.dt / cfg.disturbance_tau_s
+        self._obs_gain_h = (
+            self.dt / cfg.disturbance_heading_tau_s if cfg.disturbance_heading_tau_s > 0 else 0.0
+        )
         self._g_ned = np.array([0.0, 0.0, model.gravity_m_s2])
         self._x_ref = np.zeros((cfg.horizon + 1, 6))
         self._x_ref_flat = self._x_ref.reshape(-1)
@@ -131,6 +147,8 @@ class PositionMPC:
         self._v_last: list[float] | None = None
         self.d_hat = np.zeros(3)
         self._d_hat_l = [0.0, 0.0, 0.0]  # the same as floats
+        self._d_ned_l = [0.0, 0.0, 0.0]  # its NED part (unused while the heading part is off)
+        self._d_head_l = [0.0, 0.0]  # its heading-frame part (forward, right)
         self.last_info = SolveInfo()
         self.fallback_count = 0
         self.grounded = False
@@ -138,6 +156,26 @@ class PositionMPC:
     def set_grounded(self, grounded: bool) -> None:
         """On the ground the disturbance observer holds its estimate (`Cascade.set_grounded`)."""
         self.grounded = grounded
+
+    def _update_two_frame(
+        self, state: VehicleState, r0: float, r1: float, r2: float
+    ) -> list[float]:
+        """The observer as NED part + heading-frame part, both driven by the same NED
+        residual (the heading part through the yaw rotation); returns their NED sum. Each
+        part is clipped to ``disturbance_max_m_s2`` per axis, the sum too. The heading part
+        is horizontal: a vertical disturbance does not turn with the heading."""
+        gain, gain_h, d_max = self._obs_gain, self._obs_gain_h, self.cfg.disturbance_max_m_s2
+        w, x, y, z = np.asarray(state.q_ned_frd, float).tolist()
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        c, s = math.cos(yaw), math.sin(yaw)
+        n = self._d_ned_l
+        n = [min(max(n[i] + gain * r, -d_max), d_max) for i, r in enumerate((r0, r1, r2))]
+        h = self._d_head_l
+        rf, rr = c * r0 + s * r1, -s * r0 + c * r1  # the residual in the heading frame
+        h = [min(max(h[i] + gain_h * r, -d_max), d_max) for i, r in enumerate((rf, rr))]
+        self._d_ned_l, self._d_head_l = n, h
+        total = (n[0] + c * h[0] - s * h[1], n[1] + s * h[0] + c * h[1], n[2])
+        return [min(max(v, -d_max), d_max) for v in total]
 
     def update(self, state: VehicleState, ref: Reference, t: float) -> AttitudeSetpoint:
         cfg = self.cfg
@@ -153,11 +191,14 @@ class PositionMPC:
             r0 = (v0 - last[0]) / dt - u_prev[0] - h0
             r1 = (v1 - last[1]) / dt - u_prev[1] - h1
             r2 = (v2 - last[2]) / dt - u_prev[2] - h2
-            d_hat = [
-                min(max(h0 + gain * r0, -d_max), d_max),
-                min(max(h1 + gain * r1, -d_max), d_max),
-                min(max(h2 + gain * r2, -d_max), d_max),
-            ]
+            if self._obs_gain_h == 0.0:
+                d_hat = [
+                    min(max(h0 + gain * r0, -d_max), d_max),
+                    min(max(h1 + gain * r1, -d_max), d_max),
+                    min(max(h2 + gain * r2, -d_max), d_max),
+                ]
+            else:
+                d_hat = self._update_two_frame(state, r0, r1, r2)
             self._d_hat_l = d_hat
             self.d_hat = np.array(d_hat)
         self._v_last = v

@@ -164,6 +164,13 @@ class PositionTuning:
     disturbance_max_m_s2: float = param(
         _POS.disturbance_max_m_s2, lo=0.0, hi=50.0, unit="m/s^2", doc="0: no observer"
     )
+    disturbance_heading_tau_s: float = param(
+        _POS.disturbance_heading_tau_s,
+        lo=0.0,
+        hi=100.0,
+        unit="s",
+        doc="0: off; > 0: an observer part fixed in the heading frame (PositionMPCConfig)",
+    )
     # The velocity the position loop flies (`estimation.PositionConsistentVelocity`):
     # "autopilot" flies the reported one; "position" one consistent with the reported
     # position below `velocity_filter_hz` (EKF2's velocity on PX4 SIH is not).

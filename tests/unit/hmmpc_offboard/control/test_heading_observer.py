@@ -1,0 +1,78 @@
+"""The position MPC's disturbance observer with a heading-frame part
+(`PositionMPCConfig.disturbance_heading_tau_s`): a push fixed in the vehicle's heading frame
+(an autopilot's tilt-estimate error) while the heading turns, as on the paper's helix."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hmmpc_common.vehicle import load_vehicle
+from hmmpc_offboard.control.position import PositionMPC, PositionMPCConfig
+from hmmpc_offboard.frames import quat_from_euler
+from hmmpc_offboard.model import NominalModel
+from hmmpc_offboard.types import Reference, VehicleState
+
+ROOT = Path(__file__).resolve().parents[4]
+YAW_RATE = 2.0 * math.pi * 0.025  # the paper helix' heading rate, rad/s
+PUSH_HEADING = np.array([0.15, -0.10])  # forward, right [m/s^2]: a ~0.018 rad tilt error
+
+
+def _model() -> NominalModel:
+    return NominalModel.from_params(load_vehicle(ROOT / "configs/vehicles/px4_sih_quadx.toml"))
+
+
+def _fly(cfg: PositionMPCConfig, yaw_rate: float, t_end: float = 80.0) -> tuple[float, np.ndarray]:
+    """A point mass flown by the MPC's acceleration command (ideal attitude), pushed by a
+    disturbance fixed in the heading frame while the heading turns at ``yaw_rate``. Returns
+    the RMS position error over the last 30 s and the final disturbance estimate (NED)."""
+    mpc = PositionMPC(_model(), cfg)
+    dt = mpc.dt
+    pos, vel = np.zeros(3), np.zeros(3)
+    errs = []
+    for k in range(round(t_end / dt)):
+        t = k * dt
+        yaw = yaw_rate * t
+        c, s = math.cos(yaw), math.sin(yaw)
+        push = np.array([c * PUSH_HEADING[0] - s * PUSH_HEADING[1],
+                         s * PUSH_HEADING[0] + c * PUSH_HEADING[1], 0.0])  # fmt: skip
+        state = VehicleState(t, pos.copy(), vel.copy(), quat_from_euler(0.0, 0.0, yaw))
+        mpc.update(state, Reference(t, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate), t)
+        acc = np.asarray(mpc._u_prev) + push  # the commanded acceleration (gravity in it)
+        vel = vel + dt * acc
+        pos = pos + dt * vel
+        if t > t_end - 30.0:
+            errs.append(np.linalg.norm(pos[:2]))
+    return float(np.sqrt(np.mean(np.square(errs)))), mpc.d_hat.copy()
+
+
+def test_heading_part_off_is_the_ned_observer_exactly() -> None:
+    a, da = _fly(PositionMPCConfig(disturbance_tau_s=3.0), YAW_RATE, t_end=20.0)
+    b, db = _fly(PositionMPCConfig(disturbance_tau_s=3.0, disturbance_heading_tau_s=0.0),
+                 YAW_RATE, t_end=20.0)  # fmt: skip
+    assert a == b and np.array_equal(da, db)
+
+
+def test_heading_part_takes_out_a_push_that_turns_with_the_vehicle() -> None:
+    ned, _ = _fly(PositionMPCConfig(disturbance_tau_s=3.0), YAW_RATE)
+    both, d_hat = _fly(PositionMPCConfig(disturbance_tau_s=3.0, disturbance_heading_tau_s=3.0),
+                       YAW_RATE)  # fmt: skip
+    # The NED-only observer lags the turning push by ~25 deg and leaves centimetres of error.
+    assert ned > 0.02
+    assert both < 0.2 * ned
+    yaw = YAW_RATE * 80.0
+    c, s = math.cos(yaw), math.sin(yaw)
+    push_now = [
+        c * PUSH_HEADING[0] - s * PUSH_HEADING[1],
+        s * PUSH_HEADING[0] + c * PUSH_HEADING[1],
+    ]
+    np.testing.assert_allclose(d_hat[:2], push_now, atol=0.01)
+    assert d_hat[2] == 0.0
+
+
+def test_at_a_fixed_heading_both_parts_share_one_push() -> None:
+    err, d_hat = _fly(PositionMPCConfig(disturbance_tau_s=3.0, disturbance_heading_tau_s=3.0), 0.0)
+    assert err < 0.005
+    np.testing.assert_allclose(d_hat[:2], PUSH_HEADING, atol=0.005)
