@@ -43,6 +43,7 @@ class ProfileSensors:
     pos_error_smooth_s: tuple[float, ...] = param(
         (0.0,) * 3, lo=0.0, hi=600.0, unit="s", doc="0: none", **_V3
     )
+    pos_error_smooth_order: int = param(1, choices=(1, 2), doc="smoothing stages")
     pos_noise_m: float = param(0.002, lo=0.0, hi=1.0, unit="m")
     vel_noise_m_s: float = param(0.005, lo=0.0, hi=1.0, unit="m/s")
     vel_error_m_s: tuple[float, ...] = param((0.0,) * 3, lo=0.0, hi=10.0, unit="m/s", **_V3)
@@ -52,6 +53,9 @@ class ProfileSensors:
     att_error_tau_s: float = param(10.0, lo=0.01, hi=600.0, unit="s")
     att_error_smooth_s: float = param(0.0, lo=0.0, hi=600.0, unit="s", doc="0: none")
     att_bias_rad: tuple[float, ...] = param((0.0,) * 3, lo=-0.2, hi=0.2, unit="rad", **_V3)
+    vel_bias_heading_m_s: tuple[float, ...] = param(
+        (0.0,) * 3, lo=-1.0, hi=1.0, unit="m/s", doc="forward, right, down", **_V3
+    )
     error_axes: str = param("ned", choices=("ned", "heading"))
     latency_s: float = param(0.0, lo=0.0, hi=1.0, unit="s")
 

@@ -67,6 +67,10 @@ class SensorConfig:
     # smoothed, its rate of change (what the velocity error then is) is
     # pos_error_m / sqrt(smooth (tau + smooth)), its std pos_error_m sqrt(tau / (tau + smooth)).
     pos_error_smooth_s: float | tuple[float, float, float] = 0.0
+    # 1: one smoothing stage; 2: two in cascade (each pos_error_smooth_s): the velocity error
+    # (the smoothed error's rate) then falls as 1/f^2 above the stage's corner instead of 1/f,
+    # as a Kalman filter's does, whose estimate integrates the IMU between fixes.
+    pos_error_smooth_order: int = 1
     pos_noise_m: float = 0.002  # white part of the position error
     vel_noise_m_s: float = 0.005  # white part of the velocity error
     # A velocity error of its own (Gauss-Markov, per axis), independent of the position
@@ -87,6 +91,12 @@ class SensorConfig:
     # A constant attitude error on top (body-frame rotation vector, rad): ArduCopter SITL's
     # EKF3 sits 2-3 mrad off level in hover, and the controllers level the estimate.
     att_bias_rad: float | tuple[float, float, float] = 0.0
+    # A constant velocity error fixed in the heading frame (forward, right, down; m/s), which
+    # the reported position does not share: ArduCopter SITL's EKF3 reports a velocity 1-2 cm/s
+    # off its own position's rate in hover and on the helix alike once read in the heading
+    # frame (configs/bridge/ardupilot_sitl.toml). A position loop that flies that velocity
+    # holds an offset of about (K_vel / K_pos) x this.
+    vel_bias_heading_m_s: float | tuple[float, float, float] = 0.0
     # Axes of the position / velocity error: "ned", or "heading" (forward, right, down: the
     # error rotates with the vehicle's yaw, as one from body-fixed sensor noise does).
     error_axes: str = "ned"
@@ -280,6 +290,7 @@ class Sensors:
         self._vel_err = GaussMarkov(config.vel_error_m_s, config.vel_error_tau_s, 3)
         self._vel_err_s = np.zeros(3)  # its smoothed value
         self._pos_err_s = np.zeros(3)  # the smoothed position error (pos_error_smooth_s > 0)
+        self._pos_err_s2 = np.zeros(3)  # its second stage (pos_error_smooth_order = 2)
         self._gyro_lpf: LowPass2p | None = None  # built at the first step (needs its rate)
         self._delay: deque[Estimate] = deque()
 
@@ -296,6 +307,7 @@ class Sensors:
             self._vel_err.reset(rng)
             self._vel_err_s = self._vel_err.x.copy()
             self._pos_err_s = self._pos_err.x.copy()
+            self._pos_err_s2 = self._pos_err.x.copy()
         else:
             self._pos_err.x = np.zeros(3)
             self._vel_err.x = np.zeros(3)
@@ -385,12 +397,17 @@ class Sensors:
                 tau_s = np.asarray(c.pos_error_smooth_s, float)
                 b = np.where(tau_s > 0.0, 1.0 - np.exp(-dt_s / np.maximum(tau_s, 1e-9)), 1.0)
                 self._pos_err_s = self._pos_err_s + b * (g - self._pos_err_s)
+                g_in = g
+                if c.pos_error_smooth_order == 2:
+                    g_in = self._pos_err_s
+                    self._pos_err_s2 = self._pos_err_s2 + b * (g_in - self._pos_err_s2)
+                out = self._pos_err_s if c.pos_error_smooth_order == 1 else self._pos_err_s2
                 g_rate = np.where(
                     tau_s > 0.0,
-                    (g - self._pos_err_s) / np.maximum(tau_s, 1e-9),
+                    (g_in - out) / np.maximum(tau_s, 1e-9),
                     -g / c.pos_error_tau_s,
                 )
-                g = self._pos_err_s
+                g = out
             if c.error_axes == "heading":
                 w, x, y, z = q_ned_frd
                 yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -400,6 +417,12 @@ class Sensors:
                     r = g_rate
                     g_rate = np.array([cy * r[0] - sy * r[1], sy * r[0] + cy * r[1], r[2]])
                 gv = np.array([cy * gv[0] - sy * gv[1], sy * gv[0] + cy * gv[1], gv[2]])
+            if np.any(np.asarray(c.vel_bias_heading_m_s) != 0.0):
+                w, x, y, z = q_ned_frd
+                yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+                cy, sy = math.cos(yaw), math.sin(yaw)
+                b = np.broadcast_to(np.asarray(c.vel_bias_heading_m_s, float), (3,))
+                gv = gv + np.array([cy * b[0] - sy * b[1], sy * b[0] + cy * b[1], b[2]])
             noise = c.gyro_noise_rad_s
             if not armed and c.gyro_noise_idle_rad_s is not None:
                 noise = c.gyro_noise_idle_rad_s

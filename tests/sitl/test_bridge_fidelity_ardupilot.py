@@ -86,35 +86,53 @@ def test_yaw_keeps_turning_after_reversal_as_real_arducopter(
     assert float(np.max(np.abs(om[t < 0.0]))) < 0.05
 
 
-HOVER_METRICS = ("rmse_m", "omega_x_rms_rad_s", "omega_y_rms_rad_s", "omega_z_rms_rad_s")
+HOVER_METRICS = ("rmse_m", "omega_x_rms_rad_s", "omega_y_rms_rad_s")
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="not met yet: real ArduCopter SITL hovers with a steady 1.5 / -1.1 cm offset that "
-    "builds during hmmpc's climb (RMSE 19 mm; the bridge 1 mm) and 0.0026 rad/s of roll rate "
-    "(the bridge 0.007-0.009, from EKF3's errors as measured); docs/real-sitl.md",
-)
-def test_hover_predicts_real_arducopter_within_35_percent(tmp_path: Path) -> None:
-    """Issue 12's acceptance for ArduCopter, in CI: the bridge's hover against the medians of
-    5 real ArduCopter SITL hovers (`tests/data/ardupilot_sitl_flight_metrics.json`), same
-    vehicle and controller files. Two seeds here; `benchmarks/bridge_vs_real.py --seeds 5`
-    is the full comparison. Strict xfail: it fails the suite once the bridge meets it, so
-    the mark is removed then."""
+@pytest.fixture(scope="module")
+def hovers(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict], list[dict]]:
+    """The 5 real ArduCopter SITL hovers' metrics (`tests/data/ardupilot_sitl_flight_metrics
+    .json`) and two of the bridge's (seeds 1, 2), same vehicle and controller files.
+    `benchmarks/bridge_vs_real.py --seeds 5` is the full comparison."""
     from real_sitl_metrics import flight_metrics
 
     data = json.loads(METRICS.read_text())
     real = [m for name, m in data["flights"].items() if name.startswith("hover-")]
     assert len(real) == 5
+    tmp = tmp_path_factory.mktemp("ap_hover")
     bridge = []
     for seed in (1, 2):
-        csv = tmp_path / f"hover_{seed}.csv"
+        csv = tmp / f"hover_{seed}.csv"
         res = fly_bridge(VEHICLE, ROOT / "configs/missions/hover.toml", CONTROLLER, PROFILE,
                          seed, csv)  # fmt: skip
         assert res["outcome"] == "completed", res
         bridge.append(flight_metrics(csv))
-    for key in HOVER_METRICS:
-        r = statistics.median(m[key] for m in real)
-        b = statistics.median(m[key] for m in bridge)
-        assert abs(b / r - 1.0) <= 0.35, (key, r, b)
+    return real, bridge
+
+
+def _ratio(hovers: tuple[list[dict], list[dict]], key: str) -> float:
+    real, bridge = hovers
+    return statistics.median(m[key] for m in bridge) / statistics.median(m[key] for m in real)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", HOVER_METRICS)
+def test_hover_predicts_real_arducopter_within_35_percent(hovers, key: str) -> None:
+    """Issue 12's acceptance for ArduCopter, in CI: the bridge's hover RMSE and roll / pitch
+    rate RMS within 35 % of the real medians. The RMSE is mostly the 1-2 cm offset both hold
+    against EKF3's velocity bias (`vel_bias_heading_m_s`; 1 mm without it); the rates are
+    what the position loop makes of EKF3's position error (3x the real with the one-stage
+    smoothing of that error: `pos_error_smooth_order`)."""
+    assert abs(_ratio(hovers, key) - 1.0) <= 0.35, key
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="not met yet: the bridge's hover yaw rate is ~2.8x real ArduCopter SITL's (1.0 vs "
+    "0.4 mrad/s): the vehicle follows EKF3's yaw error as measured (6.7 mrad, 1.06 mrad/s), "
+    "while the real vehicle's gyro shows it moving less; docs/real-sitl.md",
+)
+def test_hover_yaw_rate_predicts_real_arducopter_within_35_percent(hovers) -> None:
+    """Strict xfail: it fails the suite once the bridge meets it, so the mark is removed then."""
+    assert abs(_ratio(hovers, "omega_z_rms_rad_s") - 1.0) <= 0.35

@@ -8,6 +8,7 @@ estimate carries that error plus a small white part, and a velocity error consis
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -105,3 +106,21 @@ def test_estimate_errors_are_reproducible_from_the_injected_generator():
 def test_ideal_sensors_report_the_truth():
     pos, vel = estimate_errors(SensorConfig.ideal(), 0.2)
     assert not pos.any() and not vel.any()
+
+
+def test_velocity_bias_turns_with_the_heading_and_leaves_the_position_alone():
+    """`vel_bias_heading_m_s`: the reported velocity is off by a constant in the heading frame
+    (ArduCopter SITL's EKF3), the reported position is not: the two disagree by it."""
+    cfg = dataclasses.replace(
+        SensorConfig.ideal(), enabled=True, vel_bias_heading_m_s=(-0.015, 0.011, 0.0)
+    )
+    z = np.zeros(3)
+    for yaw in (0.0, math.pi / 2, -2.5):
+        s = Sensors(cfg)
+        s.reset(np.random.default_rng(1))
+        q = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+        e = s.estimate(0.0, 0.004, z, z, q, z)
+        c, sn = math.cos(yaw), math.sin(yaw)
+        expect = [c * -0.015 - sn * 0.011, sn * -0.015 + c * 0.011, 0.0]
+        np.testing.assert_allclose(e.vel_ned, expect, atol=1e-12)
+        np.testing.assert_allclose(e.pos_ned, z, atol=1e-12)
