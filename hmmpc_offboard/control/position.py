@@ -69,6 +69,13 @@ class PositionMPCConfig:
         doc="0: off; > 0: a second observer state fixed in the heading frame at this time "
         "constant (the estimate's tilt error, a CG offset: they turn with the vehicle)",
     )
+    disturbance_smooth_s: float = param(
+        0.0,
+        lo=0.0,
+        hi=100.0,
+        unit="s",
+        doc="0: off; > 0: the MPC uses the observer's output smoothed at this time constant",
+    )
     max_iter: int = param(100, lo=1, hi=10000)
 
 
@@ -129,6 +136,11 @@ class PositionMPC:
         self._rho = np.zeros(9)
         self._pack_rho = struct.Struct("9d").pack_into
         self._obs_gain = self.dt / cfg.disturbance_tau_s
+        self._smooth_a = (
+            1.0 - math.exp(-self.dt / cfg.disturbance_smooth_s)
+            if cfg.disturbance_smooth_s > 0
+            else 0.0
+        )
         self._obs_gain_h = (
             self.dt / cfg.disturbance_heading_tau_s if cfg.disturbance_heading_tau_s > 0 else 0.0
         )
@@ -146,7 +158,8 @@ class PositionMPC:
         self._u_prev: list[float] | None = None
         self._v_last: list[float] | None = None
         self.d_hat = np.zeros(3)
-        self._d_hat_l = [0.0, 0.0, 0.0]  # the same as floats
+        self._d_hat_l = [0.0, 0.0, 0.0]  # the observer's state, as floats
+        self._d_sm_l = [0.0, 0.0, 0.0]  # its smoothed output (disturbance_smooth_s)
         self._d_ned_l = [0.0, 0.0, 0.0]  # its NED part (unused while the heading part is off)
         self._d_head_l = [0.0, 0.0]  # its heading-frame part (forward, right)
         self.last_info = SolveInfo()
@@ -200,7 +213,17 @@ class PositionMPC:
             else:
                 d_hat = self._update_two_frame(state, r0, r1, r2)
             self._d_hat_l = d_hat
+            if self._smooth_a > 0.0:
+                # What the MPC uses: the observer's output through one more first-order
+                # stage. The observer differentiates the velocity; alone it passes the
+                # velocity's noise to the acceleration at a gain ~1 / tau at any frequency.
+                a, sm = self._smooth_a, self._d_sm_l
+                d_hat = [sm[0] + a * (d_hat[0] - sm[0]), sm[1] + a * (d_hat[1] - sm[1]),
+                         sm[2] + a * (d_hat[2] - sm[2])]  # fmt: skip
+                self._d_sm_l = d_hat
             self.d_hat = np.array(d_hat)
+        elif self._smooth_a > 0.0:
+            d_hat = self._d_sm_l
         self._v_last = v
         acc = np.asarray(ref.acc_ned, float).tolist()
         rho = self._rho

@@ -171,6 +171,13 @@ class PositionTuning:
         unit="s",
         doc="0: off; > 0: an observer part fixed in the heading frame (PositionMPCConfig)",
     )
+    disturbance_smooth_s: float = param(
+        _POS.disturbance_smooth_s,
+        lo=0.0,
+        hi=100.0,
+        unit="s",
+        doc="0: off; > 0: the MPC uses the observer's output smoothed (PositionMPCConfig)",
+    )
     # The velocity the position loop flies (`estimation.PositionConsistentVelocity`):
     # "autopilot" flies the reported one; "position" one consistent with the reported
     # position below `velocity_filter_hz` (EKF2's velocity on PX4 SIH is not).

@@ -76,3 +76,32 @@ def test_at_a_fixed_heading_both_parts_share_one_push() -> None:
     err, d_hat = _fly(PositionMPCConfig(disturbance_tau_s=3.0, disturbance_heading_tau_s=3.0), 0.0)
     assert err < 0.005
     np.testing.assert_allclose(d_hat[:2], PUSH_HEADING, atol=0.005)
+
+
+def _command_noise(smooth_s: float) -> tuple[float, np.ndarray]:
+    """Hover on a velocity estimate with white noise (0.02 m/s) and a constant push: the
+    std of the commanded horizontal acceleration, and the final disturbance estimate."""
+    # A soft loop, as hmmpc_px4.toml's: there the observer is much of the command's noise.
+    cfg = PositionMPCConfig(disturbance_tau_s=2.0, disturbance_smooth_s=smooth_s,
+                            r_acc=(40.0, 40.0, 0.1))  # fmt: skip
+    mpc = PositionMPC(_model(), cfg)
+    rng = np.random.default_rng(5)
+    dt, pos, vel, cmd = mpc.dt, np.zeros(3), np.zeros(3), []
+    push = np.array([0.1, -0.05, 0.0])
+    for k in range(round(60.0 / dt)):
+        t = k * dt
+        noisy = vel + np.array([*rng.normal(0.0, 0.02, 2), 0.0])
+        mpc.update(VehicleState(t, pos.copy(), noisy), Reference(t), t)
+        acc = np.asarray(mpc._u_prev) + push
+        vel, pos = vel + dt * acc, pos + dt * (vel + dt * acc)
+        if t > 20.0:
+            cmd.append(mpc._u_prev[0])
+    return float(np.std(cmd)), mpc.d_hat.copy()
+
+
+def test_smoothing_the_observer_output_calms_the_command_and_keeps_the_estimate() -> None:
+    raw, d_raw = _command_noise(0.0)
+    calm, d_calm = _command_noise(1.0)
+    assert calm < 0.8 * raw
+    np.testing.assert_allclose(d_calm[:2], [0.1, -0.05], atol=0.02)
+    np.testing.assert_allclose(d_raw[:2], [0.1, -0.05], atol=0.03)
