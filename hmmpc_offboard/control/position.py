@@ -162,6 +162,8 @@ class PositionMPC:
         self._d_sm_l = [0.0, 0.0, 0.0]  # its smoothed output (disturbance_smooth_s)
         self._d_ned_l = [0.0, 0.0, 0.0]  # its NED part (unused while the heading part is off)
         self._d_head_l = [0.0, 0.0]  # its heading-frame part (forward, right)
+        self._d_ned_sm_l = [0.0, 0.0, 0.0]  # the two parts smoothed (disturbance_smooth_s)
+        self._d_head_sm_l = [0.0, 0.0]
         self.last_info = SolveInfo()
         self.fallback_count = 0
         self.grounded = False
@@ -172,11 +174,14 @@ class PositionMPC:
 
     def _update_two_frame(
         self, state: VehicleState, r0: float, r1: float, r2: float
-    ) -> list[float]:
+    ) -> tuple[list[float], list[float]]:
         """The observer as NED part + heading-frame part, both driven by the same NED
-        residual (the heading part through the yaw rotation); returns their NED sum. Each
-        part is clipped to ``disturbance_max_m_s2`` per axis, the sum too. The heading part
-        is horizontal: a vertical disturbance does not turn with the heading."""
+        residual (the heading part through the yaw rotation). Returns their NED sum (the
+        observer's state) and the sum the MPC uses: with ``disturbance_smooth_s`` each part
+        smoothed in its own frame (a push fixed in the heading frame, smoothed in NED while
+        the heading turns, would lag again). Each part is clipped to
+        ``disturbance_max_m_s2`` per axis, the sums too. The heading part is horizontal: a
+        vertical disturbance does not turn with the heading."""
         gain, gain_h, d_max = self._obs_gain, self._obs_gain_h, self.cfg.disturbance_max_m_s2
         w, x, y, z = np.asarray(state.q_ned_frd, float).tolist()
         yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -187,8 +192,20 @@ class PositionMPC:
         rf, rr = c * r0 + s * r1, -s * r0 + c * r1  # the residual in the heading frame
         h = [min(max(h[i] + gain_h * r, -d_max), d_max) for i, r in enumerate((rf, rr))]
         self._d_ned_l, self._d_head_l = n, h
-        total = (n[0] + c * h[0] - s * h[1], n[1] + s * h[0] + c * h[1], n[2])
-        return [min(max(v, -d_max), d_max) for v in total]
+
+        def ned_sum(n: list[float], h: list[float]) -> list[float]:
+            total = (n[0] + c * h[0] - s * h[1], n[1] + s * h[0] + c * h[1], n[2])
+            return [min(max(v, -d_max), d_max) for v in total]
+
+        raw = ned_sum(n, h)
+        a = self._smooth_a
+        if a == 0.0:
+            return raw, raw
+        ns, hs = self._d_ned_sm_l, self._d_head_sm_l
+        ns = [ns[i] + a * (n[i] - ns[i]) for i in range(3)]
+        hs = [hs[i] + a * (h[i] - hs[i]) for i in range(2)]
+        self._d_ned_sm_l, self._d_head_sm_l = ns, hs
+        return raw, ned_sum(ns, hs)
 
     def update(self, state: VehicleState, ref: Reference, t: float) -> AttitudeSetpoint:
         cfg = self.cfg
@@ -211,9 +228,12 @@ class PositionMPC:
                     min(max(h2 + gain * r2, -d_max), d_max),
                 ]
             else:
-                d_hat = self._update_two_frame(state, r0, r1, r2)
+                d_hat, used = self._update_two_frame(state, r0, r1, r2)
             self._d_hat_l = d_hat
-            if self._smooth_a > 0.0:
+            if self._obs_gain_h != 0.0:
+                d_hat = used
+                self._d_sm_l = used
+            elif self._smooth_a > 0.0:
                 # What the MPC uses: the observer's output through one more first-order
                 # stage. The observer differentiates the velocity; alone it passes the
                 # velocity's noise to the acceleration at a gain ~1 / tau at any frequency.

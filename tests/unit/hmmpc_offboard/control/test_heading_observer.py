@@ -72,6 +72,13 @@ def test_heading_part_takes_out_a_push_that_turns_with_the_vehicle() -> None:
     assert d_hat[2] == 0.0
 
 
+def test_smoothed_in_their_own_frames_the_parts_still_take_out_the_turning_push() -> None:
+    ned, _ = _fly(PositionMPCConfig(disturbance_tau_s=3.0, disturbance_smooth_s=1.0), YAW_RATE)
+    both, _ = _fly(PositionMPCConfig(disturbance_tau_s=3.0, disturbance_heading_tau_s=3.0,
+                                     disturbance_smooth_s=1.0), YAW_RATE)  # fmt: skip
+    assert both < 0.2 * ned
+
+
 def test_at_a_fixed_heading_both_parts_share_one_push() -> None:
     err, d_hat = _fly(PositionMPCConfig(disturbance_tau_s=3.0, disturbance_heading_tau_s=3.0), 0.0)
     assert err < 0.005
