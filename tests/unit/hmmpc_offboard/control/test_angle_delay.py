@@ -6,18 +6,21 @@ lag (what `hmmpc identify` measured on real PX4 SIH: 40-70 ms and 30-55 ms on ro
 it limit-cycles (the 2.5-3 Hz roll / pitch oscillation seen on real PX4); WHEN designed with
 it (`rate_delay_s`, the robust weights `hmmpc fly` uses by default), THEN it
 settles everywhere in the stated envelope: roll / pitch lag 30-75 ms x delay 0-100 ms, yaw
-lag 100-250 ms x delay 50-250 ms, at 100 Hz.
+lag 100-250 ms x delay 50-250 ms, at 100 Hz. `hmmpc_px4.toml`'s calmer loop (a quarter of
+the default's angle gain) settles over roll / pitch lag 20-150 ms x delay 0-250 ms and yaw
+lag 100-250 ms x delay 50-250 ms: five times the 50 ms it is designed for.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hmmpc_offboard.control.attitude import AngleLoop, AngleLoopConfig
-from hmmpc_offboard.runtime.config import AngleTuning
+from hmmpc_offboard.runtime.config import AngleTuning, load_runner_config
 from hmmpc_offboard.types import AttitudeSetpoint, VehicleState
 
 HZ = 100.0
@@ -71,3 +74,27 @@ def test_no_delay_configured_is_the_design_of_old_bit_for_bit():
     b = AngleLoop(AngleLoopConfig(rate_hz=HZ, rate_delay_s=0.004), "hmmpc")  # < half a tick
     assert a.design.ad.shape == (6, 6)
     assert np.array_equal(a.design.k_hinf, b.design.k_hinf)
+
+
+# `configs/controllers/hmmpc_px4.toml`'s calmer angle loop (designed for 45 ms lag + 50 ms
+# delay, as `hmmpc identify` measured real PX4 SIH): its stated margins are wider.
+PX4_CALM = load_runner_config(
+    Path(__file__).resolve().parents[4] / "configs/controllers/hmmpc_px4.toml"
+).angle.angle_config(HZ)
+
+
+@pytest.mark.parametrize("tau_s", [0.02, 0.045, 0.1, 0.15])
+@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.15, 0.25])
+def test_hmmpc_px4_roll_settles_across_its_stated_envelope(tau_s, delay_s):
+    assert late_rate_loop_flight(PX4_CALM, 0, tau_s, delay_s) < 0.01
+
+
+@pytest.mark.parametrize("tau_s", [0.1, 0.25])
+@pytest.mark.parametrize("delay_s", [0.05, 0.25])
+def test_hmmpc_px4_yaw_settles_across_its_stated_envelope(tau_s, delay_s):
+    assert late_rate_loop_flight(PX4_CALM, 2, tau_s, delay_s) < 0.01
+
+
+def test_hmmpc_px4_margin_is_finite():
+    """Beyond the envelope the same check fails: 0.45 s of delay on yaw limit-cycles."""
+    assert late_rate_loop_flight(PX4_CALM, 2, 0.15, 0.45, seconds=12.0) > 0.5
