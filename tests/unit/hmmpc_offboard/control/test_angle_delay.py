@@ -6,7 +6,7 @@ lag (what `hmmpc identify` measured on real PX4 SIH: 40-70 ms and 30-55 ms on ro
 it limit-cycles (the 2.5-3 Hz roll / pitch oscillation seen on real PX4); WHEN designed with
 it (`rate_delay_s`, the robust weights `hmmpc fly` uses by default), THEN it
 settles everywhere in the stated envelope: roll / pitch lag 30-75 ms x delay 0-100 ms, yaw
-lag 100-250 ms x delay 50-250 ms, at 100 Hz. `hmmpc_px4.toml`'s calmer loop (a quarter of
+lag 100-250 ms x delay 50-250 ms, at 100 Hz. `hmmpc_px4.toml`'s calmer loop (a fifth of
 the default's angle gain) settles over roll / pitch lag 20-150 ms x delay 0-250 ms and yaw
 lag 100-250 ms x delay 50-250 ms: five times the 50 ms it is designed for.
 """
