@@ -39,6 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmmpc_common.quat import yaw_from_quat
+
 __all__ = ["Estimate", "GaussMarkov", "GroundTruth", "ImuSample", "SensorConfig", "Sensors"]
 
 # Earth field at PX4's default SITL home (Zurich), NED, gauss. Only its direction matters.
@@ -288,6 +290,8 @@ class Sensors:
         self._att_err_s = np.zeros(3)  # its smoothed value (att_error_smooth_s > 0)
         self._pos_err = GaussMarkov(config.pos_error_m, config.pos_error_tau_s, 3)
         self._vel_err = GaussMarkov(config.vel_error_m_s, config.vel_error_tau_s, 3)
+        bias = np.broadcast_to(np.asarray(config.vel_bias_heading_m_s, float), (3,))
+        self._vel_bias = bias.copy() if np.any(bias != 0.0) else None  # forward, right, down
         self._vel_err_s = np.zeros(3)  # its smoothed value
         self._pos_err_s = np.zeros(3)  # the smoothed position error (pos_error_smooth_s > 0)
         self._pos_err_s2 = np.zeros(3)  # its second stage (pos_error_smooth_order = 2)
@@ -408,20 +412,17 @@ class Sensors:
                     -g / c.pos_error_tau_s,
                 )
                 g = out
-            if c.error_axes == "heading":
-                w, x, y, z = q_ned_frd
-                yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+            if c.error_axes == "heading" or self._vel_bias is not None:
+                yaw = yaw_from_quat(q_ned_frd)
                 cy, sy = math.cos(yaw), math.sin(yaw)
+            if c.error_axes == "heading":
                 g = np.array([cy * g[0] - sy * g[1], sy * g[0] + cy * g[1], g[2]])
                 if g_rate is not None:
                     r = g_rate
                     g_rate = np.array([cy * r[0] - sy * r[1], sy * r[0] + cy * r[1], r[2]])
                 gv = np.array([cy * gv[0] - sy * gv[1], sy * gv[0] + cy * gv[1], gv[2]])
-            if np.any(np.asarray(c.vel_bias_heading_m_s) != 0.0):
-                w, x, y, z = q_ned_frd
-                yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-                cy, sy = math.cos(yaw), math.sin(yaw)
-                b = np.broadcast_to(np.asarray(c.vel_bias_heading_m_s, float), (3,))
+            if self._vel_bias is not None:
+                b = self._vel_bias
                 gv = gv + np.array([cy * b[0] - sy * b[1], sy * b[0] + cy * b[1], b[2]])
             noise = c.gyro_noise_rad_s
             if not armed and c.gyro_noise_idle_rad_s is not None:

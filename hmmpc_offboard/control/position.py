@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hmmpc_common.configschema import param
+from hmmpc_common.quat import yaw_from_quat
 from hmmpc_offboard.control.hinf import lqr
 from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 from hmmpc_offboard.control.pid import attitude_from_thrust_vector
@@ -77,6 +78,13 @@ class PositionMPCConfig:
         doc="0: off; > 0: the MPC uses the observer's output smoothed at this time constant",
     )
     max_iter: int = param(100, lo=1, hi=10000)
+
+
+def _ned_sum(n: list[float], h: list[float], c: float, s: float, d_max: float) -> list[float]:
+    """NED part ``n`` plus heading-frame part ``h`` (forward, right) rotated by the yaw whose
+    cosine and sine are ``c``, ``s``; each axis clipped to +-``d_max``."""
+    total = (n[0] + c * h[0] - s * h[1], n[1] + s * h[0] + c * h[1], n[2])
+    return [min(max(v, -d_max), d_max) for v in total]
 
 
 class PositionMPC:
@@ -183,8 +191,7 @@ class PositionMPC:
         ``disturbance_max_m_s2`` per axis, the sums too. The heading part is horizontal: a
         vertical disturbance does not turn with the heading."""
         gain, gain_h, d_max = self._obs_gain, self._obs_gain_h, self.cfg.disturbance_max_m_s2
-        w, x, y, z = np.asarray(state.q_ned_frd, float).tolist()
-        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        yaw = yaw_from_quat(np.asarray(state.q_ned_frd, float).tolist())
         c, s = math.cos(yaw), math.sin(yaw)
         n = self._d_ned_l
         n = [min(max(n[i] + gain * r, -d_max), d_max) for i, r in enumerate((r0, r1, r2))]
@@ -192,12 +199,7 @@ class PositionMPC:
         rf, rr = c * r0 + s * r1, -s * r0 + c * r1  # the residual in the heading frame
         h = [min(max(h[i] + gain_h * r, -d_max), d_max) for i, r in enumerate((rf, rr))]
         self._d_ned_l, self._d_head_l = n, h
-
-        def ned_sum(n: list[float], h: list[float]) -> list[float]:
-            total = (n[0] + c * h[0] - s * h[1], n[1] + s * h[0] + c * h[1], n[2])
-            return [min(max(v, -d_max), d_max) for v in total]
-
-        raw = ned_sum(n, h)
+        raw = _ned_sum(n, h, c, s, d_max)
         a = self._smooth_a
         if a == 0.0:
             return raw, raw
@@ -205,7 +207,7 @@ class PositionMPC:
         ns = [ns[i] + a * (n[i] - ns[i]) for i in range(3)]
         hs = [hs[i] + a * (h[i] - hs[i]) for i in range(2)]
         self._d_ned_sm_l, self._d_head_sm_l = ns, hs
-        return raw, ned_sum(ns, hs)
+        return raw, _ned_sum(ns, hs, c, s, d_max)
 
     def update(self, state: VehicleState, ref: Reference, t: float) -> AttitudeSetpoint:
         cfg = self.cfg
