@@ -86,7 +86,7 @@ def test_yaw_keeps_turning_after_reversal_as_real_arducopter(
     assert float(np.max(np.abs(om[t < 0.0]))) < 0.05
 
 
-HOVER_METRICS = ("rmse_m", "omega_x_rms_rad_s", "omega_y_rms_rad_s")
+HOVER_METRICS = ("rmse_m", "omega_x_rms_rad_s", "omega_y_rms_rad_s", "omega_z_rms_rad_s")
 
 
 @pytest.fixture(scope="module")
@@ -118,21 +118,11 @@ def _ratio(hovers: tuple[list[dict], list[dict]], key: str) -> float:
 @pytest.mark.slow
 @pytest.mark.parametrize("key", HOVER_METRICS)
 def test_hover_predicts_real_arducopter_within_35_percent(hovers, key: str) -> None:
-    """Issue 12's acceptance for ArduCopter, in CI: the bridge's hover RMSE and roll / pitch
-    rate RMS within 35 % of the real medians. The RMSE is mostly the 1-2 cm offset both hold
+    """Issue 12's acceptance for ArduCopter, in CI: the bridge's hover RMSE and roll / pitch /
+    yaw rate RMS within 35 % of the real medians. The RMSE is mostly the 1-2 cm offset both hold
     against EKF3's velocity bias (`vel_bias_heading_m_s`; 1 mm without it); the rates are
     what the position loop makes of EKF3's position error (3x the real with the one-stage
-    smoothing of that error: `pos_error_smooth_order`)."""
+    smoothing of that error: `pos_error_smooth_order`); the yaw rate is what the vehicle turns
+    following EKF3's yaw error (2.8x the real with the error's size from XKQ against SIM, which
+    the real gyro contradicts: `att_error_rad`)."""
     assert abs(_ratio(hovers, key) - 1.0) <= 0.35, key
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="not met yet: the bridge's hover yaw rate is ~2.8x real ArduCopter SITL's (1.0 vs "
-    "0.4 mrad/s): the vehicle follows EKF3's yaw error as measured (6.7 mrad, 1.06 mrad/s), "
-    "while the real vehicle's gyro shows it moving less; docs/real-sitl.md",
-)
-def test_hover_yaw_rate_predicts_real_arducopter_within_35_percent(hovers) -> None:
-    """Strict xfail: it fails the suite once the bridge meets it, so the mark is removed then."""
-    assert abs(_ratio(hovers, "omega_z_rms_rad_s") - 1.0) <= 0.35
