@@ -94,6 +94,11 @@ class FailsafeConfig:
     arm_attempts: int = param(3, lo=1, hi=10)
     # ArduCopter needs ~42 s after boot (GPS + EKF origin) before its pre-arm checks pass.
     prearm_timeout_s: float = param(120.0, lo=5.0, hi=3600.0, unit="s")
+    # A body-rate command this large held this long while the vehicle does not rotate
+    # (measured below a fifth of it): it cannot (ground, caught) or the estimate is wrong
+    # (`runtime.response.RotationWatch`).
+    unresponsive_rate_rad_s: float = param(1.5, lo=0.2, hi=30.0, unit="rad/s")
+    unresponsive_s: float = param(1.0, lo=0.2, hi=10.0, unit="s")
 
 
 # The angle loop over MAVLink sits on a real autopilot's rate loop, which answers late and

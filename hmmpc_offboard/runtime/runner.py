@@ -346,6 +346,8 @@ class Runner(FlightSupervisor):
                 self._controller_health(ctrl, infos, target)
             if self.phase in FLYING and self.result is None:
                 self._flight_checks(state)
+            if self.phase in FLYING and self.result is None and self._stream_kind == "control":
+                self._response_check(state, target)
             if self._stream_kind == "level":  # a check above just judged the output unfit
                 target = self._level_target(state)
         elif self.streaming and (self._stream_kind == "level" or state is None):

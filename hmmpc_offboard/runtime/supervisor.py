@@ -37,6 +37,7 @@ from hmmpc_offboard.estimation import StateEstimator, TelemetrySample
 from hmmpc_offboard.frames import euler_from_quat
 from hmmpc_offboard.mavlink.decode import IN_AIR, ON_GROUND
 from hmmpc_offboard.mavlink.encode import AttitudeTarget, level_hover_target
+from hmmpc_offboard.mavlink.profiles import MASK_RATES_THRUST
 from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, HoverThrustMap
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.clock import RunnerClock, TickGrid
@@ -44,6 +45,7 @@ from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Takeoff
 from hmmpc_offboard.runtime.phases import FLYING, Phase
+from hmmpc_offboard.runtime.response import RotationWatch
 from hmmpc_offboard.runtime.sequence import (
     Action,
     Arm,
@@ -195,6 +197,8 @@ class FlightSupervisor(ABC):
         self._bad_ticks = 0
         self._nonfinite_seen = 0
         self._rejected_seen = 0
+        fs = self.cfg.failsafe
+        self._rotation = RotationWatch(fs.unresponsive_rate_rad_s, fs.unresponsive_s)
         self.streaming = False
         self._stream_kind = "idle"  # idle | control | level
         self._hold_ref: Hover | None = None
@@ -526,6 +530,16 @@ class FlightSupervisor(ABC):
             self._rejected_seen = self.fallback.rejected_input_count
             return
         self._failsafe("controller failing (non-finite output or solver failures)", "level")
+
+    def _response_check(self, s: VehicleState, tgt: AttitudeTarget) -> None:
+        """Body-rate setpoints the vehicle does not follow (`RotationWatch`)."""
+        if tgt.type_mask != MASK_RATES_THRUST:
+            self._rotation.reset()
+            return
+        cmd = (tgt.body_roll_rate, tgt.body_pitch_rate, tgt.body_yaw_rate)
+        why = self._rotation.update(s.t_s, cmd, s.omega_frd)
+        if why is not None:
+            self._failsafe(why, "level")
 
     def _flight_checks(self, s: VehicleState) -> None:
         lim = self.cfg.limits
