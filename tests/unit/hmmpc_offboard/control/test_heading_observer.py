@@ -13,6 +13,7 @@ from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.control.position import PositionMPC, PositionMPCConfig
 from hmmpc_offboard.frames import quat_from_euler
 from hmmpc_offboard.model import NominalModel
+from hmmpc_offboard.runtime.config import load_runner_config
 from hmmpc_offboard.types import Reference, VehicleState
 
 ROOT = Path(__file__).resolve().parents[4]
@@ -112,3 +113,47 @@ def test_smoothing_the_observer_output_calms_the_command_and_keeps_the_estimate(
     assert calm < 0.8 * raw
     np.testing.assert_allclose(d_calm[:2], [0.1, -0.05], atol=0.02)
     np.testing.assert_allclose(d_raw[:2], [0.1, -0.05], atol=0.03)
+
+
+def _observer_noise_and_error(cfg: PositionMPCConfig) -> tuple[float, float]:
+    """A point mass in hover flown by the MPC: the std of the disturbance estimate's
+    0.3-1 Hz part under velocity-estimate noise there (sines of 1 cm/s), and the RMS
+    position error under a slow push (0.02 Hz, 0.1 m/s^2), each on its own."""
+    freqs = np.array([0.3, 0.45, 0.6, 0.8, 1.0])
+    out = []
+    for noisy in (True, False):
+        mpc = PositionMPC(_model(), cfg)
+        dt, pos, vel, d, err = mpc.dt, np.zeros(3), np.zeros(3), [], []
+        for k in range(round(120.0 / dt)):
+            t = k * dt
+            noise = 0.01 * float(np.sum(np.sin(2.0 * math.pi * freqs * t + freqs))) * noisy
+            push = 0.0 if noisy else 0.1 * math.sin(2.0 * math.pi * 0.02 * t)
+            state = VehicleState(t, pos.copy(), vel + np.array([noise, 0.0, 0.0]))
+            mpc.update(state, Reference(t), t)
+            acc = np.asarray(mpc._u_prev) + np.array([push, 0.0, 0.0])
+            acc[2] = 0.0
+            vel, pos = vel + dt * acc, pos + dt * (vel + dt * acc)
+            if t > 60.0:
+                d.append(mpc.d_hat[0])
+                err.append(pos[0])
+        out.append(float(np.std(d)) if noisy else float(np.sqrt(np.mean(np.square(err)))))
+    return out[0], out[1]
+
+
+def test_hmmpc_px4s_two_stage_observer_passes_less_noise_for_the_same_error() -> None:
+    """`hmmpc_px4.toml`'s observer: NED 3 s + heading 1.5 s (1 s together at a fixed
+    heading), its output smoothed 1 s, against one stage of 2 s (NED 6 s + heading 3 s,
+    the design before): about the same low-frequency lag (the time constants' sum) and
+    so the same error under a slow push, a third of the estimate's noise power at 0.3-1 Hz
+    (where, through the observer, EKF2's position noise became pitch rate PX4's own
+    controller does not have)."""
+    px4 = load_runner_config(ROOT / "configs/controllers/hmmpc_px4.toml").position.mpc_config()
+    assert px4.disturbance_smooth_s > 0.0
+    one_stage = PositionMPCConfig(disturbance_tau_s=6.0, disturbance_heading_tau_s=3.0,
+                                  r_acc=px4.r_acc, q_pos=px4.q_pos, q_vel=px4.q_vel,
+                                  rd_acc=px4.rd_acc)  # fmt: skip
+    noise_1, err_1 = _observer_noise_and_error(one_stage)
+    noise_2, err_2 = _observer_noise_and_error(px4)
+    # Measured: 0.57x the noise (std), the error 1.01x.
+    assert noise_2 < 0.65 * noise_1
+    assert err_2 < 1.1 * err_1
