@@ -44,6 +44,9 @@ class ProfileSensors:
         (0.0,) * 3, lo=0.0, hi=600.0, unit="s", doc="0: none", **_V3
     )
     pos_error_smooth_order: int = param(1, choices=(1, 2), doc="smoothing stages")
+    pos_error_in_velocity: bool = param(
+        True, doc="smoothed, the position error's rate shows in the velocity (EKF3: yes)"
+    )
     pos_noise_m: float = param(0.002, lo=0.0, hi=1.0, unit="m")
     vel_noise_m_s: float = param(0.005, lo=0.0, hi=1.0, unit="m/s")
     vel_error_m_s: tuple[float, ...] = param((0.0,) * 3, lo=0.0, hi=10.0, unit="m/s", **_V3)

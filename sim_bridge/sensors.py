@@ -73,6 +73,10 @@ class SensorConfig:
     # (the smoothed error's rate) then falls as 1/f^2 above the stage's corner instead of 1/f,
     # as a Kalman filter's does, whose estimate integrates the IMU between fixes.
     pos_error_smooth_order: int = 1
+    # Smoothed, whether the position error's rate of change is part of the velocity error
+    # (ArduCopter's EKF3: its velocity is its position's rate) or not (PX4's EKF2 on SIH: its
+    # position is noisy at 0.3-2 Hz where its velocity is not).
+    pos_error_in_velocity: bool = True
     pos_noise_m: float = 0.002  # white part of the position error
     vel_noise_m_s: float = 0.005  # white part of the velocity error
     # A velocity error of its own (Gauss-Markov, per axis), independent of the position
@@ -406,11 +410,12 @@ class Sensors:
                     g_in = self._pos_err_s
                     self._pos_err_s2 = self._pos_err_s2 + b * (g_in - self._pos_err_s2)
                 out = self._pos_err_s if c.pos_error_smooth_order == 1 else self._pos_err_s2
-                g_rate = np.where(
-                    tau_s > 0.0,
-                    (g_in - out) / np.maximum(tau_s, 1e-9),
-                    -g / c.pos_error_tau_s,
-                )
+                if c.pos_error_in_velocity:
+                    g_rate = np.where(
+                        tau_s > 0.0,
+                        (g_in - out) / np.maximum(tau_s, 1e-9),
+                        -g / c.pos_error_tau_s,
+                    )
                 g = out
             if c.error_axes == "heading" or self._vel_bias is not None:
                 yaw = yaw_from_quat(q_ned_frd)

@@ -83,24 +83,36 @@ HOVER_METRICS = ("rmse_m", "omega_x_rms_rad_s", "omega_y_rms_rad_s", "omega_z_rm
 
 
 @pytest.mark.slow
-def test_hover_predicts_real_px4_within_35_percent(tmp_path: Path) -> None:
-    """Issue 12's acceptance, in CI: the bridge's hover (PX4 SIH profile and vehicle file,
-    default controller) against the medians of 5 real SIH hovers
-    (`tests/data/px4_sih_flight_metrics.json`). Two seeds here (lockstep: deterministic);
+@pytest.mark.parametrize(
+    ("metrics", "controller"),
+    [
+        ("px4_sih_flight_metrics.json", None),
+        ("px4_sih_flight_metrics_hmmpc_px4.json", "configs/controllers/hmmpc_px4.toml"),
+    ],
+)
+def test_hover_predicts_real_px4_within_35_percent(
+    tmp_path: Path, metrics: str, controller: str | None
+) -> None:
+    """Issue 12's acceptance, in CI: the bridge's hover (PX4 SIH profile and vehicle file)
+    against the medians of 5 real SIH hovers (`tests/data/`), with the default controller
+    and with `hmmpc_px4.toml`. The second follows the position's derivative below 0.8 Hz:
+    it is what showed the profile's position error too fast there (1.6x SIH's pitch rate
+    before `pos_error_smooth_s`). Two seeds here (lockstep: deterministic);
     `benchmarks/bridge_vs_real.py --seeds 5` is the full comparison."""
     import json
     import statistics
 
     from real_sitl_metrics import flight_metrics
 
-    data = json.loads((ROOT / "tests/data/px4_sih_flight_metrics.json").read_text())
+    data = json.loads((ROOT / "tests/data" / metrics).read_text())
     real = [m for name, m in data["flights"].items() if name.startswith("hover-")]
     assert len(real) == 5
     bridge = []
     for seed in (1, 2):
         csv = tmp_path / f"hover_{seed}.csv"
         res = fly_bridge(ROOT / "configs/vehicles/px4_sih_quadx.toml",
-                         ROOT / "configs/missions/hover.toml", None,
+                         ROOT / "configs/missions/hover.toml",
+                         None if controller is None else ROOT / controller,
                          ROOT / "configs/bridge/px4_sih.toml", seed, csv)  # fmt: skip
         assert res["outcome"] == "completed", res
         bridge.append(flight_metrics(csv))
