@@ -75,7 +75,8 @@ class SensorConfig:
     pos_error_smooth_order: int = 1
     # Smoothed, whether the position error's rate of change is part of the velocity error
     # (ArduCopter's EKF3: its velocity is its position's rate) or not (PX4's EKF2 on SIH: its
-    # position is noisy at 0.3-2 Hz where its velocity is not).
+    # position is noisy at 0.3-2 Hz where its velocity is not); then the velocity keeps only
+    # the slow mean reversion -e / tau, as without smoothing.
     pos_error_in_velocity: bool = True
     pos_noise_m: float = 0.002  # white part of the position error
     vel_noise_m_s: float = 0.005  # white part of the velocity error

@@ -126,3 +126,30 @@ def test_smoothed_errors_keep_their_std_and_move_slowly() -> None:
     assert np.corrcoef(np.diff(pos) / dt, vel[1:])[0, 1] > 0.99
     assert np.mean(roll) == pytest.approx(0.002, abs=0.0005)
     assert np.std(roll) == pytest.approx(0.001 * math.sqrt(8.0 / 13.0), rel=0.25)
+
+
+def test_smoothed_position_error_left_out_of_the_velocity() -> None:
+    """`pos_error_in_velocity = False` (PX4's EKF2 on SIH): the position error is smoothed
+    the same, and the velocity carries none of its rate, only the slow mean reversion
+    ``-e / tau`` it carries without smoothing (here no velocity error of its own)."""
+    base = dict(
+        gyro_noise_rad_s=0.0, pos_noise_m=0.0, vel_noise_m_s=0.0, att_error_rad=(0.0,) * 3,
+        pos_error_m=(0.01, 0.01, 0.01), pos_error_tau_s=3.0, pos_error_smooth_s=(1.0, 1.0, 1.0),
+    )  # fmt: skip
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    out = {}
+    for flag in (True, False):
+        s = Sensors(SensorConfig(**base, pos_error_in_velocity=flag))
+        s.reset(np.random.default_rng(3))
+        pos, vel = [], []
+        for k in range(5_000):
+            e = s.estimate(k * 0.02, 0.02, np.zeros(3), np.zeros(3), q, np.zeros(3))
+            pos.append(e.pos_ned[0])
+            vel.append(e.vel_ned[0])
+        out[flag] = (np.array(pos), np.array(vel))
+    np.testing.assert_array_equal(out[True][0], out[False][0])  # the same position error
+    assert np.std(out[True][1]) > 1e-3
+    pos, vel = out[False]
+    np.testing.assert_allclose(vel, -pos / 3.0, atol=1e-12)
+    # The rate the other setting carries moves far faster than that drift.
+    assert np.std(np.diff(out[True][1])) > 10.0 * np.std(np.diff(vel))
