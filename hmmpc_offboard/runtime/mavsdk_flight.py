@@ -501,8 +501,7 @@ class MavsdkFlight(FlightSupervisor):
             if self.phase in FLYING:
                 self._controller_health(ctrl, infos, target)
                 self._flight_checks(state)
-                if self.result is None and self._stream_kind == "control":
-                    self._response_check(state, target)
+                self._response_check(state, target)
             if self._stream_kind == "level":  # a check above just judged the output unfit
                 target = self._level_target(state)
         elif self.streaming:

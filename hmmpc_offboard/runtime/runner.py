@@ -346,7 +346,7 @@ class Runner(FlightSupervisor):
                 self._controller_health(ctrl, infos, target)
             if self.phase in FLYING and self.result is None:
                 self._flight_checks(state)
-            if self.phase in FLYING and self.result is None and self._stream_kind == "control":
+            if self.phase in FLYING:
                 self._response_check(state, target)
             if self._stream_kind == "level":  # a check above just judged the output unfit
                 target = self._level_target(state)

@@ -532,7 +532,11 @@ class FlightSupervisor(ABC):
         self._failsafe("controller failing (non-finite output or solver failures)", "level")
 
     def _response_check(self, s: VehicleState, tgt: AttitudeTarget) -> None:
-        """Body-rate setpoints the vehicle does not follow (`RotationWatch`)."""
+        """Body-rate setpoints the vehicle does not follow (`RotationWatch`); only while the
+        controller's output is what is streamed (not after a check above ended the run or
+        switched to holding level)."""
+        if self.result is not None or self._stream_kind != "control":
+            return
         if tgt.type_mask != MASK_RATES_THRUST:
             self._rotation.reset()
             return
