@@ -179,6 +179,14 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
+    # A flag the chosen backend would ignore is refused (the connection string, and --baud on
+    # a link that is not serial, are checked where they are parsed: `parse_client_connection`).
+    if args.no_gps and args.backend == "mavsdk":
+        raise ConfigError(
+            "--no-gps: ArduCopter's GUIDED_NOGPS is for --backend pymavlink; the MAVSDK backend "
+            "flies PX4 only and would ignore it"
+        )
+
     from hmmpc_offboard.runtime.app import FlyOptions, fly, summary_lines
     from hmmpc_offboard.runtime.logplots import plot_log
 
@@ -371,7 +379,10 @@ def _build_parser() -> argparse.ArgumentParser:
     f.add_argument("--heartbeat", choices=("gcs", "onboard"), default="gcs")
     f.add_argument("--signing-key", default=None, help="64 hex digits, a key file, or passphrase")
     f.add_argument(
-        "--baud", type=number(50, 20_000_000, integer=True), default=None, help="serial baud"
+        "--baud",
+        type=number(50, 20_000_000, integer=True),
+        default=None,
+        help="serial baud, for a bare device path (refused on UDP / TCP)",
     )
     f.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
     f.add_argument("--no-gps", action="store_true", help="ArduCopter: GUIDED_NOGPS")
