@@ -7,9 +7,11 @@ Owns the setpoint -> wire map (``docs/protocol.md#set_attitude_target``):
   ArduCopter rejects partial rate masks), q = identity (ArduCopter checks the quaternion is
   unit length even when it is ignored);
 - `AttitudeSetpoint` -> type_mask 7 (rates ignored), the unit quaternion LOCAL_NED -> BODY_FRD;
-- thrust: newtons -> 0..1 through a `HoverThrustMap`, or, for ArduCopter without GUID_OPTIONS
-  bit 3, a climb-rate command ``0.5 + v_up / (2 v_max)`` (its documented semantics), which
-  the caller must have chosen knowingly.
+- thrust: newtons -> 0..1 through a `HoverThrustMap` (whose ``max_thrust_n`` makes the
+  bound physical: never more than the controller's maximum thrust in newtons through the
+  current hover point, never more than its ``norm_max``), or, for ArduCopter without
+  GUID_OPTIONS bit 3, a climb-rate command ``0.5 + v_up / (2 v_max)`` (its documented
+  semantics), which the caller must have chosen knowingly; that one is clamped to 0..1.
 
 thrust_body (a MAVLink extension pymavlink 2.4.50's dialect lacks) is never used: bit 32
 stays clear, so both autopilots read the scalar thrust. The result is a plain dataclass; the
@@ -76,7 +78,13 @@ def encode_setpoint(
     ``thrust_override``: the already-normalised thrust to send instead of mapping
     ``sp.thrust_n`` (the climb-rate mode).
     """
-    thrust = thrust_map.to_norm(sp.thrust_n) if thrust_override is None else thrust_override
+    if thrust_override is None:
+        thrust = thrust_map.to_norm(sp.thrust_n)
+    else:
+        # Clamped when finite; a NaN stays NaN so `AttitudeTarget.finite` still catches it.
+        thrust = thrust_override
+        if math.isfinite(thrust):
+            thrust = min(max(thrust, 0.0), 1.0)
     if isinstance(sp, RateSetpoint):
         w = sp.omega_frd
         return AttitudeTarget(
