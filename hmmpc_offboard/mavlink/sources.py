@@ -1,0 +1,183 @@
+"""Who speaks on the link: one autopilot, one clock (pure; times are arguments).
+
+Owns two watchers the pymavlink backend feeds from what arrives:
+
+- `ClockWatch`: the autopilot's clock (``time_boot_ms`` of its telemetry) against ours.
+  A sample far below the clock's newest time that the following samples confirm is a
+  **reboot** (or a clock reset: the autopilot forgot its state either way); one far above
+  the time our own wall clock allows is a **forward jump**, re-anchored so the flight's
+  schedule (tick grid, take-off, mission clock) never skips ahead; two clocks that keep
+  alternating are **two autopilots** with one system id. It returns each sample's time on
+  one continuous base (the original minus the re-anchoring shift) or None for a sample it
+  holds back (one of the few that decide which of the above happened, or the other
+  vehicle's).
+- `HeartbeatRateWatch`: heartbeats of one (system, component) arriving faster than one
+  autopilot sends them (1 Hz on PX4 and ArduPilot) after byte-identical duplicates are
+  dropped: a second source with the same ids.
+
+Time bases: ``t_s`` is autopilot time (s since its boot); ``wall_s`` is our monotonic wall
+clock; ``time_scale`` is how many autopilot seconds pass per wall second in a SITL run
+faster than real time (1 on a vehicle).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+__all__ = ["ClockEvent", "ClockWatch", "HeartbeatRateWatch"]
+
+
+@dataclass(frozen=True)
+class ClockEvent:
+    """What the clock did. ``kind``: reboot | forward_jump | two_clocks; ``from_s`` /
+    ``to_s``: the autopilot times either side (raw, as the autopilot sent them)."""
+
+    kind: str
+    from_s: float
+    to_s: float
+
+    def describe(self) -> str:
+        if self.kind == "reboot":
+            return (
+                f"the autopilot's clock went back from {self.from_s:.2f} s to {self.to_s:.2f} s "
+                "since boot: it rebooted (or its clock was reset)"
+            )
+        if self.kind == "forward_jump":
+            return (
+                f"the autopilot's clock jumped forward from {self.from_s:.2f} s to "
+                f"{self.to_s:.2f} s: re-anchored (the flight's schedule keeps its own time)"
+            )
+        return (
+            f"two autopilot clocks alternate on this link ({self.from_s:.2f} s and "
+            f"{self.to_s:.2f} s since boot): two vehicles answer with one system id"
+        )
+
+
+@dataclass
+class _Base:
+    t_s: float  # newest autopilot time seen on this base
+    wall_s: float  # when it arrived
+    count: int = 1
+
+    def predict(self, wall_s: float, time_scale: float) -> float:
+        return self.t_s + max(wall_s - self.wall_s, 0.0) * time_scale
+
+    def take(self, t_s: float, wall_s: float) -> None:
+        if t_s >= self.t_s:
+            self.t_s, self.wall_s = t_s, wall_s
+        self.count += 1
+
+
+class ClockWatch:
+    """Checks each telemetry time against the autopilot's clock (see the module doc).
+
+    Parameters
+    ----------
+    time_scale : autopilot seconds per wall second (the SITL's speed-up; 1 on a vehicle).
+    jump_s : how far outside the expected time a sample must be to be another clock (more
+        than reordering and jitter move a sample, less than any reboot: PX4 and ArduCopter
+        take seconds to boot).
+    confirm : samples of the other clock, in a row, that decide (a lone stray is dropped).
+    """
+
+    def __init__(self, time_scale: float = 1.0, jump_s: float = 1.0, confirm: int = 3) -> None:
+        if not (time_scale > 0 and math.isfinite(time_scale)):
+            raise ValueError(f"time_scale = {time_scale!r}: must be > 0")
+        self.time_scale = time_scale
+        self.jump_s = jump_s
+        self.confirm = confirm
+        self.shift_s = 0.0  # subtracted from raw times: one continuous base
+        self._main: _Base | None = None
+        self._other: _Base | None = None
+        self._main_since_other = 0  # samples of the main clock since the other appeared
+        self.held_back = 0
+        self.events: list[ClockEvent] = []
+        self.two_clocks = False
+
+    def _fits(self, base: _Base, t_s: float, wall_s: float) -> bool:
+        # Below the newest: reordering and a slow autopilot (lockstep) are fine down to
+        # jump_s. Above: no more than our own clock allows, twice over, plus jump_s.
+        ahead = base.predict(wall_s, self.time_scale) - base.t_s
+        return base.t_s - self.jump_s <= t_s <= base.t_s + 2.0 * ahead + self.jump_s
+
+    def observe(self, t_s: float, wall_s: float) -> tuple[float | None, ClockEvent | None]:
+        """One sample's raw autopilot time at wall time ``wall_s`` -> (its time on the
+        continuous base, or None if held back; the event it completes, or None)."""
+        if not math.isfinite(t_s):
+            return t_s, None
+        main = self._main
+        if main is None:
+            self._main = _Base(t_s, wall_s)
+            return t_s - self.shift_s, None
+        if self._fits(main, t_s, wall_s):
+            main.take(t_s, wall_s)
+            if self._other is not None:
+                self._main_since_other += 1
+            return t_s - self.shift_s, None
+        other = self._other
+        if other is None or not self._fits(other, t_s, wall_s):
+            self._other = _Base(t_s, wall_s)
+            self._main_since_other = 0
+            self.held_back += 1
+            return None, None
+        other.take(t_s, wall_s)
+        if other.count < self.confirm:
+            self.held_back += 1
+            return None, None
+        if self._main_since_other > 0:
+            # Both clocks keep talking: two vehicles. Keep following the first; the other's
+            # samples stay held back (never fused).
+            self.held_back += 1
+            if self.two_clocks:
+                return None, None
+            self.two_clocks = True
+            ev = ClockEvent("two_clocks", main.t_s, t_s)
+            self.events.append(ev)
+            return None, ev
+        # The main clock went quiet and the other one carries on: a reboot (below) or a
+        # jump (above). Either way the flight's own times continue where they were.
+        kind = "reboot" if t_s < main.t_s else "forward_jump"
+        ev = ClockEvent(kind, main.t_s, t_s)
+        self.events.append(ev)
+        expected = main.predict(wall_s, self.time_scale)
+        self.shift_s += t_s - expected
+        self._main, self._other = other, None
+        return t_s - self.shift_s, ev
+
+
+class HeartbeatRateWatch:
+    """Heartbeats from one (system, component) faster than one autopilot sends them.
+
+    Feed `observe` each heartbeat (duplicates of one frame already dropped). ``max_hz``:
+    the most one source sends (PX4 and ArduPilot: 1 Hz), with room for a burst after a
+    queue drains; ``window_s``: autopilot seconds averaged over.
+    """
+
+    def __init__(self, time_scale: float = 1.0, max_hz: float = 1.5, window_s: float = 6.0) -> None:
+        self.time_scale = time_scale
+        self.max_hz = max_hz
+        self.window_s = window_s
+        self._walls: deque[float] = deque()
+        self.tripped = False
+
+    def observe(self, wall_s: float) -> bool:
+        """True once (the first time) the rate says two sources."""
+        win = self.window_s / self.time_scale
+        self._walls.append(wall_s)
+        while self._walls and self._walls[0] < wall_s - win:
+            self._walls.popleft()
+        if self.tripped or self._walls[-1] - self._walls[0] < 0.75 * win:
+            return False
+        if len(self._walls) > self.max_hz * self.window_s:
+            self.tripped = True
+            return True
+        return False
+
+    def rate_hz(self) -> float:
+        """Heartbeats per autopilot second over the window (NaN before two)."""
+        if len(self._walls) < 2:
+            return math.nan
+        span = (self._walls[-1] - self._walls[0]) * self.time_scale
+        return (len(self._walls) - 1) / span if span > 0 else math.nan
