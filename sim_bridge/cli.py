@@ -17,6 +17,14 @@ Samples a Dryden turbulence layer at a fixed altitude and airspeed (u axis along
 layers (steady, gusts, even another Dryden) on top, evaluated for a vehicle hovering at
 ``--altitude-m``; the flag-defined Dryden layer keeps the same samples with or without it.
 ``--stats`` prints the flag-defined Dryden's sigma and length scale per axis as JSON.
+
+``relay`` subcommand
+--------------------
+A lossy MAVLink link on loopback UDP between a client and an autopilot
+(`sim_bridge.relay`, ``docs/links.md``): fault flags apply to both directions (or
+``--only up|down``) over a ``--config`` case file's; times are the autopilot's
+(``--time-scale``); it stops by itself (``--max-duration-s``, ``--max-packets``) and prints
+its counters as JSON.
 """
 
 from __future__ import annotations
@@ -262,10 +270,97 @@ def _run_px4params(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------------------
+# relay (a lossy MAVLink link on loopback UDP; implementation in sim_bridge.relay)
+# --------------------------------------------------------------------------------------
+
+
+def _cut_window(text: str) -> tuple[float, float]:
+    a, sep, b = text.partition(":")
+    try:
+        lo, hi = float(a), float(b)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected FROM_S:TO_S") from None
+    if not (sep and math.isfinite(hi) and 0 <= lo < hi):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected FROM_S:TO_S with 0 <= FROM < TO")
+    return lo, hi
+
+
+def _add_relay(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "relay",
+        help="a lossy MAVLink link on loopback UDP (loss, delay, cuts, a radio, injections)",
+        description="Sits between a client and an autopilot as PX4's UDP link does: the "
+        "autopilot sends to --listen, the relay forwards to --client, and sends the client's "
+        "datagrams back to wherever the autopilot's came from. Faults per direction (up: "
+        "client -> autopilot, down: autopilot -> client) from --config FILE.toml (windows, "
+        "injections, rewrites: docs/links.md) and the flags below (both directions, or "
+        "--only one). Times in the autopilot's seconds (--time-scale). Stops by itself after "
+        "--max-duration-s or --max-packets; prints its counters as JSON.",
+    )
+    p.add_argument("--listen", type=PORT, default=14540,
+                   help="port the autopilot sends to (PX4 SITL: 14540)")  # fmt: skip
+    p.add_argument("--client", default="127.0.0.1:14541", metavar="HOST:PORT",
+                   help="where the client listens (its udpin port)")  # fmt: skip
+    p.add_argument("--client-port", type=PORT, default=0,
+                   help="local port the client hears us from (0: any)")  # fmt: skip
+    p.add_argument("--autopilot", default=None, metavar="HOST:PORT",
+                   help="an autopilot to send to before it speaks")  # fmt: skip
+    p.add_argument("--host", default="127.0.0.1", help="local address (loopback only)")
+    p.add_argument("--config", default=None, metavar="FILE.toml", help="a scripted case")
+    p.add_argument("--only", choices=("up", "down"), default=None,
+                   help="the fault flags apply to this direction only")  # fmt: skip
+    prob = number(0.0, 1.0)
+    ms = number(0.0, 60_000.0, unit="ms")
+    p.add_argument("--loss", type=prob, help="random loss probability")
+    p.add_argument("--burst-enter", type=prob, help="burst loss: P(good -> bad) per datagram")
+    p.add_argument("--burst-exit", type=prob, help="burst loss: P(bad -> good) per datagram")
+    p.add_argument("--burst-loss", type=prob, help="loss probability inside a burst")
+    p.add_argument("--delay-ms", type=ms, help="fixed one-way delay")
+    p.add_argument("--jitter-ms", type=ms, help="jitter (normal: std; uniform: half-width)")
+    p.add_argument("--jitter-dist", choices=("normal", "uniform"))
+    p.add_argument("--fifo", action="store_const", const=True, help="no reordering by jitter")
+    p.add_argument("--reorder", type=prob, help="P(a datagram is held back by --reorder-ms)")
+    p.add_argument("--reorder-ms", type=ms)
+    p.add_argument("--duplicate", type=prob, help="P(a datagram is sent twice)")
+    p.add_argument("--duplicate-gap-ms", type=ms)
+    p.add_argument("--baud", type=number(0.0, 1e8), help="radio throttle: baud / 10 bytes/s")
+    p.add_argument("--rate-bytes-s", type=number(0.0, 1e9), help="throttle in bytes/s")
+    p.add_argument("--queue-bytes", type=number(1, 1 << 30, integer=True),
+                   help="throttle queue; what does not fit is dropped (2048)")  # fmt: skip
+    p.add_argument("--drop-msgids", type=number(0, (1 << 24) - 1, integer=True), nargs="+",
+                   metavar="ID", help="remove frames with these message ids")  # fmt: skip
+    p.add_argument("--cut", type=_cut_window, action="append", metavar="FROM_S:TO_S",
+                   help="nothing passes in this window (repeatable)")  # fmt: skip
+    p.add_argument("--seed", type=_seed, default=None)
+    p.add_argument("--time-scale", type=number(1e-6, 1e4), default=None,
+                   help="autopilot seconds per wall second (the bridge's --speed)")  # fmt: skip
+    p.add_argument("--max-duration-s", type=number(1e-3, 1e7), default=None,
+                   help="stop after this much wall time (600)")  # fmt: skip
+    p.add_argument("--max-packets", type=number(1, 10**9, integer=True), default=None,
+                   help="stop after this many datagrams in (2000000)")  # fmt: skip
+    p.add_argument("--trace", default=None, metavar="FILE.jsonl",
+                   help="one JSON line per datagram in (frames, fate, delivery times)")  # fmt: skip
+    p.add_argument("-v", "--verbose", action="store_true")
+    p.set_defaults(handler=_run_relay)
+
+
+def _run_relay(args: argparse.Namespace) -> int:
+    from sim_bridge.relay import run_from_args
+
+    return run_from_args(args)
+
+
+# --------------------------------------------------------------------------------------
 # entry point
 # --------------------------------------------------------------------------------------
 
-SUBCOMMANDS: tuple[Callable[[Any], None], ...] = (_add_wind, _add_run, _add_px4sim, _add_px4params)
+SUBCOMMANDS: tuple[Callable[[Any], None], ...] = (
+    _add_wind,
+    _add_run,
+    _add_px4sim,
+    _add_px4params,
+    _add_relay,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
