@@ -56,7 +56,9 @@ from hmmpc_offboard.mavlink.decode import (
     decode_px4_event,
 )
 from hmmpc_offboard.mavlink.encode import AttitudeTarget
+from hmmpc_offboard.mavlink.linkhealth import RateMeter, TimesyncEstimator
 from hmmpc_offboard.mavlink.profiles import AutopilotProfile, make_profile
+from hmmpc_offboard.mavlink.sources import HeartbeatRateWatch
 
 __all__ = [
     "ClientLink",
@@ -209,7 +211,7 @@ def _signing_timestamp(wall_unix_s: float) -> int:
 
 @dataclass
 class PendingCommand:
-    """A COMMAND_LONG in flight. ``state``: pending, acked, timeout."""
+    """A COMMAND_LONG in flight. ``state``: pending, acked, timeout, cancelled."""
 
     command: int
     params: tuple[float, ...]
@@ -231,6 +233,8 @@ class PendingCommand:
     def describe(self) -> str:
         if self.state == "acked":
             return RESULT_NAMES.get(self.result or 0, str(self.result))
+        if self.state == "cancelled":
+            return "cancelled (link outage)"
         return "no ACK" if self.state == "timeout" else "pending"
 
 
@@ -245,6 +249,57 @@ class LinkStats:
     signed_rx: int = 0  # signed frames from the autopilot (counted while we do not sign)
     signed_ok: int = 0  # frames whose signature verified with our key
     rx_bytes: int = 0
+    duplicate_frames: int = 0  # byte-identical repeats of a recent frame, dropped
+    cancelled_commands: int = 0  # pending commands dropped by `cancel_pending`
+
+
+@dataclass
+class SourceSeen:
+    """A (system, component) heard on the link, autopilot or not."""
+
+    sysid: int
+    compid: int
+    autopilot: int
+    type: int
+    heartbeats: int = 0
+    first_wall: float = math.nan
+    last_wall: float = math.nan
+
+    def describe(self) -> str:
+        kind = {12: "PX4", 3: "ArduPilot"}.get(self.autopilot, f"autopilot {self.autopilot}")
+        return (
+            f"system {self.sysid} ({kind}, component {self.compid}, {self.heartbeats} heartbeats)"
+        )
+
+
+@dataclass
+class ForeignControl:
+    """Setpoints or commands another system sends to our autopilot: a second controller."""
+
+    sysid: int
+    compid: int
+    message: str
+    count: int = 0
+    last_wall: float = math.nan
+
+    def describe(self) -> str:
+        return (
+            f"system {self.sysid} (component {self.compid}) sends {self.message} to our "
+            f"autopilot ({self.count} seen)"
+        )
+
+
+# Messages that command a vehicle: another sender of these to our autopilot is a second
+# controller fighting ours.
+_CONTROL_MESSAGES = frozenset(
+    {
+        "SET_ATTITUDE_TARGET",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "SET_POSITION_TARGET_GLOBAL_INT",
+        "SET_ACTUATOR_CONTROL_TARGET",
+        "MANUAL_CONTROL",
+    }
+)
 
 
 class ClientLink:
@@ -284,7 +339,20 @@ class ClientLink:
         self.profile: AutopilotProfile | None = None
         self.heartbeat: Heartbeat | None = None
         self.heartbeat_wall: float | None = None
-        self.last_rx_wall: float | None = None
+        self.last_rx_wall: float | None = None  # any bytes at all
+        # Any frame of the target autopilot that decoded (liveness: not heartbeats alone;
+        # at 20 % loss two heartbeats in a row go missing every ~25 s of flight).
+        self.last_valid_rx_wall: float | None = None
+        self.sources: dict[tuple[int, int], SourceSeen] = {}
+        self.foreign_control: dict[tuple[int, int, str], ForeignControl] = {}
+        self.duplicate_source = ""  # why we think two sources share the target's ids
+        self._hb_rate = HeartbeatRateWatch(time_scale)
+        self._recent_frames: deque[bytes] = collections.deque(maxlen=48)
+        self._recent_set: set[bytes] = set()
+        # What the link carries (autopilot-time seconds: wall x time_scale) and how late.
+        self.timesync = TimesyncEstimator()
+        self.meter = RateMeter(window_s=2.0)
+        self.rtt_recent: deque[float] = collections.deque(maxlen=4)
         self._hb_type = MAV_TYPE_GCS if heartbeat_type == "gcs" else MAV_TYPE_ONBOARD_CONTROLLER
         self._next_hb = -math.inf
         self._pending: dict[int, PendingCommand] = {}
@@ -343,10 +411,29 @@ class ClientLink:
             out.append(st)
         return out
 
+    def _is_duplicate(self, m: Any) -> bool:
+        """A byte-identical repeat of one of the last frames (a radio or relay duplicating):
+        same sequence number, same payload, same CRC. Dropped, so neither a duplicated
+        heartbeat nor a duplicated ACK counts twice."""
+        buf = m.get_msgbuf()
+        key = bytes(buf) if buf is not None else b""
+        if not key:
+            return False
+        if key in self._recent_set:
+            self.stats.duplicate_frames += 1
+            return True
+        if len(self._recent_frames) == self._recent_frames.maxlen:
+            self._recent_set.discard(self._recent_frames[0])
+        self._recent_frames.append(key)
+        self._recent_set.add(key)
+        return False
+
     def _handle(self, m: Any, now: float) -> Any:
         t = m.get_type()
         if t == "BAD_DATA":
             self.stats.bad_data += 1
+            return None
+        if self._is_duplicate(m):
             return None
         if t.startswith("UNKNOWN_"):
             mid = int(t[8:])
@@ -370,16 +457,32 @@ class ClientLink:
         if t == "HEARTBEAT":
             hb = decode(m)
             assert isinstance(hb, Heartbeat)
+            self._note_source(hb, now)
             if self.target_system is None and self._is_autopilot(hb):
                 self.target_system = hb.sysid
                 self.target_component = hb.compid
                 self.profile = make_profile(hb.autopilot)
             if src == self.target_system and hb.compid == self.target_component:
                 self.heartbeat, self.heartbeat_wall = hb, now
+                self._alive(m, t, now)
+                if self._hb_rate.observe(now) and not self.duplicate_source:
+                    self.duplicate_source = (
+                        f"heartbeats of system {hb.sysid} component {hb.compid} arrive at "
+                        f"{self._hb_rate.rate_hz():.1f} Hz, one autopilot sends 1 Hz: two "
+                        "sources share these ids"
+                    )
                 return hb
             return None
         if self.target_system is None or src != self.target_system:
             self.stats.foreign += 1
+            if t in _CONTROL_MESSAGES and self.target_system is not None:
+                if getattr(m, "target_system", None) in (self.target_system, 0):
+                    key = (src, m.get_srcComponent(), t)
+                    fc = self.foreign_control.get(key)
+                    if fc is None:
+                        fc = self.foreign_control[key] = ForeignControl(key[0], key[1], t)
+                    fc.count += 1
+                    fc.last_wall = now
             return None
         d = decode(m)
         if m.get_srcComponent() != self.target_component and not isinstance(d, StatusText):
@@ -387,6 +490,12 @@ class ClientLink:
             # not the autopilot: its attitude, position or ACKs must never be fused or
             # believed. Its texts are still logged.
             self.stats.foreign += 1
+            return None
+        self._alive(m, t, now)
+        if t == "TIMESYNC":
+            res = self.timesync.on_timesync(int(m.tc1), int(m.ts1), self._now_ns(now))
+            if res is not None and math.isfinite(res.rtt_s):
+                self.rtt_recent.append(res.rtt_s)
             return None
         if isinstance(d, Ack):
             if d.target_system not in (0, self.source_system):
@@ -399,6 +508,72 @@ class ClientLink:
             self.status_texts.extend(done)
             return done
         return d
+
+    def _alive(self, m: Any, name: str, now: float) -> None:
+        self.last_valid_rx_wall = now
+        buf = m.get_msgbuf()
+        self.meter.add(
+            name,
+            now * self.time_scale,
+            len(buf) if buf is not None else None,
+            seq=m.get_seq(),
+            src=(m.get_srcSystem(), m.get_srcComponent()),
+        )
+
+    def _now_ns(self, wall_s: float | None = None) -> int:
+        """Our clock for TIMESYNC: wall x time_scale, so round trips are autopilot time."""
+        return int((self.wall() if wall_s is None else wall_s) * self.time_scale * 1e9)
+
+    def send_timesync(self) -> None:
+        """One TIMESYNC request (tc1 = 0); its reply feeds `timesync` and `rtt_recent`."""
+        if self.target_system is None:
+            return
+        self.send(self.mav.timesync_encode(0, self.timesync.request(self._now_ns())))
+
+    def _note_source(self, hb: Heartbeat, now: float) -> None:
+        key = (hb.sysid, hb.compid)
+        seen = self.sources.get(key)
+        if seen is None:
+            seen = self.sources[key] = SourceSeen(hb.sysid, hb.compid, hb.autopilot, hb.type)
+            seen.first_wall = now
+        seen.heartbeats += 1
+        seen.last_wall = now
+
+    def autopilots_seen(self) -> list[SourceSeen]:
+        """Every autopilot heard on the link (component 1, not a GCS), oldest first."""
+        return [
+            s
+            for s in self.sources.values()
+            if s.autopilot != MAV_AUTOPILOT_INVALID and s.type != MAV_TYPE_GCS and s.compid == 1
+        ]
+
+    def other_autopilots(self, within_s: float = math.inf) -> list[SourceSeen]:
+        """Autopilots other than the target heard within ``within_s`` of wall time."""
+        now = self.wall()
+        return [
+            s
+            for s in self.autopilots_seen()
+            if (s.sysid, s.compid) != (self.target_system, self.target_component)
+            and now - s.last_wall <= within_s
+        ]
+
+    def valid_rx_age_s(self) -> float:
+        """Wall seconds since the last frame of the target autopilot that decoded."""
+        if self.last_valid_rx_wall is None:
+            return math.inf
+        return self.wall() - self.last_valid_rx_wall
+
+    def cancel_pending(self) -> int:
+        """Forget every command still waiting for its ACK: no retry of it leaves after this
+        (a mode request retried into a link that just came back fights whatever the
+        autopilot chose meanwhile). Returns how many were cancelled."""
+        n = 0
+        for p in self._pending.values():
+            if not p.done:
+                p.state = "cancelled"
+                n += 1
+        self.stats.cancelled_commands += n
+        return n
 
     def _is_autopilot(self, hb: Heartbeat) -> bool:
         if hb.autopilot == MAV_AUTOPILOT_INVALID or hb.type == MAV_TYPE_GCS or hb.compid != 1:
@@ -494,13 +669,20 @@ class ClientLink:
     # -- blocking helpers (setup only) ------------------------------------------------------
     def _spin(self, until: Callable[[], bool], timeout_s: float) -> bool:
         t_end = self.wall() + timeout_s
-        while True:
-            self.service()
-            self._backlog.extend(self.poll(0.005))
-            if until():
-                return True
-            if self.wall() >= t_end:
-                return False
+        # What arrives meanwhile is kept for the next `poll` (in order). The backlog is set
+        # aside while spinning: a non-empty one would make each poll return at once instead
+        # of waiting (a lockstep transport advances its peer only in that wait).
+        kept, self._backlog = self._backlog, []
+        try:
+            while True:
+                self.service()
+                kept.extend(self.poll(0.005))
+                if until():
+                    return True
+                if self.wall() >= t_end:
+                    return False
+        finally:
+            self._backlog = kept + self._backlog
 
     def wait_heartbeat(self, timeout_s: float = 30.0) -> Heartbeat:
         """Block until the target autopilot's heartbeat arrives."""
@@ -508,7 +690,8 @@ class ClientLink:
             who = f"system {self._want_target}" if self._want_target else "any autopilot"
             raise LinkError(
                 f"no HEARTBEAT from {who} within {timeout_s:g} s (check the connection string, "
-                f"that the autopilot sends to this port, and the firewall){self.signing_hint()}"
+                f"that the autopilot sends to this port, and the firewall){self.heard_hint()}"
+                f"{self.signing_hint()}"
             )
         assert self.heartbeat is not None
         return self.heartbeat
@@ -534,6 +717,21 @@ class ClientLink:
                 pv = self._params[name]
                 return self.profile.decode_param(pv.value, pv.param_type)
         return None
+
+    def heard_hint(self) -> str:
+        """ "; heard instead: ..." naming every other source heard, with the flag that picks
+        one, else "". For a silent target (a wrong ``--target-system``, a re-flashed id)."""
+        others = [
+            s
+            for s in self.sources.values()
+            if (s.sysid, s.compid) != (self.target_system, self.target_component)
+        ]
+        if not others:
+            return ""
+        listed = ", ".join(s.describe() for s in others)
+        aps = [s for s in others if s in self.autopilots_seen()]
+        hint = f" (choose one with --target-system {aps[0].sysid})" if aps else ""
+        return f"; heard instead: {listed}{hint}"
 
     def signing_hint(self) -> str:
         """ "; <why>" when signing explains missing answers (a key mismatch, one side not

@@ -80,14 +80,20 @@ class ClockWatch:
         than reordering and jitter move a sample, less than any reboot: PX4 and ArduCopter
         take seconds to boot).
     confirm : samples of the other clock, in a row, that decide (a lone stray is dropped).
+    quiet_s : autopilot seconds the first clock must have been silent before a lower one
+        counts as its reboot (a reboot is seconds of silence; a second vehicle's burst
+        between two samples of the first is not). A jump forward has no silence.
     """
 
-    def __init__(self, time_scale: float = 1.0, jump_s: float = 1.0, confirm: int = 3) -> None:
+    def __init__(
+        self, time_scale: float = 1.0, jump_s: float = 1.0, confirm: int = 3, quiet_s: float = 0.3
+    ) -> None:
         if not (time_scale > 0 and math.isfinite(time_scale)):
             raise ValueError(f"time_scale = {time_scale!r}: must be > 0")
         self.time_scale = time_scale
         self.jump_s = jump_s
         self.confirm = confirm
+        self.quiet_s = quiet_s
         self.shift_s = 0.0  # subtracted from raw times: one continuous base
         self._main: _Base | None = None
         self._other: _Base | None = None
@@ -136,6 +142,10 @@ class ClockWatch:
             ev = ClockEvent("two_clocks", main.t_s, t_s)
             self.events.append(ev)
             return None, ev
+        quiet = (wall_s - main.wall_s) * self.time_scale
+        if t_s < main.t_s and quiet < self.quiet_s:
+            self.held_back += 1  # not yet: the first clock may still be talking
+            return None, None
         # The main clock went quiet and the other one carries on: a reboot (below) or a
         # jump (above). Either way the flight's own times continue where they were.
         kind = "reboot" if t_s < main.t_s else "forward_jump"

@@ -3,7 +3,8 @@
 Owns the one assembly of a flight from user inputs (connection string, vehicle, controller
 config, mission) for both backends: the pymavlink `ClientLink` + `Runner` here, the MAVSDK link +
 flight from `mavsdk_flight.prepare_mavsdk` (which takes the same `assembly.FlightParts`);
-Ctrl-C handling (first: land, second: hold and exit) and live progress lines. Product
+Ctrl-C handling (first: land, second: hold and exit; SIGTERM and SIGHUP -- systemd or docker
+stopping it, a dropped SSH session -- the same) and live progress lines. Product
 code: it imports nothing of `sim_bridge` (the demo, which starts the bundled SITL, is
 `runtime.demo`).
 """
@@ -32,6 +33,10 @@ from hmmpc_offboard.runtime.supervisor import FlightSupervisor
 __all__ = ["BACKENDS", "FlyOptions", "ProgressPrinter", "fly", "summary_lines"]
 
 BACKENDS = ("pymavlink", "mavsdk")
+# Handled as Ctrl-C (first: land, confirmed; a second of any of them: hold and exit).
+INTERRUPT_SIGNALS = tuple(
+    getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -45,11 +50,22 @@ class ProgressPrinter:
         self.interval_s = interval_s
         self._last = -math.inf
         self._phase = ""
+        self.failed = False  # the stream went away (a dropped terminal): printing stopped
+
+    def _write(self, text: str) -> None:
+        """Print, unless the stream is gone: a closed terminal (SIGHUP's EIO) or pipe
+        (EPIPE) must never end a flight."""
+        if self.failed:
+            return
+        try:
+            self.stream.write(text)
+            self.stream.flush()
+        except (OSError, ValueError):
+            self.failed = True
 
     def __call__(self, d: dict[str, Any]) -> None:
         if "note" in d:  # a one-off remark (e.g. what the controller design adapted)
-            self.stream.write(f"  note: {d['note']}\n")
-            self.stream.flush()
+            self._write(f"  note: {d['note']}\n")
             return
         now = time.monotonic()
         if now - self._last < self.interval_s and d["phase"] == self._phase:
@@ -63,11 +79,10 @@ class ProgressPrinter:
         )
         err = f"err {d['err_m']:.3f} m" if d.get("err_m") is not None else "err   -  "
         alt = f"alt {d['alt_m']:5.1f} m" if d.get("alt_m") is not None else ""
-        self.stream.write(
+        self._write(
             f"  [{d['phase']:<13}] {when}  {err}  {alt}  {d['mode']}"
             f"{' armed' if d['armed'] else ''}  hover {d['hover']:.3f}\n"
         )
-        self.stream.flush()
 
 
 @dataclass
@@ -121,7 +136,8 @@ def _fly(
     latencies_out: list[float] | None = None,
 ) -> RunResult:
     """The one assembly of a flight, for both backends: vehicle -> model, controller config,
-    log, progress, Ctrl-C; the backend contributes its link and flight object. ``on_open``
+    log, progress, Ctrl-C / SIGTERM / SIGHUP; the backend contributes its link and flight
+    object. ``on_open``
     runs once our side of the link is open (the demo starts the bridge there: the autopilot
     speaks first on UDP)."""
     from hmmpc_offboard.model import NominalModel
@@ -145,15 +161,18 @@ def _fly(
         prepared = prepare_mavsdk(parts)
     else:
         prepared = _prepare_pymavlink(parts)
-    previous = signal.getsignal(signal.SIGINT)
     # Python only lets the main thread install signal handlers (a flight run from a worker
     # thread, e.g. a test or a GUI, keeps the caller's Ctrl-C behaviour).
     in_main = threading.current_thread() is threading.main_thread()
+    previous = {sig: signal.getsignal(sig) for sig in INTERRUPT_SIGNALS} if in_main else {}
     try:
         if on_open is not None:
             on_open()
         if in_main:
-            signal.signal(signal.SIGINT, _sigint_handler(prepared.flight, stream))
+            # Before asyncio.run (MAVSDK): it keeps a SIGINT handler that is not Python's.
+            handler = _signal_handler(prepared.flight, stream)
+            for sig in INTERRUPT_SIGNALS:
+                signal.signal(sig, handler)
         if not opts.quiet:
             stream.write(
                 f"hmmpc fly{prepared.banner}: {cfg.controller} -> {prepared.target} "
@@ -161,8 +180,8 @@ def _fly(
             )
         return prepared.run()
     finally:
-        if in_main:
-            signal.signal(signal.SIGINT, previous)
+        for sig, prev in previous.items():
+            signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
         prepared.close()
         if latencies_out is not None:
             latencies_out.extend(prepared.flight.latencies_s)
@@ -197,18 +216,35 @@ def _prepare_pymavlink(parts: FlightParts) -> PreparedFlight:
     return PreparedFlight(runner, str(parts.spec), runner.run, link.close)
 
 
-def _sigint_handler(flight: FlightSupervisor, stream: TextIO) -> Callable[[int, Any], None]:
-    """SIGINT -> ``flight.interrupt()`` (first: land, second: hold and exit), said on ``stream``."""
+def _signal_name(sig: int) -> str:
+    """What a user calls the signal: Ctrl-C for SIGINT, else its name."""
+    if sig == signal.SIGINT:
+        return "Ctrl-C"
+    try:
+        return signal.Signals(sig).name
+    except ValueError:
+        return f"signal {sig}"
 
-    def on_sigint(_sig: int, _frame: Any) -> None:
-        flight.interrupt()
-        stream.write(
-            "\n  Ctrl-C: landing (again: hold and exit)\n"
+
+def _signal_handler(flight: FlightSupervisor, stream: TextIO) -> Callable[[int, Any], None]:
+    """SIGINT, SIGTERM, SIGHUP -> ``flight.interrupt(name)`` (first: land, second: hold and
+    exit), said on ``stream`` (a stream gone with the terminal is not an error)."""
+
+    def on_signal(sig: int, _frame: Any) -> None:
+        name = _signal_name(sig)
+        flight.interrupt(name)
+        text = (
+            f"\n  {name}: landing (again: hold and exit)\n"
             if flight.interrupts == 1
-            else "\n  Ctrl-C: hold and exit\n"
+            else f"\n  {name}: hold and exit\n"
         )
+        try:
+            stream.write(text)
+            stream.flush()
+        except (OSError, ValueError):
+            pass
 
-    return on_sigint
+    return on_signal
 
 
 def summary_lines(res: RunResult) -> list[str]:

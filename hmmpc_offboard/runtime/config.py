@@ -26,6 +26,7 @@ __all__ = [
     "FailsafeConfig",
     "Geofence",
     "LimitsConfig",
+    "LinkConfig",
     "RunnerConfig",
     "load_runner_config",
 ]
@@ -99,6 +100,38 @@ class FailsafeConfig:
     # (`runtime.response.RotationWatch`).
     unresponsive_rate_rad_s: float = param(1.5, lo=0.2, hi=30.0, unit="rad/s")
     unresponsive_s: float = param(1.0, lo=0.2, hi=10.0, unit="s")
+    # The flight log failed mid-flight (a full disk, EIO, its folder gone): logging stops
+    # either way; "continue" flies on, "land" lands as a first Ctrl-C does (confirmed).
+    log_error: str = param("continue", choices=("continue", "land"))
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """What the link must carry before arming, and keep carrying in flight (``[runner.link]``).
+
+    Before arming the runner measures the link for ``probe_s`` (autopilot seconds): the
+    round trip (TIMESYNC), the loss (MAVLink sequence numbers), the achieved telemetry
+    rates and bytes/s. A link that cannot carry the streams (a 57600-baud radio under the
+    100 Hz defaults) is refused, or with ``on_poor_link = "degrade"`` flown at the fastest
+    lower-rate attitude-output plan that fits (`mavlink.linkhealth.degraded_plan`); "warn"
+    only says so. The measured round trip is added to the angle loop's design delay
+    (``delay_into_design``): a slow link gets a loop designed for it. In flight a round trip
+    or a loss beyond the failsafe limits is a failsafe.
+    """
+
+    probe_s: float = param(2.0, lo=0.0, hi=60.0, unit="s", doc="0: no measurement")
+    on_poor_link: str = param("refuse", choices=("refuse", "degrade", "warn"))
+    max_rtt_s: float = param(0.25, lo=0.005, hi=5.0, unit="s", doc="round trip p90, pre-arm")
+    max_loss: float = param(0.25, lo=0.0, hi=1.0, doc="lost fraction of frames, pre-arm")
+    min_rate_fraction: float = param(0.6, lo=0.0, hi=1.0, doc="achieved / requested rate")
+    delay_into_design: bool = param(True)
+    timesync_hz: float = param(2.0, lo=0.0, hi=50.0, unit="Hz", doc="in flight; 0: none")
+    warn_rtt_s: float = param(0.25, lo=0.005, hi=10.0, unit="s")
+    failsafe_rtt_s: float = param(0.8, lo=0.01, hi=30.0, unit="s")
+    failsafe_loss: float = param(0.6, lo=0.0, hi=1.0, doc="over 2 s of flight")
+    # HIGHRES_IMU feeds the hover-thrust estimator: a radio cannot spare it (0: not
+    # requested; the hover thrust then stays at the autopilot's parameter).
+    imu_rate_hz: float = param(50.0, lo=0.0, hi=500.0, unit="Hz", doc="0: off")
 
 
 # The angle loop over MAVLink sits on a real autopilot's rate loop, which answers late and
@@ -242,6 +275,7 @@ class RunnerConfig:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     geofence: Geofence = field(default_factory=Geofence)
+    link: LinkConfig = field(default_factory=LinkConfig)
 
     def validate(self) -> None:
         if self.controller == "adrc" and self.output == "rate":

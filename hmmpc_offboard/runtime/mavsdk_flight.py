@@ -49,7 +49,9 @@ Failsafes, within what MAVSDK allows:
   take-off or mission) -> our loop stops sending at once and never calls anything that
   changes the mode (Offboard.stop() would request Hold: that would fight the pilot).
   MAVSDK's own watchdog stops its 20 Hz resend once it sees the new mode in a heartbeat.
-- Ctrl-C -> land; a second Ctrl-C -> Hold requested and exit without confirmation.
+- Ctrl-C (or SIGTERM / SIGHUP) -> land; a second -> Hold requested and exit without
+  confirmation. A flight log that fails (a full disk, EIO) stops logging and the flight goes
+  on (``failsafe.log_error = "land"``: lands as a first Ctrl-C).
 
 Limits (also in README, "Flying a real PX4 or ArduPilot"): no MAVLink signing (MAVSDK has
 none); MAVSDK resends the last setpoint at 20 Hz by itself, so a stalled controller does
@@ -67,6 +69,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import sys
 import threading
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -180,7 +183,8 @@ class MavsdkFlight(FlightSupervisor):
     async def run_async(self, url: str) -> RunResult:
         self._att_event = asyncio.Event()
         self._io_lock = asyncio.Lock()
-        if self.log is not None and self.log._fh is None:
+        # Before anything is connected or armed: a log that cannot open is a ConfigError.
+        if self.log is not None and not self.log.opened:
             self.log.open()
         tasks: list[asyncio.Task[None]] = []
         try:
@@ -204,18 +208,24 @@ class MavsdkFlight(FlightSupervisor):
             guard.start()
             await self._flow(url)
         finally:
-            self._guard_done.set()
-            for t in tasks:
-                t.cancel()
-            for t in tasks:
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await t
-            if self.result is None:
-                self._finish("aborted", "the flight ended without a result")
-            for line in self.link.log_lines:
-                self._event(line)
-            await self.link.close()
-            self._close_log()
+            # Every exit (a result, an exception, a cancelled loop) ends in the log's
+            # metadata with events and a result, even if closing the link fails.
+            try:
+                self._guard_done.set()
+                for t in tasks:
+                    t.cancel()
+                for t in tasks:
+                    with contextlib.suppress(asyncio.CancelledError, Exception):
+                        await t
+                if self.result is None:
+                    exc = sys.exc_info()[1]
+                    why = f" ({type(exc).__name__}: {exc})" if exc is not None else ""
+                    self._finish("aborted", f"the flight ended without a result{why}")
+                for line in self.link.log_lines:
+                    self._event(line)
+                await self.link.close()
+            finally:
+                self._close_log()
         assert self.result is not None
         return self.result
 
@@ -225,7 +235,10 @@ class MavsdkFlight(FlightSupervisor):
             if not await self._setup(url):
                 return
         except _Interrupted:
-            self._finish("interrupted", f"Ctrl-C during {self.phase.name.lower()}: nothing flown")
+            self._finish(
+                "interrupted",
+                f"{self.interrupt_cause} during {self.phase.name.lower()}: nothing flown",
+            )
             return
         self._ready_seen = True
         self._apply(self.seq.connected(PROFILE, self._observe()))
@@ -389,6 +402,7 @@ class MavsdkFlight(FlightSupervisor):
         return self.tel.landed_state
 
     def _finish_reason(self, reason: str) -> str:
+        reason = super()._finish_reason(reason)  # an interrupt's real cause (SIGTERM, ...)
         if self._guard_fired is not None and self._guard_result is not None:
             return f"{reason}; {self._guard_result}"
         return reason
@@ -624,12 +638,18 @@ class MavsdkFlight(FlightSupervisor):
         return ("; autopilot said: " + " | ".join(texts)) if texts else ""
 
     def _finish(
-        self, outcome: str, reason: str, *, safe: str | None = None, confirmed: bool = False
+        self,
+        outcome: str,
+        reason: str,
+        *,
+        safe: str | None = None,
+        confirmed: bool = False,
+        chosen_by: str = "",
     ) -> None:
         if self.result is not None:
             return
         self.streaming = False
-        super()._finish(outcome, reason, safe=safe, confirmed=confirmed)
+        super()._finish(outcome, reason, safe=safe, confirmed=confirmed, chosen_by=chosen_by)
         if self._att_event is not None:
             self._att_event.set()  # let the control loop see the end
 

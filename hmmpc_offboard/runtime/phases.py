@@ -23,6 +23,7 @@ class Phase(IntEnum):
     LINK_LOST = 9
     DONE = 10
     DISARM = 11  # an abort on the ground after an arm command: disarm, confirmed
+    REBOOTED = 12  # the autopilot's clock went back: wait for it to say what it is now
 
 
 FLYING = (Phase.TAKEOFF, Phase.MISSION)

@@ -59,12 +59,21 @@ from hmmpc_offboard.mavlink.decode import (
 )
 from hmmpc_offboard.mavlink.encode import AttitudeTarget, climb_rate_thrust, encode_setpoint
 from hmmpc_offboard.mavlink.link import ClientLink, PendingCommand
+from hmmpc_offboard.mavlink.linkhealth import (
+    LinkBudget,
+    LinkThresholds,
+    StreamPlan,
+    capacity_from_baud,
+    degraded_plan,
+    link_verdict,
+)
 from hmmpc_offboard.mavlink.profiles import (
     GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST,
     MASK_RATES_THRUST,
     AutopilotProfile,
     make_profile,
 )
+from hmmpc_offboard.mavlink.sources import ClockWatch
 from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import RunnerConfig
@@ -90,6 +99,14 @@ __all__ = ["LOG_COLUMNS", "Phase", "RunResult", "Runner"]
 MSG_ATTITUDE_QUATERNION, MSG_LOCAL_POSITION_NED, MSG_HIGHRES_IMU = 31, 32, 105
 MSG_EXTENDED_SYS_STATE, MSG_SYS_STATUS = 245, 1
 MSG_HIL_STATE_QUATERNION, MSG_HOME_POSITION = 115, 242
+# Setpoint ticks that may pass unsent while we stream (telemetry arrives but its time does
+# not advance on the grid): then the stream has stopped without a reason, which the
+# autopilot reads as our loss. Capped in seconds for slow tick rates.
+STALL_TICKS, STALL_MAX_S = 25, 0.5
+# A failsafe text from the autopilot this recent (watchdog s) names who chose a mode.
+FAILSAFE_TEXT_MEMORY_S = 10.0
+# Foreign setpoints this recent (wall s x time scale) count as a second controller now.
+FOREIGN_CONTROL_RECENT_S = 2.0
 
 
 def _command_view(p: PendingCommand | None) -> CommandView | None:
@@ -138,6 +155,16 @@ class Runner(FlightSupervisor):
         self._statustext_mark = 0
         self._said: dict[str, float] = {}  # autopilot text -> wall time last logged
         self._last_target: AttitudeTarget | None = None
+        self.clock_watch = ClockWatch(time_scale=self.clock.time_scale)
+        self._failsafe_text_at = -math.inf  # watchdog time of its last failsafe text
+        self._target_given = link._want_target is not None
+        self._next_timesync = -math.inf
+        self._link_ready = False
+        self._probe_end: float | None = None
+        self._degraded = False
+        self._link_warned = ""
+        self._imu_hz = self.cfg.link.imu_rate_hz
+        self.link_report: dict[str, Any] = {}
 
     # -- public ---------------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -218,16 +245,7 @@ class Runner(FlightSupervisor):
                     "ArduCopter climb-rate thrust mode (GUID_OPTIONS bit 3 clear): "
                     f"v_up {self._speed_up_m_s} m/s, v_down {self._speed_dn_m_s} m/s"
                 )
-        for msg_id, hz in (
-            (MSG_ATTITUDE_QUATERNION, self.cfg.rate_hz),
-            (MSG_LOCAL_POSITION_NED, self.cfg.position_rate_hz),
-            (MSG_HIGHRES_IMU, 50.0),
-            (MSG_EXTENDED_SYS_STATE, 5.0),
-            (MSG_SYS_STATUS, 2.0),
-        ):
-            p = link.command(511, float(msg_id), 1e6 / hz, timeout_s=1.5)
-            if not p.accepted:
-                self._event(f"SET_MESSAGE_INTERVAL {msg_id} at {hz:g} Hz: {p.describe()}")
+        self._request_streams()
         if self.cfg.ground_truth:
             # At the tick rate: each tick's state then has a truth sample of the same time.
             hz = self.cfg.rate_hz
@@ -238,6 +256,216 @@ class Runner(FlightSupervisor):
             )
             link.command(512, float(MSG_HOME_POSITION), timeout_s=0.5)  # origin of the frame
         self._apply(self.seq.connected(self.profile, self._observe()))
+
+    def _request_streams(self) -> None:
+        for msg_id, hz in (
+            (MSG_ATTITUDE_QUATERNION, self.cfg.rate_hz),
+            (MSG_LOCAL_POSITION_NED, self.cfg.position_rate_hz),
+            (MSG_HIGHRES_IMU, self._imu_hz),
+            (MSG_EXTENDED_SYS_STATE, 5.0),
+            (MSG_SYS_STATUS, 2.0),
+        ):
+            interval = 1e6 / hz if hz > 0 else -1.0
+            p = self.link.command(511, float(msg_id), interval, timeout_s=1.5)
+            if not p.accepted:
+                self._event(f"SET_MESSAGE_INTERVAL {msg_id} at {hz:g} Hz: {p.describe()}")
+
+    def _stream_plan(self) -> StreamPlan:
+        c = self.cfg
+        return StreamPlan(c.rate_hz, c.position_rate_hz, imu_rate_hz=self._imu_hz, output=c.output)
+
+    def _measure_link(self) -> tuple[Any, str]:
+        """The verdict on what the link carried over the last probe window, and one line."""
+        link, scale = self.link, self.clock.time_scale
+        now_s = link.wall() * scale
+        plan = self._stream_plan()
+        requested = {
+            "ATTITUDE_QUATERNION": plan.rate_hz,
+            "LOCAL_POSITION_NED": plan.position_rate_hz,
+        }
+        if plan.imu_rate_hz > 0:
+            requested["HIGHRES_IMU"] = plan.imu_rate_hz
+        # The streams were asked for before the probe: its window is theirs.
+        fr = link.meter.rate_fractions(requested, now_s)
+        loss = link.meter.loss_fraction(now_s=now_s)
+        ts = link.timesync
+        rtt = ts.rtt_p90_s if ts.samples else None
+        down = link.meter.bytes_per_s(None, now_s)
+        spec = getattr(link.transport, "spec", None)
+        fits = None
+        if spec is not None and spec.kind == "serial":
+            fits = LinkBudget.for_plan(plan, capacity_from_baud(spec.baud)).fits
+        lc = self.cfg.link
+        th = LinkThresholds(lc.max_rtt_s, lc.max_loss, lc.min_rate_fraction, require_rtt=False)
+        can_degrade = plan.output != "attitude" or plan.rate_hz > 25.0
+        verdict = link_verdict(
+            th, rtt_s=rtt, loss_fraction=loss, rate_fractions=fr, budget_fits=fits,
+            can_degrade=can_degrade,
+        )  # fmt: skip
+        rates = ", ".join(f"{k} {v * requested[k]:.0f}/{requested[k]:g} Hz" for k, v in fr.items())
+        rtt_txt = (
+            f"round trip median {1e3 * ts.rtt_median_s:.0f} ms, p90 {1e3 * ts.rtt_p90_s:.0f} ms"
+            if ts.samples
+            else "no TIMESYNC reply (round trip unknown)"
+        )
+        summary = f"{rtt_txt}; loss {100 * loss:.1f} %; {rates}; {down / 1e3:.1f} kB/s down"
+        self.link_report = {
+            "rtt_median_s": ts.rtt_median_s if ts.samples else None,
+            "rtt_p90_s": rtt,
+            "loss": loss,
+            "rate_fractions": fr,
+            "downlink_bytes_s": down,
+            "verdict": verdict.outcome,
+            "reason": verdict.reason,
+        }
+        return verdict, summary
+
+    def _probe_step(self, now: float) -> None:
+        """Know the link before arming (`LinkConfig`), without blocking: once the estimate
+        is healthy (every stream flows then: ArduCopter sends no position before its EKF
+        origin) listen ``probe_s`` with TIMESYNC at 10 Hz, then judge. The sequence waits
+        on the ground (`Observation.link_ready`) until it is judged."""
+        lc = self.cfg.link
+        if self._link_ready or self.result is not None or self.phase != Phase.WAIT_ESTIMATE:
+            return
+        if lc.probe_s <= 0:
+            self._link_ready = True
+            return
+        if self._probe_end is None:
+            if self.est.state() is None:
+                return
+            self._probe_end = now + lc.probe_s
+        if now >= self._next_timesync:
+            self._next_timesync = now + 0.1
+            self.link.send_timesync()
+        if now < self._probe_end:
+            return
+        verdict, summary = self._measure_link()
+        self._event(f"link: {summary}: {verdict.outcome}")
+        if self.progress is not None and verdict.outcome != "ok":
+            self.progress({"note": f"link: {summary}: {verdict.outcome}"})
+        if verdict.outcome == "degrade" and lc.on_poor_link == "degrade" and not self._degraded:
+            self._degraded = True
+            if self._degrade():
+                self._probe_end = now + lc.probe_s  # measure the degraded streams again
+                return
+        self._judge_link(verdict, summary)
+
+    def _judge_link(self, verdict: Any, summary: str) -> None:
+        lc = self.cfg.link
+        if verdict.outcome != "ok" and lc.on_poor_link != "warn":
+            why = (
+                f"link cannot carry the stream: {verdict.reason} ({summary}). For a radio or "
+                "a slow link: --controller configs/controllers/hmmpc_radio.toml (attitude "
+                "output at a lower rate, [runner.link] on_poor_link = 'degrade')"
+            )
+            self._apply(self.seq.finish("refused", why))
+            return
+        if verdict.outcome != "ok":
+            self._event(f"link: {verdict.reason}: flying anyway (on_poor_link = 'warn')")
+        self._design_for_link()
+        self._link_ready = True
+
+    def _degrade(self) -> bool:
+        """Fly the fastest attitude-output plan the measured link carries."""
+        link, scale = self.link, self.clock.time_scale
+        cap = link.meter.bytes_per_s(None, link.wall() * scale)
+        spec = getattr(link.transport, "spec", None)
+        if spec is not None and spec.kind == "serial":
+            cap = capacity_from_baud(spec.baud)
+        dp = degraded_plan(self._stream_plan(), max(cap, 1.0), headroom=0.6)
+        if dp is None:
+            return False
+        p = dp.plan
+        self._event(f"link: degraded to {p.describe()} ({dp.reason})")
+        fs = self.cfg.failsafe
+        period = 1.0 / p.rate_hz
+        self.cfg = replace(
+            self.cfg,
+            rate_hz=p.rate_hz,
+            position_rate_hz=p.position_rate_hz,
+            output="attitude",
+            failsafe=replace(
+                fs,
+                attitude_max_age_s=max(fs.attitude_max_age_s, 3.0 * period),
+                position_max_age_s=max(fs.position_max_age_s, 3.0 / p.position_rate_hz),
+            ),
+        )
+        self._imu_hz = p.imu_rate_hz
+        self._rebuild_for_config()
+        self._request_streams()
+        # The round trips so far were measured through the queue the old streams filled.
+        link.timesync.reset()
+        link.rtt_recent.clear()
+        return True
+
+    def _rebuild_for_config(self) -> None:
+        """After the configuration changed before the stream: everything built from it
+        (the estimator keeps its samples, with the new staleness limits)."""
+        from hmmpc_offboard.runtime.clock import TickGrid
+
+        fs = self.cfg.failsafe
+        self.est.config = replace(
+            self.est.config,
+            attitude_max_age_s=fs.attitude_max_age_s,
+            position_max_age_s=fs.position_max_age_s,
+        )
+        self.grid = TickGrid(self.cfg.rate_hz)
+        self.seq.cfg = self.cfg
+        self.ctrl = self._factory(self.cfg.controller)
+        if self.cfg.fallback != "none" and self.cfg.fallback != self.cfg.controller:
+            self.fallback = self._factory(self.cfg.fallback)
+
+    def _design_for_link(self) -> None:
+        """A slow link gets an angle loop designed for it: the measured round trip is part
+        of the delay its design models; the hover-thrust estimator pairs each IMU sample
+        with the command that was then in effect."""
+        ts = self.link.timesync
+        if not (self.cfg.link.delay_into_design and ts.samples):
+            return
+        rtt = ts.rtt_median_s
+        if self.hte is not None and rtt > 0.005:
+            self.hte.set_command_delay(rtt)
+        if rtt < 0.01:
+            return  # loopback / wired: the design's own delay already covers it
+        a = self.cfg.angle
+        hi = 0.25
+        delay = min(a.rate_delay_s + rtt, hi)
+        self._event(
+            f"angle loop designed for the link: rate_delay_s {a.rate_delay_s:g} + round trip "
+            f"{rtt:.3f} = {delay:.3f} s" + (" (capped)" if delay >= hi else "")
+        )
+        self.cfg = replace(self.cfg, angle=replace(a, rate_delay_s=delay))
+        self.seq.cfg = self.cfg
+        self.ctrl = self._factory(self.cfg.controller)
+        if self.cfg.fallback != "none" and self.cfg.fallback != self.cfg.controller:
+            self.fallback = self._factory(self.cfg.fallback)
+
+    def _link_watch(self, now: float) -> None:
+        """In flight: TIMESYNC at ``timesync_hz``; warn, then fail safe, as the round trip
+        (median of the last replies) or the loss (sequence numbers, 2 s) grows."""
+        lc, link = self.cfg.link, self.link
+        if lc.timesync_hz <= 0 or self.result is not None:
+            return
+        if now >= self._next_timesync:
+            self._next_timesync = now + 1.0 / lc.timesync_hz
+            link.send_timesync()
+        if self.phase not in FLYING or not self.streaming:
+            return
+        rtts = list(link.rtt_recent)
+        # Replies only: a lost request is loss (below), and silence is the outage rule's.
+        rtt = float(np.median(rtts)) if rtts else 0.0
+        loss = link.meter.loss_fraction(now_s=link.wall() * self.clock.time_scale)
+        if rtt > lc.failsafe_rtt_s:
+            self._failsafe(f"link round trip {rtt:.2f} s beyond {lc.failsafe_rtt_s:g} s", "level")
+        elif loss > lc.failsafe_loss:
+            self._failsafe(f"link loss {100 * loss:.0f} % beyond {100 * lc.failsafe_loss:.0f} %",
+                           "level")  # fmt: skip
+        elif rtt > lc.warn_rtt_s or loss > lc.max_loss:
+            what = f"round trip {rtt:.2f} s, loss {100 * loss:.0f} %"
+            if not self._link_warned:
+                self._event(f"link degrading in flight: {what}")
+            self._link_warned = what
 
     # -- loop -----------------------------------------------------------------------------------
     def step(self, timeout_s: float = 0.0) -> bool:
@@ -252,7 +480,10 @@ class Runner(FlightSupervisor):
             if self.grid.due(t):
                 self._tick(t)
         now = self.clock.watchdog_s()
+        self._probe_step(now)
         self._manage(now)
+        self._stall_watch(now)
+        self._link_watch(now)
         self._untimed_stream(now)
         self.link.service()
         if self.log is not None:
@@ -262,6 +493,9 @@ class Runner(FlightSupervisor):
 
     def _ingest(self, d: Any) -> None:
         if isinstance(d, TelemetrySample):
+            d = self._on_clock(d)
+            if d is None:
+                return
             if not self.est.update(d):
                 return  # implausible: its source goes stale, the stale failsafe acts
             if d.kind in ("attitude", "odometry"):
@@ -286,6 +520,8 @@ class Runner(FlightSupervisor):
             self._said[d.text] = now
             if last is None or now - last > 2.0:
                 self._event(f"autopilot: {d.text}")
+            if "failsafe" in d.text.lower():
+                self._failsafe_text_at = self.clock.watchdog_s()
         elif isinstance(d, Heartbeat):
             # The pilot (or a GCS, or the autopilot's failsafe) took over: the sequence
             # stops the stream before the next tick can send another setpoint.
@@ -293,6 +529,51 @@ class Runner(FlightSupervisor):
                 self._apply(self.seq.on_heartbeat(self._observe(hb=d)))
         elif isinstance(d, Ack):
             pass  # the link matches ACKs
+
+    def _on_clock(self, d: TelemetrySample) -> TelemetrySample | None:
+        """The sample on one continuous autopilot time base (`ClockWatch`), or None when it
+        is held back; a reboot or a second clock goes to the sequence."""
+        t, ev = self.clock_watch.observe(d.t_s, self.wall())
+        if ev is not None:
+            if ev.kind == "reboot":
+                self._apply(self.seq.on_reboot(self._observe(), ev.describe()))
+            elif ev.kind == "forward_jump":
+                self._event(ev.describe())
+            # two_clocks: `vehicle_problem` carries it to the sequence
+        if t is None:
+            return None
+        return d if t == d.t_s else replace(d, t_s=t)
+
+    def _vehicle_problem(self) -> str | None:
+        """Why the link does not carry exactly one autopilot flown by us alone."""
+        link = self.link
+        if link.duplicate_source:
+            return link.duplicate_source
+        if self.clock_watch.two_clocks:
+            ev = next(e for e in self.clock_watch.events if e.kind == "two_clocks")
+            return ev.describe()
+        now = link.wall()
+        recent = FOREIGN_CONTROL_RECENT_S / self.clock.time_scale
+        for fc in link.foreign_control.values():
+            if now - fc.last_wall <= recent and fc.count >= 3:
+                return f"another controller: {fc.describe()}"
+        if not self._target_given and self.phase in (
+            Phase.WAIT_ESTIMATE,
+            Phase.PRESTREAM,
+            Phase.SET_MODE,
+            Phase.ARM,
+        ):
+            others = link.other_autopilots(within_s=5.0 / self.clock.time_scale)
+            if others:
+                mine = link.sources.get((link.target_system or 0, link.target_component))
+                names = ", ".join(
+                    x.describe() for x in ([mine] if mine is not None else []) + others
+                )
+                return (
+                    f"more than one autopilot on this link ({names}): choose one with "
+                    f"--target-system {link.target_system}"
+                )
+        return None
 
     def _on_truth(self, g: GroundTruth) -> None:
         """Keep the newest truth sample and score it: it goes nowhere near the estimator."""
@@ -397,6 +678,15 @@ class Runner(FlightSupervisor):
                 link.heartbeat_wall if link.heartbeat_wall is not None else -math.inf,
             ),
             heartbeat_age_s=link.heartbeat_age_s() * self.clock.time_scale,
+            link_age_s=link.valid_rx_age_s() * self.clock.time_scale,
+            last_rx_wall_s=(
+                link.last_valid_rx_wall if link.last_valid_rx_wall is not None else -math.inf
+            ),
+            vehicle_problem=self._vehicle_problem(),
+            link_ready=self._link_ready,
+            autopilot_failsafe_text=(
+                self.clock.watchdog_s() - self._failsafe_text_at < FAILSAFE_TEXT_MEMORY_S
+            ),
             prearm_ok=None if self.health is None else self.health.prearm_ok,
             estimate_ok=healthy,
             stale=self._stale_text() if self.streaming and self._telemetry_stale() else None,
@@ -426,6 +716,32 @@ class Runner(FlightSupervisor):
 
     def _mark_texts(self) -> None:
         self._statustext_mark = len(self.events)
+
+    def _cancel_commands(self) -> None:
+        n = self.link.cancel_pending()
+        if n:
+            self._event(f"{n} pending command(s) cancelled: no retry leaves after the outage")
+        self._mode_cmd = self._arm_cmd = None
+
+    def _stall_watch(self, now: float) -> None:
+        """Streaming control but no setpoint for STALL_TICKS ticks while telemetry arrives:
+        the tick grid has stopped (an autopilot clock we cannot follow). Never a silent stop:
+        a failsafe, and the level stream (untimed) takes over."""
+        if not (self.streaming and self._stream_kind == "control" and self.result is None):
+            return
+        if self.phase not in FLYING or not math.isfinite(self._last_tick_wall):
+            return
+        limit = min(STALL_TICKS / self.cfg.rate_hz, STALL_MAX_S)
+        stalled = now - self._last_tick_wall
+        # Telemetry still arriving (well inside the limit): not an outage, which the
+        # outage and stale rules handle.
+        rx_fresh = self.link.valid_rx_age_s() * self.clock.time_scale < 0.4 * limit
+        if stalled > limit and rx_fresh:
+            self._failsafe(
+                f"no setpoint sent for {stalled:.2f} s while telemetry arrives (autopilot time "
+                f"{self.est.t_newest_s:.2f} s no longer advances the tick grid)",
+                "level",
+            )
 
     def _landed_state(self) -> int:
         return self.landed_state
@@ -469,7 +785,18 @@ class Runner(FlightSupervisor):
             "armed": hb.armed if hb else None,
             "landed_state": self.landed_state,
             "rx_bytes": self.link.stats.rx_bytes,
+            "rtt_s": self.link.rtt_recent[-1] if self.link.rtt_recent else None,
+            "telemetry_age_s": self._telemetry_age_s(),
         }
+
+    def _telemetry_age_s(self) -> float | None:
+        """How old the newest attitude is, in autopilot time, through the TIMESYNC offset
+        (None before an offset): what the link's delay does to the state we fly on."""
+        ap_now = self.link.timesync.autopilot_now_ns(self.link._now_ns())
+        t = self.est.t_newest_s
+        if ap_now is None or not math.isfinite(t):
+            return None
+        return ap_now * 1e-9 - (t + self.clock_watch.shift_s)
 
     def _setpoints_total(self) -> int:
         return self.setpoints_sent
@@ -477,6 +804,14 @@ class Runner(FlightSupervisor):
     def _link_stats(self) -> dict[str, Any]:
         return {
             "duplicate_acks": self.link.stats.duplicate_acks,
+            "duplicate_frames": self.link.stats.duplicate_frames,
+            "cancelled_commands": self.link.stats.cancelled_commands,
+            "clock_events": [e.describe() for e in self.clock_watch.events],
+            "clock_held_back": self.clock_watch.held_back,
+            "autopilots_seen": [s.describe() for s in self.link.autopilots_seen()],
+            "link_probe": self.link_report,
+            "rtt_median_s": self.link.timesync.rtt_median_s if self.link.timesync.samples else None,
+            "foreign_control": [f.describe() for f in self.link.foreign_control.values()],
             "undecodable": dict(self.link.stats.undecodable),
         }
 

@@ -22,8 +22,22 @@ What it decides, and why (the facts are in ``docs/protocol.md``):
   the flight at once: the stream stops and the sequence never fights it;
 - an abort on the ground after an arm command disarms and confirms it by a heartbeat that
   left after the first DISARM (an older "disarmed" may predate a late ARM);
-- a lost link stops the stream (the autopilot's own offboard-loss failsafe acts) and, if the
-  link returns still in offboard, requests the safe mode.
+- the link is alive while any frame of the autopilot decodes (heartbeats alone miss two in
+  a row every ~25 s at 20 % loss); an **outage** (nothing heard for
+  ``telemetry_timeout_s``) cancels every pending request and its link-layer retries, and
+  after it nothing is requested until a heartbeat from after the outage shows the mode: a
+  retry landing late would fight the mode the autopilot's own failsafe chose meanwhile;
+- a lost link (nothing heard for ``link_timeout_s``) stops the stream (the autopilot's own
+  offboard-loss failsafe acts) and, if the link returns still in offboard, requests the
+  safe mode;
+- every end names who chose the final mode (``Finish.chosen_by``): hmmpc (a request of
+  ours, confirmed), the autopilot's failsafe (a CRITICAL / EMERGENCY heartbeat or a failsafe
+  text on the wire), the pilot or a GCS (a mode change on a healthy link without either),
+  or "unknown" when it changed while the link was down and the wire said nothing more;
+- a reboot of the autopilot (its clock went back) ends the flight under that name, once a
+  heartbeat from after it shows what the autopilot is now; a second vehicle with our
+  autopilot's ids, or another controller commanding it, refuses the arm and is a failsafe
+  in flight (``Observation.vehicle_problem``).
 
 Units SI; ``*_s`` durations in the time base named in the field's doc.
 """
@@ -43,6 +57,7 @@ __all__ = [
     "Action",
     "Arm",
     "BeginTakeoff",
+    "CancelCommands",
     "CommandView",
     "DisarmIfGrounded",
     "Enter",
@@ -62,6 +77,18 @@ __all__ = [
 PROBE_ARM_S = 5.0
 BOOT_WAIT_S = 30.0
 RETRY_INTERVAL_S = 1.0
+# Heartbeats silent this many link timeouts while other frames flow: the mode is unknown.
+HEARTBEAT_SILENT_LINK_TIMEOUTS = 4.0
+# A mode change this soon (watchdog s) after an outage ended is blamed on nobody in
+# particular unless the wire says who (the link was down when it happened).
+OUTAGE_MEMORY_S = 10.0
+MAV_STATE_CRITICAL = 5  # and EMERGENCY 6: the autopilot's failsafe is acting
+
+CHOSEN_BY_US = "hmmpc"
+CHOSEN_BY_FAILSAFE = "autopilot failsafe"
+CHOSEN_BY_PILOT = "pilot or GCS"
+CHOSEN_BY_UNKNOWN = "unknown (changed while the link was down)"
+CHOSEN_BY_REBOOT = "autopilot reboot"
 
 
 # -- observations ----------------------------------------------------------------------------
@@ -98,6 +125,14 @@ class Observation:
     phase_age_t_s: float = 0.0
     heartbeat: HeartbeatView | None = None
     heartbeat_age_s: float = 0.0
+    # Any decoded frame of the autopilot: how long ago (watchdog s) and when (wall s).
+    link_age_s: float = 0.0
+    last_rx_wall_s: float = -math.inf
+    # A second vehicle with our autopilot's ids, two clocks, another controller commanding
+    # it: why one autopilot is not what we are talking to (None: nothing seen).
+    vehicle_problem: str | None = None
+    autopilot_failsafe_text: bool = False  # a failsafe text from it in the last seconds
+    link_ready: bool = True  # the backend measured the link and it may carry the flight
     prearm_ok: bool | None = None
     estimate_ok: bool = False
     stale: str | None = None  # why telemetry is stale (None: fresh)
@@ -145,6 +180,11 @@ class Stream:
 
 
 @dataclass(frozen=True)
+class CancelCommands:
+    """Forget every command still waiting for an ACK (the link layer's retries too)."""
+
+
+@dataclass(frozen=True)
 class MarkTexts:
     """From here on, `Observation.texts` collects the autopilot's texts."""
 
@@ -177,6 +217,7 @@ class Finish:
     reason: str
     safe: str | None = None
     confirmed: bool = False
+    chosen_by: str = ""  # who chose the final mode (CHOSEN_BY_*); "" where none was
 
 
 Action = (
@@ -185,6 +226,7 @@ Action = (
     | SetMode
     | Arm
     | Stream
+    | CancelCommands
     | MarkTexts
     | Hold
     | BeginTakeoff
@@ -246,7 +288,14 @@ class FlightSequence:
         self.outcome_pending = ""
         self.reason = ""
         self._link_lost_at = 0.0
+        self._lost_rx_wall = -math.inf  # the last frame before the link was lost
         self._interrupt_handled = False
+        self._outage = False
+        self._outage_rx_wall = -math.inf  # the last frame before the current outage
+        self._outage_ended_s = -math.inf
+        self._fresh_after_wall: float | None = None  # decisions wait for a newer heartbeat
+        self._problem_handled = False
+        self._reboot_wall = -math.inf
         self._out: list[Action] = []
 
     # -- entry points ----------------------------------------------------------------------------
@@ -326,13 +375,22 @@ class FlightSequence:
                 return
         # Once the autopilot flies the landing itself, a lost link changes nothing we do.
         landing_itself = ph == Phase.LAND and self.mode_req is None
+        timeout = self.cfg.failsafe.link_timeout_s
         if (
-            ph not in (Phase.SETUP, Phase.LINK_LOST)
+            ph not in (Phase.SETUP, Phase.LINK_LOST, Phase.REBOOTED)
             and not landing_itself
-            and obs.heartbeat_age_s > self.cfg.failsafe.link_timeout_s
+            and (
+                obs.link_age_s > timeout
+                or obs.heartbeat_age_s > HEARTBEAT_SILENT_LINK_TIMEOUTS * timeout
+            )
         ):
             self._on_link_lost(obs)
             return
+        self._watch_outage(obs)
+        if obs.vehicle_problem is not None and not self._problem_handled:
+            self._on_vehicle_problem(obs, obs.vehicle_problem)
+            if self.done:
+                return
         if ph in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM, *FLYING, Phase.LAND):
             if self.streaming and obs.stale is not None:
                 if ph in FLYING or ph == Phase.LAND:
@@ -342,9 +400,129 @@ class FlightSequence:
                         "aborted", f"telemetry stale before take-off: {obs.stale}", obs
                     )
                 return
-        handler = self._HANDLERS.get(ph)
-        if handler is not None and (obs.heartbeat is not None or ph in _NO_HEARTBEAT_NEEDED):
+        handler = self._HANDLERS.get(self.phase)
+        if handler is None:
+            return
+        if self.phase in _NO_HEARTBEAT_NEEDED:
             handler(self, obs)
+        elif obs.heartbeat is not None and not self._awaiting_fresh_heartbeat(obs):
+            handler(self, obs)
+
+    # -- the link's health: outages, who is on the other end ----------------------------------
+    def _watch_outage(self, obs: Observation) -> None:
+        """Nothing heard for ``telemetry_timeout_s``: whatever we asked for may arrive late,
+        after the autopilot decided for itself. Cancel it; decide again on a heartbeat that
+        left after the outage."""
+        limit = self.cfg.failsafe.telemetry_timeout_s
+        if not self._outage and obs.link_age_s > limit:
+            if self.phase in (Phase.SETUP, Phase.WAIT_ESTIMATE, Phase.DONE):
+                return
+            self._outage = True
+            self._outage_rx_wall = obs.last_rx_wall_s
+            self._out.append(CancelCommands())
+            r = self.mode_req
+            if r is not None and r.attempts > 0:
+                # The cancelled attempt does not count: it may never have arrived.
+                r.attempts -= 1
+                r.sent_at = -math.inf
+            self._say(
+                f"link outage: nothing heard for {obs.link_age_s:.2f} s; pending requests "
+                "cancelled, none until a heartbeat from after the outage"
+            )
+        elif self._outage and obs.link_age_s <= limit:
+            self._outage = False
+            self._outage_ended_s = obs.now_s
+            self._fresh_after_wall = self._outage_rx_wall
+            self._say("link back after an outage: waiting for a heartbeat from after it")
+
+    def _awaiting_fresh_heartbeat(self, obs: Observation) -> bool:
+        if self._outage:
+            return True
+        if self._fresh_after_wall is None:
+            return False
+        hb = obs.heartbeat
+        if hb is not None and hb.wall_s > self._fresh_after_wall:
+            self._fresh_after_wall = None
+            return False
+        return True
+
+    def _may_send_requests(self) -> bool:
+        return not self._outage and self._fresh_after_wall is None
+
+    def _chooser(self, obs: Observation) -> str:
+        """Who chose the mode the heartbeat now shows, from what the wire showed."""
+        hb = obs.heartbeat
+        if (hb is not None and hb.system_status >= MAV_STATE_CRITICAL) or (
+            obs.autopilot_failsafe_text
+        ):
+            return CHOSEN_BY_FAILSAFE
+        recent_outage = obs.now_s - self._outage_ended_s < OUTAGE_MEMORY_S
+        if self._outage or recent_outage or self.phase == Phase.LINK_LOST:
+            return CHOSEN_BY_UNKNOWN
+        return CHOSEN_BY_PILOT
+
+    def _on_vehicle_problem(self, obs: Observation, problem: str) -> None:
+        self._problem_handled = True
+        ph = self.phase
+        if ph in (Phase.WAIT_ESTIMATE, Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM):
+            self._ground_abort("refused", f"not one vehicle: {problem}", obs)
+        elif ph in FLYING:
+            self._failsafe(obs, f"not one vehicle: {problem}", "level")
+        else:
+            self._say(f"not one vehicle: {problem}")
+
+    def on_reboot(self, obs: Observation, why: str) -> list[Action]:
+        """The autopilot's clock went back: it rebooted. Whatever it was doing, it forgot:
+        stop streaming, cancel every request, and end once a heartbeat from after the reboot
+        shows what it is now."""
+        if self.done:
+            return self._flush()
+        self._say(f"AUTOPILOT REBOOT: {why}")
+        self._out.append(CancelCommands())
+        self.mode_req = None
+        self._stream(None)
+        arm_sent = self.arm_attempts > 0 or self._arm_probed
+        if self.phase in (Phase.WAIT_ESTIMATE, Phase.PRESTREAM, Phase.SET_MODE) and not arm_sent:
+            self._finish("rebooted", f"{why}, before take-off: nothing flown")
+            return self._flush()
+        self.outcome_pending = "rebooted"
+        self.reason = why
+        self._reboot_wall = obs.wall_s
+        self._enter(Phase.REBOOTED, obs)
+        return self._flush()
+
+    def _on_rebooted(self, obs: Observation) -> None:
+        assert self.profile is not None
+        hb = obs.heartbeat
+        if hb is not None and hb.wall_s > self._reboot_wall:
+            name = self.profile.mode_name(hb.custom_mode)
+            if not hb.armed:
+                self._finish(
+                    "rebooted",
+                    f"{self.reason}; it is back, disarmed, in {name}",
+                    safe=name,
+                    confirmed=True,
+                    chosen_by=CHOSEN_BY_REBOOT,
+                )
+            elif self._in_offboard(hb):
+                # Armed in offboard after all (a clock reset, not a reboot): fail safe.
+                self._failsafe(obs, f"{self.reason}; still armed in offboard", "level")
+            else:
+                self._finish(
+                    "rebooted",
+                    f"{self.reason}; it is back, armed, in {name}: accepted",
+                    safe=name,
+                    confirmed=True,
+                    chosen_by=self._chooser(obs),
+                )
+            return
+        if obs.now_s - self.phase_since_s > self.cfg.failsafe.link_give_up_s:
+            self._finish(
+                "rebooted",
+                f"{self.reason}; no heartbeat within {self.cfg.failsafe.link_give_up_s:g} s "
+                "after it",
+                confirmed=False,
+            )
 
     def _on_wait_estimate(self, obs: Observation) -> None:
         hb = obs.heartbeat
@@ -358,6 +536,8 @@ class FlightSequence:
                 return
             start = self.cfg.start_at_autopilot_s
             if start > 0 and not obs.t_s >= start:  # NaN (no autopilot time yet) waits too
+                return
+            if not obs.link_ready:  # still measuring it (or refused: the backend ends)
                 return
             # Tick statistics count the stream: the setup's blocking reads (params,
             # intervals) leave a backlog that is not a missed setpoint.
@@ -462,9 +642,16 @@ class FlightSequence:
             # Someone else (pilot, GCS, the autopilot's own failsafe) chose a mode: never
             # fight it. It is the safe mode now.
             name = self.profile.mode_name(hb.custom_mode)
+            who = self._chooser(obs)
             self._stream(None)
-            self._say(f"autopilot now in {name} (not requested by us): accepted")
-            self._finish(self.outcome_pending or "failsafe", self.reason, safe=name, confirmed=True)
+            self._say(f"autopilot now in {name} (not requested by us; chosen by: {who}): accepted")
+            self._finish(
+                self.outcome_pending or "failsafe",
+                f"{self.reason}; {name} chosen by the {who}",
+                safe=name,
+                confirmed=True,
+                chosen_by=who,
+            )
             return
 
         def confirmed(o: Observation) -> None:
@@ -475,6 +662,7 @@ class FlightSequence:
                 self.reason,
                 safe=self.profile.mode_name(o.heartbeat.custom_mode),
                 confirmed=True,
+                chosen_by=CHOSEN_BY_US,
             )
 
         self._manage_mode_request(obs, on_confirm=confirmed)
@@ -491,6 +679,7 @@ class FlightSequence:
                 f"{self.reason}; disarmed (confirmed by heartbeat)",
                 safe="disarm",
                 confirmed=True,
+                chosen_by=CHOSEN_BY_US,
             )
             return
         if obs.now_s - self._disarm_sent_at < RETRY_INTERVAL_S:
@@ -511,11 +700,22 @@ class FlightSequence:
     def _on_link_lost_phase(self, obs: Observation) -> None:
         assert self.profile is not None
         hb = obs.heartbeat
-        if hb is not None and obs.heartbeat_age_s < 1.5:
+        # Only a heartbeat that left after the loss says what the autopilot does now.
+        if hb is not None and hb.wall_s > self._lost_rx_wall and obs.link_age_s < 1.5:
             if not self._in_offboard(hb):
                 name = self.profile.mode_name(hb.custom_mode)
-                self._say(f"link back: autopilot in {name} (its own failsafe): accepted")
-                self._finish("link_lost", self.reason, safe=name, confirmed=True)
+                who = self._chooser(obs)
+                # Armed when lost, disarmed now: it landed by itself, or it rebooted (the
+                # clock tells, on the telemetry that follows: `on_reboot`).
+                state = "armed" if hb.armed else "disarmed (landed by itself, or rebooted)"
+                self._say(f"link back: autopilot {state} in {name} (chosen by: {who}): accepted")
+                self._finish(
+                    "link_lost",
+                    f"{self.reason}; link back, {state} in {name}, chosen by the {who}",
+                    safe=name,
+                    confirmed=True,
+                    chosen_by=who,
+                )
                 return
             self._say("link back, still in offboard: requesting the safe mode")
             self.outcome_pending = "link_lost"
@@ -541,6 +741,7 @@ class FlightSequence:
         Phase.FAILSAFE: _on_failsafe,
         Phase.DISARM: _on_disarm,
         Phase.LINK_LOST: _on_link_lost_phase,
+        Phase.REBOOTED: _on_rebooted,
     }
 
     # -- queries ---------------------------------------------------------------------------------
@@ -579,7 +780,10 @@ class FlightSequence:
     def _request_mode(self, mode: str, purpose: str, obs: Observation) -> None:
         self.mode_req = _ModeRequest(mode, purpose)
         self._out.append(MarkTexts())
-        self._send_mode(obs.now_s)
+        if self._may_send_requests():
+            self._send_mode(obs.now_s)
+        else:
+            self._say(f"request {mode} ({purpose}) deferred: no heartbeat from after the outage")
 
     def _send_mode(self, now_s: float) -> None:
         r = self.mode_req
@@ -711,25 +915,33 @@ class FlightSequence:
         # Stop at once: a setpoint after the pilot took over could fight the pilot.
         self._stream(None)
         name = self.profile.mode_name(obs.heartbeat.custom_mode)
-        self._say(f"mode changed to {name} {when}: stopped streaming")
+        who = self._chooser(obs)
+        self._say(f"mode changed to {name} {when} (chosen by: {who}): stopped streaming")
         self._finish(
-            "pilot",
-            f"mode changed to {name} {when} by the pilot, a GCS or the "
-            "autopilot's failsafe: control handed over",
+            "autopilot_failsafe" if who == CHOSEN_BY_FAILSAFE else "pilot",
+            f"mode changed to {name} {when}, chosen by the {who}: control handed over",
             safe=name,
             confirmed=True,
+            chosen_by=who,
         )
 
     def _on_link_lost(self, obs: Observation) -> None:
         # Nothing we send is known to arrive and we have no fresh state: stop streaming, so
         # the autopilot's own offboard-loss failsafe (COM_OBL_RC_ACT / GUID_TIMEOUT) applies,
         # and wait for the link to come back to request and confirm the safe mode.
-        age = obs.heartbeat_age_s
-        self._say(f"LINK LOST: no heartbeat for {age:.1f} s")
+        age = obs.link_age_s
+        what = "nothing heard"
+        if obs.link_age_s <= self.cfg.failsafe.link_timeout_s:
+            age, what = obs.heartbeat_age_s, "no heartbeat (other frames still arrive)"
+        self._say(f"LINK LOST: {what} for {age:.1f} s")
+        self._out.append(CancelCommands())
+        self._lost_rx_wall = max(
+            obs.last_rx_wall_s, obs.heartbeat.wall_s if obs.heartbeat else -math.inf
+        )
         if self.phase == Phase.DISARM:
             self._finish(
                 self.outcome_pending,
-                f"{self.reason}; link lost ({age:.1f} s without heartbeat) before the "
+                f"{self.reason}; link lost ({what} for {age:.1f} s) before the "
                 "disarm was confirmed: the vehicle may still be armed",
                 safe="disarm",
                 confirmed=False,
@@ -738,9 +950,9 @@ class FlightSequence:
         was_flying = self.phase in (*FLYING, Phase.LAND, Phase.FAILSAFE, Phase.ARM)
         self._stream(None)
         if not was_flying:
-            self._finish("link_lost", f"link lost ({age:.1f} s without heartbeat) before take-off")
+            self._finish("link_lost", f"link lost ({what} for {age:.1f} s) before take-off")
             return
-        lost = f"link lost ({age:.1f} s without heartbeat)"
+        lost = f"link lost ({what} for {age:.1f} s)"
         # A failsafe already under way keeps its cause: the loss is what came after it.
         self.reason = f"{self.reason}; {lost}" if self.phase == Phase.FAILSAFE else lost
         self.mode_req = None  # whatever was pending is moot; re-decided when the link returns
@@ -792,17 +1004,23 @@ class FlightSequence:
         self._out.append(Stream(kind, reset_ticks))
 
     def _finish(
-        self, outcome: str, reason: str, *, safe: str | None = None, confirmed: bool = False
+        self,
+        outcome: str,
+        reason: str,
+        *,
+        safe: str | None = None,
+        confirmed: bool = False,
+        chosen_by: str = "",
     ) -> None:
         if self.done:
             return
         self.done = True
         self.phase = Phase.DONE
-        self._out.append(Finish(outcome, reason, safe, confirmed))
+        self._out.append(Finish(outcome, reason, safe, confirmed, chosen_by))
 
     def _flush(self) -> list[Action]:
         out, self._out = self._out, []
         return out
 
 
-_NO_HEARTBEAT_NEEDED = (Phase.WAIT_ESTIMATE, Phase.DISARM, Phase.LINK_LOST)
+_NO_HEARTBEAT_NEEDED = (Phase.WAIT_ESTIMATE, Phase.DISARM, Phase.LINK_LOST, Phase.REBOOTED)

@@ -23,6 +23,7 @@ autopilot time, watchdog time is scaled wall time (`runtime.clock`).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -47,9 +48,11 @@ from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Takeoff
 from hmmpc_offboard.runtime.phases import FLYING, Phase
 from hmmpc_offboard.runtime.response import RotationWatch
 from hmmpc_offboard.runtime.sequence import (
+    CHOSEN_BY_US,
     Action,
     Arm,
     BeginTakeoff,
+    CancelCommands,
     DisarmIfGrounded,
     Enter,
     Finish,
@@ -86,14 +89,14 @@ LOG_COLUMNS = [
     "truth_vel_n_m_s", "truth_vel_e_m_s", "truth_vel_d_m_s", "truth_err_m",
     "truth_roll_rad", "truth_pitch_rad", "truth_yaw_rad",
     "truth_omega_x_rad_s", "truth_omega_y_rad_s", "truth_omega_z_rad_s",
-    "excite_axis",
+    "excite_axis", "rtt_s", "telemetry_age_s",
 ]  # fmt: skip
 
 
 @dataclass
 class RunResult:
-    """How a run ended. ``outcome``: completed, failsafe, link_lost, pilot, refused,
-    interrupted, aborted."""
+    """How a run ended. ``outcome``: completed, failsafe, link_lost, pilot,
+    autopilot_failsafe, rebooted, refused, interrupted, aborted."""
 
     outcome: str
     reason: str
@@ -105,6 +108,9 @@ class RunResult:
     stats: dict[str, Any] = field(default_factory=dict)
     # Ground truth (SITL): the true trajectory's RMSE vs the reference (N, E, D), or None.
     truth_rmse_m: list[float] | None = None
+    # Who chose the final mode, from what the wire showed (`sequence.CHOSEN_BY_*`): hmmpc,
+    # the autopilot's failsafe, the pilot or a GCS, unknown, a reboot; "" where none was.
+    mode_chosen_by: str = ""
 
     @property
     def ok(self) -> bool:
@@ -152,6 +158,8 @@ class FlightSupervisor(ABC):
         self.mission = mission
         self.cfg = config or RunnerConfig()
         self.log = log
+        if log is not None:
+            log.on_error = self._on_log_error  # an I/O error stops the log, not the flight
         if controller_factory is None:
             from hmmpc_offboard.control.factory import build_controller
 
@@ -188,7 +196,8 @@ class FlightSupervisor(ABC):
         self.seq = FlightSequence(self.cfg)  # the phases and mode decisions (pure)
         self.result: RunResult | None = None
         self.events: list[tuple[float, str]] = []
-        self.thrust_map = HoverThrustMap(model.hover_thrust_n, 0.5)
+        # Clipped in newtons too: whatever the hover estimate, never beyond the max thrust.
+        self.thrust_map = HoverThrustMap(model.hover_thrust_n, 0.5, max_thrust_n=model.max_thrust_n)
         self.hte: HoverThrustEstimator | None = None
         self.climb_rate_mode = False  # ArduCopter's climb-rate thrust (pymavlink only)
         self.ctrl: Cascade | None = None
@@ -205,6 +214,7 @@ class FlightSupervisor(ABC):
         self._phase_w = 0.0
         self._phase_t: float | None = None
         self.interrupts = 0
+        self.interrupt_cause = "Ctrl-C"  # what the newest interrupt was (SIGTERM, ...)
         self._origin = np.zeros(3)
         self._takeoff: Takeoff | None = None
         self._t_air: float | None = None  # lift-off, seconds into the take-off (None: not yet)
@@ -219,9 +229,14 @@ class FlightSupervisor(ABC):
         self._last_state: VehicleState | None = None
         self._last_ref: Reference | None = None
 
-    def interrupt(self) -> None:
-        """Ctrl-C: first -> land; second -> hold and exit. Safe from a signal handler."""
+    def interrupt(self, cause: str = "Ctrl-C") -> None:
+        """Ctrl-C: first -> land; second -> hold and exit. Safe from a signal handler.
+        ``cause`` names it when it is not a Ctrl-C (SIGTERM, SIGHUP, a failed log with
+        ``failsafe.log_error = "land"``): said in the events and in the run's reason."""
         self.interrupts += 1
+        self.interrupt_cause = cause
+        if cause != "Ctrl-C":
+            self._event(f"{cause}: handled as Ctrl-C number {self.interrupts}")
 
     # -- backend hooks --------------------------------------------------------------------------
     def _controller_output(self) -> str:
@@ -240,6 +255,9 @@ class FlightSupervisor(ABC):
     def _send_arm(self, arm: bool) -> None:
         """Send ARM (its result: ``arm_ack``) or DISARM."""
 
+    def _cancel_commands(self) -> None:  # noqa: B027 (a backend without retries has none)
+        """Forget the commands waiting for an ACK, retries included (link outage)."""
+
     @abstractmethod
     def _mark_texts(self) -> None:
         """From now on the observations' ``texts`` collect the autopilot's texts."""
@@ -249,8 +267,14 @@ class FlightSupervisor(ABC):
         """MAV_LANDED_STATE as the autopilot last reported it (0: unknown)."""
 
     def _finish_reason(self, reason: str) -> str:
-        """The reason a `sequence.Finish` reports (a backend may add what it knows)."""
-        return reason
+        """The reason a `sequence.Finish` reports (a backend may add what it knows). The
+        sequence says "Ctrl-C" for every interrupt: the real cause (SIGTERM, ...) replaces it."""
+        return self._interrupt_named(reason)
+
+    def _interrupt_named(self, text: str) -> str:
+        if self.interrupts and self.interrupt_cause != "Ctrl-C":
+            return text.replace("Ctrl-C", self.interrupt_cause)
+        return text
 
     @abstractmethod
     def _disarm(self) -> None:
@@ -492,9 +516,14 @@ class FlightSupervisor(ABC):
                 self._phase_t = a.t_s
             elif isinstance(a, DisarmIfGrounded):
                 self._disarm_if_grounded(self.clock.watchdog_s(), self._landed_state())
+            elif isinstance(a, CancelCommands):
+                self._cancel_commands()
             elif isinstance(a, Finish):
                 reason = self._finish_reason(a.reason)
-                self._finish(a.outcome, reason, safe=a.safe, confirmed=a.confirmed)
+                chosen = a.chosen_by or (CHOSEN_BY_US if a.safe and a.confirmed else "")
+                self._finish(
+                    a.outcome, reason, safe=a.safe, confirmed=a.confirmed, chosen_by=chosen
+                )
 
     def _failsafe(self, reason: str, stream: str) -> None:
         """A health or limit check failed in flight; ``stream``: level | control until the
@@ -595,6 +624,7 @@ class FlightSupervisor(ABC):
         *,
         safe: str | None = None,
         confirmed: bool = False,
+        chosen_by: str = "",
     ) -> None:
         if self.result is not None:
             return
@@ -611,6 +641,7 @@ class FlightSupervisor(ABC):
             mission_rmse_m=rmse,
             stats=self._stats(lat),
             truth_rmse_m=self._truth_rmse_m(),
+            mode_chosen_by=chosen_by,
         )
         self._event(f"end: {outcome}: {reason}")
         self.phase = Phase.DONE
@@ -641,6 +672,7 @@ class FlightSupervisor(ABC):
         d: dict[str, Any] = {
             "outcome": r.outcome, "reason": r.reason, "phase": r.phase,
             "safe_mode": r.safe_mode, "confirmed": r.confirmed, "final_mode": r.final_mode,
+            "mode_chosen_by": r.mode_chosen_by,
             "mission_rmse_m": r.mission_rmse_m,
         }  # fmt: skip
         if self._result_has_truth:
@@ -649,12 +681,45 @@ class FlightSupervisor(ABC):
         return d
 
     def _close_log(self) -> None:
-        """Events and result into the log's metadata, then close it."""
-        if self.log is None:
+        """Close the CSV, then the events and result into the log's metadata (written
+        atomically), on every exit path: a run that is ending by an exception gets an
+        "aborted" result naming it. Never raises (`FlightLog`); a log that never opened
+        (its `ConfigError` is on its way out) is left alone."""
+        log = self.log
+        if log is None or not log.opened:
             return
+        if self.result is None:
+            exc = sys.exc_info()[1]
+            why = f"{type(exc).__name__}: {exc}" if exc is not None else "no result"
+            try:
+                self._finish("aborted", f"the run ended without a result ({why})")
+            except Exception as fin_exc:  # the meta must still be written
+                self._event(f"end: aborted ({why}); no result: {fin_exc!r}")
+        log.close()
         extra = {"backend": self.backend_name} if self.backend_name else {}
-        self.log.update_meta(events=self.events, result=self._result_dict(), **extra)
-        self.log.close()
+        if log.error is not None:
+            extra["log_rows_dropped"] = log.rows_dropped
+        log.update_meta(events=self.events, result=self._result_dict(), **extra)
+
+    def _on_log_error(self, what: str) -> None:
+        """The flight log stopped after an I/O error (`FlightLog.on_error`): said once, and
+        the flight goes on; with ``failsafe.log_error = "land"`` it is handled as a first
+        Ctrl-C (land, confirmed), unless the run is already ending or on its way to a safe
+        mode."""
+        then = "flight continues"
+        if self.cfg.failsafe.log_error == "land":
+            ending = (Phase.LAND, Phase.FAILSAFE, Phase.LINK_LOST, Phase.DISARM, Phase.DONE)
+            if self.interrupts or self.result is not None or self.phase in ending:
+                then = "the flight is already ending or on its way to a safe mode"
+            else:
+                then = "landing (failsafe.log_error = land)"
+        text = f"log write failed: {what}: logging stopped, {then}"
+        self._event(text)
+        if self.progress is not None:
+            self.progress({"note": f"WARNING: {text}"})
+        if then.startswith("landing"):
+            errno = self.log.error["errno"] if self.log and self.log.error else "I/O error"
+            self.interrupt(f"log write failed ({errno})")
 
     def _report_progress(self, now: float) -> None:
         if self.progress is None or now - self._last_progress < 1.0:

@@ -47,6 +47,10 @@ class Script:
     hover_param: float = 0.5
     guid_options: int = 8
     ready_at_s: float = 0.0  # SYS_STATUS PREARM_CHECK healthy from then on
+    offboard_loss_mode: int = PX4_RTL  # PX4's COM_OBL_RC_ACT (RTL, or PX4_LAND for Land)
+    reboot_at_s: float | None = None  # the clock restarts at 0, disarmed (a reboot)
+    clock_jump_at: tuple[float, float] | None = None  # (t, seconds added to time_boot_ms)
+    drop_heartbeats: tuple[float, float] | None = None  # (from, to): heartbeats not sent
 
 
 @dataclass
@@ -79,6 +83,8 @@ class FakeAutopilot:
         self.intervals = {31: 0.02, 32: 1 / 30, 105: 0.02, 245: 0.2, 0: 1.0, 1: 0.5}
         self._next = {k: 0.0 for k in self.intervals}
         self.gcs_heartbeats = 0
+        self.failsafe_active = False
+        self.boot_t = 0.0  # time_boot_ms counts from here (a reboot moves it)
         self.hb_log: list[tuple[float, int, int]] = []
         self.client_end.on_wait = self.advance
 
@@ -133,7 +139,18 @@ class FakeAutopilot:
             s.pilot_mode_at = None
         if self.px4 and self.armed and self.custom_mode == PX4_OFFBOARD:
             if self.t - self.sp_t > 1.6:  # observed: ~1.6 s after the last setpoint
-                self.set_mode(PX4_RTL)
+                self.set_mode(s.offboard_loss_mode)
+                self.failsafe_active = True  # observed: system_status CRITICAL
+        if s.reboot_at_s is not None and self.t >= s.reboot_at_s:
+            s.reboot_at_s = None
+            self.boot_t += self.t  # time_boot_ms restarts near 0
+            self.armed = False
+            self.custom_mode = PX4_HOLD if self.px4 else AC_STABILIZE
+            self.mode_log.append((self.t, self.custom_mode))
+            self.failsafe_active = False
+        if s.clock_jump_at is not None and self.t >= s.clock_jump_at[0]:
+            self.boot_t -= s.clock_jump_at[1]
+            s.clock_jump_at = None
         if self.armed and self.custom_mode in (PX4_LAND, PX4_RTL, AC_LAND) and self.landed:
             self.armed = False
 
@@ -242,6 +259,7 @@ class FakeAutopilot:
                 self._ack(c, 1 if self.px4 else 4, m)
                 return
             self.set_mode(cm)
+            self.failsafe_active = False
             self._ack(c, 0, m)
             if self.px4:
                 self._ack(c, 0, m)  # observed: PX4 v1.17 ACKs DO_SET_MODE twice
@@ -270,10 +288,15 @@ class FakeAutopilot:
 
     def _telemetry(self) -> None:
         s = self.script
-        t_ms = round(self.t * 1000)
-        if self._due(0):
+        t_ms = round((self.t - self.boot_t) * 1000)
+        hb_quiet = s.drop_heartbeats is not None and (
+            s.drop_heartbeats[0] <= self.t < s.drop_heartbeats[1]
+        )
+        if self._due(0) and not hb_quiet:
             base = 1 | (128 if self.armed else 0)
             status = 4 if self.armed else (3 if self.t >= s.ready_at_s else 0)
+            if self.armed and self.failsafe_active:
+                status = 5
             self.mav.send(
                 self.mav.heartbeat_encode(2, 12 if self.px4 else 3, base, self.custom_mode, status)
             )
@@ -300,7 +323,7 @@ class FakeAutopilot:
             f_frd = rot_from_quat(self.q).T @ f_ned
             self.mav.send(
                 self.mav.highres_imu_encode(
-                    round(self.t * 1e6),
+                    round((self.t - self.boot_t) * 1e6),
                     *map(float, f_frd),
                     *map(float, self.omega),
                     0,

@@ -3,6 +3,8 @@ apart from reordering, jitter, our own stalls and duplicated frames."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -26,7 +28,7 @@ def test_a_clock_that_restarts_near_zero_is_a_reboot_and_times_stay_continuous()
     assert [e.kind for e in events] == ["reboot"]
     assert events[0].from_s == pytest.approx(100.99) and events[0].to_s == pytest.approx(0.52)
     kept = [t for t in times if t is not None]
-    assert all(b >= a for a, b in zip(kept, kept[1:], strict=False))  # never goes back
+    assert all(b >= a for a, b in itertools.pairwise(kept))  # never goes back
     assert times[100:102] == [None, None]  # two held back, the third decides
     # The gap is bridged at our wall clock's pace: 100.99 s at wall 0.99, then 2.5 s on.
     assert kept[-1] == pytest.approx(100.99 + (3.49 - 0.99), abs=1e-6)
@@ -86,3 +88,15 @@ def test_one_autopilot_with_jitter_and_a_drained_queue_does_not_trip():
     walls = list(np.cumsum(0.5 + 0.05 * rng.standard_normal(60)))
     walls += [walls[-1] + 1.5] * 3  # three queued in a 1.5 s stall arrive together
     assert not any(w.observe(float(x)) for x in walls)
+
+
+def test_a_burst_of_a_second_lower_clock_is_not_taken_for_a_reboot():
+    # Two bridges on one link: the second one's packets can come three in a row between
+    # two of the first's. Before: "rebooted" before take-off instead of two vehicles.
+    w = ClockWatch()
+    first = stream(30.0, 0.0, 50)
+    burst = [(5.0 + 0.01 * k, 0.5 + 0.001 * k) for k in range(4)]
+    again = stream(30.5, 0.505, 10)
+    later = [(5.1, 0.6)]
+    _, events = feed(w, first + burst + again + later)
+    assert [e.kind for e in events] == ["two_clocks"]

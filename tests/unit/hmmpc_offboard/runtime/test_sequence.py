@@ -141,9 +141,14 @@ def test_a_lost_link_stops_the_stream_and_asks_for_the_safe_mode_when_it_returns
     seq = FlightSequence(cfg)
     t = to_flying(seq)
     late = cfg.failsafe.link_timeout_s + 0.1
-    acts = seq.step(obs(t + 2, heartbeat=hb(OFFBOARD, True), heartbeat_age_s=late))
+    old = hb(OFFBOARD, True, wall_s=t)
+    acts = seq.step(
+        obs(t + 2, heartbeat=old, heartbeat_age_s=late, link_age_s=late, last_rx_wall_s=t)
+    )
     assert seq.phase == Phase.LINK_LOST and Stream(None) in acts
-    acts = seq.step(obs(t + 4, heartbeat=hb(OFFBOARD, True), heartbeat_age_s=0.2))
+    # The old heartbeat does not say what the autopilot does now: nothing is requested.
+    assert not of(seq.step(obs(t + 3, heartbeat=old, link_age_s=0.1)), SetMode)
+    acts = seq.step(obs(t + 4, heartbeat=hb(OFFBOARD, True, wall_s=t + 4), heartbeat_age_s=0.2))
     assert seq.phase == Phase.FAILSAFE and SetMode(PX4.safe_mode(cfg.failsafe.safe_mode)) in acts
     assert Stream("level") in acts
 
