@@ -51,7 +51,7 @@ def test_heartbeats_lost_while_telemetry_flows_are_no_link_loss():
 def test_a_reboot_mid_flight_is_named_and_the_stream_never_stops_silently():
     # Before: the tick grid waited for the old time: no setpoint, no watchdog, and the
     # autopilot's offboard-loss RTL was blamed on "the pilot, a GCS or the autopilot".
-    res, runner, ap = fly(Script(reboot_at_s=15.0))
+    res, _runner, ap = fly(Script(reboot_at_s=15.0))
     assert res.outcome == "rebooted" and res.confirmed, res
     assert "went back" in res.reason and "disarmed" in res.reason, res.reason
     assert res.mode_chosen_by == "autopilot reboot"

@@ -74,7 +74,7 @@ def test_an_outage_cancels_requests_and_none_is_sent_until_a_heartbeat_from_afte
                 link_age_s=now - t,
                 last_rx_wall_s=t,
                 stale="attitude" if now - t > 0.5 else None,
-            )  # fmt: skip
+            )
         )
         sent += of(acts, SetMode)
         if k == 6:
