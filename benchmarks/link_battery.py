@@ -223,6 +223,8 @@ CASES: tuple[Case, ...] = (
     Case("radio_57600_advice", "57600-baud radio (5.76 kB/s, 2 kB queue), README advice "
          "(attitude output, 20 Hz)", relay=RADIO, controller="radio"),
     Case("radio_57600_default", "57600-baud radio, default config", relay=RADIO),
+    Case("radio_57600_shipped", "57600-baud radio, configs/controllers/hmmpc_radio.toml",
+         relay=RADIO, controller="radio_shipped"),
     Case("clock_reset", "autopilot clock reset mid-flight (time_boot_ms back to 0)",
          actions=(Action(3.0, "rewrite", {"kind": "time_reset"}),)),
     Case("loss_20", "20 % random loss both ways", relay={"both": {"loss": 0.2}}),
@@ -657,6 +659,8 @@ def _fly_argv(cr: CaseRun, connect: str, log: Path) -> list[str]:
     ]  # fmt: skip
     if cr.case.controller == "radio":
         argv += ["--controller", str(cr.radio_controller)]
+    elif cr.case.controller == "radio_shipped":
+        argv += ["--controller", str(ROOT / "configs/controllers/hmmpc_radio.toml")]
     return argv + list(cr.case.extra_args)
 
 

@@ -370,6 +370,10 @@ class MavsdkFlight(FlightSupervisor):
             phase_age_t_s=self._phase_age_t(),
             heartbeat=hb,
             heartbeat_age_s=lost_age * self.clock.time_scale,
+            # MAVSDK shows no frames, only its connection state (heartbeats within 3 s):
+            # that is this backend's liveness, outages included.
+            link_age_s=lost_age * self.clock.time_scale,
+            last_rx_wall_s=tel.status_wall if tel.connected is not False else tel.connected_wall,
             prearm_ok=None if h is None else bool(h.is_armable),
             estimate_ok=healthy,
             stale=self._stale_text() if self.streaming and self._telemetry_stale() else None,

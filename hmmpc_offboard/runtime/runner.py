@@ -160,6 +160,7 @@ class Runner(FlightSupervisor):
         self._target_given = link._want_target is not None
         self._next_timesync = -math.inf
         self._link_ready = False
+        self._interval_ok: dict[int, bool] = {}  # SET_MESSAGE_INTERVAL accepted, per id
         self._probe_end: float | None = None
         self._degraded = False
         self._link_warned = ""
@@ -267,6 +268,7 @@ class Runner(FlightSupervisor):
         ):
             interval = 1e6 / hz if hz > 0 else -1.0
             p = self.link.command(511, float(msg_id), interval, timeout_s=1.5)
+            self._interval_ok[msg_id] = p.accepted
             if not p.accepted:
                 self._event(f"SET_MESSAGE_INTERVAL {msg_id} at {hz:g} Hz: {p.describe()}")
 
@@ -279,12 +281,18 @@ class Runner(FlightSupervisor):
         link, scale = self.link, self.clock.time_scale
         now_s = link.wall() * scale
         plan = self._stream_plan()
+        # Only rates the autopilot agreed to are the link's to carry (one that ignores the
+        # request, e.g. because it wants signed commands, streams at its own rate).
+        ok = self._interval_ok
         requested = {
-            "ATTITUDE_QUATERNION": plan.rate_hz,
-            "LOCAL_POSITION_NED": plan.position_rate_hz,
+            name: hz
+            for name, msg_id, hz in (
+                ("ATTITUDE_QUATERNION", MSG_ATTITUDE_QUATERNION, plan.rate_hz),
+                ("LOCAL_POSITION_NED", MSG_LOCAL_POSITION_NED, plan.position_rate_hz),
+                ("HIGHRES_IMU", MSG_HIGHRES_IMU, plan.imu_rate_hz),
+            )
+            if hz > 0 and ok.get(msg_id, False)
         }
-        if plan.imu_rate_hz > 0:
-            requested["HIGHRES_IMU"] = plan.imu_rate_hz
         # The streams were asked for before the probe: its window is theirs.
         fr = link.meter.rate_fractions(requested, now_s)
         loss = link.meter.loss_fraction(now_s=now_s)
@@ -358,6 +366,7 @@ class Runner(FlightSupervisor):
                 f"link cannot carry the stream: {verdict.reason} ({summary}). For a radio or "
                 "a slow link: --controller configs/controllers/hmmpc_radio.toml (attitude "
                 "output at a lower rate, [runner.link] on_poor_link = 'degrade')"
+                + self.link.signing_hint()
             )
             self._apply(self.seq.finish("refused", why))
             return
