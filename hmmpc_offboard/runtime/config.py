@@ -114,24 +114,33 @@ class LinkConfig:
     rates and bytes/s. A link that cannot carry the streams (a 57600-baud radio under the
     100 Hz defaults) is refused, or with ``on_poor_link = "degrade"`` flown at the fastest
     lower-rate attitude-output plan that fits (`mavlink.linkhealth.degraded_plan`); "warn"
-    only says so. The measured round trip is added to the angle loop's design delay
-    (``delay_into_design``): a slow link gets a loop designed for it. In flight a round trip
+    only says so. With ``delay_into_design`` the measured round trip is added to the angle
+    loop's design delay (off by default, see the field). In flight a round trip
     or a loss beyond the failsafe limits is a failsafe.
     """
 
     probe_s: float = param(2.0, lo=0.0, hi=60.0, unit="s", doc="0: no measurement")
     on_poor_link: str = param("refuse", choices=("refuse", "degrade", "warn"))
-    max_rtt_s: float = param(0.25, lo=0.005, hi=5.0, unit="s", doc="round trip p90, pre-arm")
+    # 100 +- 30 ms each way (round trip 0.22 s) oscillated to a 52 deg tilt failsafe at
+    # lift-off even with the angle loop designed for it (docs/links.md): refused now.
+    max_rtt_s: float = param(0.15, lo=0.005, hi=5.0, unit="s", doc="round trip p90, pre-arm")
     max_loss: float = param(0.25, lo=0.0, hi=1.0, doc="lost fraction of frames, pre-arm")
     min_rate_fraction: float = param(0.6, lo=0.0, hi=1.0, doc="achieved / requested rate")
-    delay_into_design: bool = param(True)
+    # Off by default: on the bundled PX4 profile a round trip of 73 ms designed into the
+    # angle loop (0.123 s) flew 10-30 deg tilt oscillations where the default design (0-100
+    # ms robust) held the same link calm (docs/links.md).
+    delay_into_design: bool = param(False)
     timesync_hz: float = param(2.0, lo=0.0, hi=50.0, unit="Hz", doc="in flight; 0: none")
-    warn_rtt_s: float = param(0.25, lo=0.005, hi=10.0, unit="s")
-    failsafe_rtt_s: float = param(0.8, lo=0.01, hi=30.0, unit="s")
+    warn_rtt_s: float = param(0.15, lo=0.005, hi=10.0, unit="s")
+    failsafe_rtt_s: float = param(0.5, lo=0.01, hi=30.0, unit="s")
     failsafe_loss: float = param(0.6, lo=0.0, hi=1.0, doc="over 2 s of flight")
     # HIGHRES_IMU feeds the hover-thrust estimator: a radio cannot spare it (0: not
     # requested; the hover thrust then stays at the autopilot's parameter).
     imu_rate_hz: float = param(50.0, lo=0.0, hi=500.0, unit="Hz", doc="0: off")
+    # Message ids the autopilot streams by default that this flight does not read, turned
+    # off (SET_MESSAGE_INTERVAL -1) before the link is measured: on a radio PX4's ATTITUDE
+    # at 100 Hz, GLOBAL_POSITION_INT and ODOMETRY alone fill 57600 baud.
+    streams_off: tuple[int, ...] = param((), lo=0, hi=65535, doc="MAVLink message ids")
 
 
 # The angle loop over MAVLink sits on a real autopilot's rate loop, which answers late and

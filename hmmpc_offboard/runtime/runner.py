@@ -103,6 +103,9 @@ MSG_HIL_STATE_QUATERNION, MSG_HOME_POSITION = 115, 242
 # not advance on the grid): then the stream has stopped without a reason, which the
 # autopilot reads as our loss. Capped in seconds for slow tick rates.
 STALL_TICKS, STALL_MAX_S = 25, 0.5
+# No control tick for this long (watchdog s) while flying: telemetry has stopped; a level
+# hover-thrust setpoint fills the gap until the stale rule (telemetry_timeout_s) acts.
+CONTROL_GAP_S = 0.2
 # A failsafe text from the autopilot this recent (watchdog s) names who chose a mode.
 FAILSAFE_TEXT_MEMORY_S = 10.0
 # Foreign setpoints this recent (wall s x time scale) count as a second controller now.
@@ -150,7 +153,8 @@ class Runner(FlightSupervisor):
         self._truth_n = 0
         self.truth_samples = 0
         self.truth_stamped = 0  # samples without a time of their own, stamped on arrival
-        self._last_tick_wall = -math.inf
+        self._last_tick_wall = -math.inf  # any setpoint sent (the untimed level ones too)
+        self._last_grid_tick_wall = -math.inf  # a setpoint of the tick grid
         self.setpoints_sent = 0
         self._statustext_mark = 0
         self._said: dict[str, float] = {}  # autopilot text -> wall time last logged
@@ -259,6 +263,10 @@ class Runner(FlightSupervisor):
         self._apply(self.seq.connected(self.profile, self._observe()))
 
     def _request_streams(self) -> None:
+        for msg_id in self.cfg.link.streams_off:
+            p = self.link.command(511, float(msg_id), -1.0, timeout_s=1.5)
+            if not p.accepted:
+                self._event(f"SET_MESSAGE_INTERVAL {msg_id} off: {p.describe()}")
         for msg_id, hz in (
             (MSG_ATTITUDE_QUATERNION, self.cfg.rate_hz),
             (MSG_LOCAL_POSITION_NED, self.cfg.position_rate_hz),
@@ -649,7 +657,7 @@ class Runner(FlightSupervisor):
             self.link.send_attitude_target(target, round(t * 1000))
             self.setpoints_sent += 1
             self._last_target = target
-            self._last_tick_wall = self.clock.watchdog_s()
+            self._last_tick_wall = self._last_grid_tick_wall = self.clock.watchdog_s()
             if self.hte is not None:
                 self.hte.command(target.thrust, t)
             self.latencies_s.append(self.wall() - self._att_rx_wall)
@@ -738,10 +746,10 @@ class Runner(FlightSupervisor):
         a failsafe, and the level stream (untimed) takes over."""
         if not (self.streaming and self._stream_kind == "control" and self.result is None):
             return
-        if self.phase not in FLYING or not math.isfinite(self._last_tick_wall):
+        if self.phase not in FLYING or not math.isfinite(self._last_grid_tick_wall):
             return
         limit = min(STALL_TICKS / self.cfg.rate_hz, STALL_MAX_S)
-        stalled = now - self._last_tick_wall
+        stalled = now - self._last_grid_tick_wall
         # Telemetry still arriving (well inside the limit): not an outage, which the
         # outage and stale rules handle.
         rx_fresh = self.link.valid_rx_age_s() * self.clock.time_scale < 0.4 * limit
@@ -756,8 +764,16 @@ class Runner(FlightSupervisor):
         return self.landed_state
 
     def _untimed_stream(self, now: float) -> None:
-        """Keep the level setpoint flowing when telemetry (which drives ticks) has stopped."""
-        if not (self.streaming and self._stream_kind == "level" and self.result is None):
+        """Keep a setpoint flowing when telemetry (which drives ticks) has stopped: the level
+        one, streamed on its own clock; while flying on the controller, a level hover too
+        once no tick has come for CONTROL_GAP_S (never a silent gap while the stale rule
+        waits for its timeout, never a controller output held blind)."""
+        if not (self.streaming and self.result is None):
+            return
+        if self._stream_kind == "control":
+            if self.phase not in FLYING or now - self._last_tick_wall < CONTROL_GAP_S:
+                return
+        elif self._stream_kind != "level":
             return
         if now - self._last_tick_wall < 2.0 / self.cfg.rate_hz:
             return
@@ -766,6 +782,20 @@ class Runner(FlightSupervisor):
         self.link.send_attitude_target(tgt, t_ms)
         self.setpoints_sent += 1
         self._last_tick_wall = now
+
+    def _finish_reason(self, reason: str) -> str:
+        reason = super()._finish_reason(reason)
+        if "link lost" in reason:
+            # Our autopilot went silent: name whoever speaks on the link instead (an id
+            # changed by a re-flash or a parameter, a second vehicle).
+            others = self.link.other_autopilots(within_s=5.0 / self.clock.time_scale)
+            if others:
+                ids = ", ".join(o.describe() for o in others)
+                reason += (
+                    f"; heard instead: {ids} (a changed system id? --target-system "
+                    f"{others[0].sysid} flies it)"
+                )
+        return reason
 
     def _autopilot_texts(self) -> str:
         texts = [e for _, e in self.events[self._statustext_mark :] if e.startswith("autopilot:")]

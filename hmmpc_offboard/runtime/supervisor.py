@@ -197,7 +197,15 @@ class FlightSupervisor(ABC):
         self.result: RunResult | None = None
         self.events: list[tuple[float, str]] = []
         # Clipped in newtons too: whatever the hover estimate, never beyond the max thrust.
-        self.thrust_map = HoverThrustMap(model.hover_thrust_n, 0.5, max_thrust_n=model.max_thrust_n)
+        # Normalised thrust 1 is the autopilot's full thrust: capping it at the position
+        # loop's thrust_max_frac bounds the real newtons whatever the hover estimate says
+        # (an estimate 24 % high sent 1.0 on a 20-50 ms link: 1.1x the bound).
+        self.thrust_map = HoverThrustMap(
+            model.hover_thrust_n,
+            0.5,
+            norm_max=self.cfg.position.mpc_config().thrust_max_frac,
+            max_thrust_n=model.max_thrust_n,
+        )
         self.hte: HoverThrustEstimator | None = None
         self.climb_rate_mode = False  # ArduCopter's climb-rate thrust (pymavlink only)
         self.ctrl: Cascade | None = None

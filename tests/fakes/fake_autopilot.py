@@ -51,6 +51,9 @@ class Script:
     reboot_at_s: float | None = None  # the clock restarts at 0, disarmed (a reboot)
     clock_jump_at: tuple[float, float] | None = None  # (t, seconds added to time_boot_ms)
     drop_heartbeats: tuple[float, float] | None = None  # (from, to): heartbeats not sent
+    drop_down_fraction: float = 0.0  # of the frames it sends, lost at random (seeded)
+    other_autopilot_sysid: int | None = None  # a second autopilot's heartbeat on the link
+    foreign_setpoints: tuple[float, float] | None = None  # system 42 commands ours, (from, to)
 
 
 @dataclass
@@ -80,11 +83,15 @@ class FakeAutopilot:
         self.sp_ignored = 0
         self.mode_log: list[tuple[float, int]] = []
         self.acks_sent: list[tuple[int, int]] = []
-        self.intervals = {31: 0.02, 32: 1 / 30, 105: 0.02, 245: 0.2, 0: 1.0, 1: 0.5}
+        self.intervals = {31: 0.02, 32: 1 / 30, 105: 0.02, 245: 0.2, 0: 1.0, 1: 0.5, 901: 0.02}
         self._next = {k: 0.0 for k in self.intervals}
         self.gcs_heartbeats = 0
         self.failsafe_active = False
         self.boot_t = 0.0  # time_boot_ms counts from here (a reboot moves it)
+        self._rng = np.random.default_rng(7)
+        self._other = mavlink.MAVLink(self, srcSystem=script_sysid(self.script), srcComponent=1)
+        self._foreign = mavlink.MAVLink(self, srcSystem=42, srcComponent=1)
+        self._next_other = 0.3
         self.hb_log: list[tuple[float, int, int]] = []
         self.client_end.on_wait = self.advance
 
@@ -92,6 +99,11 @@ class FakeAutopilot:
     def write(self, data: bytes) -> None:
         cut = self.script.cut_link_at_s
         if cut is not None and cut[0] <= self.t < cut[1]:
+            return
+        if (
+            self.script.drop_down_fraction > 0
+            and self._rng.random() < self.script.drop_down_fraction
+        ):
             return
         self.ap_end.write(data)
 
@@ -301,6 +313,17 @@ class FakeAutopilot:
                 self.mav.heartbeat_encode(2, 12 if self.px4 else 3, base, self.custom_mode, status)
             )
             self.hb_log.append((self.t, self.custom_mode, self.sp_count))
+        if self.t >= self._next_other:
+            self._next_other += 1.0
+            if s.other_autopilot_sysid is not None:
+                self._other.send(self._other.heartbeat_encode(2, 12, 1, PX4_HOLD, 3))
+        fs = s.foreign_setpoints
+        if fs is not None and fs[0] <= self.t < fs[1] and self._due(901):
+            self._foreign.send(
+                self._foreign.set_attitude_target_encode(
+                    t_ms, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.5
+                )
+            )
         quiet = s.drop_all_telemetry_after_s is not None and self.t >= s.drop_all_telemetry_after_s
         if quiet:
             return
@@ -347,6 +370,10 @@ class FakeAutopilot:
         if self._due(245):
             ls = 1 if self.landed and not self.armed else (1 if self.landed else 2)
             self.mav.send(self.mav.extended_sys_state_encode(0, ls))
+
+
+def script_sysid(script: Script) -> int:
+    return script.other_autopilot_sysid or 2
 
 
 def client_transport(ap: FakeAutopilot) -> MemoryTransport:

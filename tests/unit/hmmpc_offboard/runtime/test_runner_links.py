@@ -90,3 +90,26 @@ def test_two_autopilots_with_one_system_id_refuse_the_arm():
     res, _runner, ap = fly(Script(), ap=ap)
     assert res.outcome == "refused" and "not one vehicle" in res.reason, res
     assert not ap.ever_armed if hasattr(ap, "ever_armed") else not ap.armed
+
+
+def test_another_autopilot_on_the_link_refuses_the_arm_naming_both_and_the_flag():
+    # Before: the runner locked onto whichever heartbeat came first and flew it.
+    res, _runner, ap = fly(Script(other_autopilot_sysid=2))
+    assert res.outcome == "refused" and "more than one autopilot" in res.reason, res
+    assert "system 2" in res.reason and "--target-system 1" in res.reason
+    assert not ap.armed and not [c for c, _ in ap.acks_sent if c == 400]
+
+
+def test_another_controller_commanding_our_autopilot_in_flight_is_a_failsafe():
+    # Before: system 42's SET_ATTITUDE_TARGET stream went unnoticed.
+    res, runner, _ap = fly(Script(foreign_setpoints=(13.0, 20.0)))
+    assert res.outcome == "failsafe" and "system 42" in res.reason, res
+    assert "SET_ATTITUDE_TARGET" in res.reason and res.confirmed
+    assert runner.link.foreign_control
+
+
+def test_a_link_losing_40_percent_of_frames_is_refused_before_arming_with_the_loss():
+    res, runner, ap = fly(Script(drop_down_fraction=0.4))
+    assert res.outcome == "refused" and "loss" in res.reason, res
+    assert not ap.armed and not [c for c, _ in ap.acks_sent if c == 400]
+    assert runner.link_report["loss"] > 0.3
