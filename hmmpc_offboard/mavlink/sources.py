@@ -59,14 +59,17 @@ class ClockEvent:
 class _Base:
     t_s: float  # newest autopilot time seen on this base
     wall_s: float  # when it arrived
+    lead_s: float  # the most autopilot time has led our scaled wall clock on this base
     count: int = 1
 
     def predict(self, wall_s: float, time_scale: float) -> float:
-        return self.t_s + max(wall_s - self.wall_s, 0.0) * time_scale
+        """The autopilot's time now, were the newest sample on time."""
+        return max(self.t_s, wall_s * time_scale + self.lead_s)
 
-    def take(self, t_s: float, wall_s: float) -> None:
+    def take(self, t_s: float, wall_s: float, time_scale: float) -> None:
         if t_s >= self.t_s:
             self.t_s, self.wall_s = t_s, wall_s
+        self.lead_s = max(self.lead_s, t_s - wall_s * time_scale)
         self.count += 1
 
 
@@ -104,9 +107,19 @@ class ClockWatch:
 
     def _fits(self, base: _Base, t_s: float, wall_s: float) -> bool:
         # Below the newest: reordering and a slow autopilot (lockstep) are fine down to
-        # jump_s. Above: no more than our own clock allows, twice over, plus jump_s.
-        ahead = base.predict(wall_s, self.time_scale) - base.t_s
-        return base.t_s - self.jump_s <= t_s <= base.t_s + 2.0 * ahead + self.jump_s
+        # jump_s. Above: a sample may not lead our clock by more than any sample of this
+        # clock did, plus jump_s. A backlog drained at once (we were stopped, a queue
+        # emptied) lags our clock, so it never looks like a jump, however long it spans.
+        lead = t_s - wall_s * self.time_scale
+        return base.t_s - self.jump_s <= t_s and lead <= base.lead_s + self.jump_s
+
+    def _base(self, t_s: float, wall_s: float) -> _Base:
+        return _Base(t_s, wall_s, t_s - wall_s * self.time_scale)
+
+    @property
+    def deciding(self) -> bool:
+        """Samples of another clock are being held back until it is clear what they are."""
+        return self._other is not None and not self.two_clocks
 
     def observe(self, t_s: float, wall_s: float) -> tuple[float | None, ClockEvent | None]:
         """One sample's raw autopilot time at wall time ``wall_s`` -> (its time on the
@@ -115,20 +128,20 @@ class ClockWatch:
             return t_s, None
         main = self._main
         if main is None:
-            self._main = _Base(t_s, wall_s)
+            self._main = self._base(t_s, wall_s)
             return t_s - self.shift_s, None
         if self._fits(main, t_s, wall_s):
-            main.take(t_s, wall_s)
+            main.take(t_s, wall_s, self.time_scale)
             if self._other is not None:
                 self._main_since_other += 1
             return t_s - self.shift_s, None
         other = self._other
         if other is None or not self._fits(other, t_s, wall_s):
-            self._other = _Base(t_s, wall_s)
+            self._other = self._base(t_s, wall_s)
             self._main_since_other = 0
             self.held_back += 1
             return None, None
-        other.take(t_s, wall_s)
+        other.take(t_s, wall_s, self.time_scale)
         if other.count < self.confirm:
             self.held_back += 1
             return None, None

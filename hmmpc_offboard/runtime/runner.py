@@ -748,6 +748,8 @@ class Runner(FlightSupervisor):
             return
         if self.phase not in FLYING or not math.isfinite(self._last_grid_tick_wall):
             return
+        if self.clock_watch.deciding:
+            return  # a reboot or a second clock is being told apart: its event decides
         limit = min(STALL_TICKS / self.cfg.rate_hz, STALL_MAX_S)
         stalled = now - self._last_grid_tick_wall
         # Telemetry still arriving (well inside the limit): not an outage, which the

@@ -83,6 +83,8 @@ HEARTBEAT_SILENT_LINK_TIMEOUTS = 4.0
 # particular unless the wire says who (the link was down when it happened).
 OUTAGE_MEMORY_S = 10.0
 MAV_STATE_CRITICAL = 5  # and EMERGENCY 6: the autopilot's failsafe is acting
+# An outage is declared after this fraction of telemetry_timeout_s without any frame.
+OUTAGE_FRACTION = 0.8
 
 CHOSEN_BY_US = "hmmpc"
 CHOSEN_BY_FAILSAFE = "autopilot failsafe"
@@ -294,6 +296,7 @@ class FlightSequence:
         self._outage_rx_wall = -math.inf  # the last frame before the current outage
         self._outage_ended_s = -math.inf
         self._fresh_after_wall: float | None = None  # decisions wait for a newer heartbeat
+        self._resume_stream: str | None = None  # the stream an outage stopped
         self._problem_handled = False
         self._reboot_wall = -math.inf
         self._out: list[Action] = []
@@ -413,7 +416,9 @@ class FlightSequence:
         """Nothing heard for ``telemetry_timeout_s``: whatever we asked for may arrive late,
         after the autopilot decided for itself. Cancel it; decide again on a heartbeat that
         left after the outage."""
-        limit = self.cfg.failsafe.telemetry_timeout_s
+        # A little under the stale timeout, so the outage (not "telemetry stale", whose
+        # request would leave into the outage) is what a silent link is called.
+        limit = OUTAGE_FRACTION * self.cfg.failsafe.telemetry_timeout_s
         if not self._outage and obs.link_age_s > limit:
             if self.phase in (Phase.SETUP, Phase.WAIT_ESTIMATE, Phase.DONE):
                 return
@@ -429,6 +434,17 @@ class FlightSequence:
                 f"link outage: nothing heard for {obs.link_age_s:.2f} s; pending requests "
                 "cancelled, none until a heartbeat from after the outage"
             )
+            if self.phase in FLYING:
+                self._failsafe(
+                    obs, f"link outage: nothing heard for {obs.link_age_s:.2f} s", "level"
+                )
+            if self.streaming and self.phase in (*FLYING, Phase.LAND, Phase.FAILSAFE):
+                # Stop: PX4 leaves its own offboard-loss failsafe (Land, RTL) for OFFBOARD
+                # again as soon as setpoints return (seen on real SIH), so a stream that
+                # outlives the outage would undo the autopilot's choice. It resumes on a
+                # heartbeat from after the outage that still shows offboard.
+                self._resume_stream = self.stream_kind
+                self._stream(None)
         elif self._outage and obs.link_age_s <= limit:
             self._outage = False
             self._outage_ended_s = obs.now_s
@@ -443,6 +459,9 @@ class FlightSequence:
         hb = obs.heartbeat
         if hb is not None and hb.wall_s > self._fresh_after_wall:
             self._fresh_after_wall = None
+            if self._resume_stream is not None and self._in_offboard(hb) and hb.armed:
+                self._stream(self._resume_stream)  # still ours: keep it fed (COM_OF_LOSS_T)
+            self._resume_stream = None
             return False
         return True
 

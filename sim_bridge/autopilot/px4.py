@@ -94,6 +94,13 @@ _PX4_SELECTABLE = {
 }
 
 
+# The offboard-loss actions that end when setpoints return (the mode fallbacks; a
+# termination or a disarm does not come back).
+_OFFBOARD_LOSS_FAILSAFES = frozenset(
+    {"offboard_loss_rtl", "offboard_loss_land", "offboard_loss_hold"}
+)
+
+
 class Px4Autopilot(Autopilot):
     """PX4 v1.17 multicopter personality (SITL without RC)."""
 
@@ -397,6 +404,20 @@ class Px4Autopilot(Autopilot):
             if p["COM_DISARM_LAND"] >= 0 and t_s - f.t_landed > p["COM_DISARM_LAND"]:
                 self._disarm(t_s, "Disarmed by landing")
                 return
+        # Offboard loss cleared: PX4's failsafe framework returns to the user's intended
+        # mode once the condition clears. Seen on real SIH v1.17 (COM_OBL_RC_ACT = Land, a
+        # 2 s cut): AUTO.LAND 0.35 s after the failsafe, then OFFBOARD again 0.46 s after
+        # setpoints came back, system status back from CRITICAL.
+        if (
+            self.failsafe in _OFFBOARD_LOSS_FAILSAFES
+            and self.user_mode == Px4Mode.OFFBOARD
+            and self.offboard_available(t_s)
+        ):
+            self.failsafe = None
+            self._loss_since = None
+            self.nav_mode = Px4Mode.OFFBOARD
+            self.flight.landing = False
+            self.emit(t_s, "Failsafe deactivated: offboard signal regained", SEV_INFO)
         # Offboard loss.
         if self.user_mode == Px4Mode.OFFBOARD and self.failsafe is None:
             if self.offboard_available(t_s) or (

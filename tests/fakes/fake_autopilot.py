@@ -13,6 +13,7 @@ The runner under test uses the fake's simulated time as its wall clock and the t
 
 from __future__ import annotations
 
+import collections
 import math
 import os
 from dataclasses import dataclass, field
@@ -92,6 +93,7 @@ class FakeAutopilot:
         self._other = mavlink.MAVLink(self, srcSystem=script_sysid(self.script), srcComponent=1)
         self._foreign = mavlink.MAVLink(self, srcSystem=42, srcComponent=1)
         self._next_other = 0.3
+        self._sp_times: collections.deque[float] = collections.deque(maxlen=200)
         self.hb_log: list[tuple[float, int, int]] = []
         self.client_end.on_wait = self.advance
 
@@ -153,6 +155,12 @@ class FakeAutopilot:
             if self.t - self.sp_t > 1.6:  # observed: ~1.6 s after the last setpoint
                 self.set_mode(s.offboard_loss_mode)
                 self.failsafe_active = True  # observed: system_status CRITICAL
+        if self.px4 and self.failsafe_active and self.custom_mode == s.offboard_loss_mode:
+            # Observed on real SIH v1.17: setpoints back -> OFFBOARD again (~0.5 s), the
+            # failsafe framework restoring the user's intended mode.
+            if self.t - self.sp_t < 0.05 and self.sp_count_since_failsafe() > 25:
+                self.set_mode(PX4_OFFBOARD)
+                self.failsafe_active = False
         if s.reboot_at_s is not None and self.t >= s.reboot_at_s:
             s.reboot_at_s = None
             self.boot_t += self.t  # time_boot_ms restarts near 0
@@ -165,6 +173,14 @@ class FakeAutopilot:
             s.clock_jump_at = None
         if self.armed and self.custom_mode in (PX4_LAND, PX4_RTL, AC_LAND) and self.landed:
             self.armed = False
+
+    def sp_count_since_failsafe(self) -> int:
+        t_fs = next(
+            (t for t, cm in reversed(self.mode_log) if cm == self.script.offboard_loss_mode), None
+        )
+        if t_fs is None:
+            return 0
+        return sum(1 for t in self._sp_times if t > t_fs)
 
     @property
     def landed(self) -> bool:
@@ -234,6 +250,7 @@ class FakeAutopilot:
             self.gcs_heartbeats += 1
         elif t == "SET_ATTITUDE_TARGET":
             self.sp_t = self.t
+            self._sp_times.append(self.t)
             self.sp_count += 1
             if self.custom_mode != self.offboard_cm:
                 self.sp_ignored += 1

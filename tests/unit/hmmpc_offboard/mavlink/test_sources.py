@@ -100,3 +100,18 @@ def test_a_burst_of_a_second_lower_clock_is_not_taken_for_a_reboot():
     later = [(5.1, 0.6)]
     _, events = feed(w, first + burst + again + later)
     assert [e.kind for e in events] == ["two_clocks"]
+
+
+def test_a_backlog_drained_at_once_after_our_stall_is_no_jump_even_with_a_gap():
+    # Seen on the ArduCopter profile after a 3 s SIGSTOP of hmmpc: the queued samples came
+    # at one wall instant with a 1.4 s hole in them (the socket buffer dropped some), and
+    # the hole read as a 2.4 s forward jump (re-anchored: the schedule lost 2.4 s).
+    w = ClockWatch()
+    before = stream(28.0 - 1.0, 0.0, 101)  # up to 28.0 s at wall 1.0
+    backlog = [(28.0 + 0.01 * k, 4.0) for k in range(30)] + [
+        (29.7 + 0.01 * k, 4.0) for k in range(130)
+    ]
+    live = stream(31.0, 4.01, 50)
+    times, events = feed(w, before + backlog + live)
+    assert events == [] and None not in times
+    assert w.shift_s == 0.0

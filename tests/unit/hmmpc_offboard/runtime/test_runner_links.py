@@ -39,7 +39,7 @@ def test_a_2_s_cut_with_land_as_offboard_loss_action_lets_px4_land_and_names_its
     assert modes_after == [PX4_LAND], ap.mode_log  # never switched away from its Land
     assert res.safe_mode == "AUTO.LAND" and res.confirmed, res
     assert res.mode_chosen_by == "autopilot failsafe", res
-    assert res.outcome == "failsafe" and "telemetry stale" in res.reason, res
+    assert res.outcome == "failsafe" and "link outage" in res.reason, res
     assert not any("no setpoint sent" in e for _, e in runner.events)
 
 

@@ -77,9 +77,12 @@ def test_an_outage_cancels_requests_and_none_is_sent_until_a_heartbeat_from_afte
             )
         )
         sent += of(acts, SetMode)
-        if k == 6:
+        if k == 5:  # 0.5 s > 0.8 x telemetry_timeout_s
             assert of(acts, CancelCommands), acts
-    assert seq.phase == Phase.FAILSAFE and sent == []
+            # No setpoint may outlive the outage: on real PX4 one arriving after it brings
+            # the vehicle back from its own Land into OFFBOARD.
+            assert acts.index(Stream(None)) > acts.index(Stream("level")), acts
+    assert seq.phase == Phase.FAILSAFE and sent == [] and not seq.streaming
     # Link back: telemetry first, the heartbeat still the old one -> still nothing asked.
     acts = seq.step(obs(t + 2.5, heartbeat=old, heartbeat_age_s=2.1, link_age_s=0.01))
     assert of(acts, SetMode) == [] and not of(acts, Finish)
@@ -98,6 +101,7 @@ def test_after_an_outage_still_in_offboard_the_safe_mode_is_requested_on_the_new
     assert of(seq.step(obs(t + 1.0, heartbeat=old, link_age_s=0.01)), SetMode) == []
     acts = seq.step(obs(t + 1.2, heartbeat=hb(OFFBOARD, True, t + 1.2), link_age_s=0.01))
     assert of(acts, SetMode) == [SetMode(PX4.safe_mode("hold"))]
+    assert Stream("level") in acts  # still in offboard: fed again (COM_OF_LOSS_T)
 
 
 def test_liveness_is_any_frame_not_heartbeats_alone():
