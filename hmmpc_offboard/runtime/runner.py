@@ -79,6 +79,7 @@ from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.sequence import (
+    OUTAGE_FRACTION,
     CommandView,
     HeartbeatView,
     Observation,
@@ -103,6 +104,8 @@ MSG_HIL_STATE_QUATERNION, MSG_HOME_POSITION = 115, 242
 # not advance on the grid): then the stream has stopped without a reason, which the
 # autopilot reads as our loss. Capped in seconds for slow tick rates.
 STALL_TICKS, STALL_MAX_S = 25, 0.5
+# Our own loop stopped this long (watchdog s): the autopilot may have failed over meanwhile.
+STALL_OUTAGE_S = 1.0
 # No control tick for this long (watchdog s) while flying: telemetry has stopped; a level
 # hover-thrust setpoint fills the gap until the stale rule (telemetry_timeout_s) acts.
 CONTROL_GAP_S = 0.2
@@ -164,6 +167,7 @@ class Runner(FlightSupervisor):
         self._target_given = link._want_target is not None
         self._next_timesync = -math.inf
         self._link_ready = False
+        self._last_step_s = math.inf  # watchdog time of the last step (a gap: we stalled)
         self._interval_ok: dict[int, bool] = {}  # SET_MESSAGE_INTERVAL accepted, per id
         self._probe_end: float | None = None
         self._degraded = False
@@ -489,6 +493,7 @@ class Runner(FlightSupervisor):
         """One loop iteration. Returns False once the run has ended."""
         if self.result is not None:
             return False
+        self._stall_check()
         for d in self.link.poll(timeout_s):
             self._ingest(d)
         if self._new_attitude:
@@ -739,6 +744,18 @@ class Runner(FlightSupervisor):
         if n:
             self._event(f"{n} pending command(s) cancelled: no retry leaves after the outage")
         self._mode_cmd = self._arm_cmd = None
+
+    def _stall_check(self) -> None:
+        """Before anything queued is read: were we ourselves stopped (SIGSTOP, the OS)? The
+        backlog would drive ticks whose setpoints pull PX4 out of the failsafe it chose
+        meanwhile (real SIH returns to OFFBOARD when setpoints do)."""
+        now = self.clock.watchdog_s()
+        gap = now - self._last_step_s
+        self._last_step_s = now
+        # Under PX4's COM_OF_LOSS_T (1 s) nothing can have failed over: carry on.
+        limit = max(STALL_OUTAGE_S, OUTAGE_FRACTION * self.cfg.failsafe.telemetry_timeout_s)
+        if gap > limit and self.phase in (*FLYING, Phase.LAND, Phase.FAILSAFE):
+            self._apply(self.seq.stalled(self._observe(now), gap))
 
     def _stall_watch(self, now: float) -> None:
         """Streaming control but no setpoint for STALL_TICKS ticks while telemetry arrives:

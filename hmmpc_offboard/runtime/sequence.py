@@ -83,6 +83,8 @@ HEARTBEAT_SILENT_LINK_TIMEOUTS = 4.0
 # particular unless the wire says who (the link was down when it happened).
 OUTAGE_MEMORY_S = 10.0
 MAV_STATE_CRITICAL = 5  # and EMERGENCY 6: the autopilot's failsafe is acting
+# Watchdog s a disarmed heartbeat after an outage waits for the clock to say "reboot".
+REBOOT_TELL_S = 1.0
 # An outage is declared after this fraction of telemetry_timeout_s without any frame.
 OUTAGE_FRACTION = 0.8
 
@@ -420,36 +422,49 @@ class FlightSequence:
         # request would leave into the outage) is what a silent link is called.
         limit = OUTAGE_FRACTION * self.cfg.failsafe.telemetry_timeout_s
         if not self._outage and obs.link_age_s > limit:
-            if self.phase in (Phase.SETUP, Phase.WAIT_ESTIMATE, Phase.DONE):
-                return
-            self._outage = True
-            self._outage_rx_wall = obs.last_rx_wall_s
-            self._out.append(CancelCommands())
-            r = self.mode_req
-            if r is not None and r.attempts > 0:
-                # The cancelled attempt does not count: it may never have arrived.
-                r.attempts -= 1
-                r.sent_at = -math.inf
-            self._say(
-                f"link outage: nothing heard for {obs.link_age_s:.2f} s; pending requests "
-                "cancelled, none until a heartbeat from after the outage"
-            )
-            if self.phase in FLYING:
-                self._failsafe(
-                    obs, f"link outage: nothing heard for {obs.link_age_s:.2f} s", "level"
-                )
-            if self.streaming and self.phase in (*FLYING, Phase.LAND, Phase.FAILSAFE):
-                # Stop: PX4 leaves its own offboard-loss failsafe (Land, RTL) for OFFBOARD
-                # again as soon as setpoints return (seen on real SIH), so a stream that
-                # outlives the outage would undo the autopilot's choice. It resumes on a
-                # heartbeat from after the outage that still shows offboard.
-                self._resume_stream = self.stream_kind
-                self._stream(None)
+            self._begin_outage(obs, f"nothing heard for {obs.link_age_s:.2f} s", obs.last_rx_wall_s)
         elif self._outage and obs.link_age_s <= limit:
             self._outage = False
             self._outage_ended_s = obs.now_s
             self._fresh_after_wall = self._outage_rx_wall
             self._say("link back after an outage: waiting for a heartbeat from after it")
+
+    def stalled(self, obs: Observation, gap_s: float) -> list[Action]:
+        """We (not the link) were stopped ``gap_s`` watchdog seconds (SIGSTOP, a swap
+        storm): the autopilot went on without our setpoints and may have failed safe. An
+        outage as far as the decisions go: nothing is sent until a heartbeat that arrives
+        from now on shows the mode (what arrived meanwhile is as old as the stall)."""
+        if not self.done and not self._outage:
+            self._begin_outage(obs, f"hmmpc itself was stopped {gap_s:.2f} s", obs.wall_s)
+            self._outage = False  # the link is fine: decide on the next new heartbeat
+            self._outage_ended_s = obs.now_s
+            self._fresh_after_wall = obs.wall_s
+        return self._flush()
+
+    def _begin_outage(self, obs: Observation, what: str, last_rx_wall: float) -> None:
+        if self.phase in (Phase.SETUP, Phase.WAIT_ESTIMATE, Phase.DONE):
+            return
+        self._outage = True
+        self._outage_rx_wall = last_rx_wall
+        self._out.append(CancelCommands())
+        r = self.mode_req
+        if r is not None and r.attempts > 0:
+            # The cancelled attempt does not count: it may never have arrived.
+            r.attempts -= 1
+            r.sent_at = -math.inf
+        self._say(
+            f"link outage: {what}; pending requests cancelled, none until a heartbeat "
+            "from after the outage"
+        )
+        if self.phase in FLYING:
+            self._failsafe(obs, f"link outage: {what}", "level")
+        if self.streaming and self.phase in (*FLYING, Phase.LAND, Phase.FAILSAFE):
+            # Stop: PX4 leaves its own offboard-loss failsafe (Land, RTL) for OFFBOARD
+            # again as soon as setpoints return (seen on real SIH), so a stream that
+            # outlives the outage would undo the autopilot's choice. It resumes on a
+            # heartbeat from after the outage that still shows offboard.
+            self._resume_stream = self.stream_kind
+            self._stream(None)
 
     def _awaiting_fresh_heartbeat(self, obs: Observation) -> bool:
         if self._outage:
@@ -458,6 +473,10 @@ class FlightSequence:
             return False
         hb = obs.heartbeat
         if hb is not None and hb.wall_s > self._fresh_after_wall:
+            if not hb.armed and obs.now_s - self._outage_ended_s < REBOOT_TELL_S:
+                # Disarmed after an outage in flight: landed by itself, or rebooted; the
+                # telemetry right behind this heartbeat tells (`on_reboot`). Wait for it.
+                return True
             self._fresh_after_wall = None
             if self._resume_stream is not None and self._in_offboard(hb) and hb.armed:
                 self._stream(self._resume_stream)  # still ours: keep it fed (COM_OF_LOSS_T)
@@ -789,7 +808,11 @@ class FlightSequence:
     def _mode_confirmed(self, hb: HeartbeatView | None) -> bool:
         r = self.mode_req
         assert r is not None and self.profile is not None
-        return hb is not None and hb.custom_mode == self.profile.custom_mode(r.mode)
+        # A request never sent (deferred by an outage) confirms nothing: the mode is then
+        # someone else's choice (a rebooted PX4 comes up in AUTO.LOITER, our "hold").
+        return (
+            r.attempts > 0 and hb is not None and hb.custom_mode == self.profile.custom_mode(r.mode)
+        )
 
     def _safe_mode(self) -> str:
         assert self.profile is not None

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from fakes.fake_autopilot import PX4_HOLD, PX4_LAND, FakeAutopilot, Script
+from fakes.fake_autopilot import PX4_HOLD, PX4_LAND, PX4_RTL, FakeAutopilot, Script
 
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import RunnerConfig
@@ -113,3 +113,22 @@ def test_a_link_losing_40_percent_of_frames_is_refused_before_arming_with_the_lo
     assert res.outcome == "refused" and "loss" in res.reason, res
     assert not ap.armed and not [c for c, _ in ap.acks_sent if c == 400]
     assert runner.link_report["loss"] > 0.3
+
+
+def test_our_own_3_s_stall_lets_px4_keep_the_rtl_it_chose_meanwhile():
+    # Bundled battery, sigstop_3s: PX4 went to RTL while hmmpc was stopped; the backlog's
+    # ticks then streamed setpoints, and PX4 (as real SIH does) returned to OFFBOARD: the
+    # mission went on as if nothing had happened ("fight: AUTO.LAND after AUTO.RTL").
+    ap = FakeAutopilot("px4", Script())
+    runner = Runner(ap.make_link(), MODEL, HOVER, CFG, wall=ap.wall)
+    runner.setup()
+    stopped = False
+    while runner.step(0.002):
+        if not stopped and runner.phase.name == "MISSION" and ap.t > 14.0:
+            stopped = True
+            ap.advance(3.0)  # hmmpc does nothing for 3 s; the autopilot goes on
+        assert ap.t < 90.0, runner.events[-5:]
+    res = runner.result
+    assert stopped and res.safe_mode == "AUTO.RTL" and res.confirmed, res
+    assert res.mode_chosen_by == "autopilot failsafe", res
+    assert [cm for t, cm in ap.mode_log if t > 14.0][-1] == PX4_RTL, ap.mode_log

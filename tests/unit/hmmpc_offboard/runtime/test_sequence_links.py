@@ -147,3 +147,23 @@ def test_a_second_vehicle_refuses_the_arm_and_is_a_failsafe_in_flight():
     assert seq.phase == Phase.FAILSAFE and Stream("level") in acts
     assert of(acts, SetMode) == [SetMode(PX4.safe_mode("hold"))]
     assert replace(obs(0.0), vehicle_problem=None).vehicle_problem is None
+
+
+def test_a_deferred_request_is_not_confirmed_by_a_mode_someone_else_chose():
+    # Bundled battery, reboot: the restarted PX4 came up in AUTO.LOITER, which is our
+    # "hold"; the deferred (never sent) request read it as "AUTO.LOITER confirmed".
+    seq, t = flying()
+    old = hb(OFFBOARD, True, wall_s=t)
+    seq.step(obs(t + 0.5, heartbeat=old, link_age_s=0.5, last_rx_wall_s=t))
+    assert seq.phase == Phase.FAILSAFE and seq.mode_req is not None
+    assert seq.mode_req.attempts == 0  # deferred
+    hold = PX4.custom_mode("AUTO.LOITER")
+    seq.step(obs(t + 3.0, heartbeat=old, link_age_s=0.01))  # link back, old heartbeat
+    fin = []
+    for k in range(12):  # a fresh heartbeat, armed, in AUTO.LOITER
+        now = t + 3.1 + 0.1 * k
+        fin += of(
+            seq.step(obs(now, heartbeat=hb(hold, True, now, CRITICAL), link_age_s=0.01)), Finish
+        )
+    (f,) = fin
+    assert f.chosen_by == CHOSEN_BY_FAILSAFE and f.safe == "AUTO.LOITER", f
