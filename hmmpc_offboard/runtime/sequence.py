@@ -458,11 +458,16 @@ class FlightSequence:
         )
         if self.phase in FLYING:
             self._failsafe(obs, f"link outage: {what}", "level")
-        if self.streaming and self.phase in (*FLYING, Phase.LAND, Phase.FAILSAFE):
-            # Stop: PX4 leaves its own offboard-loss failsafe (Land, RTL) for OFFBOARD
+        assert self.profile is not None
+        px4 = self.profile.name == "px4"
+        if px4 and self.streaming and self.phase in (*FLYING, Phase.LAND, Phase.FAILSAFE):
+            # PX4: stop. It leaves its own offboard-loss failsafe (Land, RTL) for OFFBOARD
             # again as soon as setpoints return (seen on real SIH), so a stream that
             # outlives the outage would undo the autopilot's choice. It resumes on a
-            # heartbeat from after the outage that still shows offboard.
+            # heartbeat from after the outage that still shows offboard. ArduCopter keeps
+            # the level stream: it has no mode of its own to undo (it stays in GUIDED and
+            # ignores setpoints in any other mode), and without a stream it flies the last
+            # target, a body rate as like as not, for GUID_TIMEOUT (3 s).
             self._resume_stream = self.stream_kind
             self._stream(None)
 
