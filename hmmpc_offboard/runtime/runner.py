@@ -494,7 +494,11 @@ class Runner(FlightSupervisor):
         if self.result is not None:
             return False
         self._stall_check()
-        for d in self.link.poll(timeout_s):
+        received = self.link.poll(timeout_s)
+        # Stopped inside the poll's wait (SIGSTOP lands anywhere): judged before the
+        # backlog it returned can drive a single tick.
+        self._stall_check()
+        for d in received:
             self._ingest(d)
         if self._new_attitude:
             self._new_attitude = False
