@@ -299,6 +299,7 @@ class FlightSequence:
         self._outage_ended_s = -math.inf
         self._fresh_after_wall: float | None = None  # decisions wait for a newer heartbeat
         self._resume_stream: str | None = None  # the stream an outage stopped
+        self._lost_back_s: float | None = None  # a disarmed heartbeat after a loss, first
         self._problem_handled = False
         self._reboot_wall = -math.inf
         self._out: list[Action] = []
@@ -745,6 +746,13 @@ class FlightSequence:
         hb = obs.heartbeat
         # Only a heartbeat that left after the loss says what the autopilot does now.
         if hb is not None and hb.wall_s > self._lost_rx_wall and obs.link_age_s < 1.5:
+            if not hb.armed:
+                # Armed when lost, disarmed now: landed by itself, or rebooted; the clock
+                # in the telemetry right behind this heartbeat tells (`on_reboot`).
+                if self._lost_back_s is None:
+                    self._lost_back_s = obs.now_s
+                if obs.now_s - self._lost_back_s < REBOOT_TELL_S:
+                    return
             if not self._in_offboard(hb):
                 name = self.profile.mode_name(hb.custom_mode)
                 who = self._chooser(obs)
