@@ -493,7 +493,7 @@ class ClientLink:
             return None
         self._alive(m, t, now)
         if t == "TIMESYNC":
-            res = self.timesync.on_timesync(int(m.tc1), int(m.ts1), self._now_ns(now))
+            res = self.timesync.on_timesync(int(m.tc1), int(m.ts1), self.now_ns(now))
             if res is not None and math.isfinite(res.rtt_s):
                 self.rtt_recent.append(res.rtt_s)
             return None
@@ -520,7 +520,7 @@ class ClientLink:
             src=(m.get_srcSystem(), m.get_srcComponent()),
         )
 
-    def _now_ns(self, wall_s: float | None = None) -> int:
+    def now_ns(self, wall_s: float | None = None) -> int:
         """Our clock for TIMESYNC: wall x time_scale, so round trips are autopilot time."""
         return int((self.wall() if wall_s is None else wall_s) * self.time_scale * 1e9)
 
@@ -528,7 +528,7 @@ class ClientLink:
         """One TIMESYNC request (tc1 = 0); its reply feeds `timesync` and `rtt_recent`."""
         if self.target_system is None:
             return
-        self.send(self.mav.timesync_encode(0, self.timesync.request(self._now_ns())))
+        self.send(self.mav.timesync_encode(0, self.timesync.request(self.now_ns())))
 
     def _note_source(self, hb: Heartbeat, now: float) -> None:
         key = (hb.sysid, hb.compid)
@@ -556,6 +556,11 @@ class ClientLink:
             if (s.sysid, s.compid) != (self.target_system, self.target_component)
             and now - s.last_wall <= within_s
         ]
+
+    @property
+    def target_requested(self) -> int | None:
+        """The system id asked for (``target_system``), or None: the first autopilot."""
+        return self._want_target
 
     def valid_rx_age_s(self) -> float:
         """Wall seconds since the last frame of the target autopilot that decoded."""

@@ -164,7 +164,7 @@ class Runner(FlightSupervisor):
         self._last_target: AttitudeTarget | None = None
         self.clock_watch = ClockWatch(time_scale=self.clock.time_scale)
         self._failsafe_text_at = -math.inf  # watchdog time of its last failsafe text
-        self._target_given = link._want_target is not None
+        self._target_given = link.target_requested is not None
         self._next_timesync = -math.inf
         self._link_ready = False
         self._last_step_s = math.inf  # watchdog time of the last step (a gap: we stalled)
@@ -200,13 +200,11 @@ class Runner(FlightSupervisor):
         if self.log is not None and self.log._fh is None:
             self.log.open()
         # Build (design, OSQP set-up) before talking: a stall on a live link reads as a loss.
-        self.ctrl = self._factory(self.cfg.controller)
+        self._build_controllers()
         for note in getattr(self.ctrl, "design_notes", ()):
             self._event(f"controller design: {note}")
             if self.progress is not None:
                 self.progress({"note": f"controller design: {note}"})
-        if self.cfg.fallback != "none" and self.cfg.fallback != self.cfg.controller:
-            self.fallback = self._factory(self.cfg.fallback)
         self._check_mission_in_fence()
         hb = link.wait_heartbeat(self.connect_timeout_s)
         self.profile = make_profile(hb.autopilot, gps=self.ardupilot_gps)
@@ -420,6 +418,13 @@ class Runner(FlightSupervisor):
         link.rtt_recent.clear()
         return True
 
+    def _build_controllers(self) -> None:
+        """The controller and its fallback, from ``self.cfg`` (at setup, and again when the
+        link changes the configuration before anything streams)."""
+        self.ctrl = self._factory(self.cfg.controller)
+        if self.cfg.fallback != "none" and self.cfg.fallback != self.cfg.controller:
+            self.fallback = self._factory(self.cfg.fallback)
+
     def _rebuild_for_config(self) -> None:
         """After the configuration changed before the stream: everything built from it
         (the estimator keeps its samples, with the new staleness limits)."""
@@ -433,9 +438,7 @@ class Runner(FlightSupervisor):
         )
         self.grid = TickGrid(self.cfg.rate_hz)
         self.seq.cfg = self.cfg
-        self.ctrl = self._factory(self.cfg.controller)
-        if self.cfg.fallback != "none" and self.cfg.fallback != self.cfg.controller:
-            self.fallback = self._factory(self.cfg.fallback)
+        self._build_controllers()
 
     def _design_for_link(self) -> None:
         """A slow link gets an angle loop designed for it: the measured round trip is part
@@ -458,9 +461,7 @@ class Runner(FlightSupervisor):
         )
         self.cfg = replace(self.cfg, angle=replace(a, rate_delay_s=delay))
         self.seq.cfg = self.cfg
-        self.ctrl = self._factory(self.cfg.controller)
-        if self.cfg.fallback != "none" and self.cfg.fallback != self.cfg.controller:
-            self.fallback = self._factory(self.cfg.fallback)
+        self._build_controllers()
 
     def _link_watch(self, now: float) -> None:
         """In flight: TIMESYNC at ``timesync_hz``; warn, then fail safe, as the round trip
@@ -854,7 +855,7 @@ class Runner(FlightSupervisor):
     def _telemetry_age_s(self) -> float | None:
         """How old the newest attitude is, in autopilot time, through the TIMESYNC offset
         (None before an offset): what the link's delay does to the state we fly on."""
-        ap_now = self.link.timesync.autopilot_now_ns(self.link._now_ns())
+        ap_now = self.link.timesync.autopilot_now_ns(self.link.now_ns())
         t = self.est.t_newest_s
         if ap_now is None or not math.isfinite(t):
             return None
