@@ -76,53 +76,33 @@ from typing import Any
 
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.estimation import TelemetrySample
-from hmmpc_offboard.mavlink.encode import AttitudeTarget, encode_setpoint
+from hmmpc_offboard.mavlink.encode import AttitudeTarget
 from hmmpc_offboard.mavlink.mavsdk_link import (
     PX4,
     MavsdkCommandError,
     MavsdkLink,
-    px4_custom_mode,
 )
-from hmmpc_offboard.mavlink.profiles import MASK_RATES_THRUST, make_profile
+from hmmpc_offboard.mavlink.profiles import make_profile
 from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.assembly import FlightParts, PreparedFlight, flight_log
 from hmmpc_offboard.runtime.config import RunnerConfig
+from hmmpc_offboard.runtime.mavsdk_hooks import MavsdkHooks
 from hmmpc_offboard.runtime.missions import Mission
-from hmmpc_offboard.runtime.sequence import (
-    CommandView,
-    HeartbeatView,
-    Observation,
-)
 from hmmpc_offboard.runtime.supervisor import (
-    FLYING,
     FlightSupervisor,
     Phase,
     RunResult,
 )
-from hmmpc_offboard.types import Reference
 
 __all__ = ["MavsdkFlight", "prepare_mavsdk"]
 
 POLL_S = 0.002  # wall seconds between watchdog / wait polls
-# MAVSDK declares a system lost after this long without a heartbeat (its default); the
-# sequence's link age counts from the last heartbeat, so it starts there.
-MAVSDK_HEARTBEAT_TIMEOUT_S = 3.0
 PROFILE = make_profile("px4")
-IDLE = AttitudeTarget(MASK_RATES_THRUST, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0)
 
 
 class _Interrupted(Exception):
     """Ctrl-C during the set-up's waits (nothing streams yet)."""
-
-
-def _command_view(task: asyncio.Task[None] | None) -> CommandView | None:
-    if task is None:
-        return None
-    if not task.done():
-        return CommandView(False, False, "")
-    exc = None if task.cancelled() else task.exception()
-    return CommandView(True, exc is None, "ACCEPTED" if exc is None else str(exc))
 
 
 class MavsdkFlight(FlightSupervisor):
@@ -154,6 +134,7 @@ class MavsdkFlight(FlightSupervisor):
         super().__init__(model, mission, cfg, **common)
         self.link = link or MavsdkLink(wall=self.wall)
         self.tel = self.link.adapter
+        self.hooks = MavsdkHooks(self)
         self._ready_seen = False  # the set-up saw the vehicle healthy and armable
         self._offboard_started = False
         self._stream_ended = False  # Offboard.stop() sent: nothing may be sent after it
@@ -241,12 +222,12 @@ class MavsdkFlight(FlightSupervisor):
             )
             return
         self._ready_seen = True
-        self._apply(self.seq.connected(PROFILE, self._observe()))
+        self._apply(self.seq.connected(PROFILE, self.hooks.observe()))
         while self.result is None:
             if self._guard_pending():
                 await asyncio.sleep(POLL_S)
                 continue
-            self._apply(self.seq.step(self._observe()))
+            self._apply(self.seq.step(self.hooks.observe()))
             await asyncio.sleep(POLL_S)
         # A last request on the way out (a second Ctrl-C's Hold) still goes out.
         await self._drain_commands(5.0)
@@ -342,75 +323,6 @@ class MavsdkFlight(FlightSupervisor):
             return False
 
     # -- the sequence: observations in, actions out -------------------------------------------
-    def _observe(self) -> Observation:
-        """What the sequence needs, from MAVSDK's telemetry. MAVSDK gives no raw heartbeat:
-        mode and armed state come from its telemetry (both from HEARTBEAT), the boot state
-        from its health (the set-up waited for is_armable), and the link's age from its
-        connection state plus its heartbeat timeout."""
-        tel = self.tel
-        now_w = self.wall()
-        cm = px4_custom_mode(tel.flight_mode)
-        hb = None
-        if tel.armed is not None:
-            hb = HeartbeatView(
-                -1 if cm is None else cm,
-                bool(tel.armed),
-                3 if self._ready_seen else 0,
-                tel.status_wall,
-            )
-        lost_age = 0.0
-        if tel.connected is False:
-            lost_age = MAVSDK_HEARTBEAT_TIMEOUT_S + max(0.0, now_w - tel.connected_wall)
-        h = tel.health
-        healthy = self.est.state() is not None
-        return Observation(
-            now_s=self.clock.watchdog_s(),
-            wall_s=now_w,
-            t_s=self.est.t_newest_s,
-            phase_age_t_s=self._phase_age_t(),
-            heartbeat=hb,
-            heartbeat_age_s=lost_age * self.clock.time_scale,
-            # MAVSDK shows no frames, only its connection state (heartbeats within 3 s):
-            # that is this backend's liveness, outages included.
-            link_age_s=lost_age * self.clock.time_scale,
-            last_rx_wall_s=tel.status_wall if tel.connected is not False else tel.connected_wall,
-            prearm_ok=None if h is None else bool(h.is_armable),
-            estimate_ok=healthy,
-            stale=self._stale_text() if self.streaming and self._telemetry_stale() else None,
-            estimate_problem=""
-            if healthy
-            else f"{', '.join(self.est.stale_sources()) or 'attitude'}"
-            + (f" ({self.est.last_rejection})" if self.est.last_rejection else ""),
-            mode_ack=_command_view(self._mode_task),
-            arm_ack=_command_view(self._arm_task),
-            texts=self._texts(),
-            interrupts=self.interrupts,
-        )
-
-    def _send_mode(self, mode: str, tracked: bool) -> None:
-        task = self._command(self._set_mode(mode))
-        if tracked:
-            self._mode_task = task
-
-    def _send_arm(self, arm: bool) -> None:
-        if arm:
-            self._arm_sent = True
-            self._arm_task = self._command(self.link.arm())
-        else:
-            self._command(self.link.disarm())
-
-    def _mark_texts(self) -> None:
-        self._text_mark = self.tel.texts_total
-
-    def _landed_state(self) -> int:
-        return self.tel.landed_state
-
-    def _finish_reason(self, reason: str) -> str:
-        reason = super()._finish_reason(reason)  # an interrupt's real cause (SIGTERM, ...)
-        if self._guard_fired is not None and self._guard_result is not None:
-            return f"{reason}; {self._guard_result}"
-        return reason
-
     async def _set_mode(self, mode: str) -> None:
         """A mode change the MAVSDK way: OFFBOARD is Offboard.start(); any other mode first
         ends our stream and MAVSDK's resend (Offboard.stop(), which requests Hold: a
@@ -487,7 +399,7 @@ class MavsdkFlight(FlightSupervisor):
             return
         # A mode we did not ask for: the sequence stops the stream before the next tick.
         if self.result is None and self._ready_seen:
-            self._apply(self.seq.on_heartbeat(self._observe()))
+            self._apply(self.seq.on_heartbeat(self.hooks.observe()))
 
     # -- the tick: state -> setpoint ------------------------------------------------------------
     async def _control_loop(self) -> None:
@@ -504,38 +416,13 @@ class MavsdkFlight(FlightSupervisor):
         return 0.0 if self._phase_t is None or not math.isfinite(t) else t - self._phase_t
 
     async def _tick(self, t: float) -> None:
-        state = self._tick_state(t)
-        target: AttitudeTarget | None = None
-        ref: Reference | None = None
-        ctrl_s = math.nan
-        infos: dict[str, Any] = {}
-        if self.phase in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM):
-            target = IDLE
-            if self.phase == Phase.PRESTREAM:
-                self._apply(self.seq.on_tick(self._observe()))
-        elif self.streaming and self._stream_kind == "control" and state is not None:
-            ref, ctrl, out, infos, ctrl_s = self._run_controller(t, state)
-            target = encode_setpoint(out, self.thrust_map)
-            if self.phase in FLYING:
-                self._controller_health(ctrl, infos, target)
-                self._flight_checks(state)
-                self._response_check(state, target)
-            if self._stream_kind == "level":  # a check above just judged the output unfit
-                target = self._level_target(state)
-        elif self.streaming:
-            target = self._level_target(state)
-        self._score(state, ref)
+        """One tick (`FlightSupervisor._plan_tick`): the setpoint goes out here, awaited."""
+        plan = self._plan_tick(t)
         sent = None
-        if target is not None and self.streaming and self.result is None:
-            if not target.finite():
-                target = self._level_target(state)
-            if await self._send(target):
-                sent = target
-                self.latencies_s.append(self.wall() - self.tel.att_rx_wall)
-                if self.hte is not None:
-                    self.hte.command(target.thrust, t)
-        self._schedule(t)
-        self._log_row(t, state, ref, sent, infos, ctrl_s)
+        if plan.target is not None and await self._send(plan.target):
+            sent = plan.target
+            self._tick_sent(t, sent)
+        self._end_tick(t, plan, sent)
 
     async def _send(self, target: AttitudeTarget, *, force: bool = False) -> bool:
         """One setpoint; dropped if streaming stopped meanwhile (unless ``force``)."""
@@ -601,36 +488,6 @@ class MavsdkFlight(FlightSupervisor):
             except MavsdkCommandError as exc:
                 self._guard_result = f"stall guard: {exc}"
             return
-
-    # -- the supervisor's hooks -----------------------------------------------------------------
-    def _disarm(self) -> None:
-        self._command(self.link.disarm())
-
-    def _attitude_rx_wall(self) -> float:
-        return self.tel.att_rx_wall
-
-    def _mode_name(self) -> str:
-        return self.tel.flight_mode
-
-    def _armed(self) -> bool:
-        return bool(self.tel.armed)
-
-    def _status_row(self) -> dict[str, Any]:
-        # No rx_bytes: MAVSDK does not expose it.
-        return {
-            "custom_mode": px4_custom_mode(self.tel.flight_mode),
-            "armed": self.tel.armed,
-            "landed_state": self.tel.landed_state,
-        }
-
-    def _setpoints_total(self) -> int:
-        return self.link.setpoints_sent
-
-    def _send_stats(self) -> dict[str, Any]:
-        return {"send_errors": self.link.send_errors}
-
-    def _link_stats(self) -> dict[str, Any]:
-        return {"telemetry_counts": dict(self.tel.counts)}
 
     # -- bookkeeping ----------------------------------------------------------------------------
     def _enter(self, ph: Phase) -> None:

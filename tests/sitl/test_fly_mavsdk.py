@@ -248,8 +248,8 @@ def test_downlink_loss_stale_telemetry_stops_offboard_and_mavsdks_resend():
     cut: dict[str, float] = {}
 
     def each(f, rig):
-        if f.phase == Phase.MISSION and not cut and f._t_mission0 is not None:
-            if f.est.t_newest_s - f._t_mission0 > 1.0:
+        if f.phase == Phase.MISSION and not cut and f.track.t_mission0 is not None:
+            if f.est.t_newest_s - f.track.t_mission0 > 1.0:
                 cut["t"] = rig.bridge.t_s
                 rig.relay.cut_down = True
 

@@ -64,7 +64,7 @@ def test_a_forward_clock_jump_is_re_anchored_and_the_mission_flies_its_full_leng
     assert res.outcome == "completed", res
     assert any("jumped forward" in e for _, e in runner.events)
     t_land = next(t for t, cm in ap.mode_log if cm == PX4_LAND)
-    t_start = runner._t_mission0
+    t_start = runner.track.t_mission0
     assert t_start is not None and t_land - 0.0 > 14.0 + 5.0  # not ended by the jump
     assert math.isfinite(res.stats["latency_median_s"])
 
@@ -112,7 +112,7 @@ def test_a_link_losing_40_percent_of_frames_is_refused_before_arming_with_the_lo
     res, runner, ap = fly(Script(drop_down_fraction=0.4))
     assert res.outcome == "refused" and "loss" in res.reason, res
     assert not ap.armed and not [c for c, _ in ap.acks_sent if c == 400]
-    assert runner.link_report["loss"] > 0.3
+    assert runner.probe.report["loss"] > 0.3
 
 
 def test_our_own_3_s_stall_lets_px4_keep_the_rtl_it_chose_meanwhile():

@@ -99,9 +99,9 @@ def fly(cfg: RunnerConfig, log_path: Path | None = None, corrupt_truth: bool = F
 def test_runner_logs_and_scores_the_true_trajectory(tmp_path):
     res, runner, _ = fly(CFG, tmp_path / "f.csv")
     assert res.ok, res
-    assert runner.truth_samples > 500
+    assert runner.truth.samples > 500
     # The bridge stamps its truth as PX4 SIH does (time_usec = 0): aligned on arrival.
-    assert res.stats["truth_stamped_on_arrival"] == runner.truth_samples
+    assert res.stats["truth_stamped_on_arrival"] == runner.truth.samples
     assert res.stats["truth_mission_samples"] > 0.9 * res.stats["mission_samples"]
     assert res.truth_rmse_m is not None and max(res.truth_rmse_m) < 0.1
     cols = read_log(tmp_path / "f.csv")
@@ -131,7 +131,7 @@ def test_control_uses_only_the_estimate_never_the_truth():
 def test_without_ground_truth_nothing_is_requested_and_the_columns_stay_empty(tmp_path):
     cfg = replace(CFG, ground_truth=False)
     res, runner, _ = fly(cfg, tmp_path / "f.csv")
-    assert res.ok and res.truth_rmse_m is None and runner.truth_samples == 0
+    assert res.ok and res.truth_rmse_m is None and runner.truth.samples == 0
     cols = read_log(tmp_path / "f.csv")
     assert np.isnan(cols["truth_pos_n_m"]).all()
 

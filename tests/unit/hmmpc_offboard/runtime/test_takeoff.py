@@ -92,7 +92,7 @@ def test_a_take_off_heading_opposite_the_mission_completes_level(tmp_path, perso
 
         def spy(state, ref, t):
             out = inner(state, ref, t)
-            d_hats.append((runner.phase, runner._t_air, ctrl.position.d_hat.copy()))
+            d_hats.append((runner.phase, runner.track.t_air, ctrl.position.d_hat.copy()))
             return out
 
         ctrl.update = spy
