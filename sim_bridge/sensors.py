@@ -390,57 +390,12 @@ class Sensors:
                 np.array(omega_frd, float),
             )
         else:
+            # The draw order is the stream's contract: walks, position / velocity errors,
+            # gyro noise, then position and velocity white noise.
             self._walk(dt_s)
+            g, g_rate, gv = self._pos_vel_errors(dt_s, q_ned_frd)
+            gyro, raw = self._rates(dt_s, omega_frd, armed)
             rng = self._rng
-            g = self._pos_err.step(dt_s, rng)
-            gv = self._vel_err.step(dt_s, rng)
-            if c.vel_error_smooth_s > 0.0:
-                self._vel_err_s = self._vel_err_s + (
-                    1.0 - math.exp(-dt_s / c.vel_error_smooth_s)
-                ) * (gv - self._vel_err_s)
-                gv = self._vel_err_s
-            # Smoothed (pos_error_smooth_s > 0), the position error's part of the velocity error
-            # is its own rate of change; otherwise its mean reversion (below).
-            g_rate: np.ndarray | None = None
-            if np.any(np.asarray(c.pos_error_smooth_s) > 0.0):
-                tau_s = np.asarray(c.pos_error_smooth_s, float)
-                b = np.where(tau_s > 0.0, 1.0 - np.exp(-dt_s / np.maximum(tau_s, 1e-9)), 1.0)
-                self._pos_err_s = self._pos_err_s + b * (g - self._pos_err_s)
-                g_in = g
-                if c.pos_error_smooth_order == 2:
-                    g_in = self._pos_err_s
-                    self._pos_err_s2 = self._pos_err_s2 + b * (g_in - self._pos_err_s2)
-                out = self._pos_err_s if c.pos_error_smooth_order == 1 else self._pos_err_s2
-                if c.pos_error_in_velocity:
-                    g_rate = np.where(
-                        tau_s > 0.0,
-                        (g_in - out) / np.maximum(tau_s, 1e-9),
-                        -g / c.pos_error_tau_s,
-                    )
-                g = out
-            if c.error_axes == "heading" or self._vel_bias is not None:
-                yaw = yaw_from_quat(q_ned_frd)
-                cy, sy = math.cos(yaw), math.sin(yaw)
-            if c.error_axes == "heading":
-                g = np.array([cy * g[0] - sy * g[1], sy * g[0] + cy * g[1], g[2]])
-                if g_rate is not None:
-                    r = g_rate
-                    g_rate = np.array([cy * r[0] - sy * r[1], sy * r[0] + cy * r[1], r[2]])
-                gv = np.array([cy * gv[0] - sy * gv[1], sy * gv[0] + cy * gv[1], gv[2]])
-            if self._vel_bias is not None:
-                b = self._vel_bias
-                gv = gv + np.array([cy * b[0] - sy * b[1], sy * b[0] + cy * b[1], b[2]])
-            noise = c.gyro_noise_rad_s
-            if not armed and c.gyro_noise_idle_rad_s is not None:
-                noise = c.gyro_noise_idle_rad_s
-            gyro = (
-                omega_frd + c.rate_residual_fraction * self._gyro_bias + rng.normal(0.0, noise, 3)
-            )
-            raw = None
-            if c.gyro_cutoff_hz > 0.0:
-                if self._gyro_lpf is None:
-                    self._gyro_lpf = LowPass2p(1.0 / dt_s, c.gyro_cutoff_hz)
-                raw, gyro = gyro, self._gyro_lpf.apply(gyro)
             est = Estimate(
                 t_s,
                 pos_ned + g + rng.normal(0.0, c.pos_noise_m, 3),
@@ -452,10 +407,80 @@ class Sensors:
                 gyro,
                 raw,
             )
-        if c.latency_s <= 0.0:
+        return self._delayed(t_s, est)
+
+    def _pos_vel_errors(
+        self, dt_s: float, q_ned_frd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """This step's position error ``g``, the rate of its smoothed part ``g_rate`` (None:
+        use the mean reversion ``-g / pos_error_tau_s``) and the velocity error ``gv``."""
+        c = self.config
+        rng = self._rng
+        g = self._pos_err.step(dt_s, rng)
+        gv = self._vel_err.step(dt_s, rng)
+        if c.vel_error_smooth_s > 0.0:
+            self._vel_err_s = self._vel_err_s + (1.0 - math.exp(-dt_s / c.vel_error_smooth_s)) * (
+                gv - self._vel_err_s
+            )
+            gv = self._vel_err_s
+        # Smoothed (pos_error_smooth_s > 0), the position error's part of the velocity error
+        # is its own rate of change; otherwise its mean reversion (in `estimate`).
+        g_rate: np.ndarray | None = None
+        if np.any(np.asarray(c.pos_error_smooth_s) > 0.0):
+            tau_s = np.asarray(c.pos_error_smooth_s, float)
+            b = np.where(tau_s > 0.0, 1.0 - np.exp(-dt_s / np.maximum(tau_s, 1e-9)), 1.0)
+            self._pos_err_s = self._pos_err_s + b * (g - self._pos_err_s)
+            g_in = g
+            if c.pos_error_smooth_order == 2:
+                g_in = self._pos_err_s
+                self._pos_err_s2 = self._pos_err_s2 + b * (g_in - self._pos_err_s2)
+            out = self._pos_err_s if c.pos_error_smooth_order == 1 else self._pos_err_s2
+            if c.pos_error_in_velocity:
+                g_rate = np.where(
+                    tau_s > 0.0,
+                    (g_in - out) / np.maximum(tau_s, 1e-9),
+                    -g / c.pos_error_tau_s,
+                )
+            g = out
+        if c.error_axes == "heading" or self._vel_bias is not None:
+            yaw = yaw_from_quat(q_ned_frd)
+            cy, sy = math.cos(yaw), math.sin(yaw)
+        if c.error_axes == "heading":
+            g = np.array([cy * g[0] - sy * g[1], sy * g[0] + cy * g[1], g[2]])
+            if g_rate is not None:
+                r = g_rate
+                g_rate = np.array([cy * r[0] - sy * r[1], sy * r[0] + cy * r[1], r[2]])
+            gv = np.array([cy * gv[0] - sy * gv[1], sy * gv[0] + cy * gv[1], gv[2]])
+        if self._vel_bias is not None:
+            b = self._vel_bias
+            gv = gv + np.array([cy * b[0] - sy * b[1], sy * b[0] + cy * b[1], b[2]])
+        return g, g_rate, gv
+
+    def _rates(
+        self, dt_s: float, omega_frd: np.ndarray, armed: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The estimate's body rates and the gyro before the rate low-pass (None: none)."""
+        c = self.config
+        noise = c.gyro_noise_rad_s
+        if not armed and c.gyro_noise_idle_rad_s is not None:
+            noise = c.gyro_noise_idle_rad_s
+        gyro = (
+            omega_frd + c.rate_residual_fraction * self._gyro_bias + self._rng.normal(0.0, noise, 3)
+        )
+        raw = None
+        if c.gyro_cutoff_hz > 0.0:
+            if self._gyro_lpf is None:
+                self._gyro_lpf = LowPass2p(1.0 / dt_s, c.gyro_cutoff_hz)
+            raw, gyro = gyro, self._gyro_lpf.apply(gyro)
+        return gyro, raw
+
+    def _delayed(self, t_s: float, est: Estimate) -> Estimate:
+        """``est`` through the ``latency_s`` delay line."""
+        latency_s = self.config.latency_s
+        if latency_s <= 0.0:
             return est
         self._delay.append(est)
         # Return the newest sample at least latency_s old (the oldest one while filling).
-        while len(self._delay) > 1 and self._delay[1].t_s <= t_s - c.latency_s:
+        while len(self._delay) > 1 and self._delay[1].t_s <= t_s - latency_s:
             self._delay.popleft()
         return self._delay[0]
