@@ -99,13 +99,9 @@ def _deriv(x, w_cmd, wind, f_ext, tau_ext, p, grounded, out):  # pragma: no cove
     wx, wy, wz = x[10], x[11], x[12]
     r = _rot(q0, q1, q2, q3)
 
-    # Rotor speed dynamics, commands saturated.
-    thrust = 0.0
-    tx = 0.0
-    ty = 0.0
-    tzd = 0.0
-    h_r = 0.0
-    spin_up = 0.0
+    # Rotor speed dynamics, commands saturated. Sums over the rotors: thrust, its roll and
+    # pitch moments, the drag yaw moment, the rotors' angular momentum and its rate.
+    thrust = tx = ty = tzd = h_r = spin_up = 0.0
     for i in range(4):
         wc = min(max(w_cmd[i], p[_P_WMIN]), p[_P_WMAX])
         wi = x[13 + i]
@@ -144,12 +140,12 @@ def _deriv(x, w_cmd, wind, f_ext, tau_ext, p, grounded, out):  # pragma: no cove
     dwy = my / jy
     dwz = mz / jz
 
+    out[0] = x[3]
+    out[1] = x[4]
     if grounded and az >= 0.0:
         # Resting on the ground: normal force cancels the vertical acceleration, legs stop
         # roll/pitch, friction decays sliding; yaw may still turn (no lateral lock on yaw).
         fr = p[_P_FRIC]
-        out[0] = x[0 + 3]
-        out[1] = x[1 + 3]
         out[2] = 0.0
         out[3] = -x[3] / fr
         out[4] = -x[4] / fr
@@ -158,8 +154,6 @@ def _deriv(x, w_cmd, wind, f_ext, tau_ext, p, grounded, out):  # pragma: no cove
         dwy = -wy / fr
         dwz = dwz - wz / fr
     else:
-        out[0] = x[3]
-        out[1] = x[4]
         out[2] = x[5]
         out[3] = ax
         out[4] = ay
