@@ -9,10 +9,13 @@ Owns one MAVLink 2 conversation with one autopilot:
 - our HEARTBEAT at 1 Hz (GCS type by default, so PX4 with NAV_DLL_ACT > 0 still arms),
   sent only once the transport has a peer (on udpin the autopilot speaks first);
 - discovery: the first HEARTBEAT from component 1 of an autopilot (``autopilot`` not
-  INVALID, type not GCS), optionally only from ``target_system``;
+  INVALID, type not GCS), optionally only from ``target_system``; every other sender heard
+  is recorded (`sources.SourcesHeard`), and byte-identical repeats of a recent frame are
+  dropped (`RecentFrames`);
 - COMMAND_LONG with ACK matching on the command id, ACKs addressed to us (or broadcast),
   retries (``confirmation`` incremented) and timeouts, IN_PROGRESS extending the wait, and
-  duplicate ACKs (PX4 v1.17 ACKs DO_SET_MODE twice) counted and dropped;
+  duplicate ACKs (PX4 v1.17 ACKs DO_SET_MODE twice) counted and dropped (the book-keeping:
+  `commands.CommandBook`; encoding and sending here);
 - the PARAM protocol (read by name: PARAM_VALUE is matched on ``param_id``, since unsolicited
   ones arrive; values decoded per autopilot) and SET_MESSAGE_INTERVAL;
 - MAVLink 2 signing: outgoing signed, incoming unsigned messages rejected except PX4's
@@ -44,6 +47,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from hmmpc_common.signing import parse_signing_key
 from hmmpc_offboard.errors import ConfigError, LinkError
+from hmmpc_offboard.mavlink.commands import CommandBook, PendingCommand
 from hmmpc_offboard.mavlink.connection import ConnectionSpec
 from hmmpc_offboard.mavlink.decode import (
     Ack,
@@ -58,7 +62,16 @@ from hmmpc_offboard.mavlink.decode import (
 from hmmpc_offboard.mavlink.encode import AttitudeTarget
 from hmmpc_offboard.mavlink.linkhealth import RateMeter, TimesyncEstimator
 from hmmpc_offboard.mavlink.profiles import AutopilotProfile, make_profile
-from hmmpc_offboard.mavlink.sources import HeartbeatRateWatch
+from hmmpc_offboard.mavlink.sources import (
+    CONTROL_MESSAGES,
+    MAV_AUTOPILOT_INVALID,
+    MAV_TYPE_GCS,
+    ForeignControl,
+    HeartbeatRateWatch,
+    SourceSeen,
+    SourcesHeard,
+    is_autopilot,
+)
 
 __all__ = [
     "ClientLink",
@@ -70,20 +83,8 @@ __all__ = [
     "open_link",
 ]
 
-MAV_TYPE_GCS = 6
 MAV_TYPE_ONBOARD_CONTROLLER = 18
-MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
-MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS = 0, 5
-RESULT_NAMES = {
-    0: "ACCEPTED",
-    1: "TEMPORARILY_REJECTED",
-    2: "DENIED",
-    3: "UNSUPPORTED",
-    4: "FAILED",
-    5: "IN_PROGRESS",
-    6: "CANCELLED",
-}
 _UNSIGNED_OK = frozenset({0, 109, 246, 247})  # HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION
 
 
@@ -210,35 +211,6 @@ def _signing_timestamp(wall_unix_s: float) -> int:
 
 
 @dataclass
-class PendingCommand:
-    """A COMMAND_LONG in flight. ``state``: pending, acked, timeout, cancelled."""
-
-    command: int
-    params: tuple[float, ...]
-    retries: int
-    timeout_s: float
-    sent_at: float
-    attempt: int = 0
-    state: str = "pending"
-    result: int | None = None
-
-    @property
-    def accepted(self) -> bool:
-        return self.state == "acked" and self.result == MAV_RESULT_ACCEPTED
-
-    @property
-    def done(self) -> bool:
-        return self.state != "pending"
-
-    def describe(self) -> str:
-        if self.state == "acked":
-            return RESULT_NAMES.get(self.result or 0, str(self.result))
-        if self.state == "cancelled":
-            return "cancelled (link outage)"
-        return "no ACK" if self.state == "timeout" else "pending"
-
-
-@dataclass
 class LinkStats:
     rx: Counter[str] = field(default_factory=Counter)
     tx: Counter[str] = field(default_factory=Counter)
@@ -253,53 +225,27 @@ class LinkStats:
     cancelled_commands: int = 0  # pending commands dropped by `cancel_pending`
 
 
-@dataclass
-class SourceSeen:
-    """A (system, component) heard on the link, autopilot or not."""
+class RecentFrames:
+    """The last ``n`` frames received, to drop byte-identical repeats (a radio or relay
+    duplicating): same sequence number, same payload, same CRC. Dropped, so neither a
+    duplicated heartbeat nor a duplicated ACK counts twice."""
 
-    sysid: int
-    compid: int
-    autopilot: int
-    type: int
-    heartbeats: int = 0
-    first_wall: float = math.nan
-    last_wall: float = math.nan
+    def __init__(self, n: int) -> None:
+        self._frames: deque[bytes] = collections.deque(maxlen=n)
+        self._set: set[bytes] = set()
 
-    def describe(self) -> str:
-        kind = {12: "PX4", 3: "ArduPilot"}.get(self.autopilot, f"autopilot {self.autopilot}")
-        return (
-            f"system {self.sysid} ({kind}, component {self.compid}, {self.heartbeats} heartbeats)"
-        )
-
-
-@dataclass
-class ForeignControl:
-    """Setpoints or commands another system sends to our autopilot: a second controller."""
-
-    sysid: int
-    compid: int
-    message: str
-    count: int = 0
-    last_wall: float = math.nan
-
-    def describe(self) -> str:
-        return (
-            f"system {self.sysid} (component {self.compid}) sends {self.message} to our "
-            f"autopilot ({self.count} seen)"
-        )
-
-
-# Messages that command a vehicle: another sender of these to our autopilot is a second
-# controller fighting ours.
-_CONTROL_MESSAGES = frozenset(
-    {
-        "SET_ATTITUDE_TARGET",
-        "SET_POSITION_TARGET_LOCAL_NED",
-        "SET_POSITION_TARGET_GLOBAL_INT",
-        "SET_ACTUATOR_CONTROL_TARGET",
-        "MANUAL_CONTROL",
-    }
-)
+    def repeat(self, buf: bytes | bytearray | None) -> bool:
+        """Whether the frame ``buf`` is one of the last ``n``; if not, it is remembered."""
+        key = bytes(buf) if buf is not None else b""
+        if not key:
+            return False
+        if key in self._set:
+            return True
+        if len(self._frames) == self._frames.maxlen:
+            self._set.discard(self._frames[0])
+        self._frames.append(key)
+        self._set.add(key)
+        return False
 
 
 class ClientLink:
@@ -343,26 +289,28 @@ class ClientLink:
         # Any frame of the target autopilot that decoded (liveness: not heartbeats alone;
         # at 20 % loss two heartbeats in a row go missing every ~25 s of flight).
         self.last_valid_rx_wall: float | None = None
-        self.sources: dict[tuple[int, int], SourceSeen] = {}
-        self.foreign_control: dict[tuple[int, int, str], ForeignControl] = {}
+        self._heard = SourcesHeard()
+        self.sources: dict[tuple[int, int], SourceSeen] = self._heard.sources
+        self.foreign_control: dict[tuple[int, int, str], ForeignControl] = (
+            self._heard.foreign_control
+        )
         self.duplicate_source = ""  # why we think two sources share the target's ids
         self._hb_rate = HeartbeatRateWatch(time_scale)
-        self._recent_frames: deque[bytes] = collections.deque(maxlen=48)
-        self._recent_set: set[bytes] = set()
+        self._recent = RecentFrames(48)
         # What the link carries (autopilot-time seconds: wall x time_scale) and how late.
         self.timesync = TimesyncEstimator()
         self.meter = RateMeter(window_s=2.0)
         self.rtt_recent: deque[float] = collections.deque(maxlen=4)
         self._hb_type = MAV_TYPE_GCS if heartbeat_type == "gcs" else MAV_TYPE_ONBOARD_CONTROLLER
         self._next_hb = -math.inf
-        self._pending: dict[int, PendingCommand] = {}
-        self._recent_acked: dict[int, float] = {}
         self._params: dict[str, ParamValue] = {}
         self._backlog: list[Any] = []
         self.status_texts: deque[StatusText] = collections.deque(maxlen=50)
         self.px4_events: deque[Px4Event] = collections.deque(maxlen=50)
         self._texts = StatusTextAssembler()
         self.stats = LinkStats()
+        self._commands = CommandBook(self.stats)
+        self._pending = self._commands.pending  # the same dict (tests read it by command id)
         self.signing = signing_key is not None
         if signing_key is not None:
             if len(signing_key) != 32:
@@ -411,29 +359,13 @@ class ClientLink:
             out.append(st)
         return out
 
-    def _is_duplicate(self, m: Any) -> bool:
-        """A byte-identical repeat of one of the last frames (a radio or relay duplicating):
-        same sequence number, same payload, same CRC. Dropped, so neither a duplicated
-        heartbeat nor a duplicated ACK counts twice."""
-        buf = m.get_msgbuf()
-        key = bytes(buf) if buf is not None else b""
-        if not key:
-            return False
-        if key in self._recent_set:
-            self.stats.duplicate_frames += 1
-            return True
-        if len(self._recent_frames) == self._recent_frames.maxlen:
-            self._recent_set.discard(self._recent_frames[0])
-        self._recent_frames.append(key)
-        self._recent_set.add(key)
-        return False
-
     def _handle(self, m: Any, now: float) -> Any:
         t = m.get_type()
         if t == "BAD_DATA":
             self.stats.bad_data += 1
             return None
-        if self._is_duplicate(m):
+        if self._recent.repeat(m.get_msgbuf()):
+            self.stats.duplicate_frames += 1
             return None
         if t.startswith("UNKNOWN_"):
             mid = int(t[8:])
@@ -457,11 +389,12 @@ class ClientLink:
         if t == "HEARTBEAT":
             hb = decode(m)
             assert isinstance(hb, Heartbeat)
-            self._note_source(hb, now)
-            if self.target_system is None and self._is_autopilot(hb):
-                self.target_system = hb.sysid
-                self.target_component = hb.compid
-                self.profile = make_profile(hb.autopilot)
+            self._heard.heartbeat(hb, now)
+            if self.target_system is None and is_autopilot(hb):
+                if self._want_target is None or hb.sysid == self._want_target:
+                    self.target_system = hb.sysid
+                    self.target_component = hb.compid
+                    self.profile = make_profile(hb.autopilot)
             if src == self.target_system and hb.compid == self.target_component:
                 self.heartbeat, self.heartbeat_wall = hb, now
                 self._alive(m, t, now)
@@ -475,14 +408,9 @@ class ClientLink:
             return None
         if self.target_system is None or src != self.target_system:
             self.stats.foreign += 1
-            if t in _CONTROL_MESSAGES and self.target_system is not None:
+            if t in CONTROL_MESSAGES and self.target_system is not None:
                 if getattr(m, "target_system", None) in (self.target_system, 0):
-                    key = (src, m.get_srcComponent(), t)
-                    fc = self.foreign_control.get(key)
-                    if fc is None:
-                        fc = self.foreign_control[key] = ForeignControl(key[0], key[1], t)
-                    fc.count += 1
-                    fc.last_wall = now
+                    self._heard.control(src, m.get_srcComponent(), t, now)
             return None
         d = decode(m)
         if m.get_srcComponent() != self.target_component and not isinstance(d, StatusText):
@@ -500,7 +428,7 @@ class ClientLink:
         if isinstance(d, Ack):
             if d.target_system not in (0, self.source_system):
                 return None
-            self._on_ack(d, now)
+            self._commands.on_ack(d, now)
         elif isinstance(d, ParamValue):
             self._params[d.name] = d
         elif isinstance(d, StatusText):
@@ -530,22 +458,9 @@ class ClientLink:
             return
         self.send(self.mav.timesync_encode(0, self.timesync.request(self.now_ns())))
 
-    def _note_source(self, hb: Heartbeat, now: float) -> None:
-        key = (hb.sysid, hb.compid)
-        seen = self.sources.get(key)
-        if seen is None:
-            seen = self.sources[key] = SourceSeen(hb.sysid, hb.compid, hb.autopilot, hb.type)
-            seen.first_wall = now
-        seen.heartbeats += 1
-        seen.last_wall = now
-
     def autopilots_seen(self) -> list[SourceSeen]:
         """Every autopilot heard on the link (component 1, not a GCS), oldest first."""
-        return [
-            s
-            for s in self.sources.values()
-            if s.autopilot != MAV_AUTOPILOT_INVALID and s.type != MAV_TYPE_GCS and s.compid == 1
-        ]
+        return self._heard.autopilots()
 
     def other_autopilots(self, within_s: float = math.inf) -> list[SourceSeen]:
         """Autopilots other than the target heard within ``within_s`` of wall time."""
@@ -572,29 +487,7 @@ class ClientLink:
         """Forget every command still waiting for its ACK: no retry of it leaves after this
         (a mode request retried into a link that just came back fights whatever the
         autopilot chose meanwhile). Returns how many were cancelled."""
-        n = 0
-        for p in self._pending.values():
-            if not p.done:
-                p.state = "cancelled"
-                n += 1
-        self.stats.cancelled_commands += n
-        return n
-
-    def _is_autopilot(self, hb: Heartbeat) -> bool:
-        if hb.autopilot == MAV_AUTOPILOT_INVALID or hb.type == MAV_TYPE_GCS or hb.compid != 1:
-            return False
-        return self._want_target is None or hb.sysid == self._want_target
-
-    def _on_ack(self, ack: Ack, now: float) -> None:
-        p = self._pending.get(ack.command)
-        if p is None or p.done:
-            self.stats.duplicate_acks += 1
-            return
-        if ack.result == MAV_RESULT_IN_PROGRESS:
-            p.sent_at = now  # still working: keep waiting, do not resend
-            return
-        p.state, p.result = "acked", ack.result
-        self._recent_acked[ack.command] = now
+        return self._commands.cancel()
 
     # -- transmit -----------------------------------------------------------------------------
     def send(self, msg: Any) -> None:
@@ -611,13 +504,7 @@ class ClientLink:
                     self._hb_type, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
                 )
             )
-        for p in self._pending.values():
-            if p.done or now - p.sent_at < p.timeout_s:
-                continue
-            if p.attempt >= p.retries:
-                p.state = "timeout"
-                continue
-            p.attempt += 1
+        for p in self._commands.due(now):
             self._send_command(p, now)
 
     def _send_command(self, p: PendingCommand, now: float) -> None:
@@ -636,8 +523,7 @@ class ClientLink:
         """Send a command (non-blocking); watch the returned `PendingCommand`."""
         if self.target_system is None:
             raise LinkError("no autopilot discovered yet")
-        p = PendingCommand(command, tuple(float(x) for x in params), retries, timeout_s, 0.0)
-        self._pending[command] = p
+        p = self._commands.start(command, tuple(float(x) for x in params), retries, timeout_s)
         self._send_command(p, self.wall())
         return p
 

@@ -1,7 +1,10 @@
 """Who speaks on the link: one autopilot, one clock (pure; times are arguments).
 
-Owns two watchers the pymavlink backend feeds from what arrives:
+Owns what the pymavlink backend records, from what arrives, about who is on the link:
 
+- `SourcesHeard`: every (system, component) heard (`SourceSeen`, by its HEARTBEATs), which
+  of them are autopilots (`is_autopilot`), and every other sender of setpoints or commands
+  to our autopilot (`ForeignControl`: a second controller fighting ours).
 - `ClockWatch`: the autopilot's clock (``time_boot_ms`` of its telemetry) against ours.
   A sample far below the clock's newest time that the following samples confirm is a
   **reboot** (or a clock reset: the autopilot forgot its state either way); one far above
@@ -25,8 +28,38 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-__all__ = ["ClockEvent", "ClockWatch", "HeartbeatRateWatch"]
+if TYPE_CHECKING:
+    from hmmpc_offboard.mavlink.decode import Heartbeat
+
+__all__ = [
+    "CONTROL_MESSAGES",
+    "MAV_AUTOPILOT_INVALID",
+    "MAV_TYPE_GCS",
+    "ClockEvent",
+    "ClockWatch",
+    "ForeignControl",
+    "HeartbeatRateWatch",
+    "SourceSeen",
+    "SourcesHeard",
+    "is_autopilot",
+]
+
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+
+# Messages that command a vehicle: another sender of these to our autopilot is a second
+# controller fighting ours.
+CONTROL_MESSAGES = frozenset(
+    {
+        "SET_ATTITUDE_TARGET",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "SET_POSITION_TARGET_GLOBAL_INT",
+        "SET_ACTUATOR_CONTROL_TARGET",
+        "MANUAL_CONTROL",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -204,3 +237,80 @@ class HeartbeatRateWatch:
             return math.nan
         span = (self._walls[-1] - self._walls[0]) * self.time_scale
         return (len(self._walls) - 1) / span if span > 0 else math.nan
+
+
+@dataclass
+class SourceSeen:
+    """A (system, component) heard on the link, autopilot or not."""
+
+    sysid: int
+    compid: int
+    autopilot: int
+    type: int
+    heartbeats: int = 0
+    first_wall: float = math.nan
+    last_wall: float = math.nan
+
+    def describe(self) -> str:
+        kind = {12: "PX4", 3: "ArduPilot"}.get(self.autopilot, f"autopilot {self.autopilot}")
+        return (
+            f"system {self.sysid} ({kind}, component {self.compid}, {self.heartbeats} heartbeats)"
+        )
+
+
+@dataclass
+class ForeignControl:
+    """Setpoints or commands another system sends to our autopilot: a second controller."""
+
+    sysid: int
+    compid: int
+    message: str
+    count: int = 0
+    last_wall: float = math.nan
+
+    def describe(self) -> str:
+        return (
+            f"system {self.sysid} (component {self.compid}) sends {self.message} to our "
+            f"autopilot ({self.count} seen)"
+        )
+
+
+def is_autopilot(hb: Heartbeat | SourceSeen) -> bool:
+    """Whether a HEARTBEAT's sender is an autopilot: an autopilot stack (not INVALID), not
+    a GCS, component 1."""
+    return hb.autopilot != MAV_AUTOPILOT_INVALID and hb.type != MAV_TYPE_GCS and hb.compid == 1
+
+
+class SourcesHeard:
+    """Every sender heard on the link, by (system, component), and the foreign controllers.
+
+    ``wall_s`` arguments: our monotonic wall clock, when the frame arrived.
+    """
+
+    def __init__(self) -> None:
+        self.sources: dict[tuple[int, int], SourceSeen] = {}
+        self.foreign_control: dict[tuple[int, int, str], ForeignControl] = {}
+
+    def heartbeat(self, hb: Heartbeat, wall_s: float) -> None:
+        """A HEARTBEAT from anyone."""
+        key = (hb.sysid, hb.compid)
+        seen = self.sources.get(key)
+        if seen is None:
+            seen = self.sources[key] = SourceSeen(hb.sysid, hb.compid, hb.autopilot, hb.type)
+            seen.first_wall = wall_s
+        seen.heartbeats += 1
+        seen.last_wall = wall_s
+
+    def control(self, sysid: int, compid: int, message: str, wall_s: float) -> None:
+        """A ``message`` (one of `CONTROL_MESSAGES`) another sender addressed to our
+        autopilot."""
+        key = (sysid, compid, message)
+        fc = self.foreign_control.get(key)
+        if fc is None:
+            fc = self.foreign_control[key] = ForeignControl(sysid, compid, message)
+        fc.count += 1
+        fc.last_wall = wall_s
+
+    def autopilots(self) -> list[SourceSeen]:
+        """Every autopilot heard (`is_autopilot`), oldest first."""
+        return [s for s in self.sources.values() if is_autopilot(s)]
