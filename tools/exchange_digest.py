@@ -25,10 +25,11 @@ from hmmpc_offboard.trajectory import Helix, Hover
 from sim_bridge.bridge import BridgeConfig
 
 ROOT = Path(__file__).resolve().parents[1]
+HOVER = Hover((0.0, 0.0, -3.0))
 CASES = {
-    "px4_hover_hmmpc": ("px4", "hmmpc", Mission("hover", Hover((0.0, 0.0, -3.0)), 3.0)),
+    "px4_hover_hmmpc": ("px4", "hmmpc", Mission("hover", HOVER, 3.0)),
     "px4_helix_hinf": ("px4", "hinf", Mission("helix", Helix(), 6.0)),
-    "ardupilot_hover_hmmpc": ("ardupilot", "hmmpc", Mission("hover", Hover((0.0, 0.0, -3.0)), 3.0)),
+    "ardupilot_hover_hmmpc": ("ardupilot", "hmmpc", Mission("hover", HOVER, 3.0)),
 }
 
 
@@ -59,7 +60,8 @@ def digest(personality: str, controller: str, mission: Mission) -> tuple[str, st
         if sitl.t_s > 200.0:
             raise RuntimeError(f"{personality}/{controller}: no end by 200 s")
     runner.close()
-    return up.hexdigest()[:16], down.hexdigest()[:16], round(sitl.t_s / 0.002), runner.result.outcome
+    steps = round(sitl.t_s / 0.002)
+    return up.hexdigest()[:16], down.hexdigest()[:16], steps, runner.result.outcome
 
 
 def main() -> int:
