@@ -314,28 +314,34 @@ class Cascade:
         if rate_sp is not None:
             if output == "rate":
                 return rate_sp
-            if self.rate is None:
-                raise ValueError(
-                    "output 'torque' with a rate-setpoint angle loop needs a rate loop"
-                )
-            torque = self.torque
-            if not t + 1e-9 < nxt[2]:
-                n2 = nxt[2] + periods[2]
-                nxt[2] = n2 if n2 > t else t + periods[2]
-                due = True
-            else:
-                due = torque is None
-            if due:
-                out_t = self.rate.update(state, rate_sp, t)
-                if _output_finite(out_t):
-                    torque = out_t
-                else:
-                    self.non_finite_count += 1
-                    if torque is None:
-                        torque = self._safe_torque
-                self.torque = torque
+            return self._rate_update(state, rate_sp, t)
         assert self.torque is not None
         return self.torque
+
+    def _rate_update(self, state: VehicleState, rate_sp: RateSetpoint, t: float) -> TorqueCommand:
+        """`update`'s rate loop: run it when due on ``rate_sp`` and return the held torque
+        (its previous output, or the hover default, when it is not finite)."""
+        if self.rate is None:
+            raise ValueError("output 'torque' with a rate-setpoint angle loop needs a rate loop")
+        nxt, periods = self._next, self.periods
+        torque = self.torque
+        if not t + 1e-9 < nxt[2]:
+            n2 = nxt[2] + periods[2]
+            nxt[2] = n2 if n2 > t else t + periods[2]
+            due = True
+        else:
+            due = torque is None
+        if due:
+            out_t = self.rate.update(state, rate_sp, t)
+            if _output_finite(out_t):
+                torque = out_t
+            else:
+                self.non_finite_count += 1
+                if torque is None:
+                    torque = self._safe_torque
+            self.torque = torque
+        assert torque is not None
+        return torque
 
     @property
     def reporting_loops(self) -> tuple[tuple[str, Any], ...]:

@@ -94,6 +94,25 @@ class PrestabilisedMPC:
         self.u_min, self.u_max = np.asarray(u_min, float), np.asarray(u_max, float)
         self.du_max = None if du_max is None else np.asarray(du_max, float)
         self.K = K
+        amat = self._init_prediction(phi, B, horizon, dx_select, dx_max, dx_from)
+        w = R + B.T @ X @ B
+        self.hessian_condition = float(np.linalg.cond(w))
+        self._init_solver(amat, w, eps_abs, eps_rel, max_iter)
+        self._init_law_test()
+
+    def _init_prediction(
+        self,
+        phi: np.ndarray,
+        B: np.ndarray,
+        horizon: int,
+        dx_select: np.ndarray | None,
+        dx_max: np.ndarray | None,
+        dx_from: int,
+    ) -> np.ndarray:
+        """The law's predicted inputs, increments and state increments as gains on ``e0``
+        (`_gu`, `_gd`, `_gx`) and the QP's constraint matrix (their gains on ``c``)."""
+        n, m = self.n, self.m
+        K = self.K
         # x_k = F_k e0 + G_k c ; u_k = -K x_k + c_k  =>  u_k = Gu_k e0 + Hu_k c
         # One step beyond the horizon too: the state-increment rows need x_N.
         F = np.zeros((horizon + 1, n, n))
@@ -124,14 +143,17 @@ class PrestabilisedMPC:
             self._gx = np.concatenate([sel @ (F[k + 1] - F[k]) for k in steps])
             rows.append(np.concatenate([sel @ (G[k + 1] - G[k]) for k in steps]))
             self._dx_t = np.tile(np.asarray(dx_max, float), len(steps))
-        amat = np.vstack(rows)
-        w = R + B.T @ X @ B
-        self.hessian_condition = float(np.linalg.cond(w))
+        return np.vstack(rows)
+
+    def _init_solver(
+        self, amat: np.ndarray, w: np.ndarray, eps_abs: float, eps_rel: float, max_iter: int
+    ) -> None:
+        """OSQP set up once: Hessian ``blkdiag(2 W)``, zero linear term, only the bounds
+        change per step (so it factorises once)."""
+        horizon, m = self.N, self.m
         p = sp.csc_matrix(np.kron(np.eye(horizon), 2.0 * w))
         self._l = np.zeros(amat.shape[0])
         self._u = np.zeros(amat.shape[0])
-        self._umin_t = np.tile(self.u_min, horizon)
-        self._umax_t = np.tile(self.u_max, horizon)
         self._solver = osqp.OSQP()
         self._solver.setup(
             p,
@@ -147,6 +169,13 @@ class PrestabilisedMPC:
             max_iter=max_iter,
             check_termination=5,
         )
+
+    def _init_law_test(self) -> None:
+        """Per-step constants and buffers of `solve_error` and its law test
+        (`_law_feasible`), then `solve_packed`'s (`_init_packed`)."""
+        horizon, m = self.N, self.m
+        self._umin_t = np.tile(self.u_min, horizon)
+        self._umax_t = np.tile(self.u_max, horizon)
         nm_total = horizon * m
         self._c = np.zeros(nm_total)
         self._shift = np.concatenate(
