@@ -11,7 +11,8 @@ client reads as a dead autopilot. `Bridge.open` (before any link opens), `InProc
 and `simulate` call `precompile` first, so no flight ever waits for the compiler; a test
 flies every path and checks that no kernel gained a signature not listed here.
 
-Cache: numba writes next to the sources (``sim_bridge/__pycache__``) and, where that is not
+Cache: numba writes next to the sources (the ``__pycache__`` of each kernel's package:
+``sim_bridge/``, ``sim_bridge/wind/``) and, where that is not
 writable (a non-editable install in a read-only site-packages), under the user's cache
 directory (numba's own fallback); ``NUMBA_CACHE_DIR`` overrides both. `CompileReport`
 says which directory was used and whether this run compiled or loaded.
