@@ -14,6 +14,9 @@ Owns the fixed-step loop and the bridge's lifecycle:
   `stop()` ends either cleanly. With a `LockstepClock`, `advance(seconds)` runs exactly that
   much simulated time and returns.
 
+`BridgeConfig` (how it runs) lives in `sim_bridge.bridge_config`, which the profile loader
+shares, and is re-exported here; ``sim-bridge run`` is `config_from_args` + `run_from_args`.
+
 Randomness: one seed -> `numpy.random.SeedSequence` -> independent generators for the
 sensors and the wind, so a run is reproducible given the seed and the message timing.
 """
@@ -24,7 +27,6 @@ import gc
 import logging
 import math
 import threading
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +34,8 @@ import numpy as np
 
 from hmmpc_common.errors import ConfigError
 from hmmpc_common.vehicle import VehicleParams, load_vehicle
-from sim_bridge.autopilot import Autopilot, RateController, make_autopilot
+from sim_bridge.autopilot import Autopilot
+from sim_bridge.bridge_config import BridgeConfig
 from sim_bridge.clock import Clock, LockstepClock, ScaledClock
 from sim_bridge.dynamics import Quadrotor
 from sim_bridge.jit import CompileReport, precompile
@@ -42,10 +45,14 @@ from sim_bridge.link import (
     Endpoint,
     TelemetrySource,
     UdpTransport,
+    load_signing_key,
     open_transport,
     parse_bridge_connection,
 )
 from sim_bridge.link.ids import HIL_STATE_QUATERNION
+from sim_bridge.personality import DEFAULT as DEFAULT_PERSONALITY
+from sim_bridge.personality import resolve as resolve_personality
+from sim_bridge.profile import load_bridge_profile
 from sim_bridge.sensors import Estimate, GroundTruth, ImuSample, SensorConfig, Sensors
 
 __all__ = ["READY_LINE", "Bridge", "BridgeConfig", "SimCore", "load_wind_model"]
@@ -66,48 +73,6 @@ def load_wind_model(path: str | Path | None) -> Any:
     return load_wind(path)
 
 
-@dataclass(frozen=True, kw_only=True)
-class BridgeConfig:
-    """How the bridge runs. Ports default to PX4 SITL's layout, bound to loopback.
-
-    ``links``: connection strings (either grammar) for extra links; ``tcp_port`` adds a TCP
-    server (ArduPilot SITL's 5760). A port of None disables that link, 0 picks a free one
-    (see `Bridge.ports`).
-    """
-
-    personality: str = "px4"
-    seed: int = 0
-    plant_rate_hz: float = 1000.0
-    control_rate_hz: float = 250.0
-    boot_time_s: float | None = None
-    sensors: SensorConfig = field(default_factory=SensorConfig)
-    host: str = "127.0.0.1"
-    onboard_port: int | None = 14580
-    onboard_remote: tuple[str, int] | None = ("127.0.0.1", 14540)
-    gcs_port: int | None = 18570
-    gcs_remote: tuple[str, int] | None = ("127.0.0.1", 14550)
-    tcp_port: int | None = None
-    links: tuple[str, ...] = ()
-    signing_key: bytes | None = None
-    rate_controller: str | RateController = "pid"
-    # The heading the vehicle boots with (real autopilots start wherever the airframe
-    # points: ArduCopter SITL's home heading was -88 deg when a take-off flipped).
-    initial_yaw_rad: float = 0.0
-    # Autopilot parameters set at boot (name, value), as a real SITL's parameter file would.
-    params: tuple[tuple[str, float], ...] = ()
-
-    def validate(self) -> None:
-        if self.personality not in ("px4", "ardupilot"):
-            raise ConfigError(f"personality = {self.personality!r}: allowed 'px4', 'ardupilot'")
-        if not (math.isfinite(self.initial_yaw_rad) and abs(self.initial_yaw_rad) <= math.pi):
-            raise ConfigError(f"initial_yaw_rad = {self.initial_yaw_rad!r}: allowed [-pi, pi] rad")
-        ratio = self.plant_rate_hz / self.control_rate_hz
-        if not (self.control_rate_hz > 0 and abs(ratio - round(ratio)) < 1e-9 and ratio >= 1):
-            raise ConfigError(
-                f"plant_rate_hz / control_rate_hz = {ratio!r}: must be a whole number >= 1"
-            )
-
-
 class SimCore(TelemetrySource):
     """Plant + wind + sensors + autopilot, stepped at the autopilot's inner-loop rate."""
 
@@ -125,8 +90,9 @@ class SimCore(TelemetrySource):
         self.quad = Quadrotor(vehicle)
         self.wind = wind
         self.sensors = Sensors(c.sensors)
-        self.autopilot: Autopilot = make_autopilot(
-            c.personality,
+        # The personality's name resolved, once, to its class (`sim_bridge.personality`).
+        self.personality = resolve_personality(c.personality)
+        self.autopilot: Autopilot = self.personality.build(
             vehicle,
             self.quad.mixer,
             boot_time_s=c.boot_time_s,
@@ -436,36 +402,22 @@ def _host_port(text: str, what: str) -> tuple[str, int]:
     return host or "127.0.0.1", p
 
 
-def run_from_args(args: Any) -> int:
-    """Handler of ``sim-bridge run``: build the bridge from CLI arguments and run it in the
-    foreground until Ctrl-C / SIGTERM. Events (mode changes, arming, failsafes) go to stderr
-    through `logging`."""
-    import signal
-    import sys
-
-    from sim_bridge.link import load_signing_key
-
-    logging.basicConfig(
-        stream=sys.stderr,
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-    )
+def config_from_args(args: Any) -> BridgeConfig:
+    """The `BridgeConfig` of ``sim-bridge run``'s arguments: the profile's (``--profile``),
+    else the defaults of ``--personality``, with the command line's links, ports and seed."""
     key = load_signing_key(args.signing_key) if args.signing_key is not None else None
-    base = BridgeConfig(personality=args.personality or "px4")
+    base = BridgeConfig(personality=args.personality or DEFAULT_PERSONALITY)
     if args.profile:
-        from sim_bridge.profile import load_bridge_profile
-
         base = load_bridge_profile(args.profile)
         if args.personality not in (None, base.personality):
             raise ConfigError(
                 f"--personality {args.personality}: profile {args.profile} emulates "
                 f"{base.personality!r}"
             )
-    sensors = base.sensors if not args.ideal_sensors else SensorConfig.ideal()
     tcp_port = args.tcp_port
-    if tcp_port is None and base.personality == "ardupilot":
-        tcp_port = 5760  # ArduPilot SITL's default endpoint
-    cfg = BridgeConfig(
+    if tcp_port is None:
+        tcp_port = resolve_personality(base.personality).default_tcp_port
+    return BridgeConfig(
         personality=base.personality,
         params=base.params,
         seed=args.seed,
@@ -478,14 +430,18 @@ def run_from_args(args: Any) -> int:
         tcp_port=tcp_port,
         links=tuple(args.connect or ()),
         signing_key=key,
-        sensors=sensors,
+        sensors=base.sensors if not args.ideal_sensors else SensorConfig.ideal(),
     )
-    speed = math.inf if args.speed == 0 else args.speed
-    bridge = Bridge(args.vehicle, wind=args.wind, config=cfg, speed=speed)
-    # Ctrl-C / SIGTERM set the stop flag instead of raising KeyboardInterrupt: raised inside
-    # numba's compiler (start-up) it is swallowed by llvmlite's callbacks and the process
-    # never exits; raised mid-step it could leave a half-written datagram. A second Ctrl-C
-    # raises as usual, for a loop that does not stop.
+
+
+def _stop_on_signals(bridge: Bridge) -> list[str]:
+    """Ctrl-C / SIGTERM set the bridge's stop flag instead of raising KeyboardInterrupt:
+    raised inside numba's compiler (start-up) it is swallowed by llvmlite's callbacks and the
+    process never exits; raised mid-step it could leave a half-written datagram. A second
+    Ctrl-C raises as usual, for a loop that does not stop. Returns the list the signals'
+    names are appended to."""
+    import signal
+
     stop_reason: list[str] = []
 
     def _on_signal(signum: int, frame: Any) -> None:
@@ -496,6 +452,24 @@ def run_from_args(args: Any) -> int:
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
+    return stop_reason
+
+
+def run_from_args(args: Any) -> int:
+    """Handler of ``sim-bridge run``: build the bridge from CLI arguments and run it in the
+    foreground until Ctrl-C / SIGTERM. Events (mode changes, arming, failsafes) go to stderr
+    through `logging`."""
+    import sys
+
+    logging.basicConfig(
+        stream=sys.stderr,
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    cfg = config_from_args(args)
+    speed = math.inf if args.speed == 0 else args.speed
+    bridge = Bridge(args.vehicle, wind=args.wind, config=cfg, speed=speed)
+    stop_reason = _stop_on_signals(bridge)
     log.info("preparing the plant kernels (numba: compiled on the first run, then cached)")
     bridge.open()
     assert bridge.endpoint is not None and bridge.compile_report is not None
@@ -513,7 +487,7 @@ def run_from_args(args: Any) -> int:
         "max" if math.isinf(speed) else f"{speed:g}",
         cfg.seed,
         desc,
-        ", signing on" if key else "",
+        ", signing on" if cfg.signing_key else "",
     )
     if stop_reason:
         log.info("%s during start-up: stopped before serving", stop_reason[0])

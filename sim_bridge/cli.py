@@ -38,6 +38,7 @@ from typing import Any
 
 from hmmpc_common.cliargs import PORT, SEED, OneLineParser, UsageError, number
 from hmmpc_common.errors import ConfigError
+from sim_bridge.personality import NAMES as PERSONALITIES  # the registry only: light
 
 __all__ = ["SUBCOMMANDS", "UsageError", "build_parser", "main"]
 
@@ -182,7 +183,7 @@ def _add_run(subparsers: Any) -> None:
     )
     p.add_argument("--vehicle", default="configs/vehicles/x500.toml", help="vehicle TOML")
     p.add_argument("--wind", default=None, help="wind TOML (default: calm)")
-    p.add_argument("--personality", choices=("px4", "ardupilot"), default=None,
+    p.add_argument("--personality", choices=PERSONALITIES, default=None,
                    help="autopilot to emulate (default: the profile's, else px4)")  # fmt: skip
     p.add_argument("--profile", default=None, metavar="FILE.toml",
                    help="bridge profile (configs/bridge/px4_sih.toml: real PX4 SIH)")  # fmt: skip

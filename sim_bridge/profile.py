@@ -15,14 +15,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_common.errors import ConfigError
-from hmmpc_common.vehicle import VehicleParams
-from sim_bridge.autopilot.ardupilot import _loop_params
-from sim_bridge.autopilot.params import ParamSpec, _ardupilot_params, _px4_params
-from sim_bridge.bridge import BridgeConfig
+from sim_bridge.bridge_config import BridgeConfig
+from sim_bridge.personality import DEFAULT as DEFAULT_PERSONALITY
+from sim_bridge.personality import NAMES as PERSONALITIES
+from sim_bridge.personality import resolve as resolve_personality
 from sim_bridge.sensors import SensorConfig
 
 __all__ = ["BridgeProfile", "ProfileSensors", "load_bridge_profile"]
@@ -70,7 +70,7 @@ class ProfileSensors:
 @dataclass(frozen=True, kw_only=True)
 class BridgeProfile:
     name: str = param("")
-    personality: str = param("px4", choices=("px4", "ardupilot"))
+    personality: str = param(DEFAULT_PERSONALITY, choices=PERSONALITIES)
     # The autopilot's inner-loop rate and the plant's step rate (`BridgeConfig`'s); the plant
     # rate must be a whole multiple of the loop rate (checked when the config is built).
     control_rate_hz: float = param(250.0, lo=50.0, hi=2000.0, unit="Hz")
@@ -79,19 +79,9 @@ class BridgeProfile:
     params: tuple[tuple[str, float], ...] = ()
 
 
-def _param_specs(personality: str) -> dict[str, ParamSpec]:
-    """The parameter table of ``personality`` (names, ranges). The tables read the vehicle
-    only for the hover-thrust defaults, which this check does not use."""
-    no_vehicle = cast(VehicleParams, None)
-    if personality == "px4":
-        specs = _px4_params(no_vehicle, 0.5)
-    else:
-        specs = _ardupilot_params(no_vehicle, 0.5) + _loop_params()
-    return {s.name: s for s in specs}
-
-
 def _check_param(path: Path, personality: str, name: str, value: float) -> None:
-    spec = _param_specs(personality).get(name)
+    specs = {s.name: s for s in resolve_personality(personality).param_specs()}
+    spec = specs.get(name)
     if spec is None:
         return  # an unknown name: the bridge refuses it when it boots (`SimCore`)
     if spec.is_int and value != int(value):

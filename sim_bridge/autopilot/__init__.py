@@ -7,7 +7,8 @@ clock reads, no randomness. The endpoint turns MAVLink messages into calls on an
 `landed_state`, `attitude_target`, `events`) for telemetry; the bridge calls `update`
 once per inner-loop step with the estimator output and applies the rotor commands.
 
-Two personalities, each with the rules of ``docs/protocol.md`` (the "Observed" rows win):
+Two personalities' rules, each as ``docs/protocol.md`` has them (the "Observed" rows win);
+`sim_bridge.personality` names them and builds the right one (`Personality.build`):
 
 - `Px4Autopilot` (PX4 v1.17): custom_mode = main << 16 | sub << 24; DO_SET_MODE OFFBOARD is
   accepted as a mode *intention* even without setpoints, but arming is then
@@ -40,8 +41,6 @@ seeding its thrust map from them starts right.
 
 from __future__ import annotations
 
-from hmmpc_common.errors import ConfigError
-from hmmpc_common.vehicle import VehicleParams
 from sim_bridge.autopilot.ardupilot import ArduCopterAutopilot
 from sim_bridge.autopilot.base import Autopilot, CommandResult, Event, SetpointVerdict
 from sim_bridge.autopilot.loops import AttitudeControl, RateControl, RateController, ThrustCurve
@@ -52,7 +51,6 @@ from sim_bridge.autopilot.modes import (
 )
 from sim_bridge.autopilot.params import ParamSpec, ParamStore
 from sim_bridge.autopilot.px4 import Px4Autopilot
-from sim_bridge.dynamics import Mixer
 
 # The MAVLink numbers live in `autopilot.constants`, PX4 main / sub modes in `autopilot.modes`.
 __all__ = [
@@ -70,47 +68,5 @@ __all__ = [
     "RateController",
     "SetpointVerdict",
     "ThrustCurve",
-    "make_autopilot",
     "px4_custom_mode",
 ]
-
-
-def make_autopilot(
-    personality: str,
-    vehicle: VehicleParams,
-    mixer: Mixer,
-    *,
-    boot_time_s: float | None = None,
-    rate_controller: str | RateController = "pid",
-) -> Autopilot:
-    """Build the autopilot for ``personality`` ("px4" | "ardupilot").
-
-    ``rate_controller``: "pid" (PX4 / ArduPilot style) or an object with `RateController`'s
-    methods (the paper's rate MPC lives in hmmpc_offboard, which this package never imports;
-    inject it from outside).
-    """
-    rc: RateController | None
-    if isinstance(rate_controller, str):
-        if rate_controller != "pid":
-            raise ConfigError(
-                f"rate_controller = {rate_controller!r}: allowed 'pid' or an injected "
-                "controller object (sim_bridge cannot import hmmpc_offboard's MPC itself)"
-            )
-        rc = None
-    else:
-        rc = rate_controller
-    if personality == "px4":
-        return Px4Autopilot(
-            vehicle,
-            mixer,
-            boot_time_s=4.5 if boot_time_s is None else boot_time_s,
-            rate_controller=rc,
-        )
-    if personality == "ardupilot":
-        return ArduCopterAutopilot(
-            vehicle,
-            mixer,
-            boot_time_s=10.0 if boot_time_s is None else boot_time_s,
-            rate_controller=rc,
-        )
-    raise ConfigError(f"personality = {personality!r}: allowed 'px4' or 'ardupilot'")

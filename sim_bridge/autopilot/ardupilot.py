@@ -25,6 +25,7 @@ from sim_bridge.autopilot.base import (
     _Demand,
     _Setpoint,
     _setpoint_demand,
+    finite,
 )
 from sim_bridge.autopilot.constants import (
     ARDUPILOT_FORCE_ARM_MAGIC,
@@ -64,7 +65,7 @@ from sim_bridge.autopilot.loops import (
     ardupilot_torque_per_unit,
 )
 from sim_bridge.autopilot.modes import CopterMode
-from sim_bridge.autopilot.params import ParamSpec, ParamStore, _ardupilot_params
+from sim_bridge.autopilot.params import ParamSpec, _ardupilot_params
 from sim_bridge.autopilot.px4 import _MAX_RATE_SP_RAD_S
 from sim_bridge.dynamics import Mixer
 from sim_bridge.sensors import Estimate
@@ -109,6 +110,7 @@ class ArduCopterAutopilot(Autopilot):
     personality = "ardupilot"
     autopilot_type = MAV_AUTOPILOT_ARDUPILOTMEGA
     force_magic = ARDUPILOT_FORCE_ARM_MAGIC
+    param_encoding = "c_cast"
 
     def __init__(self, vehicle: VehicleParams, mixer: Mixer, **kw: object) -> None:
         self.mode = CopterMode.STABILIZE
@@ -152,11 +154,9 @@ class ArduCopterAutopilot(Autopilot):
             self.emit(t_s, "EKF3 IMU0 tilt alignment complete", SEV_INFO)
         return super().update(t_s, dt_s, est)
 
-    def _make_params(self) -> ParamStore:
-        hover = self.vehicle.weight_n / self.vehicle.max_thrust_n
-        return ParamStore(
-            _ardupilot_params(self.vehicle, hover) + _loop_params(), encoding="c_cast"
-        )
+    @classmethod
+    def param_specs(cls, vehicle: VehicleParams, hover: float) -> list[ParamSpec]:
+        return _ardupilot_params(vehicle, hover) + _loop_params()
 
     def reset(self, t_s: float, est: Estimate) -> None:
         super().reset(t_s, est)
@@ -196,9 +196,7 @@ class ArduCopterAutopilot(Autopilot):
         ap.rate_ff = bool(p["ATC_RATE_FF_ENAB"])
         ap.rate_max = np.radians([p["ATC_RATE_R_MAX"], p["ATC_RATE_P_MAX"], p["ATC_RATE_Y_MAX"]])
         ap.yaw_rate_p = p["ATC_RAT_YAW_P"]
-
-    def _tilt_max(self) -> float:
-        return math.radians(self.params["ANGLE_MAX"] / 100.0)
+        self.tilt_max_rad = math.radians(p["ANGLE_MAX"] / 100.0)
 
     def _accepts_position_target(self) -> bool:
         return self.in_guided()  # silently ignored outside GUIDED / GUIDED_NOGPS
@@ -231,7 +229,7 @@ class ArduCopterAutopilot(Autopilot):
     def command(self, t_s: float, command: int, p: tuple[float, ...]) -> CommandResult | None:
         est = self._last_est
         if command == CMD_COMPONENT_ARM_DISARM:
-            if not self._finite(p[0]) or p[0] not in (0.0, 1.0):
+            if not finite(p[0]) or p[0] not in (0.0, 1.0):
                 return CommandResult(MAV_RESULT_DENIED, invalid=True)
             magic = int(p[1]) if math.isfinite(p[1]) else 0
             if p[0] == 0.0:
@@ -248,7 +246,7 @@ class ArduCopterAutopilot(Autopilot):
             self._arm(t_s, est, "Arming motors")
             return CommandResult(MAV_RESULT_ACCEPTED)
         if command == CMD_DO_SET_MODE:
-            if not self._finite(p[0], p[1]) or not (0 <= p[0] <= 255 and 0 <= p[1] <= 255):
+            if not finite(p[0], p[1]) or not (0 <= p[0] <= 255 and 0 <= p[1] <= 255):
                 return CommandResult(MAV_RESULT_DENIED, invalid=True)
             if not int(p[0]) & FLAG_CUSTOM_MODE_ENABLED:
                 return CommandResult(MAV_RESULT_DENIED)
@@ -283,7 +281,7 @@ class ArduCopterAutopilot(Autopilot):
         if mode != self.mode:
             self.emit(t_s, f"Mode {mode.name}", SEV_INFO)
         self.mode = mode
-        self._capture_hold(self._last_est)
+        self.flight.capture_hold(self._last_est)
         self.setpoint = None
         self._guided_timed_out = False
         self._takeoff_target = None
@@ -294,7 +292,7 @@ class ArduCopterAutopilot(Autopilot):
     def _attitude_target(self, t_s: float, m: AttitudeTargetIn) -> tuple[SetpointVerdict, str]:
         type_mask, q, body_rates, thrust, _ = m  # ArduCopter does not read thrust_body
         # Field validity first: a NaN packet is dropped and counted in any mode.
-        if not self._finite(*q, *body_rates) or not self._finite(thrust):
+        if not finite(*q, *body_rates) or not finite(thrust):
             return SetpointVerdict.INVALID, "non-finite field"
         if not self.in_guided():
             return SetpointVerdict.IGNORED, "SET_ATTITUDE_TARGET outside GUIDED is ignored"

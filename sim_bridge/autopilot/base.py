@@ -1,6 +1,9 @@
 """What both personalities share: `Autopilot` (modes, arming, offboard / guided rules,
 failsafes, the inner loops stepped each update), command results, events, setpoint
-bookkeeping and the SET_POSITION_TARGET_LOCAL_NED path.
+bookkeeping, the flight state with its land detector (`_Flight`) and the
+SET_POSITION_TARGET_LOCAL_NED path. The position loop's acceleration -> attitude step is
+`loops.acc_to_attitude`; a personality's gains and limits come from its parameter table
+(`Autopilot.param_specs`, applied by `_apply_params`).
 """
 
 from __future__ import annotations
@@ -12,8 +15,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hmmpc_common.quat import cross3 as _cross
-from hmmpc_common.quat import quat_from_rot as _quat_from_rotmat
 from hmmpc_common.quat import rot_from_quat as _rotmat
 from hmmpc_common.quat import yaw_from_quat as _yaw
 from hmmpc_common.vehicle import VehicleParams
@@ -57,10 +58,17 @@ from sim_bridge.autopilot.loops import (
     RateController,
     ThrustCurve,
     _PositionControl,
+    acc_to_attitude,
 )
-from sim_bridge.autopilot.params import ParamStore
+from sim_bridge.autopilot.params import ParamSpec, ParamStore
 from sim_bridge.dynamics import Mixer
 from sim_bridge.sensors import Estimate
+
+
+def finite(*values: float) -> bool:
+    """All of ``values`` finite (the first check on any setpoint or command field)."""
+    return all(math.isfinite(v) for v in values)
+
 
 # --- results and events ---------------------------------------------------------------------------
 
@@ -155,6 +163,36 @@ class _Flight:
     hold_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))
     hold_yaw: float = 0.0
 
+    def capture_hold(self, est: Estimate | None) -> None:
+        """Hold where the estimate is now (position and heading)."""
+        if est is not None:
+            self.hold_pos = est.pos_ned.copy()
+            self.hold_yaw = _yaw(est.q_ned_frd)
+
+    def update_landed(self, t_s: float, est: Estimate) -> bool:
+        """The land detector: in air once armed above 0.3 m, landed after 0.5 s low and
+        still. True at the step a touchdown is detected."""
+        alt = -est.pos_ned[2]
+        if not self.in_air:
+            if self.armed and alt > 0.3:
+                self.in_air = True
+                self.has_taken_off = True
+                self.t_low = None
+                self.t_landed = None
+            return False
+        looks_landed = alt < 0.15 and abs(est.vel_ned[2]) < 0.3
+        if looks_landed:
+            if self.t_low is None:
+                self.t_low = t_s
+            elif t_s - self.t_low > 0.5:
+                self.in_air = False
+                self.landing = False
+                self.t_landed = t_s
+                return True
+        else:
+            self.t_low = None
+        return False
+
 
 class AttitudeTargetIn(NamedTuple):
     """SET_ATTITUDE_TARGET as the endpoint hands it over (quaternion [w, x, y, z] NED -> FRD,
@@ -180,9 +218,10 @@ class Autopilot:
     rate_controller : replaces the PX4-style PID (anything with `RateController`'s methods).
     """
 
-    personality = "base"
+    personality = "base"  # the name of its `sim_bridge.personality` entry
     autopilot_type = 0
     force_magic = PX4_FORCE_MAGIC
+    param_encoding = "bytewise"  # `ParamStore`'s: how int parameters travel
 
     def __init__(
         self,
@@ -195,7 +234,8 @@ class Autopilot:
         self.vehicle = vehicle
         self.mixer = mixer
         self.boot_time_s = boot_time_s
-        self.params = self._make_params()
+        hover = vehicle.weight_n / vehicle.max_thrust_n
+        self.params = ParamStore(self.param_specs(vehicle, hover), self.param_encoding)
         self.thrust_map = ThrustCurve(vehicle.max_thrust_n)
         self.att_ctrl = AttitudeControl()
         self.rate_ctrl: RateController = rate_controller or RateControl()
@@ -222,14 +262,22 @@ class Autopilot:
         self._idle_since: float | None = None
         self._dt = 0.004
         self._mode_t = 0.0
-        self.params.listeners.append(self._on_param)
+        # Limits of the position loop (`_apply_params` sets them from the personality's).
+        self.vmax_xy_m_s = 5.0
+        self.tilt_max_rad = math.radians(45.0)
+        # Any parameter change re-derives every gain and limit (the tables are small).
+        self.params.listeners.append(lambda name, value: self._apply_params())
         self._apply_params()
 
     # -- hooks for personalities ----------------------------------------------------------------
-    def _make_params(self) -> ParamStore:
+    @classmethod
+    def param_specs(cls, vehicle: VehicleParams, hover: float) -> list[ParamSpec]:
+        """The parameter table, in PARAM protocol order (``hover``: the hover thrust 0..1
+        the hover-thrust parameters default to)."""
         raise NotImplementedError
 
     def _apply_params(self) -> None:
+        """Set gains and limits from `params` (at boot and on every change)."""
         raise NotImplementedError
 
     def heartbeat(self, t_s: float) -> tuple[int, int, int, int, int]:
@@ -269,9 +317,6 @@ class Autopilot:
         raise NotImplementedError
 
     # -- shared API --------------------------------------------------------------------------------
-    def _on_param(self, name: str, value: float) -> None:
-        self._apply_params()
-
     def emit(
         self,
         t_s: float,
@@ -378,34 +423,7 @@ class Autopilot:
     def _on_disarmed(self, t_s: float) -> None:
         """Personality hook: clear failsafes etc."""
 
-    def _capture_hold(self, est: Estimate | None) -> None:
-        if est is not None:
-            self.flight.hold_pos = est.pos_ned.copy()
-            self.flight.hold_yaw = _yaw(est.q_ned_frd)
-
     # -- the loop ----------------------------------------------------------------------------------
-    def _update_landed(self, t_s: float, est: Estimate) -> None:
-        f = self.flight
-        alt = -est.pos_ned[2]
-        if not f.in_air:
-            if f.armed and alt > 0.3:
-                f.in_air = True
-                f.has_taken_off = True
-                f.t_low = None
-                f.t_landed = None
-            return
-        looks_landed = alt < 0.15 and abs(est.vel_ned[2]) < 0.3
-        if looks_landed:
-            if f.t_low is None:
-                f.t_low = t_s
-            elif t_s - f.t_low > 0.5:
-                f.in_air = False
-                f.landing = False
-                f.t_landed = t_s
-                self.emit(t_s, "Landing detected", SEV_INFO)
-        else:
-            f.t_low = None
-
     def update(self, t_s: float, dt_s: float, est: Estimate) -> np.ndarray:
         """One inner-loop step: supervise, run the active mode's controllers, mix.
 
@@ -429,7 +447,8 @@ class Autopilot:
             self._ang_accel = self._ang_accel + a * (raw - self._ang_accel)
         self._omega_prev = np.array(gyro, float)
 
-        self._update_landed(t_s, est)
+        if self.flight.update_landed(t_s, est):
+            self.emit(t_s, "Landing detected", SEV_INFO)
         self._supervise(t_s, est)
         if not self.flight.armed:
             self._att_target = (0, est.q_ned_frd.copy(), np.zeros(3), 0.0)
@@ -453,12 +472,12 @@ class Autopilot:
         q = est.q_ned_frd
         if d.kind == "position" or (d.kind == "attitude" and d.climb_rate is not None):
             if d.kind == "position":
-                vmax_xy = self._vmax_xy()
+                vmax_xy = self.vmax_xy_m_s
                 acc = self.pos_ctrl.update(
                     est, d.pos, d.vel, d.acc, dt_s, vmax_xy, d.vmax_up, d.vmax_dn, landed
                 )
                 yaw = self.flight.hold_yaw if d.yaw is None else d.yaw
-                q_d, thrust_n = self._acc_to_attitude(acc, yaw)
+                q_d, thrust_n = acc_to_attitude(veh, acc, yaw, self.tilt_max_rad)
                 yaw_ff = d.yaw_rate
             else:
                 # Climb-rate thrust: the attitude comes from the client, the collective from
@@ -511,41 +530,6 @@ class Autopilot:
         self._att_target = (mask, q_d, rates_tm, self.thrust_map.to_norm(thrust_n))
         return self.mixer.allocate(thrust_n, tau)
 
-    def _vmax_xy(self) -> float:
-        return 5.0
-
-    def _tilt_max(self) -> float:
-        return math.radians(45.0)
-
-    def _acc_to_attitude(self, acc_ned: np.ndarray, yaw: float) -> tuple[np.ndarray, float]:
-        """Desired acceleration -> attitude with the thrust axis aligned, collective in N."""
-        veh = self.vehicle
-        g = veh.gravity_m_s2
-        # Thrust acts along -z_body: R e_z = (g e_z - acc) / |.|
-        f = np.array([-acc_ned[0], -acc_ned[1], g - acc_ned[2]])
-        if f[2] < 0.1 * g:
-            f[2] = 0.1 * g  # never command thrust pointing down
-        # Tilt limit: shrink the horizontal part.
-        tilt_max = self._tilt_max()
-        h = math.hypot(f[0], f[1])
-        if h > f[2] * math.tan(tilt_max):
-            s = f[2] * math.tan(tilt_max) / h
-            f[0] *= s
-            f[1] *= s
-        z_b = f / np.linalg.norm(f)
-        x_c = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        y_b = _cross(z_b, x_c)
-        y_b /= np.linalg.norm(y_b)
-        x_b = _cross(y_b, z_b)
-        r = np.column_stack([x_b, y_b, z_b])
-        thrust_n = veh.mass_kg * float(np.linalg.norm(f))
-        return _quat_from_rotmat(r), thrust_n
-
-    # -- common setpoint validation ----------------------------------------------------------------
-    @staticmethod
-    def _finite(*values: float) -> bool:
-        return all(math.isfinite(v) for v in values)
-
     # Hooks of the setpoint path that differ by personality (SET_POSITION_TARGET_LOCAL_NED).
     def set_position_target_local_ned(
         self,
@@ -570,23 +554,23 @@ class Autopilot:
             return SetpointVerdict.INVALID, "position and velocity both ignored (unsupported)"
         sp = _Setpoint(kind="position" if use_pos else "velocity", raw_type_mask=type_mask)
         if use_pos:
-            if not self._finite(*pos) or max(abs(v) for v in pos) > 1.0e4:
+            if not finite(*pos) or max(abs(v) for v in pos) > 1.0e4:
                 return SetpointVerdict.INVALID, "position out of range"
             sp.pos_ned = np.array(pos, float)
         if use_vel:
-            if not self._finite(*vel) or max(abs(v) for v in vel) > 50.0:
+            if not finite(*vel) or max(abs(v) for v in vel) > 50.0:
                 return SetpointVerdict.INVALID, "velocity out of range"
             sp.vel_ned = np.array(vel, float)
         if use_acc:
-            if not self._finite(*acc) or max(abs(v) for v in acc) > 50.0:
+            if not finite(*acc) or max(abs(v) for v in acc) > 50.0:
                 return SetpointVerdict.INVALID, "acceleration out of range"
             sp.acc_ned = np.array(acc, float)
         if not type_mask & POS_YAW_IGNORE:
-            if not self._finite(yaw):
+            if not finite(yaw):
                 return SetpointVerdict.INVALID, "yaw not finite"
             sp.yaw = float(yaw)
         if not type_mask & POS_YAW_RATE_IGNORE:
-            if not self._finite(yaw_rate) or abs(yaw_rate) > _MAX_RATE_SP_RAD_S:
+            if not finite(yaw_rate) or abs(yaw_rate) > _MAX_RATE_SP_RAD_S:
                 return SetpointVerdict.INVALID, "yaw rate out of range"
             sp.yaw_rate = float(yaw_rate)
         if not self._accepts_position_target():

@@ -16,8 +16,10 @@ import numpy as np
 
 from hmmpc_common.quat import cross3 as _cross
 from hmmpc_common.quat import quat_conj as _qconj
+from hmmpc_common.quat import quat_from_rot as _quat_from_rotmat
 from hmmpc_common.quat import quat_mul as _qmul
 from hmmpc_common.quat import rot_from_quat as _rotmat
+from hmmpc_common.vehicle import VehicleParams
 from sim_bridge.sensors import Estimate
 
 # --- small quaternion helpers (wxyz, body -> world) ---------------------------------------------
@@ -497,3 +499,29 @@ class ArduRateControl:
         out = self.p * self._error + self.integral + self.d * self._deriv + self.ff * self._target
         self._sat = np.where(out >= 1.0, 1.0, np.where(out <= -1.0, -1.0, 0.0))
         return np.clip(out, -1.0, 1.0)
+
+
+def acc_to_attitude(
+    vehicle: VehicleParams, acc_ned: np.ndarray, yaw: float, tilt_max_rad: float
+) -> tuple[np.ndarray, float]:
+    """Desired acceleration (NED, m/s^2) -> attitude with the thrust axis aligned and the
+    collective in N, the tilt limited to ``tilt_max_rad`` (the position loop's output)."""
+    g = vehicle.gravity_m_s2
+    # Thrust acts along -z_body: R e_z = (g e_z - acc) / |.|
+    f = np.array([-acc_ned[0], -acc_ned[1], g - acc_ned[2]])
+    if f[2] < 0.1 * g:
+        f[2] = 0.1 * g  # never command thrust pointing down
+    # Tilt limit: shrink the horizontal part.
+    h = math.hypot(f[0], f[1])
+    if h > f[2] * math.tan(tilt_max_rad):
+        s = f[2] * math.tan(tilt_max_rad) / h
+        f[0] *= s
+        f[1] *= s
+    z_b = f / np.linalg.norm(f)
+    x_c = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    y_b = _cross(z_b, x_c)
+    y_b /= np.linalg.norm(y_b)
+    x_b = _cross(y_b, z_b)
+    r = np.column_stack([x_b, y_b, z_b])
+    thrust_n = vehicle.mass_kg * float(np.linalg.norm(f))
+    return _quat_from_rotmat(r), thrust_n

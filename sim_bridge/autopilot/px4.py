@@ -15,6 +15,7 @@ from sim_bridge.autopilot.base import (
     _Demand,
     _Setpoint,
     _setpoint_demand,
+    finite,
 )
 from sim_bridge.autopilot.constants import (
     _HOME_ALT_M,
@@ -71,7 +72,7 @@ from sim_bridge.autopilot.modes import (
     Px4Mode,
     px4_custom_mode,
 )
-from sim_bridge.autopilot.params import ParamStore, _px4_params
+from sim_bridge.autopilot.params import ParamSpec, _px4_params
 from sim_bridge.dynamics import Mixer
 from sim_bridge.sensors import Estimate
 
@@ -107,6 +108,7 @@ class Px4Autopilot(Autopilot):
     personality = "px4"
     autopilot_type = MAV_AUTOPILOT_PX4
     force_magic = PX4_FORCE_MAGIC
+    param_encoding = "bytewise"
 
     def __init__(self, vehicle: VehicleParams, mixer: Mixer, **kw: object) -> None:
         self.user_mode = Px4Mode.HOLD  # the mode intention
@@ -119,9 +121,9 @@ class Px4Autopilot(Autopilot):
         # PX4's normalised torque is scaled by its allocator, not by hover authority.
         self.tau_max = px4_torque_per_unit(mixer.matrix, mixer.w2_max)
 
-    def _make_params(self) -> ParamStore:
-        hover = self.vehicle.weight_n / self.vehicle.max_thrust_n
-        return ParamStore(_px4_params(self.vehicle, hover), encoding="bytewise")
+    @classmethod
+    def param_specs(cls, vehicle: VehicleParams, hover: float) -> list[ParamSpec]:
+        return _px4_params(vehicle, hover)
 
     def reset(self, t_s: float, est: Estimate) -> None:
         super().reset(t_s, est)
@@ -146,15 +148,11 @@ class Px4Autopilot(Autopilot):
             rc.int_lim = np.array([p["MC_RR_INT_LIM"], p["MC_PR_INT_LIM"], p["MC_YR_INT_LIM"]])
             rc.yaw_tq_cutoff_hz = p["MC_YAW_TQ_CUTOFF"]
         self.dgyro_cutoff_hz = p["IMU_DGYRO_CUTOFF"]
+        self.vmax_xy_m_s = min(p["MPC_XY_VEL_MAX"], 5.0)
+        self.tilt_max_rad = math.radians(p["MPC_TILTMAX_AIR"])
 
     def _ready_texts(self) -> tuple[str, ...]:
         return ("Ready for takeoff!",)
-
-    def _vmax_xy(self) -> float:
-        return min(self.params["MPC_XY_VEL_MAX"], 5.0)
-
-    def _tilt_max(self) -> float:
-        return math.radians(self.params["MPC_TILTMAX_AIR"])
 
     # -- observable state --------------------------------------------------------------------------
     def offboard_available(self, t_s: float) -> bool:
@@ -207,7 +205,7 @@ class Px4Autopilot(Autopilot):
         return None
 
     def _cmd_arm(self, t_s: float, p: tuple[float, ...]) -> CommandResult:
-        if not self._finite(p[0]) or p[0] not in (0.0, 1.0):
+        if not finite(p[0]) or p[0] not in (0.0, 1.0):
             return CommandResult(MAV_RESULT_DENIED, "Arming: invalid param1", invalid=True)
         force = int(p[1]) == PX4_FORCE_MAGIC if math.isfinite(p[1]) else False
         if p[0] == 0.0:
@@ -252,7 +250,7 @@ class Px4Autopilot(Autopilot):
         return CommandResult(MAV_RESULT_ACCEPTED)
 
     def _cmd_set_mode(self, t_s: float, p: tuple[float, ...]) -> CommandResult:
-        if not self._finite(p[0], p[1]) or not (0 <= p[0] <= 255 and 0 <= p[1] <= 255):
+        if not finite(p[0], p[1]) or not (0 <= p[0] <= 255 and 0 <= p[1] <= 255):
             return CommandResult(MAV_RESULT_DENIED, invalid=True)
         base_mode = int(p[0])
         if not base_mode & FLAG_CUSTOM_MODE_ENABLED:
@@ -301,7 +299,7 @@ class Px4Autopilot(Autopilot):
         self.user_mode = mode
         self.nav_mode = mode
         self._mode_t = t_s
-        self._capture_hold(est)
+        self.flight.capture_hold(est)
         if self.flight.in_air and mode == Px4Mode.LAND:
             self.flight.landing = True
         # v1.17 accepts OFFBOARD as an intention even with no setpoints flowing (arming is
@@ -333,7 +331,7 @@ class Px4Autopilot(Autopilot):
         sp.raw_rates = tuple(body_rates)  # type: ignore[assignment]
         sp.raw_thrust = thrust
         if attitude:
-            if not self._finite(*q):
+            if not finite(*q):
                 return SetpointVerdict.INVALID, "non-finite quaternion"
             qa = np.array(q, float)
             n = float(np.linalg.norm(qa))
@@ -341,7 +339,7 @@ class Px4Autopilot(Autopilot):
                 return SetpointVerdict.INVALID, f"quaternion norm {n:.3g} is not ~1"
             sp.q_d = qa / n
             if not type_mask & ATT_YAW_RATE_IGNORE:
-                if not self._finite(body_rates[2]) or abs(body_rates[2]) > _MAX_RATE_SP_RAD_S:
+                if not finite(body_rates[2]) or abs(body_rates[2]) > _MAX_RATE_SP_RAD_S:
                     return SetpointVerdict.INVALID, "yaw rate out of range"
                 sp.yaw_ff = float(body_rates[2])
             if use_thrust_body:
@@ -349,12 +347,12 @@ class Px4Autopilot(Autopilot):
                     tb = (0.0, 0.0, 0.0)  # bit 32 with a truncated extension: zeros
                 else:
                     tb = tuple(thrust_body)
-                if not self._finite(*tb) or max(abs(v) for v in tb) > 1.0:
+                if not finite(*tb) or max(abs(v) for v in tb) > 1.0:
                     return SetpointVerdict.INVALID, "thrust_body out of [-1, 1]"
                 # Multicopter: only the body-z component produces collective thrust.
                 sp.thrust_n = self.thrust_map.to_newtons(max(0.0, -tb[2]))
             elif not throttle_ignore:
-                if not self._finite(thrust) or not 0.0 <= thrust <= 1.0:
+                if not finite(thrust) or not 0.0 <= thrust <= 1.0:
                     return SetpointVerdict.INVALID, f"thrust {thrust!r} out of [0, 1]"
                 sp.thrust_n = self.thrust_map.to_newtons(thrust)
             else:
@@ -369,12 +367,12 @@ class Px4Autopilot(Autopilot):
                 if type_mask & bit:
                     rates.append(math.nan)
                     continue
-                if not self._finite(v) or abs(v) > _MAX_RATE_SP_RAD_S:
+                if not finite(v) or abs(v) > _MAX_RATE_SP_RAD_S:
                     return SetpointVerdict.INVALID, "body rate out of range"
                 rates.append(float(v))
             sp.rates = np.array(rates)
             if not throttle_ignore:
-                if not self._finite(thrust) or not 0.0 <= thrust <= 1.0:
+                if not finite(thrust) or not 0.0 <= thrust <= 1.0:
                     return SetpointVerdict.INVALID, f"thrust {thrust!r} out of [0, 1]"
                 sp.thrust_n = self.thrust_map.to_newtons(thrust)
             else:
@@ -436,7 +434,7 @@ class Px4Autopilot(Autopilot):
                         log_levels=LOG_WARNING << 4 | LOG_CRITICAL,
                         statustext=False,
                     )
-                    self._capture_hold(est)
+                    self.flight.capture_hold(est)
                 if t_s - self._loss_since >= _PX4_FAILSAFE_ACTION_DELAY_S:
                     self._failsafe_action(t_s, est)
 
@@ -453,7 +451,7 @@ class Px4Autopilot(Autopilot):
 
     def _failsafe_action(self, t_s: float, est: Estimate) -> None:
         act = int(self.params["COM_OBL_RC_ACT"])
-        self._capture_hold(est)
+        self.flight.capture_hold(est)
         if act in (0, 1, 2, 3):
             # Position / Altitude / Stabilized need RC; without it PX4 returns (observed RTL).
             self.nav_mode = Px4Mode.RTL

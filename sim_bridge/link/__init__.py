@@ -17,18 +17,22 @@ One module per concern, composed by the `Endpoint`:
 - `sim_bridge.link.outbound`: one builder per outbound telemetry message, in a table keyed
   by message id, and the `TelemetrySource` they read; the SITL home and `ned_to_geo`;
 - `sim_bridge.link.endpoint`: the `Endpoint` (per-link state, inbound dispatch by message
-  id, streams and their rate tables, services);
+  id, commands, streams and their rate tables, services), with its collaborators
+  `sim_bridge.link.param_protocol` (PARAM_*), `sim_bridge.link.mission` (the empty
+  mission) and `sim_bridge.link.reports` (STATUSTEXT, PX4's EVENT);
 - `sim_bridge.link.ids`: the MAVLink message / command ids and the bridge's address.
 
 Conventions: times on the wire are simulated time (``time_boot_ms``, ``time_usec`` since
 bridge boot; SYSTEM_TIME's unix time is the bridge's start epoch plus simulated time).
-NED / FRD, quaternion [w, x, y, z] as MAVLink.
+NED / FRD, quaternion [w, x, y, z] as MAVLink. What differs by autopilot (dialect, signing
+allow-list, optional streams, report habits, version) is read off the autopilot's
+personality (`sim_bridge.personality`), never compared by name here.
 """
 
 from __future__ import annotations
 
 from sim_bridge.link.connection import BridgeLinkSpec, parse_bridge_connection
-from sim_bridge.link.endpoint import DEFAULT_RATES_HZ, GCS_RATES_HZ, OPTIONAL_STREAMS_HZ, Endpoint
+from sim_bridge.link.endpoint import DEFAULT_RATES_HZ, GCS_RATES_HZ, Endpoint
 from sim_bridge.link.framing import Framer, encode_set_attitude_target
 from sim_bridge.link.outbound import (
     HOME_ALT_M,
@@ -54,7 +58,6 @@ __all__ = [
     "HOME_ALT_M",
     "HOME_LAT_DEG",
     "HOME_LON_DEG",
-    "OPTIONAL_STREAMS_HZ",
     "BridgeLinkSpec",
     "BridgeTransport",
     "Endpoint",

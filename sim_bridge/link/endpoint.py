@@ -5,9 +5,12 @@
 handler by id) then `Endpoint.service` (send what is due). The pieces it composes live in
 their own modules: transports (`sim_bridge.link.transports`), the strict frame parser and
 its drop counters (`sim_bridge.link.framing`), signing (`sim_bridge.link.signing`) and the
-outbound message builders (`sim_bridge.link.outbound`). Nothing a peer sends can raise out
-of `poll` or change state unless it is a valid, addressed, authenticated, in-range message;
-what is refused is counted by reason in `Endpoint.drops`.
+outbound message builders (`sim_bridge.link.outbound`); the PARAM protocol, the empty
+mission and the STATUSTEXT / EVENT reports are its collaborators
+(`sim_bridge.link.param_protocol`, `.mission`, `.reports`). What differs by autopilot is
+its personality's (`Endpoint.personality`, `sim_bridge.personality`). Nothing a peer sends
+can raise out of `poll` or change state unless it is a valid, addressed, authenticated,
+in-range message; what is refused is counted by reason in `Endpoint.drops`.
 
 Services: HEARTBEAT at 1 Hz, telemetry streams at PX4's onboard rates (per link, changeable
 with SET_MESSAGE_INTERVAL; each message leaves at its own due time when the loop is paced,
@@ -24,6 +27,7 @@ intervals in s. NED / FRD, quaternion [w, x, y, z] as MAVLink.
 
 from __future__ import annotations
 
+import importlib
 import logging
 import math
 import os
@@ -31,14 +35,11 @@ import struct
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 os.environ["MAVLINK20"] = "1"  # must precede any pymavlink import, or it speaks MAVLink 1
 
-from pymavlink.dialects.v20 import ardupilotmega as _apm
-from pymavlink.dialects.v20 import common as _common
-
+import sim_bridge.link.outbound as outbound
 from sim_bridge.autopilot import (
     Autopilot,
     SetpointVerdict,
@@ -49,9 +50,7 @@ from sim_bridge.autopilot.constants import (
     MAV_RESULT_DENIED,
     MAV_RESULT_FAILED,
     MAV_RESULT_UNSUPPORTED,
-    SEV_WARNING,
 )
-from sim_bridge.link import outbound
 from sim_bridge.link.framing import Framer, frame_msgid, frame_payload
 from sim_bridge.link.ids import (
     ALTITUDE,
@@ -72,18 +71,11 @@ from sim_bridge.link.ids import (
     GPS_RAW_INT,
     HEARTBEAT,
     HIGHRES_IMU,
-    HIL_STATE_QUATERNION,
     HOME_POSITION,
     LOCAL_POSITION_NED,
     MAV_TYPE_GCS,
     MAV_TYPE_ONBOARD_CONTROLLER,
-    MISSION_CLEAR_ALL,
-    MISSION_COUNT,
-    MISSION_REQUEST_LIST,
     ODOMETRY,
-    PARAM_REQUEST_LIST,
-    PARAM_REQUEST_READ,
-    PARAM_SET,
     PING,
     SET_ATTITUDE_TARGET,
     SET_POSITION_TARGET_LOCAL_NED,
@@ -93,25 +85,18 @@ from sim_bridge.link.ids import (
     SYSTEM_TIME,
     TIMESYNC,
 )
+from sim_bridge.link.linkstate import Handler, LinkState
+from sim_bridge.link.mission import MissionStub
 from sim_bridge.link.outbound import TelemetrySource
+from sim_bridge.link.param_protocol import ParamProtocol
+from sim_bridge.link.reports import Reports
 from sim_bridge.link.signing import BridgeSigning
 from sim_bridge.link.transports import BridgeTransport
-from sim_bridge.px4events import (
-    CurrentEventSequenceMessage,
-    EventMessage,
-    px4_event_id,
-    statustext_chunks,
-)
+from sim_bridge.personality import resolve as resolve_personality
 
-__all__ = ["DEFAULT_RATES_HZ", "GCS_RATES_HZ", "OPTIONAL_STREAMS_HZ", "Endpoint"]
+__all__ = ["DEFAULT_RATES_HZ", "GCS_RATES_HZ", "Endpoint"]
 
 log = logging.getLogger("sim_bridge")
-
-# PX4's mavlink module sends STATUSTEXT on a link only while a GCS or an onboard controller
-# heartbeats on it (is_gcs_connected / is_onboard_controller_connected); this bounds "while".
-_PEER_HEARTBEAT_TIMEOUT_S = 5.0
-# events::initial_event_sequence: PX4 starts high so the 16-bit sequence wraps early.
-_PX4_FIRST_EVENT_SEQUENCE = 65535 - 10
 
 # PX4's onboard-link defaults (docs/protocol.md#streams), Hz. GPS_RAW_INT and SYSTEM_TIME are
 # not in the table; PX4's onboard mode streams them at a low rate.
@@ -132,14 +117,8 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     GPS_RAW_INT: 5.0,
     SYSTEM_TIME: 1.0,
 }
-# Streams that exist but are off until a client asks (SET_MESSAGE_INTERVAL / REQUEST_MESSAGE),
-# per personality, with the rate a "default" (param2 = 0) interval request selects (None:
-# stays off). PX4 SITL's GROUND_TRUTH stream: HIL_STATE_QUATERNION with the simulator's
-# true state. ArduPilot SITL has no such stream (its truth is SIMSTATE): not emulated.
-OPTIONAL_STREAMS_HZ: dict[str, dict[int, float | None]] = {
-    "px4": {HIL_STATE_QUATERNION: None},
-    "ardupilot": {},
-}
+# Streams that exist but are off until a client asks (SET_MESSAGE_INTERVAL / REQUEST_MESSAGE)
+# are the personality's (`Personality.optional_streams_hz`: PX4 SITL's ground truth).
 
 # PX4's "normal" (GCS) mode is much lighter.
 GCS_RATES_HZ: dict[int, float] = {
@@ -157,19 +136,8 @@ GCS_RATES_HZ: dict[int, float] = {
 }
 
 
-@dataclass
-class _LinkState:
-    """One link of the endpoint: its transport, MAVLink packer / signer, framer, streams."""
-
-    link: BridgeTransport
-    mav: Any
-    framer: Framer
-    intervals: dict[int, float] = field(default_factory=dict)  # msg id -> interval s
-    next_due: dict[int, float] = field(default_factory=dict)
-    next_heartbeat: float = 0.0
-    index: int = 0
-    statustext_id: int = 0
-    peer_heartbeat_t: float = -math.inf  # last GCS / onboard-controller HEARTBEAT (sim s)
+# Kept under its old name for readers of this module.
+_LinkState = LinkState
 
 
 class Endpoint:
@@ -196,46 +164,46 @@ class Endpoint:
     ) -> None:
         self.ap = autopilot
         self.source = source
-        self.ml = _apm if autopilot.personality == "ardupilot" else _common
+        # What differs by autopilot on the wire (dialect, signing allow-list, optional
+        # streams, reports, version): its personality, named by the autopilot.
+        self.personality = resolve_personality(autopilot.personality)
+        self.ml = importlib.import_module(f"pymavlink.dialects.v20.{self.personality.dialect}")
         self.crc_extras = {mid: cls.crc_extra for mid, cls in self.ml.mavlink_map.items()}
         self.drops: Counter[str] = Counter()
         self.invalid_reasons: Counter[str] = Counter()
         self.stats: Counter[str] = Counter()
         self.wall = wall
         self.start_epoch_s = time.time() if start_epoch_s is None else start_epoch_s
-        self.links: list[_LinkState] = []
+        self.links: list[LinkState] = []
         self._decoder = self.ml.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
-        self.signing = BridgeSigning(autopilot.personality, wall)
-        self._optional = OPTIONAL_STREAMS_HZ.get(autopilot.personality, {})
+        self.signing = BridgeSigning(self.personality.unsigned_allow, wall)
+        self._optional = self.personality.optional_streams_hz
         for i, link in enumerate(links):
             self.add_link(link, index=i)
         if signing_key is not None:
             self.set_signing_key(signing_key)
         self._tick_cache: dict[int, Any] = {}
         self._tick_t = -1.0
-        self._px4 = autopilot.personality == "px4"
-        self._event_seq = _PX4_FIRST_EVENT_SEQUENCE - 1  # last sequence sent
-        self._handlers: dict[int, Callable[[_LinkState, Any, bytes], None]] = {
+        self.reports = Reports(self)
+        self.param_protocol = ParamProtocol(self)
+        self.mission = MissionStub(self)
+        self._handlers: dict[int, Handler] = {
             HEARTBEAT: self._on_heartbeat,
             COMMAND_LONG: self._on_command_long,
             COMMAND_INT: self._on_command_int,
             SET_ATTITUDE_TARGET: self._on_set_attitude_target,
             SET_POSITION_TARGET_LOCAL_NED: self._on_set_position_target,
-            PARAM_REQUEST_LIST: self._on_param_request_list,
-            PARAM_REQUEST_READ: self._on_param_request_read,
-            PARAM_SET: self._on_param_set,
-            MISSION_REQUEST_LIST: self._on_mission_request_list,
-            MISSION_CLEAR_ALL: self._on_mission_clear_all,
-            MISSION_COUNT: self._on_mission_count,
             PING: self._on_ping,
             TIMESYNC: self._on_timesync,
             SETUP_SIGNING: self._on_setup_signing,
+            **self.param_protocol.handlers(),
+            **self.mission.handlers(),
         }
 
     # -- links -------------------------------------------------------------------------------
     def add_link(self, link: BridgeTransport, index: int | None = None) -> None:
         mav = self.ml.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
-        st = _LinkState(link, mav, Framer(self.crc_extras, self.drops))
+        st = LinkState(link, mav, Framer(self.crc_extras, self.drops))
         st.index = len(self.links) if index is None else index
         mav.signing.link_id = st.index & 0xFF
         table = GCS_RATES_HZ if link.profile == "gcs" else DEFAULT_RATES_HZ
@@ -263,14 +231,14 @@ class Endpoint:
         return self.signing.enabled
 
     # -- sending -----------------------------------------------------------------------------
-    def _pack(self, st: _LinkState, msg: Any) -> bytes:
+    def _pack(self, st: LinkState, msg: Any) -> bytes:
         mav = st.mav
         self.signing.stamp_outgoing(mav)
         buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256
         return buf
 
-    def send(self, st: _LinkState, msg: Any) -> None:
+    def send(self, st: LinkState, msg: Any) -> None:
         st.link.send(self._pack(st, msg))
         self.stats[f"tx_{msg.get_type()}"] += 1
 
@@ -294,7 +262,7 @@ class Endpoint:
                         accepted += 1
         return accepted
 
-    def _handle_frame(self, st: _LinkState, frame: bytes, t_s: float) -> bool:
+    def _handle_frame(self, st: LinkState, frame: bytes, t_s: float) -> bool:
         msgid = frame_msgid(frame)
         if self.signing.enabled:
             why = self.signing.check(frame, msgid)
@@ -336,27 +304,27 @@ class Endpoint:
     def _now(self) -> float:
         return self.source.now_s()
 
-    def _on_heartbeat(self, st: _LinkState, msg: Any, frame: bytes) -> None:
+    def _on_heartbeat(self, st: LinkState, msg: Any, frame: bytes) -> None:
         if msg.type == MAV_TYPE_GCS:
             self.ap.gcs_heartbeat(self._now())
         if msg.type in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER):
             st.peer_heartbeat_t = self._now()
 
-    def _ack(self, st: _LinkState, msg: Any, command: int, result: int) -> None:
+    def _ack(self, st: LinkState, msg: Any, command: int, result: int) -> None:
         ack = self.ml.MAVLink_command_ack_message(
             command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
         )
         self.send(st, ack)
 
-    def _on_command_long(self, st: _LinkState, msg: Any, frame: bytes) -> None:
+    def _on_command_long(self, st: LinkState, msg: Any, frame: bytes) -> None:
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         self._command(st, msg, msg.command, p)
 
-    def _on_command_int(self, st: _LinkState, msg: Any, frame: bytes) -> None:
+    def _on_command_int(self, st: LinkState, msg: Any, frame: bytes) -> None:
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7, msg.z)
         self._command(st, msg, msg.command, p)
 
-    def _command(self, st: _LinkState, msg: Any, command: int, p: tuple[float, ...]) -> None:
+    def _command(self, st: LinkState, msg: Any, command: int, p: tuple[float, ...]) -> None:
         t = self._now()
         self.stats[f"cmd_{command}"] += 1
         res = self.ap.command(t, command, p)
@@ -369,7 +337,7 @@ class Endpoint:
                 self._ack(st, msg, command, res.result)
             if res.text:
                 log.info("command %d -> %d: %s", command, res.result, res.text)
-            self._flush_events()
+            self.reports.flush()
             return
         if command == CMD_SET_MESSAGE_INTERVAL:
             self._ack(st, msg, command, self._set_interval(st, p[0], p[1]))
@@ -406,7 +374,7 @@ class Endpoint:
             # Unknown commands get an answer, never silence.
             self._ack(st, msg, command, MAV_RESULT_UNSUPPORTED)
 
-    def _set_interval(self, st: _LinkState, p1: float, p2: float) -> int:
+    def _set_interval(self, st: LinkState, p1: float, p2: float) -> int:
         if not (math.isfinite(p1) and math.isfinite(p2)) or not 0 <= p1 < 1 << 24:
             self.drops["invalid_field"] += 1
             return MAV_RESULT_DENIED
@@ -432,7 +400,7 @@ class Endpoint:
             return MAV_RESULT_DENIED
         return MAV_RESULT_ACCEPTED
 
-    def _on_set_attitude_target(self, st: _LinkState, msg: Any, frame: bytes) -> None:
+    def _on_set_attitude_target(self, st: LinkState, msg: Any, frame: bytes) -> None:
         payload = frame_payload(frame)
         thrust_body = None
         if len(payload) > 39:
@@ -450,7 +418,7 @@ class Endpoint:
         )
         self._count_verdict(verdict, why, "SET_ATTITUDE_TARGET")
 
-    def _on_set_position_target(self, st: _LinkState, msg: Any, frame: bytes) -> None:
+    def _on_set_position_target(self, st: LinkState, msg: Any, frame: bytes) -> None:
         verdict, why = self.ap.set_position_target_local_ned(
             self._now(),
             msg.type_mask,
@@ -472,85 +440,7 @@ class Endpoint:
         else:
             self.stats[f"accepted {kind}"] += 1
 
-    def _param_value(self, name: str) -> Any:
-        store = self.ap.params
-        return self.ml.MAVLink_param_value_message(
-            name.encode(),
-            store.encode(name),
-            store.wire_type(name),
-            len(store),
-            store.names.index(name),
-        )
-
-    def _on_param_request_list(self, st: _LinkState, msg: Any, frame: bytes) -> None:
-        for name in self.ap.params.names:
-            self.send(st, self._param_value(name))
-
-    @staticmethod
-    def _param_id(msg: Any) -> str:
-        pid = msg.param_id
-        if isinstance(pid, bytes):
-            pid = pid.decode("ascii", "replace")
-        return pid.rstrip("\x00")
-
-    def _on_param_request_read(self, st: _LinkState, msg: Any, frame: bytes) -> None:
-        store = self.ap.params
-        if msg.param_index >= 0:
-            if msg.param_index >= len(store):
-                self.stats["unknown_param"] += 1
-                return
-            name = store.names[msg.param_index]
-        else:
-            name = self._param_id(msg)
-            if name not in store:
-                self.stats["unknown_param"] += 1
-                return
-        self.send(st, self._param_value(name))
-
-    def _on_param_set(self, st: _LinkState, msg: Any, frame: bytes) -> None:
-        store = self.ap.params
-        name = self._param_id(msg)
-        if name not in store:
-            self.stats["unknown_param"] += 1
-            return
-        value = store.decode(name, msg.param_value, msg.param_type)
-        if not math.isfinite(value):
-            self.drops["invalid_field"] += 1
-            self.invalid_reasons["PARAM_SET: non-finite"] += 1
-            return
-        if store.set(name, value):
-            log.info("param %s = %g", name, value)
-        else:
-            self.stats["param_set_rejected"] += 1
-        # Both autopilots answer PARAM_SET with PARAM_VALUE (the current value), no ACK.
-        self.broadcast(self._param_value(name))
-
-    def _on_mission_request_list(self, st: _LinkState, msg: Any, frame: bytes) -> None:
-        self.send(
-            st,
-            self.ml.MAVLink_mission_count_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
-            ),
-        )
-
-    def _on_mission_clear_all(self, st: _LinkState, msg: Any, frame: bytes) -> None:
-        self.send(
-            st,
-            self.ml.MAVLink_mission_ack_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
-            ),
-        )
-
-    def _on_mission_count(self, st: _LinkState, msg: Any, frame: bytes) -> None:
-        # Mission upload is not emulated: refuse it explicitly so the GCS does not hang.
-        self.send(
-            st,
-            self.ml.MAVLink_mission_ack_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), 3, getattr(msg, "mission_type", 0)
-            ),
-        )
-
-    def _on_ping(self, st: _LinkState, msg: Any, frame: bytes) -> None:
+    def _on_ping(self, st: LinkState, msg: Any, frame: bytes) -> None:
         if msg.target_system == 0 and msg.target_component == 0:
             self.send(
                 st,
@@ -559,12 +449,12 @@ class Endpoint:
                 ),
             )
 
-    def _on_timesync(self, st: _LinkState, msg: Any, frame: bytes) -> None:
+    def _on_timesync(self, st: LinkState, msg: Any, frame: bytes) -> None:
         if msg.tc1 == 0:
             now_ns = int(self._now() * 1e9)
             self.send(st, self.ml.MAVLink_timesync_message(now_ns, msg.ts1))
 
-    def _on_setup_signing(self, st: _LinkState, msg: Any, frame: bytes) -> None:
+    def _on_setup_signing(self, st: LinkState, msg: Any, frame: bytes) -> None:
         if self.ap.armed:
             self.stats["setup_signing_refused_armed"] += 1
             return
@@ -573,45 +463,6 @@ class Endpoint:
         log.warning("signing key %s via SETUP_SIGNING", "set" if any(key) else "cleared")
 
     # -- telemetry -----------------------------------------------------------------------------
-    def _flush_events(self) -> None:
-        now = self._now()
-        for ev in self.ap.drain_events():
-            level = logging.WARNING if ev.severity <= SEV_WARNING else logging.INFO
-            log.log(level, "[t=%.2f] %s", ev.t_s, ev.text)
-            if self._px4 and ev.event is not None:
-                self._event_seq = (self._event_seq + 1) & 0xFFFF
-                self.broadcast(
-                    EventMessage(
-                        0,
-                        0,
-                        px4_event_id(ev.event),
-                        round(ev.t_s * 1000),
-                        self._event_seq,
-                        ev.log_levels,
-                    )
-                )
-            if not ev.statustext:
-                continue
-            for st in self.links:
-                if not st.link.connected:
-                    continue
-                if self._px4 and now - st.peer_heartbeat_t > _PEER_HEARTBEAT_TIMEOUT_S:
-                    continue
-                self._send_statustext(st, ev.severity, ev.text)
-
-    def _send_statustext(self, st: _LinkState, severity: int, text: str) -> None:
-        # PX4 numbers every message (first id 0); ArduPilot marks only chunked ones (id 0 =
-        # a single, complete message) and skips 0 when numbering.
-        if self._px4:
-            cid, st.statustext_id = st.statustext_id, (st.statustext_id + 1) & 0xFFFF
-        elif len(text.encode("utf-8", "replace")) <= 50:
-            cid = 0
-        else:
-            st.statustext_id = st.statustext_id % 0xFFFF + 1
-            cid = st.statustext_id
-        for cid_, seq, raw in statustext_chunks(text, cid):
-            self.send(st, self.ml.MAVLink_statustext_message(severity, raw, cid_, seq))
-
     def service(self, t_s: float, wait_until: Callable[[float], None] | None = None) -> None:
         """Send what is due at ``t_s``: events, heartbeats, streams.
 
@@ -621,7 +472,7 @@ class Endpoint:
         its nominal spacing (a 100 Hz stream every 10 ms, not 8 / 12 ms), carrying the newest
         estimate, as PX4's stream scheduler sends the latest sample when a stream is due.
         """
-        self._flush_events()
+        self.reports.flush()
         self._tick_cache = {}
         due_now: list[tuple[float, int, int]] = []  # (due, link index, msg id; -1 heartbeat)
         for i, st in enumerate(self.links):
@@ -643,8 +494,7 @@ class Endpoint:
                 wait_until(due)
             if mid < 0:
                 self.send(st, outbound.heartbeat(self, t_s))
-                if self._px4:
-                    self.send(st, CurrentEventSequenceMessage(self._event_seq))
+                self.reports.after_heartbeat(st)
                 st.next_heartbeat = max(st.next_heartbeat + 1.0, t_s - 0.5)
                 continue
             iv = st.intervals[mid]

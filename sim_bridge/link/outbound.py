@@ -52,6 +52,7 @@ from sim_bridge.link.ids import (
     SYSTEM_TIME,
     TIMESYNC,
 )
+from sim_bridge.personality.base import Personality
 
 __all__ = [
     "HOME_ALT_M",
@@ -93,6 +94,7 @@ class OutboundContext(Protocol):
     """What a builder reads (the `Endpoint` is one)."""
 
     ml: Any  # the pymavlink dialect module of the personality
+    personality: type[Personality]
     ap: Autopilot
     source: TelemetrySource
     drops: Counter[str]  # SYS_STATUS reports their sum as its drop rate
@@ -303,10 +305,9 @@ def _hil_state_quaternion(ctx: OutboundContext, est: Any, t: float) -> Any:
     tas = tr.airspeed_m_s
     ias = tas * math.sqrt(max(0.0, 1.0 - 2.25577e-5 * alt) ** 4.25588)
     k = 1000.0 / _G0
-    # PX4 SIH v1.17 stamps its ground truth with time_usec = 0 (docs/protocol.md#ground-truth);
-    # the PX4 personality does the same, so a client's clock alignment is exercised here too.
+    # PX4 SIH v1.17 stamps its ground truth with time_usec = 0 (`Personality.truth_stamped`).
     return ctx.ml.MAVLink_hil_state_quaternion_message(
-        0 if ctx.ap.personality == "px4" else _us(t),
+        _us(t) if ctx.personality.truth_stamped else 0,
         tuple(float(x) for x in tr.q_ned_frd),
         float(tr.omega_frd[0]),
         float(tr.omega_frd[1]),
@@ -373,12 +374,18 @@ def _autopilot_version(ctx: OutboundContext, t: float) -> Any:
         caps |= _common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     else:
         caps |= _common.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-    if ctx.ap.personality == "px4":
-        version = (1 << 24) | (17 << 16) | (0 << 8) | 255  # v1.17.0 official
-    else:
-        version = (4 << 24) | (7 << 16) | (0 << 8) | 255  # ArduCopter 4.7.0
     return ctx.ml.MAVLink_autopilot_version_message(
-        caps, version, 0, 0, 0, bytes(8), bytes(8), bytes(8), 0, 0, 0x5349_4D42_5249_4447
+        caps,
+        ctx.personality.flight_sw_version,
+        0,
+        0,
+        0,
+        bytes(8),
+        bytes(8),
+        bytes(8),
+        0,
+        0,
+        0x5349_4D42_5249_4447,
     )
 
 

@@ -1,8 +1,9 @@
 """MAVLink 2 signing on the bridge side: the key, the unsigned allow-list, the replay window.
 
 Once a key is set (`BridgeSigning.set_key`; ``sim-bridge run --signing-key`` or
-SETUP_SIGNING), unsigned messages other than the personality's allow-list (PX4: HEARTBEAT,
-RADIO_STATUS, ADSB_VEHICLE, COLLISION; ArduPilot: RADIO_STATUS, RADIO) are rejected,
+SETUP_SIGNING), unsigned messages other than the personality's allow-list
+(`Personality.unsigned_allow`; PX4: HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION;
+ArduPilot: RADIO_STATUS, RADIO) are rejected,
 signatures are checked before timestamps are trusted (a forged packet cannot poison the
 replay window), and timestamps must increase per (link id, sysid, compid); a stream never
 seen before may start at most a minute behind the wall clock. Outgoing frames are signed by
@@ -22,15 +23,9 @@ from typing import Any
 from hmmpc_common.errors import ConfigError
 from hmmpc_common.signing import parse_signing_key
 from sim_bridge.link.framing import frame_source
-from sim_bridge.link.ids import ADSB_VEHICLE, COLLISION, HEARTBEAT, RADIO, RADIO_STATUS
 
 __all__ = ["BridgeSigning", "load_signing_key", "signing_timestamp_now"]
 
-# Unsigned messages accepted once signing is on.
-_UNSIGNED_ALLOW = {
-    "px4": frozenset({HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION}),
-    "ardupilot": frozenset({RADIO_STATUS, RADIO}),
-}
 _SIGNING_EPOCH = 1420070400  # 2015-01-01T00:00:00Z
 _SIGNING_NEW_STREAM_MAX_AGE = 60 * 100_000  # 1 min in 10 us units
 
@@ -51,16 +46,16 @@ class BridgeSigning:
 
     Parameters
     ----------
-    personality : "px4" or "ardupilot" (selects the unsigned allow-list).
+    unsigned_allow : message ids accepted unsigned once a key is set (the personality's).
     wall : unix-time clock, seconds.
     """
 
-    def __init__(self, personality: str, wall: Callable[[], float]) -> None:
+    def __init__(self, unsigned_allow: frozenset[int], wall: Callable[[], float]) -> None:
         self.wall = wall
         self.key: bytes | None = None
         self._streams: dict[tuple[int, int, int], int] = {}
         self._ts = 0
-        self._unsigned_allow = _UNSIGNED_ALLOW.get(personality, frozenset())
+        self._unsigned_allow = unsigned_allow
 
     @property
     def enabled(self) -> bool:
