@@ -66,22 +66,22 @@ class FlightSequence:
     """
 
     # The shared state's fields, under the names a backend and the tests know.
-    cfg = _In("state")
-    profile = _In("state")
-    phase = _In("state")
-    phase_since_s = _In("state")
-    streaming = _In("state")
-    stream_kind = _In("state")
-    done = _In("state")
-    mode_req = _In("state")
-    outcome_pending = _In("state")
-    reason = _In("state")
-    arm_attempts = _In("arming", "attempts")
+    cfg = _In("_state")
+    profile = _In("_state")
+    phase = _In("_state")
+    phase_since_s = _In("_state")
+    streaming = _In("_state")
+    stream_kind = _In("_state")
+    done = _In("_state")
+    mode_req = _In("_state")
+    outcome_pending = _In("_state")
+    reason = _In("_state")
+    arm_attempts = _In("_arming", "attempts")
 
     def __init__(self, config: RunnerConfig) -> None:
-        self.state = FlightState(config)
-        self.arming = Arming(self.state, self._request_mode)
-        self.link = LinkWatch(self.state, self.arming, self._failsafe, self._request_mode)
+        self._state = FlightState(config)
+        self._arming = Arming(self._state, self._request_mode)
+        self._link = LinkWatch(self._state, self._arming, self._failsafe, self._request_mode)
         self._interrupt_handled = False
         self._handlers: dict[Phase, Callable[[Observation], None]] = {
             Phase.WAIT_ESTIMATE: self._on_wait_estimate,
@@ -91,27 +91,27 @@ class FlightSequence:
             Phase.MISSION: self._on_flying,
             Phase.LAND: self._on_land,
             Phase.FAILSAFE: self._on_failsafe,
-            Phase.DISARM: self.arming.on_disarm,
-            Phase.LINK_LOST: self.link.on_link_lost_phase,
-            Phase.REBOOTED: self.link.on_rebooted,
+            Phase.DISARM: self._arming.on_disarm,
+            Phase.LINK_LOST: self._link.on_link_lost_phase,
+            Phase.REBOOTED: self._link.on_rebooted,
         }
 
     # -- entry points ----------------------------------------------------------------------------
     def connected(self, profile: AutopilotProfile, obs: Observation) -> list[Action]:
         """Setup is done: wait for a healthy estimate."""
-        self.state.profile = profile
-        self.state.enter(Phase.WAIT_ESTIMATE, obs)
-        return self.state.flush()
+        self._state.profile = profile
+        self._state.enter(Phase.WAIT_ESTIMATE, obs)
+        return self._state.flush()
 
     def step(self, obs: Observation) -> list[Action]:
         """The watchdog-time part of the sequence: run often (every loop iteration)."""
-        if not self.state.done:
+        if not self._state.done:
             self._step(obs)
-        return self.state.flush()
+        return self._state.flush()
 
     def on_tick(self, obs: Observation) -> list[Action]:
         """The autopilot-time part: run on each setpoint tick, after its setpoint."""
-        s = self.state
+        s = self._state
         if s.done:
             return s.flush()
         if s.phase == Phase.PRESTREAM and obs.phase_age_t_s >= s.cfg.prestream_s:
@@ -122,19 +122,19 @@ class FlightSequence:
 
     def on_schedule(self, due: str | None, obs: Observation) -> list[Action]:
         """A `schedule_step` transition is due."""
-        if self.state.done or due is None:
-            return self.state.flush()
+        if self._state.done or due is None:
+            return self._state.flush()
         if due == "mission":
-            self.state.emit(StartMission(obs.t_s))
-            self.state.enter(Phase.MISSION, obs)
+            self._state.emit(StartMission(obs.t_s))
+            self._state.enter(Phase.MISSION, obs)
         elif due == "complete":
             self.mission_complete(obs)
-        return self.state.flush()
+        return self._state.flush()
 
     def on_heartbeat(self, obs: Observation) -> list[Action]:
         """A heartbeat arrived: a mode we did not ask for stops the stream before the next
         tick can send another setpoint."""
-        s = self.state
+        s = self._state
         p, hb = s.profile, obs.heartbeat
         if p is not None and hb is not None and not s.done and s.phase in (Phase.ARM, *FLYING):
             if hb.custom_mode != p.custom_mode(p.offboard_mode):
@@ -144,59 +144,59 @@ class FlightSequence:
     def failsafe(self, obs: Observation, reason: str, stream: str) -> list[Action]:
         """A flight limit or the controller's health failed: stream ``stream`` (level |
         control) and request the configured safe mode."""
-        if self.state.phase != Phase.FAILSAFE and not self.state.done:
+        if self._state.phase != Phase.FAILSAFE and not self._state.done:
             self._failsafe(obs, reason, stream)
-        return self.state.flush()
+        return self._state.flush()
 
     def mission_complete(self, obs: Observation) -> list[Action]:
-        self.state.say("mission complete")
+        self._state.say("mission complete")
         self._begin_land("completed", "mission complete", obs)
-        return self.state.flush()
+        return self._state.flush()
 
     def finish(
         self, outcome: str, reason: str, *, safe: str | None = None, confirmed: bool = False
     ) -> list[Action]:
         """End the flight from outside the sequence (set-up refusals)."""
-        self.state.finish(outcome, reason, safe=safe, confirmed=confirmed)
-        return self.state.flush()
+        self._state.finish(outcome, reason, safe=safe, confirmed=confirmed)
+        return self._state.flush()
 
     def stalled(self, obs: Observation, gap_s: float) -> list[Action]:
         """We (not the link) were stopped ``gap_s`` watchdog seconds (SIGSTOP, a swap
         storm): the autopilot went on without our setpoints and may have failed safe. An
         outage as far as the decisions go: nothing is sent until a heartbeat that arrives
         from now on shows the mode (what arrived meanwhile is as old as the stall)."""
-        self.link.stalled(obs, gap_s)
-        return self.state.flush()
+        self._link.stalled(obs, gap_s)
+        return self._state.flush()
 
     def on_reboot(self, obs: Observation, why: str) -> list[Action]:
         """The autopilot's clock went back: it rebooted. Whatever it was doing, it forgot:
         stop streaming, cancel every request, and end once a heartbeat from after the reboot
         shows what it is now."""
-        if not self.state.done:
-            self.link.on_reboot(obs, why)
-        return self.state.flush()
+        if not self._state.done:
+            self._link.on_reboot(obs, why)
+        return self._state.flush()
 
     def estimate_wait_s(self) -> float:
         """How long WAIT_ESTIMATE waits. ArduCopter sends no LOCAL_POSITION_NED before its EKF
         origin is set (GPS lock, part of what its ~40 s pre-arm waits for): as long as the
         pre-arm timeout there; PX4 has a local position within ~1 s."""
-        if self.state.profile is not None and self.state.profile.name == "ardupilot":
-            return max(30.0, self.state.cfg.failsafe.prearm_timeout_s)
+        if self._state.profile is not None and self._state.profile.name == "ardupilot":
+            return max(30.0, self._state.cfg.failsafe.prearm_timeout_s)
         return 30.0
 
     # -- the watchdog step: one handler per phase -------------------------------------------
     def _step(self, obs: Observation) -> None:
-        s = self.state
+        s = self._state
         ph = s.phase
         if obs.interrupts:
             self._on_interrupt(obs)
             if s.done:
                 return
-        if self.link.is_lost(obs, ph):
-            self.link.on_link_lost(obs)
+        if self._link.is_lost(obs, ph):
+            self._link.on_link_lost(obs)
             return
-        self.link.watch_outage(obs)
-        self.link.watch_vehicle(obs)
+        self._link.watch_outage(obs)
+        self._link.watch_vehicle(obs)
         if s.done:
             return
         if ph in (Phase.PRESTREAM, Phase.SET_MODE, Phase.ARM, *FLYING, Phase.LAND):
@@ -204,7 +204,7 @@ class FlightSequence:
                 if ph in FLYING or ph == Phase.LAND:
                     self._failsafe(obs, f"telemetry stale: {obs.stale}", "level")
                 else:
-                    self.arming.ground_abort(
+                    self._arming.ground_abort(
                         "aborted", f"telemetry stale before take-off: {obs.stale}", obs
                     )
                 return
@@ -213,11 +213,11 @@ class FlightSequence:
             return
         if s.phase in _NO_HEARTBEAT_NEEDED:
             handler(obs)
-        elif obs.heartbeat is not None and not self.link.awaiting_fresh_heartbeat(obs):
+        elif obs.heartbeat is not None and not self._link.awaiting_fresh_heartbeat(obs):
             handler(obs)
 
     def _on_wait_estimate(self, obs: Observation) -> None:
-        s = self.state
+        s = self._state
         hb = obs.heartbeat
         if obs.estimate_ok and hb is not None:
             if hb.armed:
@@ -242,21 +242,21 @@ class FlightSequence:
             )
 
     def _on_set_mode(self, obs: Observation) -> None:
-        self._manage_mode_request(obs, on_confirm=self.arming.begin)
+        self._manage_mode_request(obs, on_confirm=self._arming.begin)
 
     def _on_arm(self, obs: Observation) -> None:
-        s = self.state
+        s = self._state
         hb = obs.heartbeat
         assert hb is not None
         if not s.in_offboard(hb):
             self._pilot(obs, "while arming")
-        elif self.arming.step(obs):
+        elif self._arming.step(obs):
             s.stream_kind = "control"
             s.phase = Phase.TAKEOFF  # `BeginTakeoff` enters it (the supervisor plans it)
             s.emit(BeginTakeoff())
 
     def _on_flying(self, obs: Observation) -> None:
-        s = self.state
+        s = self._state
         hb = obs.heartbeat
         assert hb is not None
         if not s.in_offboard(hb):
@@ -266,7 +266,7 @@ class FlightSequence:
             s.finish("aborted", "the autopilot disarmed the vehicle in flight", confirmed=False)
 
     def _on_land(self, obs: Observation) -> None:
-        s = self.state
+        s = self._state
         hb = obs.heartbeat
         assert hb is not None and s.profile is not None
         p = s.profile
@@ -290,14 +290,14 @@ class FlightSequence:
             )
 
     def _on_failsafe(self, obs: Observation) -> None:
-        s = self.state
+        s = self._state
         hb = obs.heartbeat
         assert hb is not None and s.profile is not None and s.mode_req is not None
         if not s.mode_req.confirmed_by(hb, s.profile) and not s.in_offboard(hb):
             # Someone else (pilot, GCS, the autopilot's own failsafe) chose a mode: never
             # fight it. It is the safe mode now.
             name = s.profile.mode_name(hb.custom_mode)
-            who = self.link.chooser(obs)
+            who = self._link.chooser(obs)
             s.stream(None)
             s.say(f"autopilot now in {name} (not requested by us; chosen by: {who}): accepted")
             s.finish(
@@ -324,25 +324,25 @@ class FlightSequence:
 
     # -- mode requests ---------------------------------------------------------------------------
     def _request_mode(self, mode: str, purpose: str, obs: Observation) -> None:
-        s = self.state
+        s = self._state
         s.mode_req = ModeRequest(mode, purpose)
         s.emit(MarkTexts())
-        if self.link.may_send_requests():
+        if self._link.may_send_requests():
             self._send_mode(obs.now_s)
         else:
             s.say(f"request {mode} ({purpose}) deferred: no heartbeat from after the outage")
 
     def _send_mode(self, now_s: float) -> None:
-        r = self.state.mode_req
+        r = self._state.mode_req
         assert r is not None
         r.sent(now_s)
-        self.state.emit(SetMode(r.mode))
-        self.state.say(f"request {r.mode} ({r.purpose}), attempt {r.attempts}")
+        self._state.emit(SetMode(r.mode))
+        self._state.say(f"request {r.mode} ({r.purpose}), attempt {r.attempts}")
 
     def _manage_mode_request(
         self, obs: Observation, on_confirm: Callable[[Observation], None]
     ) -> None:
-        s = self.state
+        s = self._state
         r = s.mode_req
         assert r is not None and s.profile is not None
         if r.confirmed_by(obs.heartbeat, s.profile):
@@ -361,7 +361,7 @@ class FlightSequence:
             self._mode_failed(r, obs)
 
     def _mode_failed(self, r: ModeRequest, obs: Observation) -> None:
-        s = self.state
+        s = self._state
         why = r.failure(obs.texts)
         if r.purpose == "offboard":
             s.stream(None)
@@ -380,7 +380,7 @@ class FlightSequence:
 
     # -- landing, failsafes, hand-overs ----------------------------------------------------------
     def _begin_land(self, outcome: str, why: str, obs: Observation) -> None:
-        s = self.state
+        s = self._state
         s.emit(Hold())
         s.outcome_pending = outcome
         s.reason = why
@@ -391,11 +391,11 @@ class FlightSequence:
     def _land_confirmed(self, obs: Observation) -> None:
         # The autopilot flies the landing: stop streaming (PX4 ignores setpoints outside
         # OFFBOARD; ArduCopter ignores them outside GUIDED).
-        self.state.stream(None)
-        self.state.phase_since_s = obs.now_s
+        self._state.stream(None)
+        self._state.phase_since_s = obs.now_s
 
     def _failsafe(self, obs: Observation, reason: str, stream: str) -> None:
-        s = self.state
+        s = self._state
         if s.phase == Phase.FAILSAFE or s.done:
             return
         s.say(f"FAILSAFE: {reason}")
@@ -407,12 +407,12 @@ class FlightSequence:
         self._request_mode(s.safe_mode(), "safe", obs)
 
     def _pilot(self, obs: Observation, when: str) -> None:
-        s = self.state
+        s = self._state
         assert s.profile is not None and obs.heartbeat is not None
         # Stop at once: a setpoint after the pilot took over could fight the pilot.
         s.stream(None)
         name = s.profile.mode_name(obs.heartbeat.custom_mode)
-        who = self.link.chooser(obs)
+        who = self._link.chooser(obs)
         s.say(f"mode changed to {name} {when} (chosen by: {who}): stopped streaming")
         s.finish(
             "autopilot_failsafe" if who == CHOSEN_BY_FAILSAFE else "pilot",
@@ -423,7 +423,7 @@ class FlightSequence:
         )
 
     def _on_interrupt(self, obs: Observation) -> None:
-        s = self.state
+        s = self._state
         ph = s.phase
         if obs.interrupts >= 2:
             s.stream(None)
@@ -448,7 +448,7 @@ class FlightSequence:
         elif ph in (Phase.LAND, Phase.FAILSAFE):
             pass  # already on the way to a safe mode
         elif ph != Phase.DISARM:
-            self.arming.ground_abort(
+            self._arming.ground_abort(
                 "interrupted", f"Ctrl-C during {ph.name.lower()}: nothing flown", obs
             )
 
