@@ -13,6 +13,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -319,21 +320,21 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     )
 
 
-def _build_parser() -> argparse.ArgumentParser:
-    ap = OneLineParser(prog="hmmpc", description=__doc__.splitlines()[0])
-    sub = ap.add_subparsers(dest="cmd", required=True, parser_class=OneLineParser)
+def _add_simulate(sub: Any) -> None:
+    """``hmmpc simulate``."""
+    p = sub.add_parser("simulate", help="in-process hover-and-gust flight")
+    p.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
+    p.add_argument("--controller", default="px4", help="controller name (default px4)")
+    p.add_argument("--duration-s", type=DURATION, default=60.0)
+    p.add_argument("--seed", type=SEED, default=1)
+    p.add_argument("--w20-m-s", type=number(0.0, 50.0), default=7.71666, help="Dryden W20")
+    p.add_argument("--gust-m-s", type=number(0.0, 50.0), default=3.0, help="gust peak, m/s")
+    p.add_argument("--out", default=None, help="write the time history CSV here")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
-    def sim_args(p: argparse.ArgumentParser, duration: float) -> None:
-        p.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
-        p.add_argument("--controller", default="px4", help="controller name (default px4)")
-        p.add_argument("--duration-s", type=DURATION, default=duration)
-        p.add_argument("--seed", type=SEED, default=1)
-        p.add_argument("--w20-m-s", type=number(0.0, 50.0), default=7.71666, help="Dryden W20")
-        p.add_argument("--gust-m-s", type=number(0.0, 50.0), default=3.0, help="gust peak, m/s")
-        p.add_argument("--out", default=None, help="write the time history CSV here")
-        p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
-    sim_args(sub.add_parser("simulate", help="in-process hover-and-gust flight"), 60.0)
+def _add_demo(sub: Any) -> None:
+    """``hmmpc demo``."""
     dm = sub.add_parser(
         "demo",
         help="start the bundled SITL on loopback and fly the paper's helix in Dryden wind "
@@ -350,6 +351,9 @@ def _build_parser() -> argparse.ArgumentParser:
         "--ideal-sensors", action="store_true", help="noise-free SITL sensors (isolates MAVLink)"
     )
 
+
+def _add_fly(sub: Any) -> None:
+    """``hmmpc fly``."""
     f = sub.add_parser("fly", help="fly a mission on a PX4 / ArduPilot over MAVLink")
     f.add_argument(
         "--connect",
@@ -388,9 +392,16 @@ def _build_parser() -> argparse.ArgumentParser:
     f.add_argument("--no-gps", action="store_true", help="ArduCopter: GUIDED_NOGPS")
     f.add_argument("--connect-timeout-s", type=number(0.1, 3600.0), default=30.0)
 
+
+def _add_plot(sub: Any) -> None:
+    """``hmmpc plot``."""
     pl = sub.add_parser("plot", help="standard PNG plots of a flight log")
     pl.add_argument("log", help="flight log CSV written by hmmpc fly / demo")
     pl.add_argument("--out", default=None, help="directory (default: next to the log)")
+
+
+def _add_identify(sub: Any) -> None:
+    """``hmmpc identify``."""
     idn = sub.add_parser("identify", help="fit the autopilot's rate loop from a flight log")
     idn.add_argument("log", help="flight log CSV written by hmmpc fly, or a PX4 ULog (.ulg)")
     idn.add_argument("--max-delay-s", type=number(0.0, 0.5), default=0.2)
@@ -410,17 +421,25 @@ def _build_parser() -> argparse.ArgumentParser:
     idn.add_argument(
         "--force", action="store_true", help="write files from untrusted fits (R^2 < 0.8)"
     )
+
+
+def _add_design(sub: Any) -> None:
+    """``hmmpc design``."""
     d = sub.add_parser("design", help="H-infinity / MPC design report")
     d.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
     d.add_argument("--json", action="store_true", help="full report as JSON")
 
+
+def _add_compare(sub: Any) -> None:
+    """``hmmpc compare``."""
     p = sub.add_parser("compare", help="controllers x seeds on a scenario (the paper's Table 3)")
     p.add_argument("--scenario", default="paper", help="name in configs/scenarios or a path")
     p.add_argument("--seeds", type=number(1, 10_000, integer=True), default=10, help="N seeds")
     p.add_argument(
         "--controllers",
         default=None,
-        help="comma-separated (default pid,adrc,hinf,mpc,hmmpc; px4-sitl: px4-own,hmmpc)",
+        help="comma-separated stack names or controller TOML files, labelled by their stem "
+        "(default pid,adrc,hinf,mpc,hmmpc; px4-sitl: px4-own,hmmpc)",
     )
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--variant", default=None, help="clean | faithful (default: the scenario's)")
@@ -440,6 +459,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wind", default=None, help="px4-sitl: wind TOML (default W20 15 kt Dryden)")
     p.add_argument("--vehicle", default=None, help="px4-sitl: vehicle TOML (default x500)")
 
+
+def _add_campaign(sub: Any) -> None:
+    """``hmmpc campaign``."""
     c = sub.add_parser("campaign", help="a Monte Carlo campaign: controllers x seeds x sweep")
     c.add_argument("campaign", help="campaign TOML (configs/campaigns/*.toml)")
     c.add_argument("--out", required=True, help="output directory (rerun on it to resume)")
@@ -454,6 +476,22 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         help="stop after this many new runs (resume later)",
     )
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    ap = OneLineParser(prog="hmmpc", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True, parser_class=OneLineParser)
+    for add in (
+        _add_simulate,
+        _add_demo,
+        _add_fly,
+        _add_plot,
+        _add_identify,
+        _add_design,
+        _add_compare,
+        _add_campaign,
+    ):
+        add(sub)
     return ap
 
 

@@ -36,6 +36,7 @@ Conventions: FRD, rad, rad/s; ``t`` in seconds. Pure: no clocks, no I/O.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -55,7 +56,7 @@ from hmmpc_offboard.types import (
     slot_constructor,
 )
 
-__all__ = ["AngleLoop", "AngleLoopConfig", "design_angle_loop"]
+__all__ = ["MODES", "AngleLoop", "AngleLoopConfig", "ModeDef", "design_angle_loop"]
 
 # `RateSetpoint(u, thrust)` through its slots (`update` runs every angle-loop tick).
 _make_rate_sp = slot_constructor(RateSetpoint)
@@ -208,17 +209,105 @@ def design_angle_loop(cfg: AngleLoopConfig) -> AngleLoopDesign:
     return AngleLoopDesign(ad, bd, ed, q, r, tuple(axes), k_h, x_h, k_lqr, p_lqr)
 
 
+@dataclass(frozen=True)
+class ModeDef:
+    """What an angle-loop mode is made of: its law (``"hinf"`` or ``"lqr"``: the gain, the
+    MPC's value matrix and the fallback) and whether an MPC runs around it."""
+
+    law: str
+    mpc: bool
+
+
+# mode -> its parts; `control.factory` builds one stack per mode.
+MODES: dict[str, ModeDef] = {
+    "hmmpc": ModeDef(law="hinf", mpc=True),
+    "mpc": ModeDef(law="lqr", mpc=True),
+    "hinf": ModeDef(law="hinf", mpc=False),
+    "lqr": ModeDef(law="lqr", mpc=False),
+}
+
+# law -> (gain K, value matrix) of the design.
+_LAWS: dict[str, Callable[[AngleLoopDesign], tuple[np.ndarray, np.ndarray]]] = {
+    "hinf": lambda d: (d.k_hinf, d.x_hinf),
+    "lqr": lambda d: (d.k_lqr, d.p_lqr),
+}
+
+
+def _prestabilised_mpc(
+    cfg: AngleLoopConfig, d: AngleLoopDesign, k: np.ndarray, value: np.ndarray, n_delay: int
+) -> PrestabilisedMPC:
+    """``u = -K x + c`` with the QP over ``c`` (see the module doc)."""
+    rate_max = np.asarray(cfg.rate_max_rad_s, float)
+    accel: dict[str, object] = {}
+    if cfg.accel_max_rad_s2 is not None:
+        # Bound the predicted body-rate increments (rows 3:6 of the state) from the first
+        # step the setpoints can still change (after the delay).
+        sel = np.zeros((3, d.ad.shape[0]))
+        sel[:, 3:6] = np.eye(3)
+        accel = {
+            "dx_select": sel,
+            "dx_max": np.asarray(cfg.accel_max_rad_s2, float) * (1.0 / cfg.rate_hz),
+            "dx_from": min(n_delay, cfg.horizon - 1),
+        }
+    return PrestabilisedMPC(
+        d.ad,
+        d.bd,
+        k,
+        value,
+        d.r,
+        horizon=cfg.horizon,
+        u_min=-rate_max,
+        u_max=rate_max,
+        du_max=np.full(3, cfg.rate_sp_step_max_rad_s),
+        max_iter=cfg.max_iter,
+        **accel,  # type: ignore[arg-type]
+    )
+
+
+def _terminal_cost_mpc(
+    cfg: AngleLoopConfig, d: AngleLoopDesign, k: np.ndarray, value: np.ndarray, n_delay: int
+) -> IncrementalMPC:
+    """Incremental MPC with the law's value matrix as terminal cost (see the module doc)."""
+    rate_max = np.asarray(cfg.rate_max_rad_s, float)
+    soft = rate_max * cfg.soft_rate_factor
+    inf3 = np.full(3, np.inf)
+    return IncrementalMPC(
+        MPCSpec(
+            d.ad,
+            d.bd,
+            horizon=cfg.horizon,
+            Q=d.q,
+            Rd=np.diag(cfg.rd_rate_sp),
+            Ru=d.r,
+            P=value,
+            u_min=-rate_max,
+            u_max=rate_max,
+            du_max=np.full(3, cfg.rate_sp_step_max_rad_s),
+            x_min=np.concatenate([-inf3, -soft, np.tile(-inf3, n_delay)]),
+            x_max=np.concatenate([inf3, soft, np.tile(inf3, n_delay)]),
+            max_iter=cfg.max_iter,
+        )
+    )
+
+
+# mpc_form -> the MPC built around the law.
+_MPC_FORMS: dict[str, Callable[..., IncrementalMPC | PrestabilisedMPC]] = {
+    "prestabilised": _prestabilised_mpc,
+    "terminal_cost": _terminal_cost_mpc,
+}
+
+
 class AngleLoop:
-    """Attitude setpoint -> body-rate setpoint, in one of the four modes."""
+    """Attitude setpoint -> body-rate setpoint, in one of the four modes (`MODES`)."""
 
     def __init__(self, cfg: AngleLoopConfig | None = None, mode: Mode = "hmmpc") -> None:
-        if mode not in ("hmmpc", "mpc", "hinf", "lqr"):
+        if mode not in MODES:
             raise ValueError(f"mode = {mode!r}: allowed 'hmmpc', 'mpc', 'hinf', 'lqr'")
         self.cfg = cfg = cfg or AngleLoopConfig()
         self.mode: Mode = mode
         self.design = d = design_angle_loop(cfg)
         self._n_delay = delay_ticks(cfg)
-        self.k = d.k_hinf if mode in ("hmmpc", "hinf") else d.k_lqr
+        self.k, value = _LAWS[MODES[mode].law](d)
         self.rate_max = np.asarray(cfg.rate_max_rad_s, float)
         self._rate_max_l = self.rate_max.tolist()
         self._neg_rate_max_l = (-self.rate_max).tolist()
@@ -229,54 +318,11 @@ class AngleLoop:
         self._obs_gain = 1.0 - math.exp(-2.0 * math.pi * cfg.rate_observer_hz * dt)
         self.mpc: IncrementalMPC | PrestabilisedMPC | None = None
         self._affine_l: list[float] = []
-        if mode in ("hmmpc", "mpc"):
-            value = d.x_hinf if mode == "hmmpc" else d.p_lqr
-            du = np.full(3, cfg.rate_sp_step_max_rad_s)
-            if cfg.mpc_form == "prestabilised":
-                accel: dict[str, object] = {}
-                if cfg.accel_max_rad_s2 is not None:
-                    # Bound the predicted body-rate increments (rows 3:6 of the state) from
-                    # the first step the setpoints can still change (after the delay).
-                    sel = np.zeros((3, d.ad.shape[0]))
-                    sel[:, 3:6] = np.eye(3)
-                    accel = {
-                        "dx_select": sel,
-                        "dx_max": np.asarray(cfg.accel_max_rad_s2, float) * dt,
-                        "dx_from": min(self._n_delay, cfg.horizon - 1),
-                    }
-                self.mpc = PrestabilisedMPC(
-                    d.ad,
-                    d.bd,
-                    self.k,
-                    value,
-                    d.r,
-                    horizon=cfg.horizon,
-                    u_min=-self.rate_max,
-                    u_max=self.rate_max,
-                    du_max=du,
-                    max_iter=cfg.max_iter,
-                    **accel,  # type: ignore[arg-type]
-                )
-            else:
-                soft = self.rate_max * cfg.soft_rate_factor
-                inf3 = np.full(3, np.inf)
-                self.mpc = IncrementalMPC(
-                    MPCSpec(
-                        d.ad,
-                        d.bd,
-                        horizon=cfg.horizon,
-                        Q=d.q,
-                        Rd=np.diag(cfg.rd_rate_sp),
-                        Ru=d.r,
-                        P=value,
-                        u_min=-self.rate_max,
-                        u_max=self.rate_max,
-                        du_max=du,
-                        x_min=np.concatenate([-inf3, -soft, np.tile(-inf3, self._n_delay)]),
-                        x_max=np.concatenate([inf3, soft, np.tile(inf3, self._n_delay)]),
-                        max_iter=cfg.max_iter,
-                    )
-                )
+        if MODES[mode].mpc:
+            if cfg.mpc_form not in _MPC_FORMS:
+                raise ValueError(f"mpc_form = {cfg.mpc_form!r}: allowed {', '.join(_MPC_FORMS)}")
+            self.mpc = _MPC_FORMS[cfg.mpc_form](cfg, d, self.k, value, self._n_delay)
+            if isinstance(self.mpc, IncrementalMPC):
                 self._affine_l = self.mpc.spec.affine.tolist()
         self.reset()
 

@@ -97,10 +97,12 @@ def expand(camp: CampaignConfig) -> tuple[ScenarioConfig, VehicleParams, list[Ru
             nominal.scaled(mass=setup.mass_scale, inertia=setup.inertia_scale)
         except ConfigError as exc:
             raise ConfigError(f"sweep point {pt}: {exc}") from exc
+    # A stack by name stays a name: its runs keep their ids (and a campaign its results).
+    controllers = [c.name if c.is_default else c for c in camp.controller_specs()]
     runs = []
     for pt in points:
         for seed in range(1, camp.seeds + 1):
-            for c in camp.controllers:
+            for c in controllers:
                 runs.append(
                     RunTask(
                         cfg=cfg,
@@ -179,7 +181,7 @@ def make_row(
         "scenario": t.cfg.name,
         "variant": t.variant,
         "duration_s": t.duration_s,
-        "controller": t.controller,
+        "controller": t.label,
         "seed": t.seed,
     }
     for name in PARAMS:
@@ -276,10 +278,7 @@ def run_campaign(
     _cfg, _nominal, runs = expand(camp)
     have, torn = read_journal(out)
     ids = {r.run_id for r in runs}
-    finished = {k for k, r in have.items() if k in ids and r.get("outcome") != "crashed"}
-    todo = [r for r in runs if r.run_id not in finished]
-    if max_runs is not None:
-        todo = todo[:max_runs]
+    finished, todo = _pending(runs, have, ids, max_runs)
     eng = engine or LocalEngine(1)
     # Outcome and tolerance follow the campaign file as it is now (its [outcome] and
     # [tolerance] may have been edited since those runs): they are recomputed from the
@@ -337,6 +336,16 @@ def run_campaign(
 
         summary["files"] += write_campaign_report(camp, list(_ordered(rows, runs)), out)
     return summary
+
+
+def _pending(
+    runs: list[RunTask], have: Mapping[str, Mapping[str, Any]], ids: set[str], max_runs: int | None
+) -> tuple[set[str], list[RunTask]]:
+    """The runs the journal holds finished (a crashed one is run again), and the runs to do
+    now (at most ``max_runs``)."""
+    finished = {k for k, r in have.items() if k in ids and r.get("outcome") != "crashed"}
+    todo = [r for r in runs if r.run_id not in finished]
+    return finished, (todo if max_runs is None else todo[:max_runs])
 
 
 def _peak_memory_mb() -> dict[str, float]:

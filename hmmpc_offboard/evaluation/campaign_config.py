@@ -1,9 +1,11 @@
 """A campaign file (``configs/campaigns/*.toml``): `CampaignConfig`, loaded and validated.
 
-Owns the schema: the base scenario (a `ScenarioConfig` name or path), the controllers, the
-seeds, the swept parameters (a grid of listed values, or ranges for a Latin hypercube; names
-and units from `hmmpc_offboard.evaluation.sweep.PARAMS`), what counts as losing the vehicle
-and the tolerance a run must meet, and `CampaignConfig.points()` (the expanded design).
+Owns the schema: the base scenario (a `ScenarioConfig` name or path), the controllers (stack
+names or controller files, `evaluation.controllers`; ``champion`` and ``pairs`` name them by
+their labels), the seeds, the swept parameters (a grid of listed values, or ranges for a
+Latin hypercube; names and units from `hmmpc_offboard.evaluation.sweep.PARAMS`), what counts
+as losing the vehicle and the tolerance a run must meet, and `CampaignConfig.points()` (the
+expanded design).
 ``configs/campaigns/README.md`` documents every key with an example.
 
 Conventions: SI units in the key names; angles in degrees only where the name says ``_deg``.
@@ -16,7 +18,9 @@ import math
 from pathlib import Path
 
 from hmmpc_common.configschema import from_table, load_toml, param
+from hmmpc_offboard.control.factory import ControllerSpec
 from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.evaluation import controllers as ctrl_list
 from hmmpc_offboard.evaluation import sweep
 
 __all__ = [
@@ -96,42 +100,47 @@ class CampaignConfig:
     scenario: str = param("paper", doc="name in configs/scenarios, or a TOML path")
     variant: str | None = param(None, doc="None: the scenario's")
     duration_s: float | None = param(None, lo=0.0, lo_open=True, hi=3600.0, unit="s")
-    controllers: tuple[str, ...] = param(("pid", "adrc", "hmmpc"))
+    controllers: tuple[str, ...] = param(
+        ("pid", "adrc", "hmmpc"), doc="stack names or controller TOML paths"
+    )
     seeds: int = param(5, lo=1, hi=1_000_000, doc="seeds 1..N")
-    champion: str = param("hmmpc", doc="paired against every other controller")
-    pairs: tuple[str, ...] = param((), doc='more pairs "a-b", also per swept level')
+    champion: str = param("hmmpc", doc="a label, paired against every other controller")
+    pairs: tuple[str, ...] = param((), doc='more pairs of labels "a-b", also per swept level')
     sweep: SweepConfig = dataclasses.field(default_factory=SweepConfig)
     outcome: OutcomeConfig = dataclasses.field(default_factory=OutcomeConfig)
     tolerance: ToleranceConfig = dataclasses.field(default_factory=ToleranceConfig)
     source: str = param("", doc="file it was loaded from (set by load_campaign)")
 
     def validate(self) -> None:
-        from hmmpc_offboard.control.factory import CONTROLLERS
-
-        if not self.controllers:
-            raise ConfigError(f"controllers: none given; allowed: {', '.join(CONTROLLERS)}")
-        bad = [c for c in self.controllers if c not in CONTROLLERS]
-        if bad:
-            raise ConfigError(
-                f"controllers: unknown {', '.join(map(repr, bad))}; "
-                f"allowed: {', '.join(CONTROLLERS)}"
-            )
-        if len(set(self.controllers)) != len(self.controllers):
-            raise ConfigError(f"controllers: {list(self.controllers)} names one twice")
+        if ctrl_list.check_entries(self.controllers) != list(self.controllers):
+            raise ConfigError(f"controllers: {list(self.controllers)}: an empty or padded entry")
+        labels = self.labels()
         for i, spec in enumerate(self.pairs):
             a, _, b = spec.partition("-")
-            if a not in self.controllers or b not in self.controllers or a == b:
+            if a not in labels or b not in labels or a == b:
                 raise ConfigError(
                     f"pairs[{i}] = {spec!r}: expected 'a-b' with a != b among the controllers "
-                    f"{', '.join(self.controllers)}"
+                    f"{', '.join(labels)}"
                 )
+
+    def labels(self) -> list[str]:
+        """The controllers' labels (a stack's name, a controller file's stem), in order."""
+        return ctrl_list.labels(self.controllers)
+
+    def controller_specs(self) -> list[ControllerSpec]:
+        """The controllers, loaded; a file resolved as `scenario_ref` resolves a path."""
+        return ctrl_list.specs(self.controllers, resolve=self._resolve)
 
     def scenario_ref(self) -> str | Path:
         """The scenario as `load_scenario` takes it: a name, or a path resolved against the
         repository root and then the campaign file's folder."""
-        p = Path(self.scenario)
-        if p.suffix != ".toml":
+        if Path(self.scenario).suffix != ".toml":
             return self.scenario
+        return self._resolve(self.scenario)
+
+    def _resolve(self, path: str) -> Path:
+        """``path`` against the repository root, then the campaign file's folder."""
+        p = Path(path)
         for base in (REPO, Path(self.source).parent if self.source else None):
             if base is not None and (base / p).exists():
                 return base / p

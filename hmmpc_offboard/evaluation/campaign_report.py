@@ -120,30 +120,22 @@ def _paired(a: np.ndarray, b: np.ndarray, rng: np.random.Generator) -> dict[str,
     return out
 
 
-def summarise(camp: CampaignConfig, rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Per controller overall, per swept parameter and level, paired and the envelope."""
-    ctrls = list(camp.controllers)
-    rng = np.random.default_rng(0)
-    by_c: dict[str, list[Mapping[str, Any]]] = {
-        c: [r for r in rows if r["controller"] == c] for c in ctrls
+def _stats(rs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Counts, rates and medians of a group of runs."""
+    n = len(rs)
+    out: dict[str, Any] = {
+        "n": n,
+        "success_rate": sum(r["outcome"] == "ok" for r in rs) / n if n else math.nan,
+        "in_tolerance_rate": sum(bool(r["in_tolerance"]) for r in rs) / n if n else math.nan,
+        "failed_runs": sum(r["outcome"] in ("error", "crashed") for r in rs),
     }
+    for k in _LEVEL_METRICS:
+        out[f"median_{k}"] = _median([_value(r, k) for r in rs])
+    return out
 
-    def stats(rs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-        n = len(rs)
-        out: dict[str, Any] = {
-            "n": n,
-            "success_rate": sum(r["outcome"] == "ok" for r in rs) / n if n else math.nan,
-            "in_tolerance_rate": sum(bool(r["in_tolerance"]) for r in rs) / n if n else math.nan,
-            "failed_runs": sum(r["outcome"] in ("error", "crashed") for r in rs),
-        }
-        for k in _LEVEL_METRICS:
-            out[f"median_{k}"] = _median([_value(r, k) for r in rs])
-        return out
 
-    overall = {c: stats(by_c[c]) for c in ctrls}
-    per_param: dict[str, Any] = {}
-    envelope: dict[str, Any] = {}
-    # Each swept parameter's mildest value (its first listed value for a controller option).
+def _mildest(camp: CampaignConfig) -> dict[str, float]:
+    """Each swept parameter's mildest value (its first listed value for a controller option)."""
     mild: dict[str, float] = {}
     for p in camp.sweep.params:
         if p.values:
@@ -151,42 +143,95 @@ def summarise(camp: CampaignConfig, rows: Sequence[Mapping[str, Any]]) -> dict[s
             mild[p.name] = (
                 float(min(p.values, key=sev.severity_key)) if sev.severity else float(p.values[0])
             )
+    return mild
+
+
+def _envelope_edge(
+    camp: CampaignConfig, sliced: Mapping[float, list[Mapping[str, Any]]], levels: list[float]
+) -> dict[str, Any]:
+    """The first level (mild to severe) where a run is lost / the in-tolerance rate drops."""
+    edge = [_stats(sliced[x]) | {"level": x} for x in levels if sliced[x]]
+    first_lost = next((x["level"] for x in edge if x["success_rate"] < 1.0), None)
+    first_out = next(
+        (x["level"] for x in edge if x["in_tolerance_rate"] < camp.tolerance.envelope_rate),
+        None,
+    )
+    return {"first_loss": first_lost, "first_out_of_tolerance": first_out}
+
+
+def _param_summary(
+    camp: CampaignConfig,
+    rows: Sequence[Mapping[str, Any]],
+    by_c: Mapping[str, list[Mapping[str, Any]]],
+    name: str,
+    mild: Mapping[str, float],
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Per controller and level of parameter ``name``: the stats, and the envelope."""
+    levels_all = _levels(camp, rows, name)
+    lv = {id(r): x for r, x in zip(rows, levels_all, strict=True)}
+    levels = sorted(set(levels_all), key=PARAMS[name].severity_key)
+    table: dict[str, Any] = {}
+    env: dict[str, Any] = {}
+    for c, rs in by_c.items():
+        rs_by_level: dict[float, list[Mapping[str, Any]]] = defaultdict(list)
+        for r in rs:
+            rs_by_level[lv[id(r)]].append(r)
+        table[c] = [{"level": x, **_stats(rs_by_level[x])} for x in levels]
+        # The edge along this parameter with every other one at its mildest (a grid's
+        # one-factor slice); pooled over the others for a hypercube, which has no slice.
+        sliced: dict[float, list[Mapping[str, Any]]] = defaultdict(list)
+        for r in rs:
+            if camp.sweep.design != "grid" or all(
+                r[f"p_{o}"] == mild[o] for o in mild if o != name
+            ):
+                sliced[lv[id(r)]].append(r)
+        if PARAMS[name].severity:
+            env[c] = _envelope_edge(camp, sliced, levels)
+    entry = {
+        "unit": PARAMS[name].unit,
+        "harder_when_higher": PARAMS[name].harder_when_higher,
+        "levels": levels,
+        "controllers": table,
+    }
+    return entry, env
+
+
+def _extra_pair(
+    camp: CampaignConfig,
+    rows: Sequence[Mapping[str, Any]],
+    ra: Sequence[Mapping[str, Any]],
+    rb: Sequence[Mapping[str, Any]],
+    rng: np.random.Generator,
+) -> dict[str, Any]:
+    """One of ``pairs``: overall and at every level of every swept parameter."""
+    entry: dict[str, Any] = {"overall": _pair(ra, rb, rng), "by": {}}
     for name in _swept(camp):
-        levels_all = _levels(camp, rows, name)
-        lv = {id(r): x for r, x in zip(rows, levels_all, strict=True)}
-        levels = sorted(set(levels_all), key=PARAMS[name].severity_key)
-        table: dict[str, Any] = {}
-        env: dict[str, Any] = {}
-        for c in ctrls:
-            rs_by_level: dict[float, list[Mapping[str, Any]]] = defaultdict(list)
-            for r in by_c[c]:
-                rs_by_level[lv[id(r)]].append(r)
-            table[c] = [{"level": x, **stats(rs_by_level[x])} for x in levels]
-            # The edge along this parameter with every other one at its mildest (a grid's
-            # one-factor slice); pooled over the others for a hypercube, which has no slice.
-            sliced: dict[float, list[Mapping[str, Any]]] = defaultdict(list)
-            for r in by_c[c]:
-                if camp.sweep.design != "grid" or all(
-                    r[f"p_{o}"] == mild[o] for o in mild if o != name
-                ):
-                    sliced[lv[id(r)]].append(r)
-            edge = [stats(sliced[x]) | {"level": x} for x in levels if sliced[x]]
-            first_lost = next((x["level"] for x in edge if x["success_rate"] < 1.0), None)
-            first_out = next(
-                (x["level"] for x in edge if x["in_tolerance_rate"] < camp.tolerance.envelope_rate),
-                None,
-            )
-            if PARAMS[name].severity:
-                env[c] = {"first_loss": first_lost, "first_out_of_tolerance": first_out}
-        per_param[name] = {
-            "unit": PARAMS[name].unit,
-            "harder_when_higher": PARAMS[name].harder_when_higher,
-            "levels": levels,
-            "controllers": table,
-        }
+        lv = dict(zip(map(id, rows), _levels(camp, rows, name), strict=True))
+        levels = sorted({lv[id(r)] for r in rows})
+        entry["by"][name] = [
+            {
+                "level": x,
+                **_pair([r for r in ra if lv[id(r)] == x], [r for r in rb if lv[id(r)] == x], rng),
+            }
+            for x in levels
+        ]
+    return entry
+
+
+def summarise(camp: CampaignConfig, rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Per controller overall, per swept parameter and level, paired and the envelope."""
+    ctrls = camp.labels()
+    rng = np.random.default_rng(0)  # one stream, drawn in this order: champion, then pairs
+    by_c: dict[str, list[Mapping[str, Any]]] = {
+        c: [r for r in rows if r["controller"] == c] for c in ctrls
+    }
+    per_param: dict[str, Any] = {}
+    envelope: dict[str, Any] = {}
+    mild = _mildest(camp)
+    for name in _swept(camp):
+        per_param[name], env = _param_summary(camp, rows, by_c, name, mild)
         if env:
             envelope[name] = env
-
     paired: dict[str, Any] = {"champion": camp.champion, "vs": {}}
     if camp.champion in ctrls:
         for c in ctrls:
@@ -197,29 +242,14 @@ def summarise(camp: CampaignConfig, rows: Sequence[Mapping[str, Any]]) -> dict[s
     extra: dict[str, Any] = {}
     for spec in camp.pairs:
         a_name, b_name = spec.split("-", 1)
-        entry: dict[str, Any] = {"overall": _pair(by_c[a_name], by_c[b_name], rng), "by": {}}
-        for name in _swept(camp):
-            lv = dict(zip(map(id, rows), _levels(camp, rows, name), strict=True))
-            levels = sorted({lv[id(r)] for r in rows})
-            entry["by"][name] = [
-                {
-                    "level": x,
-                    **_pair(
-                        [r for r in by_c[a_name] if lv[id(r)] == x],
-                        [r for r in by_c[b_name] if lv[id(r)] == x],
-                        rng,
-                    ),
-                }
-                for x in levels
-            ]
-        extra[spec] = entry
+        extra[spec] = _extra_pair(camp, rows, by_c[a_name], by_c[b_name], rng)
     return {
         "campaign": camp.name,
         "scenario": camp.scenario,
         "design": camp.sweep.design,
         "controllers": ctrls,
         "runs": len(rows),
-        "overall": overall,
+        "overall": {c: _stats(by_c[c]) for c in ctrls},
         "per_param": per_param,
         "paired": paired,
         "pairs": extra,
@@ -243,9 +273,7 @@ def _f(x: Any, d: int = 3) -> str:
     return f"{x:.{d}g}"
 
 
-def format_report(s: Mapping[str, Any]) -> str:
-    """The summary as markdown: overall, paired, envelope, then a table per parameter."""
-    ctrls = s["controllers"]
+def _overall_lines(s: Mapping[str, Any]) -> list[str]:
     tol = s["tolerance"]
     lines = [
         f"# Campaign `{s['campaign']}` ({s['runs']} runs, scenario `{s['scenario']}`, "
@@ -258,93 +286,120 @@ def format_report(s: Mapping[str, Any]) -> str:
         "| RMSE (m) | angle limits active |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for c in ctrls:
+    for c in s["controllers"]:
         o = s["overall"][c]
         lines.append(
             f"| {c} | {o['n']} | {o['success_rate']:.1%} | {o['in_tolerance_rate']:.1%} | "
             f"{_f(o['median_max_tilt_rad'])} | {_f(o['median_max_att_err_rad'])} | "
             f"{_f(o['median_rmse_3d_m'])} | {_f(o['median_angle_constraint_active_frac'])} |"
         )
+    return lines
+
+
+def _champion_lines(s: Mapping[str, Any]) -> list[str]:
     pr = s["paired"]
-    if pr["vs"]:
-        lines += [
-            "",
-            f"## Paired: {pr['champion']} - other (same point and seed; < 0: "
-            f"{pr['champion']} better)",
-            "",
-            "| other | metric | n | median diff [95 % CI] | win fraction | Wilcoxon p |",
-            "|---|---|---|---|---|---|",
-        ]
-        for c, res in pr["vs"].items():
-            for m, v in res.items():
-                if not isinstance(v, dict) or not v.get("n"):
-                    continue
-                ci = v.get("ci95")
-                cis = f" [{_f(ci[0])}, {_f(ci[1])}]" if ci else ""
-                lines.append(
-                    f"| {c} | {m} | {v['n']} | {_f(v.get('median_diff'))}{cis} | "
-                    f"{v['win_fraction']:.2f} | {_f(v.get('wilcoxon_p'), 2)} |"
-                )
-    for spec, entry in s.get("pairs", {}).items():
-        a_name, b_name = spec.split("-", 1)
-        lines += [
-            "",
-            f"## Paired: {a_name} - {b_name} (< 0: {a_name} better), overall and per level",
-            "",
-            "| where | angle limits active | RMSE diff (m) / win | max att. err diff (rad) / win "
-            "| max tilt diff (rad) / win | n |",
-            "|---|---|---|---|---|---|",
-        ]
-        rows_ = [("all", entry["overall"])]
-        for name, per in entry["by"].items():
-            rows_ += [(f"{name} = {_f(e['level'], 4)}", e) for e in per]
-        for where, e in rows_:
-            cells = []
-            for m in PAIRED_METRICS:
-                v = e[m]
-                cells.append(
-                    f"{_f(v.get('median_diff'))} / {v['win_fraction']:.2f}" if v.get("n") else "-"
-                )
-            n = e[PAIRED_METRICS[0]].get("n", 0)
+    if not pr["vs"]:
+        return []
+    lines = [
+        "",
+        f"## Paired: {pr['champion']} - other (same point and seed; < 0: {pr['champion']} better)",
+        "",
+        "| other | metric | n | median diff [95 % CI] | win fraction | Wilcoxon p |",
+        "|---|---|---|---|---|---|",
+    ]
+    for c, res in pr["vs"].items():
+        for m, v in res.items():
+            if not isinstance(v, dict) or not v.get("n"):
+                continue
+            ci = v.get("ci95")
+            cis = f" [{_f(ci[0])}, {_f(ci[1])}]" if ci else ""
             lines.append(
-                f"| {where} | {_f(e['angle_constraint_active_frac_median'])} | "
-                + " | ".join(cells)
-                + f" | {n} |"
+                f"| {c} | {m} | {v['n']} | {_f(v.get('median_diff'))}{cis} | "
+                f"{v['win_fraction']:.2f} | {_f(v.get('wilcoxon_p'), 2)} |"
             )
-    if s["envelope"]:
-        lines += [
-            "",
-            "## Envelope (first level, from mild to severe, where a run is lost / the "
-            f"in-tolerance rate falls below {tol['envelope_rate']:.0%}; a grid's other "
-            "parameters at their mildest)",
-            "",
-            "| parameter | " + " | ".join(ctrls) + " |",
-            "|---|" + "---|" * len(ctrls),
+    return lines
+
+
+def _pair_lines(spec: str, entry: Mapping[str, Any]) -> list[str]:
+    a_name, b_name = spec.split("-", 1)
+    lines = [
+        "",
+        f"## Paired: {a_name} - {b_name} (< 0: {a_name} better), overall and per level",
+        "",
+        "| where | angle limits active | RMSE diff (m) / win | max att. err diff (rad) / win "
+        "| max tilt diff (rad) / win | n |",
+        "|---|---|---|---|---|---|",
+    ]
+    rows_ = [("all", entry["overall"])]
+    for name, per in entry["by"].items():
+        rows_ += [(f"{name} = {_f(e['level'], 4)}", e) for e in per]
+    for where, e in rows_:
+        cells = []
+        for m in PAIRED_METRICS:
+            v = e[m]
+            cells.append(
+                f"{_f(v.get('median_diff'))} / {v['win_fraction']:.2f}" if v.get("n") else "-"
+            )
+        n = e[PAIRED_METRICS[0]].get("n", 0)
+        lines.append(
+            f"| {where} | {_f(e['angle_constraint_active_frac_median'])} | "
+            + " | ".join(cells)
+            + f" | {n} |"
+        )
+    return lines
+
+
+def _envelope_lines(s: Mapping[str, Any]) -> list[str]:
+    if not s["envelope"]:
+        return []
+    ctrls = s["controllers"]
+    lines = [
+        "",
+        "## Envelope (first level, from mild to severe, where a run is lost / the "
+        f"in-tolerance rate falls below {s['tolerance']['envelope_rate']:.0%}; a grid's other "
+        "parameters at their mildest)",
+        "",
+        "| parameter | " + " | ".join(ctrls) + " |",
+        "|---|" + "---|" * len(ctrls),
+    ]
+    for name, env in s["envelope"].items():
+        unit = s["per_param"][name]["unit"]
+        cells = [
+            f"{_f(env[c]['first_loss'])} / {_f(env[c]['first_out_of_tolerance'])}" for c in ctrls
         ]
-        for name, env in s["envelope"].items():
-            unit = s["per_param"][name]["unit"]
-            cells = [
-                f"{_f(env[c]['first_loss'])} / {_f(env[c]['first_out_of_tolerance'])}"
-                for c in ctrls
-            ]
-            lines.append(f"| {name} ({unit}) | " + " | ".join(cells) + " |")
+        lines.append(f"| {name} ({unit}) | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _param_lines(s: Mapping[str, Any], name: str, pp: Mapping[str, Any]) -> list[str]:
+    ctrls = s["controllers"]
+    lines = [
+        "",
+        f"## vs {name} ({pp['unit']})",
+        "",
+        "| level | " + " | ".join(f"{c}: ok / tol / RMSE / tilt" for c in ctrls) + " |",
+        "|---|" + "---|" * len(ctrls),
+    ]
+    for i, x in enumerate(pp["levels"]):
+        cells = []
+        for c in ctrls:
+            e = pp["controllers"][c][i]
+            cells.append(
+                f"{e['success_rate']:.0%} / {e['in_tolerance_rate']:.0%} / "
+                f"{_f(e['median_rmse_3d_m'])} / {_f(e['median_max_tilt_rad'])}"
+            )
+        lines.append(f"| {_f(x, 4)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def format_report(s: Mapping[str, Any]) -> str:
+    """The summary as markdown: overall, paired, envelope, then a table per parameter."""
+    lines = _overall_lines(s) + _champion_lines(s)
+    for spec, entry in s.get("pairs", {}).items():
+        lines += _pair_lines(spec, entry)
+    lines += _envelope_lines(s)
     for name, pp in s["per_param"].items():
-        lines += [
-            "",
-            f"## vs {name} ({pp['unit']})",
-            "",
-            "| level | " + " | ".join(f"{c}: ok / tol / RMSE / tilt" for c in ctrls) + " |",
-            "|---|" + "---|" * len(ctrls),
-        ]
-        for i, x in enumerate(pp["levels"]):
-            cells = []
-            for c in ctrls:
-                e = pp["controllers"][c][i]
-                cells.append(
-                    f"{e['success_rate']:.0%} / {e['in_tolerance_rate']:.0%} / "
-                    f"{_f(e['median_rmse_3d_m'])} / {_f(e['median_max_tilt_rad'])}"
-                )
-            lines.append(f"| {_f(x, 4)} | " + " | ".join(cells) + " |")
+        lines += _param_lines(s, name, pp)
     return "\n".join(lines) + "\n"
 
 

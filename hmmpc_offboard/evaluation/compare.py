@@ -1,11 +1,13 @@
 """The paper comparison: scenario `paper` flown by several controllers over many seeds.
 
 Owns the orchestration, `run_comparison`: argument checks, the (controller, seed) runs
-(`montecarlo`), the per-controller statistics and the paired comparison of a champion
-against every other controller (`stats`), the common-random-numbers check, the summary and,
-with an output folder, the report (`report`: ``metrics.json``, ``table.md``, plots, one
-seed's CSV per controller) and ``runs.parquet``, the runs as a campaign's rows. The
-scenario file is `scenario_config`, what it builds `scenario_build`.
+(`montecarlo`, on an engine with a progress bar: `run_tasks`), the per-controller statistics
+and the paired comparison of a champion against every other controller (`stats`), the
+common-random-numbers check, the summary and, with an output folder, the report (`report`:
+``metrics.json``, ``table.md``, plots, one seed's CSV per controller) and ``runs.parquet``,
+the runs as a campaign's rows. The scenario file is `scenario_config`, what it builds
+`scenario_build`. A controller is a stack name or a controller file
+(`evaluation.controllers`); the results name it by its label.
 
 Common random numbers: seed s gives every controller the same wind sample path bit for bit
 (checked: ``crn.ok`` in metrics.json compares SHA-256 digests of the recorded wind), so
@@ -23,39 +25,38 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from hmmpc_common.vehicle import VehicleParams, load_vehicle
+from hmmpc_offboard.control.factory import ControllerSpec
 from hmmpc_offboard.errors import ConfigError
-from hmmpc_offboard.evaluation.engines import Engine, LocalEngine
+from hmmpc_offboard.evaluation import controllers as ctrl_list
+from hmmpc_offboard.evaluation.engines import Engine, LocalEngine, RunFailure
 from hmmpc_offboard.evaluation.metrics import merge_events
-from hmmpc_offboard.evaluation.montecarlo import RunOutput, RunTask, make_tasks, run_tasks
+from hmmpc_offboard.evaluation.montecarlo import RunOutput, RunTask, make_tasks
 from hmmpc_offboard.evaluation.report import PAPER, json_safe, write_report
 from hmmpc_offboard.evaluation.scenario_build import scenario_events
 from hmmpc_offboard.evaluation.scenario_config import ScenarioConfig, load_scenario
 from hmmpc_offboard.evaluation.stats import aggregate, paired
 
-__all__ = ["run_comparison"]
+__all__ = ["run_comparison", "run_tasks"]
 
 
-def _check_controllers(controllers: Sequence[str]) -> list[str]:
-    from hmmpc_offboard.control.factory import CONTROLLERS
-
-    names = [c.strip() for c in controllers if c.strip()]
-    if not names:
-        raise ConfigError(f"controllers: none given; allowed: {', '.join(CONTROLLERS)}")
-    bad = [c for c in names if c not in CONTROLLERS]
-    if bad:
-        raise ConfigError(
-            f"controllers: unknown {', '.join(repr(c) for c in bad)}; "
-            f"allowed: {', '.join(CONTROLLERS)}"
-        )
-    if len(set(names)) != len(names):
-        raise ConfigError(f"controllers: {','.join(names)} names one twice")
-    return names
+def _check_controllers(controllers: Sequence[str | ControllerSpec]) -> list[ControllerSpec]:
+    """Names and controller files as specs (`evaluation.controllers`); specs as given. The
+    labels must be unique: they key the results."""
+    entries = [c for c in controllers if isinstance(c, str)]
+    if len(entries) == len(controllers):
+        return ctrl_list.specs(ctrl_list.check_entries(entries))
+    specs = [c if isinstance(c, ControllerSpec) else ctrl_list.specs([c])[0] for c in controllers]
+    labels = [c.label for c in specs]
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"controllers: {','.join(labels)} labels two alike")
+    return specs
 
 
 def _check_seeds(seeds: int | Sequence[int]) -> list[int]:
@@ -144,7 +145,7 @@ def _events(cfg: ScenarioConfig, duration_s: float) -> list[dict[str, Any]]:
 def run_comparison(
     scenario: str | Path | ScenarioConfig = "paper",
     *,
-    controllers: Sequence[str],
+    controllers: Sequence[str | ControllerSpec],
     seeds: int | Sequence[int] = 10,
     out_dir: str | Path | None = None,
     variant: str | None = None,
@@ -160,11 +161,14 @@ def run_comparison(
     engine: Engine | None = None,
 ) -> dict[str, Any]:
     """Fly every controller on every seed; returns (and writes to ``out_dir/metrics.json``)
-    the summary. ``seeds``: a count N (seeds 1..N) or explicit seeds. The history of the first
-    seed is kept per controller for the plots and the CSV files. The runs go to ``engine``
-    (default: the local one with ``jobs`` workers), as a campaign's do."""
+    the summary. ``controllers``: stack names, controller files (``.toml``) or specs; the
+    results name each by its label. ``seeds``: a count N (seeds 1..N) or explicit seeds.
+    The history of the first seed is kept per controller for the plots and the CSV files.
+    The runs go to ``engine`` (default: the local one with ``jobs`` workers), as a
+    campaign's do."""
     cfg = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
-    names = _check_controllers(controllers)
+    specs = _check_controllers(controllers)
+    names = [c.label for c in specs]
     seed_list = _check_seeds(seeds)
     v = cfg.variant if variant is None else variant
     cfg.start(v)  # validates the name
@@ -177,7 +181,7 @@ def run_comparison(
     tasks = make_tasks(
         cfg,
         nominal,
-        names,
+        [c.name if c.is_default else c for c in specs],
         seed_list,
         variant=v,
         point={"mass_scale": mass_scale, "inertia_scale": inertia_scale},
@@ -225,15 +229,41 @@ def _write_table(
     from hmmpc_offboard.evaluation.campaign import TABLE, make_row, write_parquet
     from hmmpc_offboard.evaluation.campaign_config import CampaignConfig
 
+    # A row reads the campaign's name, outcome and tolerance (its controllers are the runs').
     camp = CampaignConfig(
-        name=f"compare-{cfg.name}",
-        scenario=cfg.source or cfg.name,
-        controllers=tuple(summary["controllers"]),
-        seeds=len(summary["seeds"]),
+        name=f"compare-{cfg.name}", scenario=cfg.source or cfg.name, seeds=len(summary["seeds"])
     )
-    rows = [make_row(camp, t, runs[(t.controller, t.seed)], summary["engine"]) for t in tasks]
+    rows = [make_row(camp, t, runs[(t.label, t.seed)], summary["engine"]) for t in tasks]
     write_parquet(rows, out / TABLE)
     summary["files"].append(TABLE)
     (out / "metrics.json").write_text(
         json.dumps(json_safe(summary), indent=1, allow_nan=False) + "\n"
     )
+
+
+def run_tasks(
+    tasks: Sequence[RunTask], engine: Engine, *, progress: bool, desc: str = "compare"
+) -> list[RunOutput]:
+    """Run ``tasks`` on ``engine``; outputs in completion order (in task order in this
+    process). A run that fails raises, naming it: a comparison needs every run."""
+    from tqdm import tqdm
+
+    outputs: list[RunOutput] = []
+    failures: list[str] = []
+    bar = tqdm(total=len(tasks), desc=desc, unit="run", file=sys.stderr, disable=not progress)
+
+    def done(task: RunTask, out: RunOutput | RunFailure) -> None:
+        if isinstance(out, RunFailure):
+            failures.append(f"{task.label} seed {task.seed}: {out.kind}: {out.message}")
+        else:
+            outputs.append(out)
+            bar.set_postfix_str(f"{out.controller} seed {out.seed}")
+        bar.update(1)
+
+    try:
+        engine.run(tasks, done)
+    finally:
+        bar.close()
+    if failures:
+        raise RuntimeError(f"{len(failures)} run(s) failed: " + "; ".join(failures[:5]))
+    return outputs

@@ -28,12 +28,11 @@ import traceback
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
+from hmmpc_offboard.control.factory import ControllerSpec
 from hmmpc_offboard.errors import ConfigError
-
-if TYPE_CHECKING:
-    from hmmpc_offboard.evaluation.montecarlo import RunOutput, RunTask
+from hmmpc_offboard.evaluation.montecarlo import RunOutput, RunTask, run_task, warm_up
 
 __all__ = ["ENGINES", "Engine", "LocalEngine", "RayEngine", "RunFailure", "make_engine"]
 
@@ -49,8 +48,8 @@ class RunFailure:
     message: str
 
 
-OnDone = Callable[["RunTask", "RunOutput | RunFailure"], None]
-RunFn = Callable[["RunTask"], "RunOutput | RunFailure"]
+OnDone = Callable[[RunTask, "RunOutput | RunFailure"], None]
+RunFn = Callable[[RunTask], "RunOutput | RunFailure"]
 
 
 class Engine(Protocol):
@@ -60,15 +59,13 @@ class Engine(Protocol):
     def run(self, tasks: Sequence[RunTask], on_done: OnDone) -> None: ...
 
 
-_WARM: set[tuple[str, str]] = set()
+_WARM: set[tuple[ControllerSpec, str]] = set()
 
 
 def guarded_run(task: RunTask) -> RunOutput | RunFailure:
     """`run_task` in a worker: warmed up first, exceptions turned into `RunFailure`."""
-    from hmmpc_offboard.evaluation.montecarlo import run_task, warm_up
-
     try:
-        key = (task.controller, task.cfg.name)
+        key = (task.spec, task.cfg.name)
         if key not in _WARM:
             warm_up(task.cfg, task.nominal, [task.controller])
             _WARM.add(key)

@@ -257,6 +257,85 @@ def _peak(x: np.ndarray) -> tuple[float, float]:
     return float(abs(x[i])), float(x[i])
 
 
+def _axis_event(
+    t: np.ndarray,
+    a: np.ndarray,
+    e: np.ndarray,
+    ev: Event,
+    window: tuple[float, float],
+    floor_rad: float,
+    q_rms: float,
+    cfg: MetricsConfig,
+) -> dict[str, Any]:
+    """One axis around one event: its peaks in the window and when it settled."""
+    t0, t1 = window
+    m = (t >= t0) & (t < t1)
+    w_abs, w_peak = _peak(a[m])
+    w_err, _ = _peak(e[m])
+    terms = [floor_rad, cfg.settle_peak_frac * w_err, cfg.settle_quiet_mult * q_rms]
+    thr = max(x for x in terms if math.isfinite(x))
+    return {
+        "t_s": ev.t_s,
+        "kind": ev.kind,
+        "window_end_s": t1,
+        "max_abs_rad": w_abs,
+        "peak_rad": w_peak,
+        "max_abs_err_rad": w_err,
+        "threshold_rad": thr,
+        "settle_s": settle_time(t, e, t0, t1, thr, cfg.min_dwell_s),
+    }
+
+
+def _axis_metrics(
+    t: np.ndarray,
+    a: np.ndarray,
+    e: np.ndarray,
+    quiet: np.ndarray,
+    evs: Sequence[Event],
+    wins: Sequence[tuple[float, float]],
+    floor_rad: float,
+    cfg: MetricsConfig,
+) -> dict[str, Any]:
+    """One attitude axis: angle ``a`` and its error ``e`` overall, quiet and per event."""
+    max_abs, peak = _peak(a)
+    max_err, peak_err = _peak(e)
+    q_rms = _rms(e[quiet])
+    per_event = [
+        _axis_event(t, a, e, ev, w, floor_rad, q_rms, cfg) for ev, w in zip(evs, wins, strict=True)
+    ]
+    settles = [p["settle_s"] for p in per_event]
+    return {
+        "max_abs_rad": max_abs,
+        "peak_rad": peak,
+        "max_abs_err_rad": max_err,
+        "peak_err_rad": peak_err,
+        "quiet_rms_err_rad": q_rms,
+        # Worst event: NaN (never settles) dominates, as a conservative summary.
+        "settle_worst_s": (
+            math.nan if not settles or any(math.isnan(s) for s in settles) else float(max(settles))
+        ),
+        "settle_never_count": sum(math.isnan(s) for s in settles),
+        "events": per_event,
+    }
+
+
+def _position_metrics(res: SimResult, cfg: MetricsConfig) -> dict[str, Any]:
+    """Position error RMSE (whole run and late part) and its largest value per axis."""
+    t = res.t_s
+    e_pos = res.pos_ned - res.ref_pos_ned
+    r_all = rmse(t, e_pos)
+    r_late = rmse(t, e_pos, cfg.rmse_exclude_s)
+    return {
+        "axes": list(POS_AXES),
+        "rmse_m": r_all.tolist(),
+        "rmse_3d_m": float(np.sqrt(np.sum(r_all**2))),
+        "late_from_s": cfg.rmse_exclude_s,
+        "rmse_late_m": r_late.tolist(),
+        "rmse_3d_late_m": float(np.sqrt(np.sum(r_late**2))),
+        "max_abs_err_m": np.max(np.abs(e_pos), axis=0).tolist(),
+    }
+
+
 def run_metrics(
     res: SimResult,
     params: VehicleParams,
@@ -275,69 +354,14 @@ def run_metrics(
     wins = event_windows(evs, t_end)
     ang, _sp, err = attitude_errors(res.q_ned_frd, res.q_sp_ned_frd)
     quiet = quiet_mask(t, evs, cfg)
-
-    att: dict[str, Any] = {}
-    for k, axis in enumerate(AXES):
-        a, e = ang[:, k], err[:, k]
-        max_abs, peak = _peak(a)
-        max_err, peak_err = _peak(e)
-        q_rms = _rms(e[quiet])
-        per_event = []
-        for ev, (t0, t1) in zip(evs, wins, strict=True):
-            m = (t >= t0) & (t < t1)
-            w_abs, w_peak = _peak(a[m])
-            w_err, _ = _peak(e[m])
-            terms = [
-                cfg.settle_floor_rad[k],
-                cfg.settle_peak_frac * w_err,
-                cfg.settle_quiet_mult * q_rms,
-            ]
-            thr = max(x for x in terms if math.isfinite(x))
-            per_event.append(
-                {
-                    "t_s": ev.t_s,
-                    "kind": ev.kind,
-                    "window_end_s": t1,
-                    "max_abs_rad": w_abs,
-                    "peak_rad": w_peak,
-                    "max_abs_err_rad": w_err,
-                    "threshold_rad": thr,
-                    "settle_s": settle_time(t, e, t0, t1, thr, cfg.min_dwell_s),
-                }
-            )
-        settles = [p["settle_s"] for p in per_event]
-        att[axis] = {
-            "max_abs_rad": max_abs,
-            "peak_rad": peak,
-            "max_abs_err_rad": max_err,
-            "peak_err_rad": peak_err,
-            "quiet_rms_err_rad": q_rms,
-            # Worst event: NaN (never settles) dominates, as a conservative summary.
-            "settle_worst_s": (
-                math.nan
-                if not settles or any(math.isnan(s) for s in settles)
-                else float(max(settles))
-            ),
-            "settle_never_count": sum(math.isnan(s) for s in settles),
-            "events": per_event,
-        }
-
-    e_pos = res.pos_ned - res.ref_pos_ned
-    r_all = rmse(t, e_pos)
-    r_late = rmse(t, e_pos, cfg.rmse_exclude_s)
-    position = {
-        "axes": list(POS_AXES),
-        "rmse_m": r_all.tolist(),
-        "rmse_3d_m": float(np.sqrt(np.sum(r_all**2))),
-        "late_from_s": cfg.rmse_exclude_s,
-        "rmse_late_m": r_late.tolist(),
-        "rmse_3d_late_m": float(np.sqrt(np.sum(r_late**2))),
-        "max_abs_err_m": np.max(np.abs(e_pos), axis=0).tolist(),
+    att = {
+        axis: _axis_metrics(t, ang[:, k], err[:, k], quiet, evs, wins, cfg.settle_floor_rad[k], cfg)
+        for k, axis in enumerate(AXES)
     }
     return {
         "events": [{"t_s": e.t_s, "kind": e.kind} for e in evs],
         "attitude": att,
-        "position": position,
+        "position": _position_metrics(res, cfg),
         "effort": control_effort(
             t, res.tau_cmd_nm, res.rotor_speed_rad_s, params.hover_rotor_speed_rad_s
         ),

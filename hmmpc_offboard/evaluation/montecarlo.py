@@ -2,9 +2,12 @@
 
 Owns `RunTask` / `RunOutput` (one (controller, seed, point) run and what it sends back), the
 per-run work (`run_task`: apply the sweep point, build the plant, controller, reference, wind
-and disturbance, simulate, score), the warm-up that keeps one-off compilation out of the
-first run's times, and `run_tasks` (a comparison's runs on an engine, with a progress bar;
-`hmmpc_offboard.evaluation.engines` owns where they execute).
+and disturbance, simulate, score), `make_tasks` (a comparison's runs) and the warm-up that
+keeps one-off compilation out of the first run's times. Where runs execute is
+`hmmpc_offboard.evaluation.engines`' (which imports this module, never the other way).
+
+A run's controller is a stack name or a `ControllerSpec` (a stack and its tuning, e.g. from
+a controller file); its runs, results and files go by the spec's label.
 
 Common random numbers: run (controller, seed) draws everything from
 ``numpy.random.default_rng(seed)``, and the scenario's Dryden layer has fixed altitude and
@@ -23,7 +26,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -32,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from hmmpc_common.vehicle import VehicleParams
-from hmmpc_offboard.evaluation.engines import Engine, RunFailure
+from hmmpc_offboard.control.factory import ControllerSpec, as_spec
 from hmmpc_offboard.evaluation.metrics import run_metrics, running_rmse
 from hmmpc_offboard.evaluation.scenario_build import (
     build_disturbance,
@@ -52,7 +54,6 @@ __all__ = [
     "make_tasks",
     "run_id",
     "run_task",
-    "run_tasks",
     "warm_up",
 ]
 
@@ -61,12 +62,13 @@ RMSE_DECIMATE = 25  # running-RMSE curves kept at 10 Hz for the plots (250 Hz / 
 
 @dataclasses.dataclass(frozen=True)
 class RunTask:
-    """One (controller, seed, point) run, picklable for a worker process. ``point``: the
-    sweep parameters' values (`sweep.PARAMS`), sorted by name; empty = the base scenario."""
+    """One (controller, seed, point) run, picklable for a worker process. ``controller``: a
+    stack name or a `ControllerSpec`. ``point``: the sweep parameters' values
+    (`sweep.PARAMS`), sorted by name; empty = the base scenario."""
 
     cfg: ScenarioConfig
     nominal: VehicleParams
-    controller: str
+    controller: str | ControllerSpec
     seed: int
     variant: str
     duration_s: float
@@ -75,11 +77,20 @@ class RunTask:
     csv_path: str | None = None
     run_id: str = ""
 
+    @property
+    def spec(self) -> ControllerSpec:
+        return as_spec(self.controller)
+
+    @property
+    def label(self) -> str:
+        """What the run's results name its controller by."""
+        return self.spec.label
+
 
 @dataclasses.dataclass
 class RunOutput:
     """What a worker sends back: metrics, the decimated running RMSE, the wind digest and,
-    for the first seed, the whole history."""
+    for the first seed, the whole history. ``controller``: the run's label."""
 
     controller: str
     seed: int
@@ -95,23 +106,32 @@ def _scenario_content(cfg: ScenarioConfig) -> dict[str, Any]:
     return {k: v for k, v in dataclasses.asdict(cfg).items() if k != "source"}
 
 
+def _controller_content(controller: str | ControllerSpec) -> Any:
+    """A stack name, or a bare name's spec, is its name (the digests of runs by name stay
+    what they were); any other spec is its label and tuning."""
+    spec = as_spec(controller)
+    if spec.is_default:
+        return spec.name
+    return {"label": spec.label, **dataclasses.asdict(spec)}
+
+
 def run_id(
     cfg: ScenarioConfig,
     nominal: VehicleParams,
     variant: str,
     duration_s: float,
-    controller: str,
+    controller: str | ControllerSpec,
     seed: int,
     point: Mapping[str, float],
 ) -> str:
-    """A stable digest of everything that determines the run's result (a campaign resumes
-    by it)."""
+    """A stable digest of everything that determines the run's result and names its row
+    (a campaign resumes by it)."""
     content = {
         "scenario": _scenario_content(cfg),
         "vehicle": dataclasses.asdict(nominal),
         "variant": variant,
         "duration_s": duration_s,
-        "controller": controller,
+        "controller": _controller_content(controller),
         "seed": seed,
         "point": sorted(point.items()),
     }
@@ -120,15 +140,17 @@ def run_id(
     ]
 
 
-def warm_up(cfg: ScenarioConfig, nominal: VehicleParams, controllers: Sequence[str]) -> None:
+def warm_up(
+    cfg: ScenarioConfig, nominal: VehicleParams, controllers: Sequence[str | ControllerSpec]
+) -> None:
     """Fly each controller for a few ticks so one-off costs (numba compilation or cache
     loading, first solver calls) do not land in the first run's wall and solve times."""
     from hmmpc_offboard.control.factory import build_controller
     from hmmpc_offboard.evaluation.simulate import simulate
     from hmmpc_offboard.model import NominalModel
 
-    for name in controllers:
-        ctrl = build_controller(name, NominalModel.from_params(nominal))
+    for c in controllers:
+        ctrl = build_controller(c, NominalModel.from_params(nominal))
         simulate(
             ctrl,
             nominal,
@@ -144,7 +166,6 @@ def warm_up(cfg: ScenarioConfig, nominal: VehicleParams, controllers: Sequence[s
 def run_task(task: RunTask) -> RunOutput:
     """Fly one (controller, seed) and score it; runs in a worker process."""
     # Imported here so a worker builds controllers from the same factory as the parent.
-    from hmmpc_offboard.control.attitude import AngleLoopConfig
     from hmmpc_offboard.control.factory import build_controller
     from hmmpc_offboard.evaluation.simulate import simulate
     from hmmpc_offboard.model import NominalModel
@@ -153,9 +174,12 @@ def run_task(task: RunTask) -> RunOutput:
     cfg = setup.cfg
     start = cfg.start(task.variant)
     plant = task.nominal.scaled(mass=setup.mass_scale, inertia=setup.inertia_scale)
-    angle = None if setup.angle_horizon is None else AngleLoopConfig(horizon=setup.angle_horizon)
+    spec = task.spec
+    angle = spec.angle
+    if setup.angle_horizon is not None:
+        angle = dataclasses.replace(angle, horizon=setup.angle_horizon)
     ctrl = build_controller(
-        task.controller,
+        spec,
         NominalModel.from_params(task.nominal),
         angle=angle,
         rate_max_rad_s=setup.rate_max_rad_s,
@@ -191,7 +215,7 @@ def run_task(task: RunTask) -> RunOutput:
     if task.csv_path is not None:
         res.to_csv(task.csv_path)
     return RunOutput(
-        controller=task.controller,
+        controller=spec.label,
         seed=task.seed,
         metrics=m,
         rmse_t_s=res.t_s[RMSE_DECIMATE - 1 :: RMSE_DECIMATE].copy(),
@@ -204,7 +228,7 @@ def run_task(task: RunTask) -> RunOutput:
 def make_tasks(
     cfg: ScenarioConfig,
     nominal: VehicleParams,
-    controllers: Sequence[str],
+    controllers: Sequence[str | ControllerSpec],
     seeds: Sequence[int],
     *,
     variant: str,
@@ -213,7 +237,7 @@ def make_tasks(
     csv_dir: Path | None,
 ) -> list[RunTask]:
     """Every (controller, seed), seed-major. The first seed keeps its history (plots) and,
-    with ``csv_dir``, writes it to ``csv_dir/history_<controller>_seed<seed>.csv``."""
+    with ``csv_dir``, writes it to ``csv_dir/history_<label>_seed<seed>.csv``."""
     first = seeds[0]
     return [
         RunTask(
@@ -227,7 +251,7 @@ def make_tasks(
             run_id=run_id(cfg, nominal, variant, duration_s, c, s, point),
             keep_history=(s == first),
             csv_path=(
-                str(csv_dir / f"history_{c}_seed{s}.csv")
+                str(csv_dir / f"history_{as_spec(c).label}_seed{s}.csv")
                 if (csv_dir is not None and s == first)
                 else None
             ),
@@ -235,31 +259,3 @@ def make_tasks(
         for s in seeds
         for c in controllers
     ]
-
-
-def run_tasks(
-    tasks: Sequence[RunTask], engine: Engine, *, progress: bool, desc: str = "compare"
-) -> list[RunOutput]:
-    """Run ``tasks`` on ``engine``; outputs in completion order (in task order in this
-    process). A run that fails raises, naming it: a comparison needs every run."""
-    from tqdm import tqdm
-
-    outputs: list[RunOutput] = []
-    failures: list[str] = []
-    bar = tqdm(total=len(tasks), desc=desc, unit="run", file=sys.stderr, disable=not progress)
-
-    def done(task: RunTask, out: RunOutput | RunFailure) -> None:
-        if isinstance(out, RunFailure):
-            failures.append(f"{task.controller} seed {task.seed}: {out.kind}: {out.message}")
-        else:
-            outputs.append(out)
-            bar.set_postfix_str(f"{out.controller} seed {out.seed}")
-        bar.update(1)
-
-    try:
-        engine.run(tasks, done)
-    finally:
-        bar.close()
-    if failures:
-        raise RuntimeError(f"{len(failures)} run(s) failed: " + "; ".join(failures[:5]))
-    return outputs

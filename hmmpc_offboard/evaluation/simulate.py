@@ -17,7 +17,7 @@ import csv
 import math
 import struct
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -351,6 +351,71 @@ def _solve_columns(controller: Controller) -> tuple[tuple[str, Any], ...] | None
     return None
 
 
+def _row_packer(rows: np.ndarray) -> tuple[Callable[..., None], int]:
+    """One tape row of floats written straight into the buffer (a third of the cost of
+    ``rows[k] = [...]``, the same float64 values): the packer and the row stride."""
+    row_bytes = rows.strides[0]
+    if not rows.flags.c_contiguous or row_bytes != 8 * _N_ROW:
+        raise ValueError("tape rows: expected a C-contiguous (n, 18) float64 array")
+    return struct.Struct(f"{_N_ROW}d").pack_into, row_bytes
+
+
+def _solve_reports(controller: Controller) -> tuple[Any, list[list[Any]], list[Any], Any]:
+    """The reporting loops (`_solve_columns`), their per-tick report lists, a (loop, append)
+    per loop, and the controller's ``solve_infos`` when it has no such loops."""
+    loops = _solve_columns(controller)
+    infos = None if loops is not None else getattr(controller, "solve_infos", None)
+    # Per reporting loop: its ``last_info`` after every tick (turned into columns after the
+    # flight, `_fill_solve_columns`).
+    reports: list[list[Any]] = [[] for _ in (loops or ())]
+    report_slots = [(loop, lst.append) for (_, loop), lst in zip(loops or (), reports, strict=True)]
+    return loops, reports, report_slots, infos
+
+
+def _delayed(fifo: deque[Any], item: Any, ticks: int) -> Any:
+    """``item`` in, the one ``ticks`` ticks old out (the first one until the FIFO fills)."""
+    fifo.append(item)
+    while len(fifo) <= ticks:
+        fifo.appendleft(fifo[0])
+    return fifo.popleft()
+
+
+def _record_infos(tape: _Tape, infos: Mapping[str, SolveInfo], k: int, n: int) -> None:
+    """Tick ``k``'s solve reports of a controller with ``solve_infos`` into the tape."""
+    solve_t, solve_ok = tape.solve_t, tape.solve_ok
+    for name, info in infos.items():
+        col = solve_t.get(name)
+        if col is None:
+            col = solve_t[name] = np.zeros(n)
+            solve_ok[name] = np.ones(n, bool)
+        col[k] = info.solve_time_s
+        solve_ok[name][k] = info.ok
+
+
+def _wrench_floats(
+    fe: tuple[np.ndarray, np.ndarray],
+) -> tuple[list[float], tuple[np.ndarray, np.ndarray] | None]:
+    """The disturbance's force and torque as six floats, and the arrays they came from if
+    both are read-only (then never changed in place: the floats hold while they are
+    returned again)."""
+    ro = not (fe[0].flags.writeable or fe[1].flags.writeable)
+    return _floats(fe[0]) + _floats(fe[1]), ((fe[0], fe[1]) if ro else None)
+
+
+def _setpoint_floats(
+    controller: Any, none: tuple[list[float], list[float]]
+) -> tuple[list[float], list[float]]:
+    """The cascade's attitude setpoint quaternion and body-rate setpoint as floats (those
+    of ``none`` for a loop that set none this tick)."""
+    q_l, w_l = none
+    att_sp, rate_sp = controller.attitude_sp, controller.rate_sp
+    if att_sp is not None:
+        q_l = att_sp.q_ned_frd.tolist()
+    if rate_sp is not None:
+        w_l = rate_sp.omega_frd.tolist()
+    return q_l, w_l
+
+
 def _fly_ticks(
     controller: Controller,
     plant: Quadrotor,
@@ -369,47 +434,27 @@ def _fly_ticks(
     """The co-simulation loop: every control tick records the true state, asks the
     controller, samples the wind (held over the tick), then steps the plant ``n_sub`` times.
 
-    At 100x real time a tick has 40 us for everything, so the loop resolves attribute and
-    method lookups once, keeps per-tick work to what changes (the wind and the disturbance
-    are converted to floats only when their read-only arrays change), records a tick with
-    one row assignment and one packed row of floats, keeps the loops' solve reports (frozen
-    `SolveInfo` objects) until the flight is over (`_fill_solve_columns`), and hands the
-    mixer and the RK4 steps to one compiled call on floats (`Quadrotor.wrench_stepper`, the
-    arithmetic of `Quadrotor.step_wrench`)."""
-    n = len(tape.x)
-    x = plant.x
-    xrec, rows = tape.x, tape.rows
-    solve_t, solve_ok = tape.solve_t, tape.solve_ok
-    # One tape row of floats written straight into the buffer (a third of the cost of
-    # ``rows[k] = [...]``, the same float64 values).
-    pack_row = struct.Struct(f"{_N_ROW}d").pack_into
-    row_bytes = rows.strides[0]
-    if not rows.flags.c_contiguous or row_bytes != 8 * _N_ROW:
-        raise ValueError("tape rows: expected a C-contiguous (n, 18) float64 array")
-    update, ref_at = controller.update, reference.at
-    step = plant.wrench_stepper()
+    At 100x real time a tick has 40 us for everything: lookups are resolved once, the wind
+    and disturbance become floats only when their read-only arrays change, a tick records
+    one packed row (`_row_packer`), solve reports wait for the flight's end
+    (`_fill_solve_columns`), and the mixer and RK4 steps are one compiled call on floats
+    (`Quadrotor.wrench_stepper`, the arithmetic of `Quadrotor.step_wrench`)."""
+    n, x, xrec, rows = len(tape.x), plant.x, tape.x, tape.rows
+    pack_row, row_bytes = _row_packer(rows)
+    update, ref_at, step = controller.update, reference.at, plant.wrench_stepper()
     make_state = slot_constructor(VehicleState)
     wind_at = None if wind is None else wind.wind_ned
     wrench = None if disturbance is None else disturbance.wrench
     has_sp = hasattr(controller, "attitude_sp") and hasattr(controller, "rate_sp")
-    loops = _solve_columns(controller)
-    infos = None if loops is not None else getattr(controller, "solve_infos", None)
-    # Per reporting loop: its ``last_info`` after every tick (turned into columns after the
-    # flight, `_fill_solve_columns`).
-    reports: list[list[Any]] = [[] for _ in (loops or ())]
-    report_slots = [(loop, lst.append) for (_, loop), lst in zip(loops or (), reports, strict=True)]
+    loops, reports, report_slots, infos = _solve_reports(controller)
     angle_loop = getattr(controller, "attitude", None)
-    active = None
-    if hasattr(angle_loop, "constraint_active"):
-        active = tape.active = np.zeros(n, bool)
-    sensor_fifo: deque[np.ndarray] = deque()
+    active = tape.active = np.zeros(n, bool) if hasattr(angle_loop, "constraint_active") else None
+    sensor_fifo: deque[np.ndarray] = deque()  # delayed states, then commands
     cmd_fifo: deque[TorqueCommand] = deque()
     zero3 = [0.0, 0.0, 0.0]
-    q_none, w_none = [0.0, 0.0, 0.0, 0.0], zero3
-    wind_l, ext_l = zero3, zero3 + zero3
+    wind_l, ext_l, no_sp = zero3, zero3 + zero3, ([0.0, 0.0, 0.0, 0.0], zero3)
     wind_arr: np.ndarray | None = None  # the array wind_l came from (read-only ones only)
     ext_arrs: tuple[np.ndarray, np.ndarray] | None = None
-    info_cls = SolveInfo
     f64 = _F64
     plant_dt_s, n_sub = float(plant_dt_s), int(n_sub)  # the kernel's float64 / int64 args
     for k in range(n):
@@ -417,73 +462,40 @@ def _fly_ticks(
         xs = x.copy()  # one copy; the state's fields are views into it
         xrec[k] = xs
         if sensor_delay_ticks:
-            sensor_fifo.append(xs)
-            while len(sensor_fifo) <= sensor_delay_ticks:
-                sensor_fifo.appendleft(sensor_fifo[0])
-            xs = sensor_fifo.popleft()
+            xs = _delayed(sensor_fifo, xs, sensor_delay_ticks)
         pos, vel = xs[0:3], xs[3:6]
         ref = ref_at(t)
         cmd = update(make_state(t, pos, vel, xs[6:10], xs[10:13]), ref, t)
         if active is not None:
             active[k] = angle_loop.constraint_active  # type: ignore[union-attr]
         if actuator_delay_ticks:
-            cmd_fifo.append(cmd)
-            while len(cmd_fifo) <= actuator_delay_ticks:
-                cmd_fifo.appendleft(cmd_fifo[0])
-            cmd = cmd_fifo.popleft()
+            cmd = _delayed(cmd_fifo, cmd, actuator_delay_ticks)
         if wind_at is not None:
             w = wind_at(t, pos, vel)
             # A read-only array is never changed in place (`WindModel`): same object,
             # same floats.
             if w is not wind_arr:
-                wind_l = _floats(w)
-                wind_arr = None if w.flags.writeable else w
+                wind_l, wind_arr = _floats(w), (None if w.flags.writeable else w)
         if wrench is not None:
             fe = wrench(t)
             if ext_arrs is None or fe[0] is not ext_arrs[0] or fe[1] is not ext_arrs[1]:
-                ext_l = _floats(fe[0]) + _floats(fe[1])
-                ro = not (fe[0].flags.writeable or fe[1].flags.writeable)
-                ext_arrs = (fe[0], fe[1]) if ro else None
-
+                ext_l, ext_arrs = _wrench_floats(fe)
         thrust_n = float(cmd.thrust_n)
         tau = cmd.tau_frd
         tau_l = tau.tolist() if tau.dtype is f64 else _floats(tau)  # `_floats`, inline
-        q_l, w_l = q_none, w_none
-        if has_sp:
-            att_sp = controller.attitude_sp  # type: ignore[attr-defined]
-            if att_sp is not None:
-                q_l = att_sp.q_ned_frd.tolist()
-            rate_sp = controller.rate_sp  # type: ignore[attr-defined]
-            if rate_sp is not None:
-                w_l = rate_sp.omega_frd.tolist()
-        pack_row(
-            rows,
-            k * row_bytes,
-            *ref.pos_ned.tolist(),
-            ref.yaw_rad,
-            thrust_n,
-            *tau_l,
-            *wind_l,
-            *q_l,
-            *w_l,
-        )
+        q_l, w_l = _setpoint_floats(controller, no_sp) if has_sp else no_sp
+        pack_row(rows, k * row_bytes, *ref.pos_ned.tolist(), ref.yaw_rad, thrust_n, *tau_l,
+                 *wind_l, *q_l, *w_l)  # fmt: skip
         if loops is not None:
             for loop, record in report_slots:
                 record(loop.last_info)
         elif infos is not None:
-            for name, info in infos().items():
-                col = solve_t.get(name)
-                if col is None:
-                    col = solve_t[name] = np.zeros(n)
-                    solve_ok[name] = np.ones(n, bool)
-                col[k] = info.solve_time_s
-                solve_ok[name][k] = info.ok
-
+            _record_infos(tape, infos(), k, n)
         step(thrust_n, *tau_l, *wind_l, *ext_l, plant_dt_s, n_sub)
         if progress is not None and k % 250 == 0:
             progress(t)
     if loops is not None:
-        _fill_solve_columns(tape, [name for name, _ in loops], reports, info_cls)
+        _fill_solve_columns(tape, [name for name, _ in loops], reports, SolveInfo)
 
 
 def _fill_solve_columns(

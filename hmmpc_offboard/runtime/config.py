@@ -9,14 +9,15 @@ key says so (they are converted once, here).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_offboard.control.attitude import AngleLoopConfig
-from hmmpc_offboard.control.factory import CONTROLLERS
+from hmmpc_offboard.control.factory import CONTROLLERS, ControllerSpec
 from hmmpc_offboard.control.position import PositionMPCConfig
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.estimation import VELOCITY_SOURCES, EstimatorConfig
@@ -27,8 +28,11 @@ __all__ = [
     "Geofence",
     "LimitsConfig",
     "LinkConfig",
+    "PositionTuning",
     "RunnerConfig",
+    "load_controller_spec",
     "load_runner_config",
+    "runner_spec",
 ]
 
 
@@ -143,13 +147,23 @@ class LinkConfig:
     streams_off: tuple[int, ...] = param((), lo=0, hi=65535, doc="MAVLink message ids")
 
 
+def _like(base: object, name: str) -> Any:
+    """Field ``name`` of ``base``'s config class, its rules (range, unit, doc) as declared
+    there, with ``base``'s value as the default: one schema per loop, the runner's tables
+    name which of its keys a controller file may set."""
+    f = next(f for f in fields(base) if f.name == name)  # type: ignore[arg-type]
+    return param(getattr(base, name), **f.metadata)
+
+
 # The angle loop over MAVLink sits on a real autopilot's rate loop, which answers late and
 # slowly: `hmmpc identify` measured 40-70 ms of delay and a 30-55 ms lag on roll / pitch of
 # real PX4 SIH (yaw: 150-200 ms, 120-240 ms). Designed for that, with weights that keep it
 # calm from 0 to 100 ms of delay (tests/unit/hmmpc_offboard/control/test_angle_delay.py);
 # the in-process simulator's own angle loop (`AngleLoopConfig` defaults, on our rate MPC)
-# is not this one.
-_ANGLE = AngleLoopConfig(
+# is not this one: these defaults genuinely differ, so they are `AngleLoopConfig`'s with
+# four values replaced.
+_ANGLE = replace(
+    AngleLoopConfig(),
     rate_tau_s=(0.045, 0.045, 0.15),
     rate_delay_s=0.05,
     q_angle=(300.0, 300.0, 30.0),
@@ -159,7 +173,8 @@ _ANGLE = AngleLoopConfig(
 
 @dataclass(frozen=True)
 class AngleTuning:
-    """The angle loop's design over MAVLink (H-infinity / H-MMPC / LQR / MPC controllers).
+    """The angle loop's design over MAVLink (H-infinity / H-MMPC / LQR / MPC controllers):
+    the keys of `AngleLoopConfig` a controller file sets, with the MAVLink defaults `_ANGLE`.
 
     It runs at ``runner.rate_hz`` and is designed (discretised, DARE, MPC model) at that
     rate. ``rate_tau_s`` and ``rate_delay_s`` are the lag and delay of the rate loop it sits
@@ -167,28 +182,19 @@ class AngleTuning:
     `_ANGLE`); `hmmpc identify LOG` fits your vehicle's from a flight log.
     """
 
-    rate_tau_s: tuple[float, ...] = param(
-        _ANGLE.rate_tau_s, lo=0.001, hi=1.0, length=3, unit="s", doc="roll, pitch, yaw"
-    )
-    rate_delay_s: float = param(_ANGLE.rate_delay_s, lo=0.0, hi=0.25, unit="s")
-    q_angle: tuple[float, ...] = param(_ANGLE.q_angle, lo=0.0, hi=1e6, length=3)
-    q_rate: tuple[float, ...] = param(_ANGLE.q_rate, lo=0.0, hi=1e6, length=3)
-    r_rate_sp: tuple[float, ...] = param(_ANGLE.r_rate_sp, lo=1e-9, hi=1e9, length=3)
-    gamma_margin: float = param(_ANGLE.gamma_margin, lo=1.0, lo_open=True, hi=10.0)
-    horizon: int = param(_ANGLE.horizon, lo=1, hi=200)
-    rate_observer_hz: float = param(_ANGLE.rate_observer_hz, lo=0.0, hi=1000.0, unit="Hz")
+    rate_tau_s: tuple[float, ...] = _like(_ANGLE, "rate_tau_s")
+    rate_delay_s: float = _like(_ANGLE, "rate_delay_s")
+    q_angle: tuple[float, ...] = _like(_ANGLE, "q_angle")
+    q_rate: tuple[float, ...] = _like(_ANGLE, "q_rate")
+    r_rate_sp: tuple[float, ...] = _like(_ANGLE, "r_rate_sp")
+    gamma_margin: float = _like(_ANGLE, "gamma_margin")
+    horizon: int = _like(_ANGLE, "horizon")
+    rate_observer_hz: float = _like(_ANGLE, "rate_observer_hz")
 
     def angle_config(self, rate_hz: float) -> AngleLoopConfig:
-        return AngleLoopConfig(
-            rate_hz=rate_hz,
-            rate_tau_s=self.rate_tau_s,
-            rate_delay_s=self.rate_delay_s,
-            q_angle=self.q_angle,
-            q_rate=self.q_rate,
-            r_rate_sp=self.r_rate_sp,
-            gamma_margin=self.gamma_margin,
-            horizon=self.horizon,
-            rate_observer_hz=self.rate_observer_hz,
+        """`_ANGLE` with this table's values, at ``rate_hz``."""
+        return replace(
+            _ANGLE, rate_hz=rate_hz, **{f.name: getattr(self, f.name) for f in fields(self)}
         )
 
 
@@ -198,33 +204,21 @@ _POS = PositionMPCConfig()
 @dataclass(frozen=True)
 class PositionTuning:
     """The position MPC's weights and disturbance observer over MAVLink (the MPC-based
-    controllers). The trade it sets on a real autopilot: the autopilot's estimate wanders
+    controllers: the keys of `PositionMPCConfig` a controller file sets, its defaults), and
+    the velocity the position loop flies (`EstimatorConfig`). The trade it sets on a real
+    autopilot: the autopilot's estimate wanders
     (EKF2 on PX4 SIH: 0.2 m/s velocity error), and tracking it tightly (low ``r_acc``, a
     fast observer) is low RMSE against the estimate bought with body-rate motion; measured
     on the bridge's PX4 SIH profile in docs/real-sitl.md."""
 
-    q_pos: tuple[float, ...] = param(_POS.q_pos, lo=0.0, hi=1e6, length=3)
-    q_vel: tuple[float, ...] = param(_POS.q_vel, lo=0.0, hi=1e6, length=3)
-    r_acc: tuple[float, ...] = param(_POS.r_acc, lo=1e-9, hi=1e6, length=3)
-    rd_acc: tuple[float, ...] = param(_POS.rd_acc, lo=0.0, hi=1e6, length=3)
-    disturbance_tau_s: float = param(_POS.disturbance_tau_s, lo=0.01, hi=100.0, unit="s")
-    disturbance_max_m_s2: float = param(
-        _POS.disturbance_max_m_s2, lo=0.0, hi=50.0, unit="m/s^2", doc="0: no observer"
-    )
-    disturbance_heading_tau_s: float = param(
-        _POS.disturbance_heading_tau_s,
-        lo=0.0,
-        hi=100.0,
-        unit="s",
-        doc="0: off; > 0: an observer part fixed in the heading frame (PositionMPCConfig)",
-    )
-    disturbance_smooth_s: float = param(
-        _POS.disturbance_smooth_s,
-        lo=0.0,
-        hi=100.0,
-        unit="s",
-        doc="0: off; > 0: the MPC uses the observer's output smoothed (PositionMPCConfig)",
-    )
+    q_pos: tuple[float, ...] = _like(_POS, "q_pos")
+    q_vel: tuple[float, ...] = _like(_POS, "q_vel")
+    r_acc: tuple[float, ...] = _like(_POS, "r_acc")
+    rd_acc: tuple[float, ...] = _like(_POS, "rd_acc")
+    disturbance_tau_s: float = _like(_POS, "disturbance_tau_s")
+    disturbance_max_m_s2: float = _like(_POS, "disturbance_max_m_s2")
+    disturbance_heading_tau_s: float = _like(_POS, "disturbance_heading_tau_s")
+    disturbance_smooth_s: float = _like(_POS, "disturbance_smooth_s")
     # The velocity the position loop flies (`estimation.PositionConsistentVelocity`):
     # "autopilot" flies the reported one; "position" one consistent with the reported
     # position below `velocity_filter_hz` (EKF2's velocity on PX4 SIH is not).
@@ -305,3 +299,25 @@ def load_runner_config(path: str | Path | None) -> RunnerConfig:
         return from_table(RunnerConfig, table.get("runner", {}), prefix="runner.")
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+
+
+def runner_spec(cfg: RunnerConfig, name: str | None = None, *, label: str = "") -> ControllerSpec:
+    """The controller ``name`` (default ``cfg.controller``; the fallback flies the same
+    tuning) with the angle and position tuning of ``cfg``."""
+    return ControllerSpec(
+        name or cfg.controller,
+        angle=cfg.angle.angle_config(cfg.rate_hz),
+        position=cfg.position.mpc_config(),
+        label=label,
+    )
+
+
+def load_controller_spec(controller: str | Path) -> ControllerSpec:
+    """A stack name (its default, the simulator's tuning) or a controller file
+    (``configs/controllers/NAME.toml``, read by `load_runner_config` as ``hmmpc fly
+    --controller FILE`` reads it; labelled by its stem). Of a file, only the stack and its
+    ``[runner.angle]`` / ``[runner.position]`` tuning are a spec: the rates, failsafes and
+    the velocity source are the runner's."""
+    if isinstance(controller, str) and controller in CONTROLLERS:
+        return ControllerSpec(controller)
+    return runner_spec(load_runner_config(controller), label=Path(controller).stem)

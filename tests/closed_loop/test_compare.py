@@ -177,3 +177,33 @@ def test_cli_compare_rejects_unknown_controller(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err
     assert "nope" in err and "allowed" in err
+
+
+def test_compare_a_stack_with_controller_files(tmp_path, capsys):
+    """`--controllers` takes controller files: the runs go by the file's stem, fly its
+    tuning, and a file stating a stack's simulator defaults flies exactly that stack."""
+    from hmmpc_offboard.control.attitude import AngleLoopConfig
+
+    a = AngleLoopConfig()  # the simulator's hmmpc tuning where `AngleTuning`'s differs
+    same = tmp_path / "sim_hmmpc.toml"
+    same.write_text(
+        f'[runner]\ncontroller = "hmmpc"\n[runner.angle]\nrate_tau_s = {list(a.rate_tau_s)}\n'
+        f"rate_delay_s = {a.rate_delay_s}\nq_angle = {list(a.q_angle)}\n"
+        f"r_rate_sp = {list(a.r_rate_sp)}\n"
+    )
+    px4_file = ROOT / "configs" / "controllers" / "hmmpc_px4.toml"
+    out = tmp_path / "out"
+    argv = ["compare", "--controllers", f"hmmpc,{px4_file},{same}", "--seeds", "1"]
+    argv += ["--duration-s", "3", "--jobs", "1", "--out", str(out)]
+    assert main(argv) == 0
+    data = json.loads((out / "metrics.json").read_text())
+    assert data["controllers"] == ["hmmpc", "hmmpc_px4", "sim_hmmpc"]
+    res = {c: data["results"][c]["per_seed"]["1"] for c in data["controllers"]}
+    hist = {c: (out / f"history_{c}_seed1.csv").read_bytes() for c in data["controllers"]}
+    assert hist["sim_hmmpc"] == hist["hmmpc"] != hist["hmmpc_px4"]
+    strip = {"wall_time_s", "realtime_factor"}
+    assert {k: v for k, v in res["sim_hmmpc"].items() if k not in strip} == {
+        k: v for k, v in res["hmmpc"].items() if k not in strip
+    }
+    assert set(data["paired"]["vs"]) == {"hmmpc_px4", "sim_hmmpc"}
+    assert "hmmpc_px4" in capsys.readouterr().out
