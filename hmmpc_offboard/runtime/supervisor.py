@@ -50,7 +50,7 @@ from hmmpc_offboard.mavlink.profiles import MASK_RATES_THRUST
 from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, HoverThrustMap
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.clock import RunnerClock, TickGrid
-from hmmpc_offboard.runtime.config import RunnerConfig
+from hmmpc_offboard.runtime.config import RunnerConfig, runner_spec
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.hooks import BackendHooks
 from hmmpc_offboard.runtime.missions import Mission
@@ -225,15 +225,13 @@ class FlightSupervisor:
             self._event(f"{cause}: handled as Ctrl-C number {self.interrupts}")
 
     def _default_controller(self, name: str) -> Cascade:
-        """`build_controller` for ``self.cfg`` as it is when called (a link probe may have
-        changed the rates or the output level since the constructor)."""
+        """`build_controller` for the spec of ``self.cfg`` as it is when called (a link probe
+        may have changed the rates or the output level since the constructor)."""
         return build_controller(
-            name,
+            runner_spec(self.cfg, name),
             self.model,
             output=self.cfg.output,  # type: ignore[arg-type]
             inner_hz=self.cfg.rate_hz,
-            angle=self.cfg.angle.angle_config(self.cfg.rate_hz),
-            position=self.cfg.position.mpc_config(),
         )
 
     # -- for the backends -------------------------------------------------------------------------
