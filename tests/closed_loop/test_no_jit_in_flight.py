@@ -37,12 +37,14 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_every_compiled_kernel_of_the_bridge_is_listed():
     listed = {id(d) for d, _ in jit.KERNELS.values()} | {id(d) for d in jit.INTERNAL.values()}
     found = []
-    for info in pkgutil.iter_modules(sim_bridge.__path__):
-        mod = importlib.import_module(f"sim_bridge.{info.name}")
+    # Every module of every subpackage (the Dryden kernels live in sim_bridge/wind/).
+    for info in pkgutil.walk_packages(sim_bridge.__path__, "sim_bridge."):
+        mod = importlib.import_module(info.name)
         for name, obj in vars(mod).items():
             if isinstance(obj, CPUDispatcher) and obj.__module__ == mod.__name__:
                 found.append((f"{info.name}.{name}", id(obj) in listed))
     assert found, "no numba kernel found: the scan is broken"
+    assert any(n.startswith("sim_bridge.wind.") for n, _ in found), "wind kernels not scanned"
     assert [n for n, ok in found if not ok] == []
 
 
