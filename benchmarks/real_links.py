@@ -83,7 +83,6 @@ import re
 import select
 import shutil
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -95,6 +94,16 @@ from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script: the repo
+
+from hmmpc_offboard.realsitl import process as realsitl_process
+from hmmpc_offboard.realsitl.ardupilot import NOTEWORTHY as AP_NOTEWORTHY
+from hmmpc_offboard.realsitl.process import (
+    noteworthy_lines,
+    tcp_port_free,
+    udp_port_free,
+)
+from hmmpc_offboard.realsitl.px4 import clean_rootfs
 
 # ------------------------------------------------------------------------------------------
 # constants
@@ -207,36 +216,9 @@ def mode_name(autopilot: str, custom_mode: int) -> str:
     return AP_MODES.get(custom_mode, f"mode {custom_mode}")
 
 
-def _udp_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("0.0.0.0", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
-def _tcp_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
 def wait_ports(check: Callable[[int], bool], ports: tuple[int, ...], what: str) -> None:
-    end = time.monotonic() + PORTS_TIMEOUT_S
-    while not all(check(p) for p in ports):
-        if time.monotonic() > end:
-            busy = [p for p in ports if not check(p)]
-            raise RuntimeError(f"{what} ports {busy} still taken: another SITL or client runs")
-        time.sleep(1.0)
+    busy = f"{what} ports {{busy}} still taken: another SITL or client runs"
+    realsitl_process.wait_ports(check, ports, PORTS_TIMEOUT_S, busy)
 
 
 def _stop_group(
@@ -280,11 +262,7 @@ class Px4Sih:
         self._n = 0
 
     def clean(self) -> None:
-        root = self.build / "rootfs" / "0"
-        for p in root.glob("parameters*.bson"):
-            p.unlink()
-        (root / "dataman").unlink(missing_ok=True)
-        shutil.rmtree(root / "eeprom", ignore_errors=True)
+        clean_rootfs(self.build)
 
     def console(self) -> Path:
         return self.case_dir / (f"px4.{self._n}.log" if self._n else "px4.log")
@@ -292,7 +270,7 @@ class Px4Sih:
     def start(self, clean: bool = True) -> float:
         if not (self.build / "bin" / "px4").is_file():
             raise FileNotFoundError(f"{self.build}/bin/px4: no PX4 SITL build there")
-        wait_ports(_udp_free, PX4_UDP_PORTS, "PX4 UDP")
+        wait_ports(udp_port_free, PX4_UDP_PORTS, "PX4 UDP")
         if clean:
             self.clean()
         log = self.console()
@@ -441,7 +419,7 @@ class ArduCopterSitl:
     def start(self) -> float:
         if not self.binary.is_file():
             raise FileNotFoundError(f"{self.binary}: no ArduCopter SITL binary")
-        wait_ports(_tcp_free, AP_TCP_PORTS, "ArduCopter TCP")
+        wait_ports(tcp_port_free, AP_TCP_PORTS, "ArduCopter TCP")
         self.run_dir.mkdir(parents=True, exist_ok=True)
         for p in self.run_dir.iterdir():  # clean: no eeprom.bin, logs, terrain
             if p.is_dir() and not p.is_symlink():
@@ -482,14 +460,10 @@ class ArduCopterSitl:
         _stop_group(self.proc)
 
     def noteworthy(self, limit: int = 40) -> list[str]:
-        keys = ("ERROR", "rror", "fail", "Fail", "crash", "Crash", "INTERNAL", "panic")
-        seen: list[str] = []
+        text = ""
         with contextlib.suppress(FileNotFoundError):
-            for ln in self.console().read_text(errors="replace").splitlines():
-                ln = ln.strip()
-                if any(k in ln for k in keys) and ln not in seen:
-                    seen.append(ln)
-        return seen[:limit]
+            text = self.console().read_text(errors="replace")
+        return noteworthy_lines(text, AP_NOTEWORTHY, limit=limit)
 
 
 # ------------------------------------------------------------------------------------------
@@ -1591,14 +1565,14 @@ def run_case(case: Case, s: Setup, run_no: int, runs: int) -> dict[str, Any]:
         if case.autopilot == "px4":
             if s.px4 is None:
                 raise RuntimeError("no --px4 build dir")
-            wait_ports(_udp_free, (RELAY_PORT, CLIENT_PORT, GCS_PORT), "client UDP")
+            wait_ports(udp_port_free, (RELAY_PORT, CLIENT_PORT, GCS_PORT), "client UDP")
             sitl = Px4Sih(s.px4, d)
             sitl.start(clean=True)
             mon = Monitor(f"udpin:127.0.0.1:{GCS_PORT}", "px4").start()
         else:
             if s.ap_bin is None or s.ap_defaults is None:
                 raise RuntimeError("no --arducopter / --ap-defaults")
-            wait_ports(_udp_free, (RELAY_PORT, CLIENT_PORT), "client UDP")
+            wait_ports(udp_port_free, (RELAY_PORT, CLIENT_PORT), "client UDP")
             sitl = ArduCopterSitl(s.ap_bin, s.ap_defaults, s.ap_run_dir or (d / "ap-run"), d)
             sitl.start()
             mon = Monitor(f"tcp:127.0.0.1:{AP_TCP}", "ap").start()

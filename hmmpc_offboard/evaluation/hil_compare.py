@@ -4,10 +4,9 @@ Owns the mapping from a comparison (scenario, controllers, seeds) to flights of 
 SITL on the bridge's physics (`sim-bridge px4-sim`, lockstep; docs/px4-hil.md) and the
 report of them in `hmmpc compare`'s files: ``metrics.json`` (the autopilot named in it),
 ``table.md``, ``tracking_seed<S>.png``. The flights themselves are
-`benchmarks/px4_hil.py`'s (run as a subprocess: each flight starts and stops PX4 and the
-bridge as process groups of their own, which a test process must not inherit), so this
-needs the source checkout that holds ``benchmarks/``; its raw output (every flight's CSV,
-PX4's console, the bridge's truth and counters) stays in ``OUT/flights``.
+`hil_flight.run_hil_flights`' (each flight starts and stops PX4 and the bridge as process
+groups of their own, stopped whatever happens); their raw output (every flight's CSV, PX4's
+console, the bridge's truth and counters) stays in ``OUT/flights``.
 
 Controllers: ``hmmpc`` (H-MMPC over MAVLink, body-rate setpoints) and ``px4-own`` (PX4's
 own position controller fed the same reference as position + velocity + acceleration
@@ -25,9 +24,9 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import statistics
-import subprocess
-import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -35,7 +34,10 @@ from typing import Any
 import numpy as np
 
 from hmmpc_offboard.errors import ConfigError
+from hmmpc_offboard.evaluation.hil_flight import HilOptions, run_hil_flights
 from hmmpc_offboard.evaluation.report import json_safe
+from hmmpc_offboard.realsitl.campaign import mission_path
+from hmmpc_offboard.realsitl.process import on_sigterm
 
 __all__ = [
     "AUTOPILOTS",
@@ -94,11 +96,6 @@ def _check(controllers: Sequence[str], seeds: int, px4: str | None, scenario: st
     build = Path(px4)
     if not (build / "bin" / "px4").is_file():
         raise ConfigError(f"--px4 {px4}: no bin/px4 there (a PX4 SITL build dir, px4_sitl_default)")
-    if not (ROOT / "benchmarks" / "px4_hil.py").is_file():
-        raise ConfigError(
-            "--autopilot px4-sitl flies through benchmarks/px4_hil.py, which is not installed "
-            "with the package: run it from a source checkout (pip install -e .)"
-        )
     return build
 
 
@@ -229,16 +226,19 @@ def run_hil_comparison(
     flights = out_dir / "flights"
     wind_path = str(wind or DEFAULT_WIND)
     vehicle_path = str(vehicle or DEFAULT_VEHICLE)
-    cmd = [
-        sys.executable, str(ROOT / "benchmarks" / "px4_hil.py"), "--px4", str(build),
-        "--missions", HIL_SCENARIOS[scenario], "--controllers", ",".join(controllers),
-        "--seeds", ",".join(str(s) for s in range(1, seeds + 1)), "--wind", wind_path,
-        "--vehicle", vehicle_path, "--out", str(flights),
-    ]  # fmt: skip
-    proc = subprocess.run(cmd, cwd=ROOT, check=False)
+    opts = HilOptions(px4=str(build), vehicle=vehicle_path, wind=wind_path)
+    missions = [mission_path(HIL_SCENARIOS[scenario])]
+    # A SIGTERM exits through the flights' finally blocks (PX4 and the bridge stopped).
+    main = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGTERM, on_sigterm) if main else None
+    try:
+        rc = run_hil_flights(opts, missions, list(controllers), list(range(1, seeds + 1)), flights)
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, before)
     results = flights / "results.json"
     if not results.is_file():
-        raise RuntimeError(f"px4_hil.py wrote no results (exit code {proc.returncode})")
+        raise RuntimeError(f"the HIL flights wrote no results (exit code {rc})")
     records = json.loads(results.read_text())
     return write_hil_report(
         out_dir, records, scenario, controllers, seeds, wind_path, vehicle_path, str(build)
@@ -255,8 +255,8 @@ def write_hil_report(
     vehicle_path: str,
     build: str,
 ) -> dict[str, Any]:
-    """``metrics.json``, ``table.md`` and the seed-1 tracking plot from px4_hil.py's
-    flight records (also to re-report a finished run)."""
+    """``metrics.json``, ``table.md`` and the seed-1 tracking plot from the HIL flights'
+    records (also to re-report a finished run)."""
     summary: dict[str, Any] = {
         "autopilot": "px4-sitl",
         "autopilot_detail": f"real PX4 SITL ({build}), airframe 10016, simulator_mavlink in "

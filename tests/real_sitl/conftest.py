@@ -7,11 +7,9 @@ PX4 SITL binds fixed UDP ports: one PX4 at a time on the machine.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import os
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 
@@ -41,16 +39,6 @@ def ardupilot_build() -> Path:
         "build/sitl/bin/arducopter",
         "an ArduPilot tree with a SITL copter build",
     )
-
-
-@pytest.fixture(scope="session")
-def real_sitl() -> ModuleType:
-    """``benchmarks/real_sitl.py`` as a module (it is a script, not a package)."""
-    spec = importlib.util.spec_from_file_location("real_sitl", ROOT / "benchmarks/real_sitl.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.fixture

@@ -11,7 +11,12 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from hmmpc_offboard.realsitl.ardupilot import ArduCopterSitl, fly_ardupilot
+from hmmpc_offboard.realsitl.doublets import doublet_responses, step_features
+from hmmpc_offboard.runtime.flightlog import read_log
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -20,9 +25,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_hmmpc_flies_a_hover_on_arducopter_sitl_to_completion(
     ardupilot_build, tmp_path, flew_the_hover
 ):
-    import real_ardupilot  # benchmarks/ is on sys.path (tests/conftest.py)
-
-    rec = real_ardupilot.fly_one(
+    rec = fly_ardupilot(
         ardupilot_build,
         ROOT / "configs/missions/hover.toml",
         "hmmpc",
@@ -32,7 +35,7 @@ def test_hmmpc_flies_a_hover_on_arducopter_sitl_to_completion(
     )
     assert rec.get("ap_params_after_s", math.inf) < 60, rec  # started clean, GUID_OPTIONS set
     flew_the_hover(rec, "ap_noteworthy")
-    assert real_ardupilot.ArduCopterSitl._live is None  # ArduCopter stopped
+    assert ArduCopterSitl._live is None  # ArduCopter stopped
 
 
 @pytest.mark.slow
@@ -43,13 +46,7 @@ def test_rate_doublets_on_arducopter_sitl_match_the_recording(ardupilot_build, t
     delay to 50 % and 10-90 % rise within 10 ms, yaw's peak after the reversal within 20 ms
     and 0.05 rad/s. Fails when an ArduCopter update changes its rate input, which makes the
     recording (and the bridge's model of it) stale. About 2 min of wall time."""
-    import numpy as np
-    import real_ardupilot
-    from bridge_vs_real import doublet_responses, step_features
-
-    from hmmpc_offboard.runtime.flightlog import read_log
-
-    rec = real_ardupilot.fly_one(
+    rec = fly_ardupilot(
         ardupilot_build,
         ROOT / "configs/missions/rate_steps.toml",
         "hmmpc",
@@ -74,4 +71,4 @@ def test_rate_doublets_on_arducopter_sitl_match_the_recording(ardupilot_build, t
 
     (ta, va), (tb, vb) = yaw_peak(now), yaw_peak(then)
     assert ta > 0.3 and abs(ta - tb) <= 0.02 and abs(va - vb) <= 0.05, (ta, va, tb, vb)
-    assert real_ardupilot.ArduCopterSitl._live is None  # ArduCopter stopped
+    assert ArduCopterSitl._live is None  # ArduCopter stopped

@@ -11,14 +11,16 @@ from pathlib import Path
 
 import pytest
 
+from hmmpc_offboard.realsitl.doublets import doublet_responses, step_features
+from hmmpc_offboard.realsitl.px4 import Px4Sih, fly_px4_sih
+from hmmpc_offboard.runtime.flightlog import read_log
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.slow
-def test_hmmpc_flies_a_hover_on_px4_sih_to_completion(
-    px4_build, real_sitl, tmp_path, flew_the_hover
-):
-    rec = real_sitl.fly_one(
+def test_hmmpc_flies_a_hover_on_px4_sih_to_completion(px4_build, tmp_path, flew_the_hover):
+    rec = fly_px4_sih(
         px4_build,
         ROOT / "configs/missions/hover.toml",
         "hmmpc",
@@ -28,21 +30,15 @@ def test_hmmpc_flies_a_hover_on_px4_sih_to_completion(
     )
     assert rec.get("px4_ready_after_s", math.inf) < 60, rec  # PX4 started clean
     flew_the_hover(rec, "px4_noteworthy")
-    assert real_sitl.Px4Sih._live is None  # PX4 stopped
+    assert Px4Sih._live is None  # PX4 stopped
 
 
 @pytest.mark.slow
-def test_real_px4_sih_rate_doublets_still_match_the_committed_recording(
-    px4_build, real_sitl, tmp_path
-):
+def test_real_px4_sih_rate_doublets_still_match_the_committed_recording(px4_build, tmp_path):
     """The recording CI checks the bridge against (`tests/data/px4_sih_rate_doublets.csv`)
     must still be what real PX4 SIH does: fly the same doublets now and compare the mean
     step responses per axis with the bounds the bridge is held to."""
-    from bridge_vs_real import doublet_responses, step_features
-
-    from hmmpc_offboard.runtime.flightlog import read_log
-
-    rec = real_sitl.fly_one(
+    rec = fly_px4_sih(
         px4_build,
         ROOT / "configs/missions/rate_steps.toml",
         "hmmpc",

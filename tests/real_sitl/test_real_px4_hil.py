@@ -7,20 +7,19 @@ time at real time. One PX4 at a time on the machine (fixed ports).
 
 from __future__ import annotations
 
-import argparse
 import math
 from pathlib import Path
 
 import pytest
+
+from hmmpc_offboard.evaluation.hil_flight import HilOptions, fly_hil
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.slow
 def test_hmmpc_flies_a_hover_on_real_px4_in_the_bridges_wind(px4_build, tmp_path, flew_the_hover):
-    import px4_hil  # benchmarks/ is on sys.path (tests/conftest.py)
-
-    a = argparse.Namespace(
+    a = HilOptions(
         px4=str(px4_build),
         vehicle=str(ROOT / "configs/vehicles/x500.toml"),
         wind=str(ROOT / "configs/wind/light_dryden.toml"),
@@ -30,9 +29,7 @@ def test_hmmpc_flies_a_hover_on_real_px4_in_the_bridges_wind(px4_build, tmp_path
         settle_s=5.0,
         start_at_s=30.0,
     )
-    rec = px4_hil.fly_one(
-        a, ROOT / "configs/missions/hover.toml", "hmmpc", "hover-hil", 1, tmp_path
-    )
+    rec = fly_hil(a, ROOT / "configs/missions/hover.toml", "hmmpc", "hover-hil", 1, tmp_path)
     flew_the_hover(rec, "px4_noteworthy")
     b = rec["bridge"]
     assert b["lockstep_timeouts"] == 0 and b["bad_packets"] == 0, b

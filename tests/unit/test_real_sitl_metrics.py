@@ -1,4 +1,4 @@
-"""`benchmarks/real_sitl_metrics.flight_metrics` on synthetic flight logs (no autopilot).
+"""`hmmpc_offboard.realsitl.metrics.flight_metrics` on synthetic flight logs (no autopilot).
 
 A 2.7 Hz body-rate oscillation (the limit cycle seen on PX4 SIH) must be found at 2.7 Hz
 with nearly all its power above 2 Hz; a known constant position error must give its RMSE;
@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import real_sitl_metrics as rsm  # benchmarks/ is on sys.path (tests/conftest.py)
 
+from hmmpc_offboard.realsitl import metrics as rsm
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.supervisor import LOG_COLUMNS
 

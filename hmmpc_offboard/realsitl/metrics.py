@@ -1,9 +1,9 @@
 """Metrics of one flight against a real autopilot SITL, from its flight-log CSV.
 
-Owns `flight_metrics`: what `benchmarks/real_sitl.py` reports per flight, computed the same
-way for every controller from a CSV with hmmpc's flight-log column names
-(`hmmpc_offboard.runtime.supervisor.LOG_COLUMNS`; the PX4-own client of
-`benchmarks/px4_own.py` writes the same names). Only the MISSION rows (``phase`` 6) count:
+Owns `flight_metrics`: what the real-SITL flights (`realsitl.flights`) report per flight,
+computed the same way for every controller from a CSV with hmmpc's flight-log column names
+(`hmmpc_offboard.runtime.supervisor.LOG_COLUMNS`; the autopilot's-own-controller client
+`realsitl.own_flight` writes the same names). Only the MISSION rows (``phase`` 6) count:
 take-off and landing are not part of the comparison.
 
 Units SI: positions m (NED, the autopilot's estimate vs the reference), angles rad, body
@@ -122,24 +122,3 @@ _KEYS = (
     "omega_x_peak_hz", "omega_x_frac_above_2hz", "omega_y_peak_hz", "omega_y_frac_above_2hz",
     "yaw_err_rms_rad",
 )  # fmt: skip
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python benchmarks/real_sitl_metrics.py --out F.json --source TEXT CSV...``: the
-    metrics of each flight log, as JSON (what `tests/data/*_flight_metrics.json` hold)."""
-    import argparse
-    import json
-
-    ap = argparse.ArgumentParser(description="flight metrics of hmmpc flight logs, as JSON")
-    ap.add_argument("csv", nargs="+")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--source", default="", help="where the flights come from (provenance)")
-    a = ap.parse_args(argv)
-    flights = {Path(p).stem: flight_metrics(p) for p in a.csv}
-    Path(a.out).write_text(json.dumps({"source": a.source, "flights": flights}, indent=1) + "\n")
-    print(f"{a.out}: {len(flights)} flights")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,4 +1,4 @@
-"""The baselines of `benchmarks/real_sitl.py` and `benchmarks/real_ardupilot.py`: the
+"""The baselines of the real-SITL flights (`realsitl.px4`, `realsitl.ardupilot`): the
 autopilot's own position controller (PX4's mc_pos_control, ArduCopter's GUIDED), flown
 offboard.
 
@@ -550,7 +550,7 @@ class OwnFlight:
         return self.result
 
 
-Px4OwnFlight = OwnFlight  # the name real_sitl.py and earlier notes use
+Px4OwnFlight = OwnFlight  # the name benchmarks/real_sitl.py and earlier notes use
 
 
 def fly_px4_own(mission_path: str | Path, log_path: str | Path, **kw: Any) -> dict[str, Any]:
