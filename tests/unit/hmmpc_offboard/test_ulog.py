@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import ulog_extract  # benchmarks/ is on sys.path (tests/conftest.py)
 from pyulog import ULog
 
+from hmmpc_offboard import ulog_extract
 from hmmpc_offboard.cli import main
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.identify import MASK_RATES_THRUST, identify

@@ -6,7 +6,7 @@ crossed the socket): PX4's boot (its first HEARTBEAT and COMMAND_LONG, and the f
 HIL_ACTUATOR_CONTROLS. Each window starts at a HIL_SENSOR the bridge sent, so every PX4
 answer in the file follows the sensor message it answers.
 
-    python benchmarks/hil_exchange_extract.py RECORDING.bin tests/data/px4_hil_exchange.bin
+    python tools/hil_exchange_extract.py RECORDING.bin tests/data/px4_hil_exchange.bin
 """
 
 from __future__ import annotations

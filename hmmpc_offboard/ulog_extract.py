@@ -20,21 +20,21 @@ budget). The window starts, by default, at the first row of OFFBOARD body-rate f
 
 Times are the ULog's (microseconds of autopilot boot time in the file, seconds here).
 
-    python benchmarks/ulog_extract.py SRC.ulg DST.ulg --max-bytes 300000 --skip-s 10
+    python tools/ulog_extract.py SRC.ulg DST.ulg --max-bytes 300000 --skip-s 10
+
+(the command line; `extract` is this module's).
 """
 
 from __future__ import annotations
 
-import argparse
 import struct
-import sys
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from hmmpc_offboard.identify import MASK_RATES_THRUST
 from hmmpc_offboard.ulog import OPTIONAL_TOPICS, REQUIRED_TOPICS, read_ulog
 
-__all__ = ["DEFAULT_THIN_S", "DEFAULT_TOPICS", "extract", "main"]
+__all__ = ["DEFAULT_THIN_S", "DEFAULT_TOPICS", "extract", "flight_start_s"]
 
 HEADER_BYTES = 16
 MAGIC = b"ULog\x01\x12\x35"
@@ -68,27 +68,13 @@ def flight_start_s(src: str | Path) -> float:
     return float(cols["t_s"][rows.argmax()])
 
 
-def extract(
-    src: str | Path,
-    *,
-    max_bytes: int,
-    start_s: float | None = None,
-    skip_s: float = 0.0,
-    topics: tuple[str, ...] = DEFAULT_TOPICS,
-    thin_s: Mapping[str, float] | None = None,
-) -> bytes:
-    """The bytes of the extract of ``src`` (see the module docstring)."""
-    data = Path(src).read_bytes()
-    if data[:7] != MAGIC:
-        raise ValueError(f"{src}: not a ULog file (bad magic)")
-    thin_us = {k: round(v * 1e6) for k, v in (DEFAULT_THIN_S if thin_s is None else thin_s).items()}
-    start_us = round(((flight_start_s(src) if start_s is None else start_s) + skip_s) * 1e6)
-
+def _definitions(data: bytes, src: str | Path, topics: tuple[str, ...]) -> tuple[bytearray, int]:
+    """The header and definitions section as the extract keeps them (no "data appended"
+    flag) and the offset of the data section; every kept topic's format checked."""
     out = bytearray(data[:HEADER_BYTES])
     formats: dict[str, str] = {}
-    msgs = _messages(data, HEADER_BYTES)
     data_start = None
-    for off, kind, payload in msgs:
+    for off, kind, payload in _messages(data, HEADER_BYTES):
         if kind in _DEFINITION_END:
             data_start = off
             break
@@ -109,8 +95,14 @@ def extract(
             raise ValueError(f"{src}: no format for topic {t!r}")
         if formats[t] != "uint64_t timestamp":
             raise ValueError(f"{src}: topic {t!r} does not start with its timestamp")
+    return out, data_start
 
-    # Pass over the data section: subscriptions, the seed before the window, the window.
+
+def _data_section(
+    data: bytes, data_start: int, src: str | Path, topics: tuple[str, ...], start_us: int
+) -> tuple[dict[int, str], list[bytes], dict[int, bytes], list[tuple[int, bytes]]]:
+    """One pass over the data section: the kept topics' subscriptions (msg id -> topic, and
+    their messages), each one's last message before the window, the window's messages."""
     subs: dict[int, str] = {}
     add_msgs: list[bytes] = []
     seed: dict[int, bytes] = {}
@@ -135,7 +127,27 @@ def extract(
     missing = set(topics) - set(subs.values())
     if missing:
         raise ValueError(f"{src}: no subscription to {sorted(missing)}")
+    return subs, add_msgs, seed, window
 
+
+def extract(
+    src: str | Path,
+    *,
+    max_bytes: int,
+    start_s: float | None = None,
+    skip_s: float = 0.0,
+    topics: tuple[str, ...] = DEFAULT_TOPICS,
+    thin_s: Mapping[str, float] | None = None,
+) -> bytes:
+    """The bytes of the extract of ``src`` (see the module docstring)."""
+    data = Path(src).read_bytes()
+    if data[:7] != MAGIC:
+        raise ValueError(f"{src}: not a ULog file (bad magic)")
+    thin_us = {k: round(v * 1e6) for k, v in (DEFAULT_THIN_S if thin_s is None else thin_s).items()}
+    start_us = round(((flight_start_s(src) if start_s is None else start_s) + skip_s) * 1e6)
+
+    out, data_start = _definitions(data, src, topics)
+    subs, add_msgs, seed, window = _data_section(data, data_start, src, topics, start_us)
     for raw in add_msgs:
         out += raw
     for raw in seed.values():
@@ -153,54 +165,3 @@ def extract(
         out += raw
         last_us[msg_id] = t_us
     return bytes(out)
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("src", help="source .ulg")
-    ap.add_argument("dst", help="extract .ulg to write")
-    ap.add_argument("--max-bytes", type=int, required=True, help="size limit of the extract")
-    ap.add_argument("--start-s", type=float, default=None, help="window start, boot time (s)")
-    ap.add_argument("--skip-s", type=float, default=0.0, help="added to the window start (s)")
-    ap.add_argument(
-        "--topics", default=",".join(DEFAULT_TOPICS), help="comma-separated topics to keep"
-    )
-    ap.add_argument(
-        "--thin",
-        action="append",
-        default=None,
-        metavar="TOPIC=SECONDS",
-        help="at most one message per SECONDS of TOPIC (default: "
-        + ", ".join(f"{k}={v}" for k, v in DEFAULT_THIN_S.items())
-        + "); 'none' keeps every message",
-    )
-    args = ap.parse_args(argv)
-    thin: dict[str, float] | None = None
-    if args.thin is not None:
-        thin = {}
-        for item in args.thin:
-            if item == "none":
-                continue
-            name, sep, value = item.partition("=")
-            if not sep:
-                ap.error(f"--thin {item!r}: expected TOPIC=SECONDS")
-            thin[name] = float(value)
-    try:
-        blob = extract(
-            args.src,
-            max_bytes=args.max_bytes,
-            start_s=args.start_s,
-            skip_s=args.skip_s,
-            topics=tuple(t for t in args.topics.split(",") if t),
-            thin_s=thin,
-        )
-    except ValueError as exc:
-        print(f"ulog_extract: {exc}", file=sys.stderr)
-        return 2
-    Path(args.dst).write_bytes(blob)
-    print(f"{args.dst}: {len(blob)} bytes")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

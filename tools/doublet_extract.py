@@ -6,7 +6,7 @@ start to ``--after-s`` after it, and only the columns a step-response comparison
 (time, phase, excited axis, body-rate setpoints sent, body rates reported). Rows keep their
 original time stamps; windows never overlap in these missions.
 
-    python benchmarks/doublet_extract.py SRC.csv DST.csv [--before-s 0.2] [--after-s 1.1]
+    python tools/doublet_extract.py SRC.csv DST.csv [--before-s 0.2] [--after-s 1.1]
 
 Units: seconds, rad/s (FRD body axes).
 """
