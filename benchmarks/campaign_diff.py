@@ -12,33 +12,12 @@ same seeds must give the same numbers on any engine).
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
-VOLATILE = {"wall_time_s", "realtime_factor", "finished_unix_s", "engine"}
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script: the repo
 
-
-def load(folder: Path) -> dict[str, dict]:
-    import pyarrow.parquet as pq
-
-    return {r["run_id"]: r for r in pq.read_table(folder / "runs.parquet").to_pylist()}
-
-
-def diff(a: dict[str, dict], b: dict[str, dict]) -> tuple[int, dict[str, float], list[str]]:
-    """(rows compared, {column: max |difference|} of differing columns, run_ids in one only)."""
-    only = sorted(set(a) ^ set(b))
-    worst: dict[str, float] = {}
-    common = sorted(set(a) & set(b))
-    for rid in common:
-        ra, rb = a[rid], b[rid]
-        for k in ra:
-            if k in VOLATILE or ra[k] == rb.get(k):
-                continue
-            x, y = ra[k], rb.get(k)
-            d = abs(x - y) if isinstance(x, float) and isinstance(y, float) else math.inf
-            worst[k] = max(worst.get(k, 0.0), d)
-    return len(common), worst, only
+from hmmpc_offboard.evaluation.campaign_diff import diff, load
 
 
 def main() -> int:

@@ -32,110 +32,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
-import struct
-import subprocess
 import sys
-import time
 from pathlib import Path
-
-import numpy as np
 
 os.environ["MAVLINK20"] = "1"
 
 ROOT = Path(__file__).resolve().parents[1]
-ATTITUDE = 30
-_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+sys.path.insert(0, str(ROOT))  # run as a script: the repo
 
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-_FLOOR_PROBE = """
-import sys, time
-dur, lat = float(sys.argv[1]), []
-t0 = time.monotonic(); k = 0
-while time.monotonic() - t0 < dur:
-    k += 1; target = t0 + k * 0.004
-    d = target - time.monotonic()
-    if d > 0: time.sleep(d)
-    lat.append(time.monotonic() - target)
-lat.sort()
-print(lat[int(0.99 * (len(lat) - 1))] * 1e3, lat[-1] * 1e3)
-"""
-
-
-def measure(speed: float, duration_s: float, warmup_s: float = 1.0, root: Path = ROOT) -> dict:
-    """Run one bridge at ``speed`` and collect ATTITUDE arrival times for ``duration_s``
-    (after ``warmup_s``); ``root`` is the source tree whose ``sim_bridge`` runs."""
-    from pymavlink.dialects.v20 import common
-
-    bp, cp = _free_udp_port(), _free_udp_port()
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-    sock.bind(("127.0.0.1", cp))
-    sock.settimeout(0.5)
-    cmd = [
-        sys.executable, "-m", "sim_bridge.cli", "run", "--speed", f"{speed:g}",
-        "--onboard-port", str(bp), "--onboard-remote", f"127.0.0.1:{cp}", "--no-gcs",
-    ]  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(root))
-    proc = subprocess.Popen(cmd, env=env, cwd=root, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)  # fmt: skip
-    probe = subprocess.Popen([sys.executable, "-c", _FLOOR_PROBE, str(warmup_s + duration_s)],
-                             stdout=subprocess.PIPE, text=True)  # fmt: skip
-    mav = common.MAVLink(None)
-    kern: list[float] = []
-    user: list[float] = []
-    boot_ms: list[int] = []
-    t_first = None
-    try:
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline:
-            try:
-                data, anc, _, _ = sock.recvmsg(2048, socket.CMSG_SPACE(16))
-            except TimeoutError:
-                continue
-            now = time.time()
-            ts = now
-            for level, typ, cdata in anc:
-                if level == socket.SOL_SOCKET and typ == _SO_TIMESTAMPNS:
-                    sec, nsec = struct.unpack("qq", cdata[:16])
-                    ts = sec + nsec * 1e-9
-            if t_first is None:
-                t_first = now
-                deadline = now - time.time() + time.monotonic() + warmup_s + duration_s
-            for msg in mav.parse_buffer(data) or []:
-                if msg.get_msgId() == ATTITUDE and now - t_first >= warmup_s:
-                    kern.append(ts)
-                    user.append(now)
-                    boot_ms.append(msg.time_boot_ms)
-    finally:
-        proc.terminate()
-        proc.wait(10)
-        sock.close()
-        out, _ = probe.communicate(timeout=60)
-    floor = tuple(float(x) for x in out.split())
-    if len(kern) < 10:
-        raise RuntimeError(f"speed {speed}: only {len(kern)} ATTITUDE messages received")
-    k = np.diff(np.array(kern)) * 1e3
-    u = np.diff(np.array(user)) * 1e3
-    b = np.diff(np.array(boot_ms))
-    return {
-        "speed": speed,
-        "n": len(kern),
-        "rate_hz": len(kern) / (kern[-1] - kern[0]),
-        "kernel": (float(np.median(k)), float(np.percentile(k, 99)), float(k.max())),
-        "user": (float(np.median(u)), float(np.percentile(u, 99)), float(u.max())),
-        "sim_max_ms": int(b.max()),
-        "burst": float(np.mean(k < 0.25 * 10.0 / speed)),
-        "on_time": float(np.mean(np.abs(k - 10.0 / speed) <= 0.15 * 10.0 / speed)),
-        "floor": floor,
-    }
+from hmmpc_offboard.evaluation.telemetry_jitter import measure  # noqa: E402
 
 
 def main() -> int:

@@ -1,7 +1,6 @@
 """Shared fixtures. Keeps every test on 127.0.0.1 and MAVLink 2."""
 
 import os
-import sys
 from pathlib import Path
 
 import pytest
@@ -10,8 +9,6 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
-# Benchmarks are scripts, not a package: the tests of their pure parts import them by name.
-sys.path.insert(0, str(ROOT / "benchmarks"))
 CONFIGS = ROOT / "configs"
 
 

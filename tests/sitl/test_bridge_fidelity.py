@@ -13,8 +13,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from bridge_vs_real import doublet_responses, fly_bridge, step_features
 
+from hmmpc_offboard.evaluation.bridge_vs_real import fly_bridge
+from hmmpc_offboard.realsitl.doublets import doublet_responses, step_features
 from hmmpc_offboard.runtime.flightlog import read_log
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -102,7 +103,7 @@ def test_hover_predicts_real_px4_within_35_percent(
     import json
     import statistics
 
-    from real_sitl_metrics import flight_metrics
+    from hmmpc_offboard.realsitl.metrics import flight_metrics
 
     data = json.loads((ROOT / "tests/data" / metrics).read_text())
     real = [m for name, m in data["flights"].items() if name.startswith("hover-")]

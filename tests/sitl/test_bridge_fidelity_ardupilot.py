@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bridge_vs_real import doublet_responses, fly_bridge, step_features
 
+from hmmpc_offboard.evaluation.bridge_vs_real import fly_bridge
+from hmmpc_offboard.realsitl.doublets import doublet_responses, step_features
 from hmmpc_offboard.runtime.flightlog import read_log
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -94,7 +95,7 @@ def hovers(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict], list[d
     """The 5 real ArduCopter SITL hovers' metrics (`tests/data/ardupilot_sitl_flight_metrics
     .json`) and two of the bridge's (seeds 1, 2), same vehicle and controller files.
     `benchmarks/bridge_vs_real.py --seeds 5` is the full comparison."""
-    from real_sitl_metrics import flight_metrics
+    from hmmpc_offboard.realsitl.metrics import flight_metrics
 
     data = json.loads(METRICS.read_text())
     real = [m for name, m in data["flights"].items() if name.startswith("hover-")]

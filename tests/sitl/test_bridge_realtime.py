@@ -15,7 +15,8 @@ sleep loop is sometimes woken tens of ms late there, which no process can stream
 from __future__ import annotations
 
 import pytest
-import telemetry_jitter as jitter  # benchmarks/ is on sys.path (tests/conftest.py)
+
+from hmmpc_offboard.evaluation import telemetry_jitter as jitter
 
 
 @pytest.mark.slow

@@ -1,6 +1,7 @@
-"""benchmarks/campaign_diff.py: identical tables pass, a changed metric or a missing run fails."""
+"""evaluation.campaign_diff (benchmarks/campaign_diff.py): identical tables pass, a changed
+metric or a missing run fails."""
 
-import campaign_diff
+from hmmpc_offboard.evaluation import campaign_diff
 
 
 def test_identical_apart_from_volatile_columns():
