@@ -2,7 +2,7 @@
 
 `tests/data/px4_hil_exchange.bin` is what crossed the TCP 4560 socket between the bridge and
 PX4 v1.17 SITL (airframe 10016): its boot and its first second of armed flight
-(`benchmarks/hil_exchange_extract.py`; tests/data/README.md). Two kinds of test:
+(`tools/hil_exchange_extract.py`; tests/data/README.md). Two kinds of test:
 
 - what real PX4 did, read off the recording: the model `sim_bridge.px4sim` is built on
   (its first messages, one HIL_ACTUATOR_CONTROLS per HIL_SENSOR carrying that sensor's
