@@ -184,7 +184,7 @@ class Case:
     relay: dict[str, Any] = field(default_factory=dict)  # relay TOML table (both/up/down)
     params: dict[str, dict[str, float]] = field(default_factory=dict)  # personality -> params
     actions: tuple[Action, ...] = ()
-    controller: str | None = None  # "radio": the README's radio advice
+    controller: str | None = None  # "radio": the radio advice in docs/flying.md
     personalities: tuple[str, ...] = ("px4", "ardupilot")
     second_autopilot: bool = False
     client_first: bool = False  # hmmpc (and the relay's injections) before the bridge
@@ -220,7 +220,7 @@ CASES: tuple[Case, ...] = (
          relay={"both": {"delay_ms": 100.0, "jitter_ms": 30.0, "jitter_dist": "uniform",
                          "fifo": True}}),
     Case("delay_300ms", "300 ms one-way delay", relay={"both": {"delay_ms": 300.0}}),
-    Case("radio_57600_advice", "57600-baud radio (5.76 kB/s, 2 kB queue), README advice "
+    Case("radio_57600_advice", "57600-baud radio (5.76 kB/s, 2 kB queue), docs/flying.md advice "
          "(attitude output, 20 Hz)", relay=RADIO, controller="radio"),
     Case("radio_57600_default", "57600-baud radio, default config", relay=RADIO),
     Case("radio_57600_shipped", "57600-baud radio, configs/controllers/hmmpc_radio.toml",
@@ -563,7 +563,7 @@ def _write_mission(out: Path) -> Path:
 def _write_radio_controller(out: Path) -> Path:
     p = out / "radio_advice.toml"
     p.write_text(
-        "# The README's advice for a telemetry radio: attitude output at a lower rate.\n"
+        "# docs/flying.md's advice for a telemetry radio: attitude output at a lower rate.\n"
         '[runner]\noutput = "attitude"\nrate_hz = 20.0\n'
     )
     return p

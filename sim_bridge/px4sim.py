@@ -18,7 +18,7 @@ as PX4's source and a recorded exchange show (`tests/data/px4_hil_exchange.bin`)
 
 Lockstep: after the first HIL_ACTUATOR_CONTROLS, each step waits for PX4's answer to the
 sensors it just sent before the plant advances, so a run does not depend on either
-process's speed (reproducible up to PX4's own threads: see the README's numbers). Before
+process's speed (reproducible up to PX4's own threads: see the numbers in docs/results.md). Before
 the first answer (PX4 booting), sensors go out at real time. ``speed``: the wall-clock
 pace in lockstep (N x real time; 0 = as fast as the CPU allows).
 

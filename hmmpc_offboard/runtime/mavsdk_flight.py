@@ -53,7 +53,7 @@ Failsafes, within what MAVSDK allows:
   confirmation. A flight log that fails (a full disk, EIO) stops logging and the flight goes
   on (``failsafe.log_error = "land"``: lands as a first Ctrl-C).
 
-Limits (also in README, "Flying a real PX4 or ArduPilot"): no MAVLink signing (MAVSDK has
+Limits (also in docs/flying.md): no MAVLink signing (MAVSDK has
 none); MAVSDK resends the last setpoint at 20 Hz by itself, so a stalled controller does
 not trigger PX4's offboard-loss failsafe: only our own watchdogs (this module's) catch it,
 and a process hung with the GIL held (the stall guard is a Python thread) is caught by

@@ -97,7 +97,7 @@ def test_default_streams_do_not_fit_57600_baud_and_a_degraded_set_does():
     assert b.uplink_bytes_s == pytest.approx(51 * 100 + 21 + 28)
     assert not b.fits
     assert "does not fit" in b.reason() and "5760 B/s" in b.reason()
-    # the README's radio advice (attitude at 20 Hz) still leaves 50 + 50 Hz down: 125 %
+    # the radio advice in docs/flying.md (attitude at 20 Hz) still leaves 50 + 50 Hz down: 125 %
     readme = StreamPlan(rate_hz=20.0, position_rate_hz=50.0, output="attitude")
     assert not LinkBudget.for_plan(readme, cap).fits
     d = degraded_plan(default, cap)
