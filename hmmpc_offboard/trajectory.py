@@ -60,9 +60,11 @@ def quintic_eval(c: Sequence[float], t: float) -> tuple[float, float, float]:
 MIN_JERK: tuple[float, ...] = (0.0, 0.0, 0.0, 10.0, -15.0, 6.0)
 
 
-# `Reference(t, pos, vel, acc, yaw, yaw_rate)` without the frozen dataclass's per-field
-# ``object.__setattr__``: `Helix.at` runs every control tick.
+# `Reference(t, pos, vel, acc, yaw, yaw_rate, jerk, preview)` without the frozen
+# dataclass's per-field ``object.__setattr__``: `Helix.at` runs every control tick.
 _make_reference = slot_constructor(Reference)
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False  # shared by every reference that has no jerk
 
 
 def min_jerk_blend(s: float) -> tuple[float, float, float]:
@@ -86,7 +88,7 @@ class Hover:
 
     def at(self, t: float) -> Reference:
         p, v, a = self._arrays  # type: ignore[attr-defined]
-        return _make_reference(t, p, v, a, self.yaw_rad, 0.0)
+        return _make_reference(t, p, v, a, self.yaw_rad, 0.0, _ZERO3, None)
 
 
 @dataclass(frozen=True)
@@ -139,9 +141,10 @@ class Helix:
             [r * c, r * s, -(self.alt_start_m + climb * tc), vn, ve, vz, m_rww * c, m_rww * s, 0.0]
         )
         pos, vel, acc = pva[0:3], pva[3:6], pva[6:9]
+        jerk = np.array([-m_rww * w * s, m_rww * w * c, 0.0]) if 0.0 <= t <= dur else _ZERO3
         if self.yaw_from_velocity:
-            return _make_reference(t, pos, vel, acc, math.atan2(ve, vn), w)
-        return _make_reference(t, pos, vel, acc, 0.0, 0.0)
+            return _make_reference(t, pos, vel, acc, math.atan2(ve, vn), w, jerk, None)
+        return _make_reference(t, pos, vel, acc, 0.0, 0.0, jerk, None)
 
 
 def _waypoint_row(row: dict, cols: tuple[str, ...], where: str, max_t_s: float) -> list[float]:

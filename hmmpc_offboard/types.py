@@ -19,6 +19,7 @@ __all__ = [
     "AttitudeSetpoint",
     "RateSetpoint",
     "Reference",
+    "ReferencePreview",
     "SolveInfo",
     "TorqueCommand",
     "VehicleState",
@@ -42,8 +43,25 @@ class VehicleState:
 
 
 @dataclass(frozen=True, slots=True)
+class ReferencePreview:
+    """The reference sampled ahead on a uniform grid, for controllers that look ahead: row k
+    is autopilot time ``t0_s + k * dt_s`` (row 0: the reference's own instant). Arrays
+    (n, 3) in NED, m, m/s, m/s^2; yaw (n,) rad."""
+
+    t0_s: float
+    dt_s: float
+    pos_ned: np.ndarray
+    vel_ned: np.ndarray
+    acc_ned: np.ndarray
+    yaw_rad: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
 class Reference:
-    """Trajectory reference at one instant (flat outputs and their derivatives)."""
+    """Trajectory reference at one instant (flat outputs and their derivatives). ``jerk_ned``
+    (m/s^3) feeds flatness feed-forward where the source knows it (zero otherwise);
+    ``preview``: the path ahead, attached by the caller when the controller asks for one
+    (`Cascade.preview_request`), else None."""
 
     t_s: float
     pos_ned: np.ndarray = field(default_factory=lambda: _vec(3))
@@ -51,6 +69,8 @@ class Reference:
     acc_ned: np.ndarray = field(default_factory=lambda: _vec(3))
     yaw_rad: float = 0.0
     yaw_rate_rad_s: float = 0.0
+    jerk_ned: np.ndarray = field(default_factory=lambda: _vec(3))
+    preview: ReferencePreview | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -172,8 +172,9 @@ def test_slot_constructor_builds_the_same_frozen_value():
     from hmmpc_offboard.types import Reference, SolveInfo, TorqueCommand, slot_constructor
 
     p, v = np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.2, 0.3])
-    ref = slot_constructor(Reference)(0.5, p, v, v, 0.2, 0.1)
-    assert ref == Reference(0.5, p, v, v, 0.2, 0.1) or ref.pos_ned is p
+    j = np.zeros(3)
+    ref = slot_constructor(Reference)(0.5, p, v, v, 0.2, 0.1, j, None)
+    assert ref == Reference(0.5, p, v, v, 0.2, 0.1, j) or ref.pos_ned is p
     assert (ref.t_s, ref.yaw_rad, ref.yaw_rate_rad_s, ref.acc_ned is v) == (0.5, 0.2, 0.1, True)
     cmd = slot_constructor(TorqueCommand)(v, 4.0)
     assert type(cmd) is TorqueCommand and cmd.tau_frd is v and cmd.thrust_n == 4.0
