@@ -39,6 +39,7 @@ from hmmpc_common.vehicle import VehicleParams, vehicle_toml
 from hmmpc_offboard.runtime.config import RunnerConfig
 
 __all__ = [
+    "TRUSTED_R2",
     "AxisFit",
     "Identification",
     "angle_tuning_toml",
@@ -57,7 +58,7 @@ _FLYING_PHASES = (5, 6)  # TAKEOFF, MISSION (`runtime.phases.Phase`)
 # What the angle-loop configuration accepts (`runtime.config.AngleTuning`).
 _TAU_RANGE_S = (0.001, 1.0)
 _DELAY_MAX_S = 0.25
-_TRUSTED_R2 = 0.8
+TRUSTED_R2 = 0.8  # the least R^2 of a fit a file is written from (without --force)
 _AXIS_NAMES = {"x": "roll", "y": "pitch", "z": "yaw"}
 # The hover thrust the runtime accepts (`mavlink.thrust.HoverThrustMap`).
 _HOVER_RANGE = (0.05, 0.95)
@@ -76,7 +77,7 @@ class AxisFit:
 
     @property
     def trusted(self) -> bool:
-        return self.r2 >= _TRUSTED_R2 and _TAU_RANGE_S[0] <= self.tau_s <= _TAU_RANGE_S[1]
+        return self.r2 >= TRUSTED_R2 and _TAU_RANGE_S[0] <= self.tau_s <= _TAU_RANGE_S[1]
 
 
 @dataclass(frozen=True)
@@ -190,15 +191,18 @@ def angle_tuning_toml(
     return "\n".join(lines) + "\n"
 
 
-def untrusted_axes(ident: Identification) -> list[str]:
-    """One line per axis whose fit is not trusted, saying which and why."""
+def untrusted_axes(ident: Identification, *, min_r2: float = TRUSTED_R2) -> list[str]:
+    """One line per axis whose fit is not trusted, saying which and why. ``min_r2`` may
+    only be stricter than `TRUSTED_R2` (`hmmpc tune --min-r2`): below it a fit is never
+    trusted."""
+    min_r2 = max(min_r2, TRUSTED_R2)
     out = []
     for f in ident.axes:
-        if f.trusted:
+        if f.trusted and f.r2 >= min_r2:
             continue
         why = []
-        if not f.r2 >= _TRUSTED_R2:
-            why.append(f"R^2 {f.r2:.3f} < {_TRUSTED_R2}")
+        if not f.r2 >= min_r2:
+            why.append(f"R^2 {f.r2:.3f} < {min_r2:g}")
         if not _TAU_RANGE_S[0] <= f.tau_s <= _TAU_RANGE_S[1]:
             lo, hi = (1e3 * x for x in _TAU_RANGE_S)
             why.append(f"lag {1e3 * f.tau_s:.1f} ms outside [{lo:g}, {hi:g}] ms")
