@@ -1,4 +1,4 @@
-"""`hmmpc` command line: demo, fly, plot, simulate, compare, campaign, design.
+"""`hmmpc` command line: demo, fly, plot, identify, tune, simulate, compare, campaign, design.
 
 Owns argument parsing and user-facing messages only; the work lives in the modules it calls.
 Bad arguments or configs print one clear line and exit with code 2.
@@ -180,34 +180,16 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
-    # A flag the chosen backend would ignore is refused (the connection string, and --baud on
-    # a link that is not serial, are checked where they are parsed: `parse_client_connection`).
-    if args.no_gps and args.backend == "mavsdk":
-        raise ConfigError(
-            "--no-gps: ArduCopter's GUIDED_NOGPS is for --backend pymavlink; the MAVSDK backend "
-            "flies PX4 only and would ignore it"
-        )
-
     from hmmpc_offboard.runtime.app import FlyOptions, fly, summary_lines
     from hmmpc_offboard.runtime.logplots import plot_log
 
     log = Path(args.log) if args.log else Path("logs") / time.strftime("fly-%Y%m%d-%H%M%S.csv")
     opts = FlyOptions(
-        connect=args.connect,
         vehicle=Path(args.vehicle),
         controller=args.controller,
         mission=args.mission,
         log=log,
-        time_scale=args.time_scale,
-        target_system=args.target_system,
-        source_system=args.source_system,
-        source_component=args.source_component,
-        heartbeat=args.heartbeat,
-        signing_key=args.signing_key,
-        baud=args.baud,
-        backend=args.backend,
-        ardupilot_gps=not args.no_gps,
-        connect_timeout_s=args.connect_timeout_s,
+        **_link_options(args),
     )
     res, _ = fly(opts)
     for line in summary_lines(res):
@@ -216,6 +198,53 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     if args.plots:
         print(f"  plots: {', '.join(str(p) for p in plot_log(log))}")
     return 0 if res.ok else 1
+
+
+def _link_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The `FlyOptions` of the connection options `_add_link_args` added (fly, tune)."""
+    # A flag the chosen backend would ignore is refused (the connection string, and --baud on
+    # a link that is not serial, are checked where they are parsed: `parse_client_connection`).
+    if args.no_gps and args.backend == "mavsdk":
+        raise ConfigError(
+            "--no-gps: ArduCopter's GUIDED_NOGPS is for --backend pymavlink; the MAVSDK backend "
+            "flies PX4 only and would ignore it"
+        )
+    return {
+        "connect": args.connect,
+        "time_scale": args.time_scale,
+        "target_system": args.target_system,
+        "source_system": args.source_system,
+        "source_component": args.source_component,
+        "heartbeat": args.heartbeat,
+        "signing_key": args.signing_key,
+        "baud": args.baud,
+        "backend": args.backend,
+        "ardupilot_gps": not args.no_gps,
+        "connect_timeout_s": args.connect_timeout_s,
+    }
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.runtime.app import FlyOptions
+    from hmmpc_offboard.runtime.tune import TuneOptions, TuneStopped, tune
+
+    flight = FlyOptions(
+        vehicle=Path(args.vehicle), controller=args.controller, **_link_options(args)
+    )
+    opts = TuneOptions(
+        flight=flight,
+        out_dir=Path(args.out),
+        ident_mission=args.mission,
+        hover_mission=args.hover_mission,
+        min_r2=args.min_r2,
+    )
+    try:
+        tune(opts)
+    except TuneStopped as exc:
+        print(f"hmmpc tune: stopped at {exc.step}: {exc}", file=sys.stderr)
+        print(f"hmmpc tune: kept what was written in {args.out}/ (tune.json)", file=sys.stderr)
+        return exc.code
+    return 0
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
@@ -355,12 +384,6 @@ def _add_demo(sub: Any) -> None:
 def _add_fly(sub: Any) -> None:
     """``hmmpc fly``."""
     f = sub.add_parser("fly", help="fly a mission on a PX4 / ArduPilot over MAVLink")
-    f.add_argument(
-        "--connect",
-        required=True,
-        help="udpin://0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:5760, tcpin:..., "
-        "serial:///dev/ttyACM0:57600 or /dev/ttyACM0,57600 (MAVSDK or pymavlink syntax)",
-    )
     f.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML (model)")
     f.add_argument(
         "--controller",
@@ -374,23 +397,69 @@ def _add_fly(sub: Any) -> None:
     )
     f.add_argument("--log", default=None, help="flight log CSV (default logs/fly-DATE.csv)")
     f.add_argument("--plots", action="store_true", help="write the standard plots afterwards")
-    f.add_argument(
+    _add_link_args(f)
+
+
+def _add_link_args(p: argparse.ArgumentParser) -> None:
+    """The connection options of every command that flies (fly, tune): `_link_options`."""
+    p.add_argument(
+        "--connect",
+        required=True,
+        help="udpin://0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:5760, tcpin:..., "
+        "serial:///dev/ttyACM0:57600 or /dev/ttyACM0,57600 (MAVSDK or pymavlink syntax)",
+    )
+    p.add_argument(
         "--time-scale", type=number(0.01, 1000.0), default=1.0, help="SITL speed-up (1 on hardware)"
     )
-    f.add_argument("--target-system", type=SYSID, default=None, help="autopilot sysid to fly")
-    f.add_argument("--source-system", type=SYSID, default=245)
-    f.add_argument("--source-component", type=SYSID, default=190)
-    f.add_argument("--heartbeat", choices=("gcs", "onboard"), default="gcs")
-    f.add_argument("--signing-key", default=None, help="64 hex digits, a key file, or passphrase")
-    f.add_argument(
+    p.add_argument("--target-system", type=SYSID, default=None, help="autopilot sysid to fly")
+    p.add_argument("--source-system", type=SYSID, default=245)
+    p.add_argument("--source-component", type=SYSID, default=190)
+    p.add_argument("--heartbeat", choices=("gcs", "onboard"), default="gcs")
+    p.add_argument("--signing-key", default=None, help="64 hex digits, a key file, or passphrase")
+    p.add_argument(
         "--baud",
         type=number(50, 20_000_000, integer=True),
         default=None,
         help="serial baud, for a bare device path (refused on UDP / TCP)",
     )
-    f.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
-    f.add_argument("--no-gps", action="store_true", help="ArduCopter: GUIDED_NOGPS")
-    f.add_argument("--connect-timeout-s", type=number(0.1, 3600.0), default=30.0)
+    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
+    p.add_argument("--no-gps", action="store_true", help="ArduCopter: GUIDED_NOGPS")
+    p.add_argument("--connect-timeout-s", type=number(0.1, 3600.0), default=30.0)
+
+
+def _add_tune(sub: Any) -> None:
+    """``hmmpc tune``."""
+    t = sub.add_parser(
+        "tune",
+        help="fly the identification mission, fit, write tuned vehicle and controller files, "
+        "fly a hover with and without them and compare",
+    )
+    t.add_argument("--vehicle", required=True, help="the vehicle TOML to tune (base)")
+    t.add_argument(
+        "--controller",
+        default=str(REPO_CONFIGS / "controllers" / "hmmpc.toml"),
+        help="base controller TOML or name (flies the identification and the untuned hover)",
+    )
+    t.add_argument(
+        "--out", required=True, help="directory: vehicle.toml, controller.toml, logs, tune.json"
+    )
+    t.add_argument(
+        "--mission",
+        default=str(REPO_CONFIGS / "missions" / "rate_steps.toml"),
+        help="identification mission (body-rate doublets)",
+    )
+    t.add_argument(
+        "--hover-mission",
+        default=str(REPO_CONFIGS / "missions" / "hover.toml"),
+        help="the hover both verification flights fly",
+    )
+    t.add_argument(
+        "--min-r2",
+        type=number(0.8, 1.0),
+        default=0.8,
+        help="least R^2 of every axis's rate-loop fit (default 0.8; only stricter)",
+    )
+    _add_link_args(t)
 
 
 def _add_plot(sub: Any) -> None:
@@ -487,6 +556,7 @@ def _build_parser() -> argparse.ArgumentParser:
         _add_fly,
         _add_plot,
         _add_identify,
+        _add_tune,
         _add_design,
         _add_compare,
         _add_campaign,
@@ -520,6 +590,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_plot(args)
         if args.cmd == "identify":
             return _cmd_identify(args)
+        if args.cmd == "tune":
+            return _cmd_tune(args)
         if args.cmd == "compare":
             return _cmd_compare(args)
         if args.cmd == "campaign":
