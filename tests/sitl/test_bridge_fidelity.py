@@ -82,6 +82,30 @@ def test_yaw_step_matches_real_px4(responses: tuple[dict, dict]) -> None:
 HOVER_METRICS = ("rmse_m", "omega_x_rms_rad_s", "omega_y_rms_rad_s", "omega_z_rms_rad_s")
 
 
+@pytest.fixture(scope="module")
+def hover_csvs(tmp_path_factory: pytest.TempPathFactory):
+    """controller file -> the logs of the bridge's hovers with it (PX4 SIH profile and vehicle
+    file, seeds 1, 2): each controller's flown once per test run, when a test first asks."""
+    flown: dict[str | None, list[Path]] = {}
+
+    def hovers(controller: str | None) -> list[Path]:
+        if controller not in flown:
+            tmp = tmp_path_factory.mktemp("px4_hover")
+            csvs = []
+            for seed in (1, 2):
+                csv = tmp / f"hover_{seed}.csv"
+                res = fly_bridge(ROOT / "configs/vehicles/px4_sih_quadx.toml",
+                                 ROOT / "configs/missions/hover.toml",
+                                 None if controller is None else ROOT / controller,
+                                 ROOT / "configs/bridge/px4_sih.toml", seed, csv)  # fmt: skip
+                assert res["outcome"] == "completed", res
+                csvs.append(csv)
+            flown[controller] = csvs
+        return flown[controller]
+
+    return hovers
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("metrics", "controller"),
@@ -91,7 +115,7 @@ HOVER_METRICS = ("rmse_m", "omega_x_rms_rad_s", "omega_y_rms_rad_s", "omega_z_rm
     ],
 )
 def test_hover_predicts_real_px4_within_35_percent(
-    tmp_path: Path, metrics: str, controller: str | None
+    hover_csvs, metrics: str, controller: str | None
 ) -> None:
     """Issue 12's acceptance, in CI: the bridge's hover (PX4 SIH profile and vehicle file)
     against the medians of 5 real SIH hovers (`tests/data/`), with the default controller
@@ -107,15 +131,7 @@ def test_hover_predicts_real_px4_within_35_percent(
     data = json.loads((ROOT / "tests/data" / metrics).read_text())
     real = [m for name, m in data["flights"].items() if name.startswith("hover-")]
     assert len(real) == 5
-    bridge = []
-    for seed in (1, 2):
-        csv = tmp_path / f"hover_{seed}.csv"
-        res = fly_bridge(ROOT / "configs/vehicles/px4_sih_quadx.toml",
-                         ROOT / "configs/missions/hover.toml",
-                         None if controller is None else ROOT / controller,
-                         ROOT / "configs/bridge/px4_sih.toml", seed, csv)  # fmt: skip
-        assert res["outcome"] == "completed", res
-        bridge.append(flight_metrics(csv))
+    bridge = [flight_metrics(csv) for csv in hover_csvs(controller)]
     for key in HOVER_METRICS:
         r = statistics.median(m[key] for m in real)
         b = statistics.median(m[key] for m in bridge)
