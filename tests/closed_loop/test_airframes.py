@@ -56,6 +56,7 @@ def test_thrust_to_weight_10_descends_one_metre_and_holds_in_process(name):
     assert np.abs(z[late] + 2.0).max() < 0.05
 
 
+@pytest.mark.slow
 def test_thrust_to_weight_10_hovers_over_mavlink():
     mission = replace(load_mission(ROOT / "configs/missions/hover.toml"), duration_s=10.0)
     sitl = InProcessSitl(HUMMINGBIRD, config=BridgeConfig(seed=2))

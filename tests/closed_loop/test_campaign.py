@@ -15,6 +15,10 @@ from hmmpc_offboard.evaluation.campaign import JOURNAL, TABLE, read_journal, run
 from hmmpc_offboard.evaluation.campaign_config import load_campaign
 from hmmpc_offboard.evaluation.engines import LocalEngine
 
+# Campaigns: process pools (and Ray) of many runs each; the campaign's parts have unit
+# tests in tests/unit/hmmpc_offboard/evaluation/. Run by `python -m pytest` and CI.
+pytestmark = pytest.mark.slow
+
 TINY = """
 name = "tiny"
 scenario = "paper"
@@ -144,7 +148,6 @@ def test_an_exception_in_a_run_is_a_row_not_a_stop(tmp_path):
     }
 
 
-@pytest.mark.slow
 def test_sigkill_halfway_then_rerun_completes_without_redoing(tmp_path):
     camp_file = tmp_path / "tiny.toml"
     camp_file.write_text(TINY.format(dur=1.0, seeds=3))
@@ -171,7 +174,6 @@ def test_sigkill_halfway_then_rerun_completes_without_redoing(tmp_path):
         assert after[rid]["finished_unix_s"] == row["finished_unix_s"]
 
 
-@pytest.mark.slow
 def test_ray_engine_gives_the_local_engines_numbers(tmp_path):
     ray = pytest.importorskip("ray", reason="ray is in the dev extra; install .[dev]")
     from hmmpc_offboard.evaluation.engines import RayEngine

@@ -38,6 +38,7 @@ def short_run(tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.slow
 def test_writes_metrics_table_plots_and_csv(short_run):
     out, _ = short_run
     data = json.loads((out / "metrics.json").read_text())

@@ -16,6 +16,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 from numba.core.registry import CPUDispatcher
 
 import sim_bridge
@@ -46,6 +47,7 @@ def test_every_compiled_kernel_of_the_bridge_is_listed():
     assert [n for n, ok in found if not ok] == []
 
 
+@pytest.mark.slow
 def test_a_whole_flight_compiles_nothing_that_precompile_did_not(paper_params):
     jit.precompile()
     assert jit.signatures() == jit.declared()

@@ -43,6 +43,7 @@ def climb_rate(msgs):
     return -pos[-1].vz, -pos[-1].z
 
 
+@pytest.mark.slow
 def test_ardupilot_guided_over_tcp(copter):
     bridge, c = copter
     msgs = c.run(1.5)

@@ -32,6 +32,10 @@ from hmmpc_offboard.runtime.runner import Phase, Runner
 from hmmpc_offboard.trajectory import Helix, Hover, Step
 from sim_bridge.bridge import Bridge, BridgeConfig
 
+# Whole flights over loopback UDP: the inner loop flies the same paths over the in-memory
+# link (tests/unit/hmmpc_offboard/runtime/). Run by `python -m pytest` and CI.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 VEHICLE = load_vehicle(ROOT / "configs/vehicles/paper_quad.toml")
 MODEL = NominalModel.from_params(VEHICLE)
@@ -199,7 +203,6 @@ def test_link_cut_over_udp_ends_in_the_autopilots_rtl():
     assert res.safe_mode == "AUTO.RTL"
 
 
-@pytest.mark.slow
 def test_position_stream_off_over_udp_triggers_stale_failsafe_hold():
     def each(r, rig):
         if r.phase == Phase.MISSION and not hasattr(r, "_done"):
@@ -216,7 +219,6 @@ def test_position_stream_off_over_udp_triggers_stale_failsafe_hold():
     assert res.safe_mode == "AUTO.LOITER"
 
 
-@pytest.mark.slow
 def test_geofence_and_tilt_over_udp_hold():
     far = Mission("far", Hover((4.0, 0.0, -3.0)), 3.0, origin="local")
     res, _ = fly(Rig(), cfg=replace(CFG, geofence=Geofence(radius_m=2.0)), mission=far)
@@ -226,7 +228,6 @@ def test_geofence_and_tilt_over_udp_hold():
     assert res.outcome == "failsafe" and res.confirmed and "tilt" in res.reason, res
 
 
-@pytest.mark.slow
 def test_ctrl_c_over_udp_lands_and_disarms():
     def each(r, rig):
         if r.phase == Phase.MISSION and not hasattr(r, "_hit"):

@@ -17,6 +17,7 @@ from hmmpc_offboard.runtime.flightlog import read_log
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow
 def test_fly_cli_hover_completes_writes_log_and_plots(tmp_path, capsys):
     bp, cp = _free_udp_port(), _free_udp_port()
     cmd, env = bridge_command(bp, cp, vehicle=ROOT / "configs/vehicles/paper_quad.toml",

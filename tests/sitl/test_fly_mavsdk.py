@@ -42,6 +42,10 @@ from hmmpc_offboard.runtime.runner import Phase
 from hmmpc_offboard.trajectory import Hover
 from sim_bridge.bridge import Bridge, BridgeConfig
 
+# Real-time MAVSDK flights over UDP; the MAVSDK link's logic has unit tests
+# (tests/unit/hmmpc_offboard/mavlink/test_mavsdk_link.py). Run by `python -m pytest` and CI.
+pytestmark = pytest.mark.slow
+
 pytest.importorskip("mavsdk.asyncio")
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -242,7 +246,6 @@ def test_non_finite_controller_falls_back_then_ends_in_hold():
     assert mode_after == PX4_HOLD
 
 
-@pytest.mark.slow
 def test_downlink_loss_stale_telemetry_stops_offboard_and_mavsdks_resend():
     rig = Rig(relay=True)
     cut: dict[str, float] = {}

@@ -118,6 +118,7 @@ def test_plain_pymavlink_sees_the_autopilot_over_the_serial_line(serial_bridge):
         m.close()
 
 
+@pytest.mark.slow
 def test_hmmpc_fly_over_serial_hovers_lands_and_exits_0(serial_bridge, tmp_path, capsys):
     mission = tmp_path / "hover.toml"
     mission.write_text('kind = "hover"\nduration_s = 3.0\npos_ned = [0.0, 0.0, -2.0]\n')

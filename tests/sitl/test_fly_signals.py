@@ -17,6 +17,10 @@ import pytest
 
 from hmmpc_offboard.runtime.demo import _free_udp_port, bridge_command
 
+# Real-time flights of `hmmpc fly` and `sim-bridge run` as separate processes over UDP.
+# Run by `python -m pytest` and CI.
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 SPEED = 4.0
 
@@ -83,7 +87,6 @@ def test_sigterm_and_sighup_mid_mission_land_confirmed_and_write_the_meta(tmp_pa
     assert not list(tmp_path.glob("*.tmp"))
 
 
-@pytest.mark.slow
 def test_sigterm_mid_mission_lands_confirmed_with_the_mavsdk_backend(tmp_path):
     pytest.importorskip("mavsdk.asyncio")
     rc, out, meta = _fly_and_signal(tmp_path, signal.SIGTERM, backend="mavsdk")

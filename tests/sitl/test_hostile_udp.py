@@ -30,6 +30,10 @@ from hmmpc_offboard.mavlink.connection import parse_client_connection
 from hmmpc_offboard.mavlink.link import ClientLink, MavutilTransport
 from hmmpc_offboard.runtime.runner import Runner
 
+# Flights over UDP: the same hostile autopilots fly over the in-memory link in
+# tests/unit/hmmpc_offboard/runtime/test_hostile_autopilot.py. Run by `python -m pytest` and CI.
+pytestmark = pytest.mark.slow
+
 
 class _UdpEnd:
     """The fake autopilot's side of the wire: a UDP socket instead of the in-memory pipe."""

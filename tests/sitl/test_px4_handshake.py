@@ -35,6 +35,7 @@ def rates_setpoint(client, thrust):
     return send
 
 
+@pytest.mark.slow
 def test_px4_full_handshake_climb_offboard_loss_rtl_land_disarm(px4):
     bridge, c = px4
     hover = bridge.autopilot.params["MPC_THR_HOVER"]
@@ -111,6 +112,7 @@ def test_px4_full_handshake_climb_offboard_loss_rtl_land_disarm(px4):
     assert bridge.drop_counters().get("handler_error", 0) == 0
 
 
+@pytest.mark.slow
 def test_px4_takeoff_land_disarm_and_message_interval(px4):
     _bridge, c = px4
     c.run(5.0)

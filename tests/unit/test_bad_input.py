@@ -206,6 +206,7 @@ TEXT = st.one_of(
 )
 
 
+@pytest.mark.slow
 @FUZZ
 @given(flag=st.sampled_from(NUMERIC_FLAGS), value=TEXT)
 def test_fuzz_hmmpc_numeric_flags(capsys, tmp_path, flag, value):

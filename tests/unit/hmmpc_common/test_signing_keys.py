@@ -123,6 +123,7 @@ def test_an_unsigned_client_of_a_signing_autopilot_is_told_so():
     assert "signs its messages and this link does not" in res.reason, res.reason
 
 
+@pytest.mark.slow
 def test_the_right_key_flies_the_whole_mission_signed():
     runner, sitl = _fly_against_signed_sitl(parse_signing_key("bridge"))
     runner.setup()

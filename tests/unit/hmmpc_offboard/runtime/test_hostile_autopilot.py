@@ -57,7 +57,14 @@ BAD_Q = {
 
 # (the fake computes its own IMU sample from the garbage quaternion: numpy warns there)
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
-@pytest.mark.parametrize("q", BAD_Q.values(), ids=BAD_Q.keys())
+# NaN and the once silently normalised 3.06 in the inner loop, all of them in the full run.
+@pytest.mark.parametrize(
+    "q",
+    [
+        pytest.param(q, id=k, marks=() if k in ("nan", "norm 3.06") else pytest.mark.slow)
+        for k, q in BAD_Q.items()
+    ],
+)
 def test_garbage_attitude_in_flight_is_a_stale_failsafe_not_blind_flight(q):
     # Before: no failsafe, a level hover-thrust target streamed on and the mission clock
     # ran from TAKEOFF into MISSION for 24 s while blind (|q| = 3.06 silently normalised).
@@ -80,7 +87,14 @@ BEFORE_TAKEOFF = {
 }
 
 
-@pytest.mark.parametrize("garbage", BEFORE_TAKEOFF.values(), ids=BEFORE_TAKEOFF.keys())
+# One kind in the inner loop, all of them in the full run (each waits out the estimate).
+@pytest.mark.parametrize(
+    "garbage",
+    [
+        pytest.param(g, id=k, marks=() if k == "position nan" else pytest.mark.slow)
+        for k, g in BEFORE_TAKEOFF.items()
+    ],
+)
 def test_garbage_before_take_off_never_arms(garbage):
     # Before: armed, then "controller failing" -> hold, left armed on the ground.
     res, _runner, ap = fly(garbage)
@@ -130,6 +144,7 @@ def test_ctrl_c_while_arming_disarms():
 
 
 # -- only the autopilot component is believed ----------------------------------------------------
+@pytest.mark.slow
 def test_another_component_claiming_80_deg_roll_is_ignored():
     # Before: component 100 of system 1 sending an 80 deg attitude was fused and tripped the
     # tilt failsafe.
@@ -144,6 +159,7 @@ def test_huge_rates_in_flight_are_rejected_and_end_in_a_failsafe():
     assert res.outcome == "failsafe" and res.confirmed, res
 
 
+@pytest.mark.slow
 def test_autopilot_time_jump_backwards_resets_and_keeps_flying_or_fails_safe():
     class Jumpy(HostileAutopilot):
         def _telemetry(self) -> None:

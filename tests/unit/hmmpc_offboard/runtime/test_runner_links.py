@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from fakes.fake_autopilot import PX4_HOLD, PX4_LAND, PX4_RTL, FakeAutopilot, Script
 
 from hmmpc_offboard.model import NominalModel
@@ -43,6 +44,7 @@ def test_a_2_s_cut_with_land_as_offboard_loss_action_lets_px4_land_and_names_its
     assert not any("no setpoint sent" in e for _, e in runner.events)
 
 
+@pytest.mark.slow
 def test_heartbeats_lost_while_telemetry_flows_are_no_link_loss():
     res, _runner, _ap = fly(Script(drop_heartbeats=(10.0, 14.0)))
     assert res.outcome == "completed", res
@@ -58,6 +60,7 @@ def test_a_reboot_mid_flight_is_named_and_the_stream_never_stops_silently():
     assert not ap.armed
 
 
+@pytest.mark.slow
 def test_a_forward_clock_jump_is_re_anchored_and_the_mission_flies_its_full_length():
     # Before: +3 h made the mission "complete" at once (LAND and LOITER requested at once).
     res, runner, ap = fly(Script(clock_jump_at=(14.0, 10800.0)))

@@ -79,6 +79,7 @@ def fly_with_a_failing_log(tmp_path, cfg=CFG, code=errno.ENOSPC, at=Phase.MISSIO
     return runner.result, runner, ap, meta, notes
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("code", [errno.ENOSPC, errno.EIO], ids=["ENOSPC", "EIO"])
 def test_a_log_failing_mid_mission_stops_logging_and_the_mission_completes(tmp_path, code):
     # Before: the OSError left the flight loop: `hmmpc fly` exited mid-air with rc 2,
@@ -102,6 +103,7 @@ def test_a_log_failing_mid_mission_stops_logging_and_the_mission_completes(tmp_p
     assert 0 < len(cols["t_s"]) and np.nanmax(cols["phase"]) <= Phase.MISSION
 
 
+@pytest.mark.slow
 def test_the_log_folder_removed_mid_mission_stops_logging_and_the_mission_completes(
     tmp_path, capsys
 ):

@@ -92,6 +92,7 @@ def test_ardupilot_full_mission_in_guided_lands_in_land():
     assert res.stats["duplicate_acks"] == 0
 
 
+@pytest.mark.slow
 def test_hmmpc_flies_the_helix_start_over_the_simulated_link():
     helix = Mission("helix", Helix(duration_s=100.0), 8.0)
     cfg = replace(CFG, controller="hmmpc", fallback="hinf")
@@ -243,6 +244,7 @@ def test_pilot_mode_change_stops_streaming_at_the_first_heartbeat_showing_it():
     assert commands(ap, 176) == [0, 0]  # it requested nothing after OFFBOARD
 
 
+@pytest.mark.slow
 def test_ctrl_c_lands_and_a_second_ctrl_c_holds_and_exits():
     def once(r, ap):
         if r.phase == Phase.MISSION and r.interrupts == 0 and not hasattr(r, "_hit"):
@@ -267,6 +269,7 @@ def test_ctrl_c_lands_and_a_second_ctrl_c_holds_and_exits():
     assert "second Ctrl-C" in res.reason
 
 
+@pytest.mark.slow
 def test_waits_for_the_prearm_checks_before_streaming_and_arming():
     first = {}
 

@@ -48,6 +48,7 @@ def mode_name(runner, sitl):
     return runner.profile.mode_name(sitl.core.autopilot.heartbeat(sitl.t_s)[3])
 
 
+@pytest.mark.slow
 def test_px4_helix_with_hmmpc_completes_and_lands_disarmed():
     res, _runner, sitl = fly(mission=Mission("helix", Helix(), 10.0))
     assert res.ok, res
@@ -77,6 +78,7 @@ def test_ardupilot_default_guid_options_is_refused_with_instructions():
     assert res.outcome == "refused" and "GUID_OPTIONS" in res.reason
 
 
+@pytest.mark.slow
 def test_px4_refused_arm_without_gcs_heartbeat_is_reported_not_retried_forever():
     # NAV_DLL_ACT > 0 and our heartbeat announcing an onboard computer, not a GCS.
     sitl = InProcessSitl(VEHICLE, config=BridgeConfig(seed=2), params={"NAV_DLL_ACT": 2})
@@ -96,6 +98,7 @@ def test_px4_refused_arm_without_gcs_heartbeat_is_reported_not_retried_forever()
     assert said.count("autopilot: Arming denied: Resolve system health failures first") == 1
 
 
+@pytest.mark.slow
 def test_pilot_mode_switch_hands_over_at_once():
     def each(r, sitl):
         if r.phase == Phase.MISSION and not hasattr(r, "_done"):
@@ -108,6 +111,7 @@ def test_pilot_mode_switch_hands_over_at_once():
     assert mode_name(runner, sitl) == "AUTO.LOITER"
 
 
+@pytest.mark.slow
 def test_position_stream_stopped_triggers_the_stale_failsafe_and_hold():
     def each(r, sitl):
         if r.phase == Phase.MISSION and not hasattr(r, "_done"):
@@ -146,6 +150,7 @@ def test_geofence_breach_holds():
     assert mode_name(runner, sitl) == "AUTO.LOITER"
 
 
+@pytest.mark.slow
 def test_tilt_beyond_the_limit_holds():
     step = Mission("step", Step((0, 0, -3.0), (4.0, 0, -3.0), 1.0), 5.0)
     res, runner, sitl = fly(cfg=replace(CFG, limits=LimitsConfig(max_tilt_deg=8.0)), mission=step)

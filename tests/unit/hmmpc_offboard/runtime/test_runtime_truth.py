@@ -96,6 +96,7 @@ def fly(cfg: RunnerConfig, log_path: Path | None = None, corrupt_truth: bool = F
     return runner.result, runner, sent
 
 
+@pytest.mark.slow
 def test_runner_logs_and_scores_the_true_trajectory(tmp_path):
     res, runner, _ = fly(CFG, tmp_path / "f.csv")
     assert res.ok, res
@@ -116,6 +117,7 @@ def test_runner_logs_and_scores_the_true_trajectory(tmp_path):
     assert np.isfinite(cols["truth_vel_n_m_s"][mission]).all()
 
 
+@pytest.mark.slow
 def test_control_uses_only_the_estimate_never_the_truth():
     honest, _, sent_a = fly(CFG)
     lying, _, sent_b = fly(CFG, corrupt_truth=True)
@@ -128,6 +130,7 @@ def test_control_uses_only_the_estimate_never_the_truth():
     assert np.linalg.norm(lying.truth_rmse_m) > 5.0 > 50 * np.linalg.norm(honest.truth_rmse_m)
 
 
+@pytest.mark.slow
 def test_without_ground_truth_nothing_is_requested_and_the_columns_stay_empty(tmp_path):
     cfg = replace(CFG, ground_truth=False)
     res, runner, _ = fly(cfg, tmp_path / "f.csv")

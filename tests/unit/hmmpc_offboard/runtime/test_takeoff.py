@@ -76,6 +76,7 @@ def test_the_take_off_goes_straight_up_and_across_only_once_airborne():
     assert gap < 1e-6
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_a_take_off_heading_opposite_the_mission_completes_level(tmp_path, personality):
     params = {"GUID_OPTIONS": 8} if personality == "ardupilot" else None
