@@ -8,7 +8,9 @@ key says so (they are converted once, here).
 
 from __future__ import annotations
 
+import copy
 import math
+import re
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -288,17 +290,79 @@ class RunnerConfig:
 
 
 def load_runner_config(path: str | Path | None) -> RunnerConfig:
-    """``configs/controllers/NAME.toml`` (a ``[runner]`` table), or the defaults."""
+    """``configs/controllers/NAME.toml`` (a ``[runner]`` table), or the defaults.
+
+    A file may name a base, ``extends = "hmmpc.toml"`` (relative to its own folder), and
+    state only what it changes: its tables are merged over the base's, key by key (an array
+    replaces the base's whole), then the result is validated as one file. An error names
+    the file that set the key; a missing base or an ``extends`` cycle is an error."""
     if path is None:
         return RunnerConfig()
+    table, origin = _merged_runner_table(Path(path), ())
+    try:
+        return from_table(RunnerConfig, table, prefix="runner.")
+    except ConfigError as exc:
+        raise ConfigError(f"{_origin_of(str(exc), origin, Path(path))}: {exc}") from exc
+
+
+def _merged_runner_table(
+    path: Path, chain: tuple[Path, ...]
+) -> tuple[dict[str, Any], dict[str, Path]]:
+    """``path``'s ``[runner]`` table merged over its bases', and which file set each key
+    (dotted ``runner.`` keys -> path)."""
+    real = path.resolve()
+    if real in chain:
+        loop = " -> ".join(str(p) for p in (*chain, real))
+        raise ConfigError(f"{path}: extends cycle: {loop}")
     table = load_toml(path)
-    unknown = sorted(set(table) - {"runner"})
+    unknown = sorted(set(table) - {"runner", "extends"})
     if unknown:
         raise ConfigError(f"{path}: unknown table {unknown[0]!r}; expected [runner]")
-    try:
-        return from_table(RunnerConfig, table.get("runner", {}), prefix="runner.")
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from exc
+    own = table.get("runner", {})
+    if not isinstance(own, dict):
+        raise ConfigError(f"{path}: runner = {own!r}: expected a table")
+    base_name = table.get("extends")
+    if base_name is None:
+        merged: dict[str, Any] = {}
+        origin: dict[str, Path] = {}
+    else:
+        if not isinstance(base_name, str) or not base_name:
+            raise ConfigError(f"{path}: extends = {base_name!r}: expected a file name")
+        base = path.parent / base_name
+        if not base.is_file():
+            raise ConfigError(f"{path}: extends = {base_name!r}: base {base} not found")
+        merged, origin = _merged_runner_table(base, (*chain, real))
+    _merge_into(merged, origin, own, path, "runner.")
+    return merged, origin
+
+
+def _merge_into(
+    into: dict[str, Any], origin: dict[str, Path], over: dict[str, Any], path: Path, prefix: str
+) -> None:
+    """``over``'s keys into ``into`` (sub-tables merged, anything else replaced)."""
+    for key, value in over.items():
+        dotted = prefix + key
+        if isinstance(value, dict) and isinstance(into.get(key), dict):
+            _merge_into(into[key], origin, value, path, dotted + ".")
+            continue
+        into[key] = copy.deepcopy(value)
+        origin[dotted] = path
+        if isinstance(value, dict):
+            _merge_into({}, origin, value, path, dotted + ".")  # its keys' origin
+
+
+def _origin_of(message: str, origin: dict[str, Path], top: Path) -> str:
+    """The file that set the key ``message`` is about (``top``, the file asked for, when
+    no key in it was set by a file; "A (extends chain of B)" when a base set it)."""
+    for m in re.finditer(r"runner(?:\.[A-Za-z_0-9]+)+", message):
+        key = m.group(0)
+        while key not in origin and "." in key:
+            key = key.rsplit(".", 1)[0]
+        if key in origin and origin[key].resolve() != top.resolve():
+            return f"{origin[key]} (a base of {top})"
+        if key in origin:
+            return str(top)
+    return str(top)
 
 
 def runner_spec(cfg: RunnerConfig, name: str | None = None, *, label: str = "") -> ControllerSpec:
