@@ -364,8 +364,9 @@ def _add_fly(sub: Any) -> None:
     f.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML (model)")
     f.add_argument(
         "--controller",
-        default=str(REPO_CONFIGS / "controllers" / "hmmpc.toml"),
-        help="configs/controllers/*.toml or a controller name",
+        default=None,
+        help="configs/controllers/*.toml or a controller name (default: the design for the "
+        "autopilot the heartbeat names: hmmpc_px4.toml, hmmpc_ardupilot.toml, else hmmpc.toml)",
     )
     f.add_argument(
         "--mission",

@@ -17,15 +17,16 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
 from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.mavlink.connection import parse_client_connection
-from hmmpc_offboard.runtime.assembly import FlightParts, PreparedFlight, flight_log
-from hmmpc_offboard.runtime.config import RunnerConfig, load_runner_config
+from hmmpc_offboard.runtime.assembly import FlightParts, PreparedFlight, design_meta, flight_log
+from hmmpc_offboard.runtime.config import RunnerConfig
+from hmmpc_offboard.runtime.designs import AutopilotDesigns, DesignChoice, user_choice
 from hmmpc_offboard.runtime.missions import Mission, load_mission
 from hmmpc_offboard.runtime.runner import Runner, RunResult
 from hmmpc_offboard.runtime.supervisor import FlightSupervisor
@@ -89,7 +90,8 @@ class ProgressPrinter:
 class FlyOptions:
     connect: str
     vehicle: Path
-    controller: str | RunnerConfig | None = None  # configs/controllers TOML or a name
+    # configs/controllers TOML or a name; None: the design for the autopilot (`designs`)
+    controller: str | RunnerConfig | None = None
     mission: str | None = None
     log: Path | None = None
     time_scale: float = 1.0
@@ -105,16 +107,19 @@ class FlyOptions:
     quiet: bool = False
 
 
-def _runner_config(spec: str | RunnerConfig | None) -> RunnerConfig:
-    from hmmpc_offboard.control.factory import CONTROLLERS
-
-    if isinstance(spec, RunnerConfig):
-        return spec
-    if spec is None:
-        return RunnerConfig()
-    if spec in CONTROLLERS:
-        return RunnerConfig(controller=spec)
-    return load_runner_config(spec)
+def _design(opts: FlyOptions, model: Any) -> tuple[DesignChoice, AutopilotDesigns | None]:
+    """The design flown and, with no ``--controller``, the candidates the heartbeat chooses
+    among (each designed now, before any link opens). The MAVSDK backend flies PX4 only:
+    its design is PX4's, known before connecting (it designs before connecting itself)."""
+    if opts.controller is not None:
+        return user_choice(opts.controller), None
+    designs = AutopilotDesigns(model)
+    if opts.backend == "mavsdk":
+        choice = designs.choose("px4")
+        line = choice.line.replace("chosen for PX4", "chosen for PX4, the MAVSDK backend's")
+        return replace(choice, line=line), None
+    designs.prebuild()
+    return designs.choose(None), designs  # the base until the heartbeat names the autopilot
 
 
 def _mission(spec: str | None) -> Mission:
@@ -146,37 +151,39 @@ def _fly(
         raise ConfigError(f"--backend {opts.backend}: allowed {', '.join(BACKENDS)}")
     spec = parse_client_connection(opts.connect, baud=opts.baud)
     model = NominalModel.from_params(load_vehicle(opts.vehicle))
-    cfg = _runner_config(opts.controller)
+    design, designs = _design(opts, model)
     parts = FlightParts(
         opts=opts,
         spec=spec,
         model=model,
-        cfg=cfg,
+        cfg=design.cfg,
         mission=mission,
         progress=None if opts.quiet else ProgressPrinter(stream),
+        design=design,
     )
+    open_once = _Once(on_open)
     if opts.backend == "mavsdk":
         from hmmpc_offboard.runtime.mavsdk_flight import prepare_mavsdk
 
         prepared = prepare_mavsdk(parts)
     else:
-        prepared = _prepare_pymavlink(parts)
+        prepared = _prepare_pymavlink(parts, designs, open_once)
     # Python only lets the main thread install signal handlers (a flight run from a worker
     # thread, e.g. a test or a GUI, keeps the caller's Ctrl-C behaviour).
     in_main = threading.current_thread() is threading.main_thread()
     previous = {sig: signal.getsignal(sig) for sig in INTERRUPT_SIGNALS} if in_main else {}
     try:
-        if on_open is not None:
-            on_open()
+        open_once()
         if in_main:
             # Before asyncio.run (MAVSDK): it keeps a SIGINT handler that is not Python's.
             handler = _signal_handler(prepared.flight, stream)
             for sig in INTERRUPT_SIGNALS:
                 signal.signal(sig, handler)
         if not opts.quiet:
+            flown = prepared.design or design
             stream.write(
-                f"hmmpc fly{prepared.banner}: {cfg.controller} -> {prepared.target} "
-                f"({mission.name}, {mission.duration_s:g} s)\n"
+                f"hmmpc fly{prepared.banner}: {flown.cfg.controller} -> {prepared.target} "
+                f"({mission.name}, {mission.duration_s:g} s)\n{flown.line}\n"
             )
         return prepared.run()
     finally:
@@ -187,12 +194,19 @@ def _fly(
             latencies_out.extend(prepared.flight.latencies_s)
 
 
-def _prepare_pymavlink(parts: FlightParts) -> PreparedFlight:
+def _prepare_pymavlink(
+    parts: FlightParts, designs: AutopilotDesigns | None, on_open: Callable[[], None]
+) -> PreparedFlight:
+    """The link and the `Runner`. With ``designs`` (no ``--controller``) the link is opened,
+    the autopilot's first heartbeat heard, and the Runner built with the design it names,
+    its controllers the ones designed before the link opened."""
     from hmmpc_offboard.mavlink.link import load_signing_key, open_link
 
     opts = parts.opts
     key = load_signing_key(opts.signing_key) if opts.signing_key is not None else None
     log = flight_log(parts, str(parts.spec))
+    if designs is not None and log is not None:
+        log.open()  # a log that cannot be written fails before anything is heard
     link = open_link(
         parts.spec,
         source_system=opts.source_system,
@@ -202,18 +216,60 @@ def _prepare_pymavlink(parts: FlightParts) -> PreparedFlight:
         signing_key=key,
         time_scale=opts.time_scale,
     )
-    runner = Runner(
-        link,
-        parts.model,
-        parts.mission,
-        parts.cfg,
-        log=log,
-        time_scale=opts.time_scale,
-        ardupilot_gps=opts.ardupilot_gps,
-        progress=parts.progress,
-        connect_timeout_s=opts.connect_timeout_s,
-    )
-    return PreparedFlight(runner, str(parts.spec), runner.run, link.close)
+
+    def runner_for(p: FlightParts) -> Runner:
+        return Runner(
+            link,
+            p.model,
+            p.mission,
+            p.cfg,
+            log=log,
+            time_scale=opts.time_scale,
+            ardupilot_gps=opts.ardupilot_gps,
+            progress=p.progress,
+            connect_timeout_s=opts.connect_timeout_s,
+            controller_factory=None if designs is None else designs.factory(lambda: runner.cfg),
+        )
+
+    if designs is not None:
+        try:
+            on_open()
+            hb = link.wait_heartbeat(opts.connect_timeout_s)
+        except BaseException:
+            try:  # the log ends as the Runner's own set-up ends it: "aborted", naming why
+                runner_for(parts).close()
+            finally:
+                link.close()
+            raise
+        parts = replace(parts, **_chosen(designs, hb.autopilot))
+        if log is not None:
+            log.update_meta(**design_meta(parts))
+    runner = runner_for(parts)
+    return PreparedFlight(runner, str(parts.spec), runner.run, link.close, design=parts.design)
+
+
+def _chosen(designs: AutopilotDesigns, autopilot_id: int) -> dict[str, Any]:
+    """`FlightParts` fields for the design the heartbeat's ``autopilot`` id names."""
+    from hmmpc_offboard.mavlink.profiles import make_profile
+
+    try:
+        profile: str | None = make_profile(autopilot_id).name
+    except ConfigError:
+        profile = None  # the Runner's set-up refuses it, naming it
+    design = designs.choose(profile, autopilot_id)
+    return {"cfg": design.cfg, "design": design}
+
+
+class _Once:
+    """``fn`` (None: nothing) at the first call only."""
+
+    def __init__(self, fn: Callable[[], None] | None) -> None:
+        self.fn = fn
+
+    def __call__(self) -> None:
+        fn, self.fn = self.fn, None
+        if fn is not None:
+            fn()
 
 
 def _signal_name(sig: int) -> str:

@@ -3,7 +3,8 @@ hands back (`PreparedFlight`), and the flight log with the run's metadata (`flig
 
 `runtime.app` builds the parts once from the user's inputs; `app._prepare_pymavlink` and
 `mavsdk_flight.prepare_mavsdk` each turn them into a link and a flight object. Neither
-backend imports the other, nor `app`.
+backend imports the other, nor `app`. Which design is flown, and who chose it, is
+``FlightParts.design`` (`runtime.designs`): the log's metadata says so (`design_meta`).
 """
 
 from __future__ import annotations
@@ -16,17 +17,19 @@ from typing import Any
 from hmmpc_offboard.mavlink.connection import ConnectionSpec
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.config import RunnerConfig
+from hmmpc_offboard.runtime.designs import DesignChoice
 from hmmpc_offboard.runtime.flightlog import FlightLog
 from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.phases import Phase
 from hmmpc_offboard.runtime.supervisor import LOG_COLUMNS, FlightSupervisor, RunResult
 
-__all__ = ["FlightParts", "PreparedFlight", "flight_log"]
+__all__ = ["FlightParts", "PreparedFlight", "design_meta", "flight_log"]
 
 
 @dataclass(frozen=True)
 class FlightParts:
-    """What every flight is made of, whatever the backend. ``opts`` is `app.FlyOptions`."""
+    """What every flight is made of, whatever the backend. ``opts`` is `app.FlyOptions`;
+    ``design``: where ``cfg`` came from (None: not said)."""
 
     opts: Any
     spec: ConnectionSpec
@@ -34,18 +37,21 @@ class FlightParts:
     cfg: RunnerConfig
     mission: Mission
     progress: Callable[[dict[str, Any]], None] | None
+    design: DesignChoice | None = None
 
 
 @dataclass(frozen=True)
 class PreparedFlight:
     """A backend's flight, ready to run: ``run()`` flies it, ``close()`` releases the link.
-    ``banner`` names the backend in the start line ("" for the default)."""
+    ``banner`` names the backend in the start line ("" for the default); ``design``: the
+    design flown when the backend chose it (None: `FlightParts.design`)."""
 
     flight: FlightSupervisor
     target: str
     run: Callable[[], RunResult]
     close: Callable[[], None]
     banner: str = ""
+    design: DesignChoice | None = None
 
 
 def flight_log(parts: FlightParts, connect: str, *, backend: str | None = None) -> FlightLog | None:
@@ -58,8 +64,7 @@ def flight_log(parts: FlightParts, connect: str, *, backend: str | None = None) 
         **({"backend": backend} if backend is not None else {}),
         "connect": connect,
         "vehicle": str(opts.vehicle),
-        "controller": parts.cfg.controller,
-        "runner_config": repr(parts.cfg),
+        **design_meta(parts),
         "mission": parts.mission.name,
         "mission_duration_s": parts.mission.duration_s,
         "time_scale": opts.time_scale,
@@ -67,3 +72,10 @@ def flight_log(parts: FlightParts, connect: str, *, backend: str | None = None) 
         "phase_codes": {p.name: int(p) for p in Phase},
     }
     return FlightLog(opts.log, LOG_COLUMNS, meta=meta)
+
+
+def design_meta(parts: FlightParts) -> dict[str, Any]:
+    """The log's metadata about the design flown: the stack, the whole configuration, its
+    file and who chose it (``controller_chosen_by``: "user" | "autopilot")."""
+    chosen = {} if parts.design is None else parts.design.meta()
+    return {"controller": parts.cfg.controller, "runner_config": repr(parts.cfg), **chosen}
