@@ -87,6 +87,7 @@ from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.assembly import FlightParts, PreparedFlight, flight_log
 from hmmpc_offboard.runtime.config import RunnerConfig
+from hmmpc_offboard.runtime.hovercheck import check_vehicle_hover
 from hmmpc_offboard.runtime.mavsdk_hooks import MavsdkHooks
 from hmmpc_offboard.runtime.missions import Mission
 from hmmpc_offboard.runtime.supervisor import (
@@ -299,6 +300,7 @@ class MavsdkFlight(FlightSupervisor):
         except MavsdkCommandError as exc:
             hover = None
             self._event(f"{exc}")
+        check_vehicle_hover(self, name, hover)  # a warning, not a refusal
         if hover is not None and 0.05 <= hover <= 0.95:
             self._event(f"hover thrust {hover:.3f} from {name} (param plugin)")
             return hover

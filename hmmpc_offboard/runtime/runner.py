@@ -66,6 +66,7 @@ from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.clock import TickGrid
 from hmmpc_offboard.runtime.config import RunnerConfig
+from hmmpc_offboard.runtime.hovercheck import check_vehicle_hover
 from hmmpc_offboard.runtime.linkprobe import (
     MSG_ATTITUDE_QUATERNION,
     MSG_HIGHRES_IMU,
@@ -188,6 +189,7 @@ class Runner(FlightSupervisor):
                 "refused", "signing: no frame from the autopilot verified" + link.signing_hint()
             )
             return
+        check_vehicle_hover(self, self.profile.hover_param, hover)  # a warning, not a refusal
         if hover is None or not 0.05 <= hover <= 0.95:
             self._event(
                 f"{self.profile.hover_param} = {hover!r} unusable: seeding hover thrust 0.5"
