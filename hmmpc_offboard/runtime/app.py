@@ -119,7 +119,10 @@ def _design(opts: FlyOptions, model: Any) -> tuple[DesignChoice, AutopilotDesign
         line = choice.line.replace("chosen for PX4", "chosen for PX4, the MAVSDK backend's")
         return replace(choice, line=line), None
     designs.prebuild()
-    return designs.choose(None), designs  # the base until the heartbeat names the autopilot
+    # Until the heartbeat names the autopilot (the log's metadata of a flight that never
+    # heard one says so: no file).
+    pending = DesignChoice(designs.cfgs[None], None, "autopilot", "controller: not chosen yet")
+    return pending, designs
 
 
 def _mission(spec: str | None) -> Mission:

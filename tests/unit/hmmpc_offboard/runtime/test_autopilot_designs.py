@@ -303,3 +303,20 @@ def test_an_autopilot_hover_parameter_far_from_the_vehicle_file_is_a_warning_and
     assert any(n.get("note") == w for n in notes)
     # Before take-off: the warning precedes anything streamed or armed.
     assert prepared.flight.setpoints_sent == 0
+
+
+def test_no_heartbeat_ends_the_log_aborted_with_no_design_chosen(tmp_path):
+    import socket
+
+    from hmmpc_offboard.errors import LinkError
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    opts = app.FlyOptions(connect=f"udpin://127.0.0.1:{port}", vehicle=PAPER,
+                          log=tmp_path / "f.csv", connect_timeout_s=0.5, quiet=True)  # fmt: skip
+    with pytest.raises(LinkError, match="no HEARTBEAT"):
+        app._fly(opts, HOVER, io.StringIO())
+    meta = json.loads((tmp_path / "f.csv.meta.json").read_text())
+    assert meta["result"]["outcome"] == "aborted" and "LinkError" in meta["result"]["reason"]
+    assert meta["controller_file"] is None and meta["controller_chosen_by"] == "autopilot"
