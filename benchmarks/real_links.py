@@ -1300,8 +1300,10 @@ def hmmpc_command(case: Case, s: Setup, connect: str, csv_path: Path) -> list[st
     )
     if ctrl is not None and case.controller_extra:
         copy = csv_path.parent / "controller.toml"
+        # An overlay of the chosen file (its own `extends` resolves from its folder).
         copy.write_text(
-            f"# {ctrl} + this case's lines\n" + ctrl.read_text() + case.controller_extra
+            f"# {ctrl} + this case's lines\nextends = {str(ctrl.resolve())!r}\n"
+            + case.controller_extra
         )
         ctrl = copy
     if ctrl is not None:

@@ -202,15 +202,11 @@ def fly_hil(
 
 
 def _with_start_time(base: str | None, start_s: float, path: Path) -> Path:
-    """A controller file: ``base`` (default: hmmpc's default config) with
-    ``[runner] start_at_autopilot_s`` set, written to ``path``."""
+    """A controller file: an overlay of ``base`` (default: hmmpc's default config) that sets
+    ``[runner] start_at_autopilot_s``, written to ``path``."""
     src = Path(base) if base else ROOT / "configs/controllers/hmmpc.toml"
-    lines = src.read_text().splitlines()
     key = f"start_at_autopilot_s = {start_s:g}  # set by benchmarks/px4_hil.py --start-at-s"
-    if "[runner]" in lines:
-        lines.insert(lines.index("[runner]") + 1, key)
-    else:
-        lines = ["[runner]", key, *lines]
+    lines = [f"extends = {str(src.resolve())!r}", "[runner]", key]
     path.write_text("\n".join(lines) + "\n")
     return path
 
