@@ -344,6 +344,11 @@ class Cascade:
         return torque
 
     @property
+    def preview_request(self) -> tuple[float, int] | None:
+        """(dt s, n) of the reference preview the loops want this tick; None: none."""
+        return None
+
+    @property
     def reporting_loops(self) -> tuple[tuple[str, Any], ...]:
         """(name, loop) of every loop with a ``last_info``, in `solve_infos` order: a
         recorder can read ``loop.last_info`` itself instead of building the dict per tick."""

@@ -1,8 +1,11 @@
 """In-process closed loop: a controller object flying the `sim_bridge` plant, no sockets.
 
 Owns the fixed-step co-simulation (plant at ``plant_dt_s`` with RK4, controller every
-``control_dt_s``, wind sampled at the control rate and held), disturbance injection, and the
-recorded time history (`SimResult`, exportable to CSV / NPZ).
+``control_dt_s``, wind sampled at the control rate and held), disturbance injection, the
+run's outcome (``completed``, or ``lost``: `hmmpc_offboard.evaluation.lost`, which ends the
+run), the reference the controller sees (with the preview it asks for,
+`Cascade.preview_request`), and the recorded time history (`SimResult`, exportable to CSV /
+NPZ; per tick also which loops' constraints were active and which loops fell back).
 
 Conventions: NED/FRD, ``q_ned_frd`` [w, x, y, z], SI units, simulated time in seconds.
 The controller sees the true state (sensor models live in the bridge), optionally
@@ -27,6 +30,9 @@ from threadpoolctl import threadpool_limits
 
 from hmmpc_common.vehicle import VehicleParams
 from hmmpc_offboard.control.cascade import Cascade
+from hmmpc_offboard.evaluation.lost import LostCriteria, LostWatch
+from hmmpc_offboard.frames import quat_from_euler
+from hmmpc_offboard.trajectory.base import sample_preview, with_preview
 from hmmpc_offboard.types import (
     Reference,
     SolveInfo,
@@ -40,7 +46,9 @@ from sim_bridge.jit import precompile
 if TYPE_CHECKING:
     from sim_bridge.wind import WindModel
 
-__all__ = ["Disturbance", "SimResult", "TorquePulses", "simulate"]
+__all__ = ["Disturbance", "LostCriteria", "SimResult", "TorquePulses", "simulate"]
+
+_LOST_SCAN_TICKS = 25  # the lost scan runs every 25 ticks (0.1 s at 250 Hz), vectorised
 
 
 class Controller(Protocol):
@@ -124,9 +132,24 @@ class SimResult:
     # None when the controller has no such angle loop.
     angle_constraint_active: np.ndarray | None = None
     wall_time_s: float = 0.0
+    # Per tick and loop ("position", "attitude", "rate"): whether that loop's limits shaped
+    # its output (loops with a ``constraint_active``), and whether its fallback produced it
+    # (`SolveInfo.fallback`, loops that report one).
+    constraint_active: dict[str, np.ndarray] = field(default_factory=dict)
+    solve_fallback: dict[str, np.ndarray] = field(default_factory=dict)
+    outcome: str = "completed"  # or "lost" (the history ends at the lost tick)
+    lost_reason: str = ""
+    lost_t_s: float | None = None
 
-    def columns(self) -> dict[str, np.ndarray]:
-        """Flat named columns (units in names) for CSV / pandas / PlotJuggler."""
+    @property
+    def lost(self) -> bool:
+        return self.outcome == "lost"
+
+    def columns(self, detail: bool = False) -> dict[str, np.ndarray]:
+        """Flat named columns (units in names) for CSV / pandas / PlotJuggler; ``detail``
+        adds the per-loop constraint-active and fallback flags (``<loop>_constraint_active``,
+        ``<loop>_fallback``), left out by default so the comparison's histories keep their
+        columns."""
         cols: dict[str, np.ndarray] = {"t_s": self.t_s}
 
         def put(prefix: str, arr: np.ndarray, names: str) -> None:
@@ -151,10 +174,15 @@ class SimResult:
             cols[f"solve_{k}_ok"] = v.astype(float)
         if self.angle_constraint_active is not None:
             cols["angle_constraint_active"] = self.angle_constraint_active.astype(float)
+        if detail:
+            for k, v in self.constraint_active.items():
+                cols[f"{k}_constraint_active"] = v.astype(float)
+            for k, v in self.solve_fallback.items():
+                cols[f"{k}_fallback"] = v.astype(float)
         return cols
 
-    def to_csv(self, path: str | Path) -> None:
-        cols = self.columns()
+    def to_csv(self, path: str | Path, detail: bool = False) -> None:
+        cols = self.columns(detail)
         names = list(cols)
         data = np.column_stack([cols[n] for n in names])
         with Path(path).open("w", newline="") as fh:
@@ -162,8 +190,8 @@ class SimResult:
             w.writerow(names)
             w.writerows(data.tolist())
 
-    def to_npz(self, path: str | Path) -> None:
-        np.savez_compressed(path, **self.columns())
+    def to_npz(self, path: str | Path, detail: bool = False) -> None:
+        np.savez_compressed(path, **self.columns(detail))
 
     def position_rmse_m(self, t_from_s: float = 0.0) -> np.ndarray:
         """Whole-run position RMSE per NED axis from ``t_from_s`` on."""
@@ -191,14 +219,18 @@ def simulate(
     actuator_delay_s: float = 0.0,
     progress: Callable[[float], None] | None = None,
     wall_clock: Callable[[], float] | None = None,
+    lost: LostCriteria | None = LostCriteria(),  # noqa: B008 (frozen, shared)
 ) -> SimResult:
-    """Fly ``controller`` against the nonlinear plant for ``duration_s``.
+    """Fly ``controller`` against the nonlinear plant for ``duration_s``, or until it is
+    lost (``lost``, `LostCriteria`; None: never: the run goes on whatever the state).
 
     ``control_dt_s`` must be an integer multiple of ``plant_dt_s``. The plant starts at
-    ``initial_pos_ned`` and ``initial_vel_ned`` (default: the reference at t = 0, so a
-    "clean" start is on the path at the path's speed) with hover rotor speeds, or at rest on
-    the ground when ``on_ground``. ``wall_clock`` (e.g. ``time.perf_counter``) only fills
-    `SimResult.wall_time_s`; simulated time never depends on it. ``sensor_delay_s`` /
+    ``initial_pos_ned``, ``initial_vel_ned`` and ``initial_q_ned_frd`` (default: the
+    reference at t = 0, level at its yaw, so a "clean" start is on the path at the path's
+    speed and heading) with hover rotor speeds, or at rest on the ground when
+    ``on_ground``. A controller with a ``preview_request`` (`Cascade`) gets the reference's
+    preview on the grid it asks for each tick. ``wall_clock`` (e.g. ``time.perf_counter``)
+    only fills `SimResult.wall_time_s`; simulated time never depends on it. ``sensor_delay_s`` /
     ``actuator_delay_s`` are rounded to whole control ticks (the state and the command are
     held in FIFOs that start filled with the initial state and the first command).
     """
@@ -223,6 +255,7 @@ def simulate(
         wind.reset(rng)
     controller.reset()
     tape = _Tape.zeros(n)
+    watch = None if lost is None else LostWatch(lost, tape.x, tape.rows[:, _R_REF], not on_ground)
     t0_wall = wall_clock() if wall_clock else 0.0
     # OpenBLAS wakes its thread pool for every small matrix-vector product the controllers
     # make (none is above 100 x 100): one thread is measurably cheaper (~20 % CPU for
@@ -241,9 +274,14 @@ def simulate(
             progress=progress,
             sensor_delay_ticks=delays[0],
             actuator_delay_ticks=delays[1],
+            watch=watch,
         )
     wall = (wall_clock() - t0_wall) if wall_clock else 0.0
-    return tape.result(control_dt_s, wall)
+    res = tape.result(control_dt_s, wall)
+    if watch is not None and watch.lost_tick is not None:
+        res.outcome, res.lost_reason = "lost", watch.reason
+        res.lost_t_s = watch.lost_tick * control_dt_s
+    return res
 
 
 def _substeps(control_dt_s: float, plant_dt_s: float) -> int:
@@ -272,6 +310,8 @@ def _start_plant(
     ref0 = reference.at(0.0)
     p0 = ref0.pos_ned if initial_pos_ned is None else np.asarray(initial_pos_ned, float)
     v0 = ref0.vel_ned if initial_vel_ned is None else np.asarray(initial_vel_ned, float)
+    if initial_q_ned_frd is None:
+        initial_q_ned_frd = quat_from_euler(0.0, 0.0, float(ref0.yaw_rad))
     if on_ground:
         p0 = np.array([p0[0], p0[1], 0.0])
         v0 = np.zeros(3)
@@ -308,11 +348,24 @@ class _Tape:
     rows: np.ndarray
     solve_t: dict[str, np.ndarray] = field(default_factory=dict)
     solve_ok: dict[str, np.ndarray] = field(default_factory=dict)
+    solve_fb: dict[str, np.ndarray] = field(default_factory=dict)
     active: np.ndarray | None = None
+    loop_active: dict[str, np.ndarray] = field(default_factory=dict)
 
     @classmethod
     def zeros(cls, n: int) -> _Tape:
         return cls(x=np.zeros((n, N_STATE)), rows=np.zeros((n, _N_ROW)))
+
+    def truncate(self, m: int) -> None:
+        """Keep the first ``m`` ticks (a run that ended early)."""
+        if m >= len(self.x):
+            return
+        self.x, self.rows = self.x[:m], self.rows[:m]
+        if self.active is not None:
+            self.active = self.active[:m]
+        for d in (self.solve_t, self.solve_ok, self.solve_fb, self.loop_active):
+            for k in d:
+                d[k] = d[k][:m]
 
     def result(self, control_dt_s: float, wall_time_s: float) -> SimResult:
         n = len(self.x)
@@ -339,6 +392,8 @@ class _Tape:
             solve_ok=self.solve_ok,
             angle_constraint_active=self.active,
             wall_time_s=wall_time_s,
+            constraint_active=self.loop_active,
+            solve_fallback=self.solve_fb,
         )
 
 
@@ -388,8 +443,10 @@ def _record_infos(tape: _Tape, infos: Mapping[str, SolveInfo], k: int, n: int) -
         if col is None:
             col = solve_t[name] = np.zeros(n)
             solve_ok[name] = np.ones(n, bool)
+            tape.solve_fb[name] = np.zeros(n, bool)
         col[k] = info.solve_time_s
         solve_ok[name][k] = info.ok
+        tape.solve_fb[name][k] = info.fallback
 
 
 def _wrench_floats(
@@ -416,6 +473,46 @@ def _setpoint_floats(
     return q_l, w_l
 
 
+def _reference_former(controller: Controller, reference: ReferenceSource) -> Any:
+    """``t -> Reference``: the reference's ``at``, or, for a controller with a
+    ``preview_request`` (read every tick: a loop may want a preview only on its own ticks),
+    ``at`` with the preview on the grid it asks for attached (the source's ``preview``,
+    else `sample_preview`)."""
+    at = reference.at
+    if not hasattr(controller, "preview_request"):
+        return at
+    prev = getattr(reference, "preview", None)
+    if prev is None:
+
+        def prev(t0: float, dt: float, n: int) -> Any:
+            return sample_preview(reference, t0, dt, n)
+
+    def ref_at(t: float) -> Reference:
+        ref = at(t)
+        req = controller.preview_request  # type: ignore[attr-defined]
+        if req is None:
+            return ref
+        return with_preview(ref, prev(t, req[0], req[1]))
+
+    return ref_at
+
+
+def _constraint_flags(controller: Controller, tape: _Tape, n: int) -> list[tuple[Any, Any]]:
+    """The per-tick constraint-active columns (`SimResult.constraint_active`): the angle
+    loop's as ``tape.active`` (`SimResult.angle_constraint_active`, filled by the tick loop),
+    and a (loop, column) pair for each other cascade loop with a ``constraint_active``."""
+    angle_loop = getattr(controller, "attitude", None)
+    tape.active = np.zeros(n, bool) if hasattr(angle_loop, "constraint_active") else None
+    if tape.active is not None:
+        tape.loop_active["attitude"] = tape.active
+    out = []
+    for name in ("position", "rate"):
+        loop = getattr(controller, name, None)
+        if hasattr(loop, "constraint_active"):
+            out.append((loop, tape.loop_active.setdefault(name, np.zeros(n, bool))))
+    return out
+
+
 def _fly_ticks(
     controller: Controller,
     plant: Quadrotor,
@@ -430,32 +527,34 @@ def _fly_ticks(
     progress: Callable[[float], None] | None,
     sensor_delay_ticks: int = 0,
     actuator_delay_ticks: int = 0,
+    watch: LostWatch | None = None,
 ) -> None:
     """The co-simulation loop: every control tick records the true state, asks the
-    controller, samples the wind (held over the tick), then steps the plant ``n_sub`` times.
-
-    At 100x real time a tick has 40 us for everything: lookups are resolved once, the wind
-    and disturbance become floats only when their read-only arrays change, a tick records
-    one packed row (`_row_packer`), solve reports wait for the flight's end
-    (`_fill_solve_columns`), and the mixer and RK4 steps are one compiled call on floats
-    (`Quadrotor.wrench_stepper`, the arithmetic of `Quadrotor.step_wrench`)."""
+    controller, samples the wind (held over the tick), then steps the plant ``n_sub`` times;
+    every `_LOST_SCAN_TICKS` ticks ``watch`` scans the new rows, and a lost run stops and is
+    cut at its lost tick. At 100x real time a tick has 40 us for everything: lookups are
+    resolved once, wind and disturbance become floats only when their read-only arrays
+    change, a tick records one packed row (`_row_packer`), solve reports wait for the
+    flight's end (`_fill_solve_columns`), and the mixer and RK4 steps are one compiled call
+    on floats (`Quadrotor.wrench_stepper`, the arithmetic of `Quadrotor.step_wrench`)."""
     n, x, xrec, rows = len(tape.x), plant.x, tape.x, tape.rows
     pack_row, row_bytes = _row_packer(rows)
-    update, ref_at, step = controller.update, reference.at, plant.wrench_stepper()
+    update, step = controller.update, plant.wrench_stepper()
+    ref_at = _reference_former(controller, reference)
     make_state = slot_constructor(VehicleState)
     wind_at = None if wind is None else wind.wind_ned
     wrench = None if disturbance is None else disturbance.wrench
     has_sp = hasattr(controller, "attitude_sp") and hasattr(controller, "rate_sp")
     loops, reports, report_slots, infos = _solve_reports(controller)
-    angle_loop = getattr(controller, "attitude", None)
-    active = tape.active = np.zeros(n, bool) if hasattr(angle_loop, "constraint_active") else None
+    flags = _constraint_flags(controller, tape, n)
+    angle_loop, active = getattr(controller, "attitude", None), tape.active
     sensor_fifo: deque[np.ndarray] = deque()  # delayed states, then commands
     cmd_fifo: deque[TorqueCommand] = deque()
     zero3 = [0.0, 0.0, 0.0]
     wind_l, ext_l, no_sp = zero3, zero3 + zero3, ([0.0, 0.0, 0.0, 0.0], zero3)
     wind_arr: np.ndarray | None = None  # the array wind_l came from (read-only ones only)
     ext_arrs: tuple[np.ndarray, np.ndarray] | None = None
-    f64 = _F64
+    f64, scan_every = _F64, _LOST_SCAN_TICKS
     plant_dt_s, n_sub = float(plant_dt_s), int(n_sub)  # the kernel's float64 / int64 args
     for k in range(n):
         t = k * control_dt_s
@@ -468,6 +567,8 @@ def _fly_ticks(
         cmd = update(make_state(t, pos, vel, xs[6:10], xs[10:13]), ref, t)
         if active is not None:
             active[k] = angle_loop.constraint_active  # type: ignore[union-attr]
+        for loop, col in flags:
+            col[k] = loop.constraint_active
         if actuator_delay_ticks:
             cmd = _delayed(cmd_fifo, cmd, actuator_delay_ticks)
         if wind_at is not None:
@@ -494,6 +595,19 @@ def _fly_ticks(
         step(thrust_n, *tau_l, *wind_l, *ext_l, plant_dt_s, n_sub)
         if progress is not None and k % 250 == 0:
             progress(t)
+        if watch is not None and (k + 1) % scan_every == 0 and watch.scan(k + 1):
+            break
+    _finish_tape(tape, watch, loops, reports)
+
+
+def _finish_tape(
+    tape: _Tape, watch: LostWatch | None, loops: Any, reports: list[list[Any]]
+) -> None:
+    """After the tick loop: the last lost scan, the cut at the lost tick, solve columns."""
+    if watch is not None:
+        watch.scan(len(tape.x))  # the loop ran to the end, or stopped at a lost tick
+        if watch.lost_tick is not None:
+            tape.truncate(watch.lost_tick + 1)
     if loops is not None:
         _fill_solve_columns(tape, [name for name, _ in loops], reports, SolveInfo)
 
@@ -513,17 +627,21 @@ def _fill_solve_columns(
     n = len(tape.x)
     for _, i in sorted(first):
         infos = reports[i]
-        col, ok = np.zeros(n), np.ones(n, bool)
+        infos = infos[:n]
+        col, ok, fb = np.zeros(n), np.ones(n, bool), np.zeros(n, bool)
         if set(map(type, infos)) == {info_cls}:  # the usual case, in one pass each
             col[: len(infos)] = [info.solve_time_s for info in infos]
             ok[: len(infos)] = [info.ok for info in infos]
+            fb[: len(infos)] = [info.fallback for info in infos]
         else:
             for k, info in enumerate(infos):
                 if isinstance(info, info_cls):
                     col[k] = info.solve_time_s
                     ok[k] = info.ok
+                    fb[k] = info.fallback
         tape.solve_t[names[i]] = col
         tape.solve_ok[names[i]] = ok
+        tape.solve_fb[names[i]] = fb
 
 
 def _floats(a: np.ndarray) -> list[float]:

@@ -1,7 +1,8 @@
 """Missions: what the runner flies after take-off, and the take-off transition itself.
 
 Owns `Mission` (a reference with a duration, from ``configs/missions/*.toml``: hover, step,
-the paper's helix, or a waypoint/trajectory CSV), its placement (``origin = "takeoff"``:
+the paper's helix, a figure-8, a circle, a minimum-snap polynomial through waypoints, or a
+time-stamped setpoint CSV; docs/trajectories.md), its placement (``origin = "takeoff"``:
 north/east offsets from the take-off point, altitude above it; ``"local"``: the autopilot's
 local NED frame as is) and `Transition`, the quintic (position, velocity and acceleration
 continuous, zero end velocity; `hmmpc_offboard.trajectory.min_jerk_blend`) from where the
@@ -23,8 +24,20 @@ from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.excitation import Excitation, ExcitationSpec
 from hmmpc_offboard.frames import wrap_pi
-from hmmpc_offboard.trajectory import Helix, Hover, Step, WaypointTrajectory, min_jerk_blend
-from hmmpc_offboard.types import Reference
+from hmmpc_offboard.trajectory import (
+    Circle,
+    Figure8,
+    FlightLimits,
+    Helix,
+    Hover,
+    PolynomialTrajectory,
+    Step,
+    WaypointTrajectory,
+    min_jerk_blend,
+    preview_of,
+    shifted_preview,
+)
+from hmmpc_offboard.types import Reference, ReferencePreview
 
 __all__ = ["Mission", "Takeoff", "Transition", "load_mission"]
 
@@ -62,7 +75,13 @@ class PlacedMission:
             acc_ned=r.acc_ned,
             yaw_rad=r.yaw_rad,
             yaw_rate_rad_s=r.yaw_rate_rad_s,
+            jerk_ned=r.jerk_ned,
         )
+
+    def preview(self, t0: float, dt: float, n: int) -> ReferencePreview:
+        """The placed reference on the grid ``t0 + k dt`` (mission seconds)."""
+        p = preview_of(self.mission.reference, t0, dt, n)
+        return shifted_preview(p, t0, self.offset_ned)
 
 
 class Transition:
@@ -174,7 +193,9 @@ MIN_DURATION_S = 0.1
 
 @dataclass(frozen=True, kw_only=True)
 class _Common:
-    kind: str = param("hover", choices=("hover", "step", "helix", "waypoints"))
+    kind: str = param(
+        "hover", choices=("hover", "step", "helix", "waypoints", "figure8", "circle", "polynomial")
+    )
     name: str = param("")
     duration_s: float | None = param(
         None, lo=MIN_DURATION_S, hi=MAX_DURATION_S, unit="s", doc="default: the kind's own"
@@ -212,12 +233,80 @@ class WaypointsSpec(_Common):
     file: str = param()
 
 
+_SPEED = {"lo": 0.0, "lo_open": True, "hi": 100.0, "unit": "m/s"}
+_YAW = {"lo": -2 * math.pi, "hi": 2 * math.pi, "unit": "rad"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Figure8Spec(_Common):
+    size_n_m: float = param(4.0, lo=0.0, lo_open=True, hi=1e4, unit="m", doc="north extent")
+    size_e_m: float = param(2.0, lo=0.0, hi=1e4, unit="m", doc="east extent")
+    peak_speed_m_s: float = param(2.0, **_SPEED)
+    center_ned: tuple[float, ...] = param((0.0, 0.0, -10.0), **_POS)
+    ramp_s: float = param(3.0, lo=0.0, hi=600.0, unit="s", doc="from hover to full speed")
+    yaw_rad: float = param(0.0, **_YAW)
+    yaw_from_velocity: bool = param(False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CircleSpec(_Common):
+    radius_m: float = param(2.0, lo=0.0, lo_open=True, hi=1e4, unit="m")
+    peak_speed_m_s: float = param(2.0, **_SPEED)
+    center_ned: tuple[float, ...] = param((0.0, 0.0, -10.0), **_POS)
+    ramp_s: float = param(3.0, lo=0.0, hi=600.0, unit="s", doc="from hover to full speed")
+    yaw_rad: float = param(0.0, **_YAW)
+    yaw_from_velocity: bool = param(False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolynomialSpec(_Common):
+    waypoints_ned: tuple[tuple[float, ...], ...] = param()
+    order: str = param("snap", choices=("snap", "jerk"))
+    max_thrust_to_weight: float = param(
+        1.5, lo=1.0, lo_open=True, hi=20.0, doc="usable thrust / weight (leave headroom)"
+    )
+    tilt_max_deg: float = param(35.0, lo=1.0, hi=80.0, unit="deg")
+    path_duration_s: float | None = param(
+        None, lo=MIN_DURATION_S, hi=MAX_DURATION_S, unit="s", doc="default: the fastest feasible"
+    )
+    yaw_rad: float = param(0.0, **_YAW)
+
+
 _SPECS: dict[str, type[_Common]] = {
     "hover": HoverSpec,
     "step": StepSpec,
     "helix": HelixSpec,
     "waypoints": WaypointsSpec,
+    "figure8": Figure8Spec,
+    "circle": CircleSpec,
+    "polynomial": PolynomialSpec,
 }
+
+_HOLD_AFTER_S = 2.0  # a polynomial mission's default duration: the path, then a short hover
+
+
+def _path_reference(spec: _Common, where: Path) -> tuple[ReferenceSource, float]:
+    """The reference of a figure-8, circle or polynomial mission, and its default
+    duration (ramp + two laps; the polynomial, then a 2 s hover at its end)."""
+    if isinstance(spec, Figure8Spec):
+        f8 = Figure8(spec.size_n_m, spec.size_e_m, spec.peak_speed_m_s,
+                     spec.center_ned, spec.ramp_s, spec.yaw_rad,  # type: ignore[arg-type]
+                     spec.yaw_from_velocity)  # fmt: skip
+        return f8, f8.ramp_s + 2.0 * f8.period_s
+    if isinstance(spec, CircleSpec):
+        c = Circle(spec.radius_m, spec.peak_speed_m_s, spec.center_ned,  # type: ignore[arg-type]
+                   spec.ramp_s, spec.yaw_rad, spec.yaw_from_velocity)  # fmt: skip
+        return c, c.ramp_s + 2.0 * c.period_s
+    assert isinstance(spec, PolynomialSpec)
+    limits = FlightLimits(spec.max_thrust_to_weight, math.radians(spec.tilt_max_deg))
+    try:
+        poly = PolynomialTrajectory.through(
+            spec.waypoints_ned, limits, order=spec.order, duration_s=spec.path_duration_s,
+            yaw_rad=spec.yaw_rad,
+        )  # fmt: skip
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return poly, poly.duration_s + _HOLD_AFTER_S
 
 
 def load_mission(path: str | Path) -> Mission:
@@ -253,6 +342,8 @@ def load_mission(path: str | Path) -> Mission:
             yaw_from_velocity=spec.yaw_from_velocity,
         )
         default_t = ref.duration_s
+    elif isinstance(spec, (Figure8Spec, CircleSpec, PolynomialSpec)):
+        ref, default_t = _path_reference(spec, p)
     else:
         assert isinstance(spec, WaypointsSpec)
         fp = Path(spec.file) if Path(spec.file).is_absolute() else p.parent / spec.file

@@ -13,7 +13,7 @@ import numpy as np
 
 from hmmpc_offboard.frames import euler_from_quat
 from hmmpc_offboard.runtime.missions import Mission, PlacedMission, Takeoff
-from hmmpc_offboard.trajectory import Hover
+from hmmpc_offboard.trajectory import Hover, Trajectory, preview_of, shifted_preview, with_preview
 from hmmpc_offboard.types import Reference, VehicleState
 
 __all__ = ["LIFTOFF_CLIMB_M", "Track"]
@@ -48,18 +48,36 @@ class Track:
         self.hold_ref = Hover(tuple(float(x) for x in s.pos_ned))  # type: ignore[arg-type]
 
     def reference(
-        self, t: float, state: VehicleState, in_mission: bool, phase_t: float | None
+        self,
+        t: float,
+        state: VehicleState,
+        in_mission: bool,
+        phase_t: float | None,
+        preview: tuple[float, int] | None = None,
     ) -> Reference:
         """The reference at autopilot time ``t``: a hold first, then the mission (while in
-        it), the take-off (``phase_t``: when it began), else a hover where the vehicle is."""
+        it), the take-off (``phase_t``: when it began), else a hover where the vehicle is.
+        ``preview`` (dt s, n; the controller's `preview_request`): the same source on that
+        grid from ``t`` on is attached (`Reference.preview`, on autopilot time)."""
+        src, t_src = self._source(t, state, in_mission, phase_t)
+        ref = src.at(t_src)
+        if preview is None:
+            return ref
+        dt, n = preview
+        return with_preview(ref, shifted_preview(preview_of(src, t_src, dt, n), t))
+
+    def _source(
+        self, t: float, state: VehicleState, in_mission: bool, phase_t: float | None
+    ) -> tuple[Trajectory, float]:
+        """What `reference` samples, and at which of its own times."""
         if self.hold_ref is not None:
-            return self.hold_ref.at(t)
+            return self.hold_ref, t
         if in_mission and self.placed is not None:
             assert self.t_mission0 is not None
-            return self.placed.at(t - self.t_mission0)
+            return self.placed, t - self.t_mission0
         if self.takeoff is not None and phase_t is not None:
-            return self.takeoff.at(t - phase_t, self.t_air)
-        return Hover(tuple(state.pos_ned)).at(t)  # type: ignore[arg-type]
+            return _TakeoffAt(self.takeoff, self.t_air), t - phase_t
+        return Hover(tuple(state.pos_ned)), t  # type: ignore[arg-type]
 
     def lift_off(self, tt: float, state: VehicleState, in_air: bool) -> str | None:
         """``tt`` s into the take-off: latch lift-off at the autopilot's IN_AIR or 0.3 m of
@@ -86,3 +104,13 @@ class Track:
     def mission_s(self, t: float) -> float | None:
         """Seconds into the mission at autopilot time ``t`` (None before it started)."""
         return None if self.t_mission0 is None else t - self.t_mission0
+
+
+class _TakeoffAt:
+    """The take-off as a `Trajectory` (its lift-off time fixed for this tick)."""
+
+    def __init__(self, takeoff: Takeoff, t_air: float | None) -> None:
+        self.takeoff, self.t_air = takeoff, t_air
+
+    def at(self, t: float) -> Reference:
+        return self.takeoff.at(t, self.t_air)

@@ -1,30 +1,28 @@
-"""References: hover, step, the paper's helix, and waypoint/trajectory files, and the quintic
-blends used to join them (the comparison's take-off, the runner's transition).
+"""References: hover, step, the paper's helix, and time-stamped setpoint files, and the
+quintic blends used to join them (the comparison's take-off, the runner's transition).
 
-Each reference is an object with ``at(t) -> Reference``. NED: altitude is -z. Yaw in rad
+Each reference is an object with ``at(t) -> Reference`` (`hmmpc_offboard.trajectory.base`);
+`Hover` and `Helix` also have a vectorised ``preview``. NED: altitude is -z. Yaw in rad
 about z_NED (0 = north, positive towards east). Quintic times are seconds from the blend's
 start (or normalised time in [0, 1] for `min_jerk_blend`).
 """
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from hmmpc_offboard.errors import ConfigError
-from hmmpc_offboard.types import Reference, slot_constructor
+from hmmpc_offboard.trajectory.base import check_grid, make_preview
+from hmmpc_offboard.types import Reference, ReferencePreview, slot_constructor
 
 __all__ = [
     "MIN_JERK",
     "Helix",
     "Hover",
     "Step",
-    "WaypointTrajectory",
     "min_jerk_blend",
     "quintic_coeffs",
     "quintic_eval",
@@ -90,6 +88,12 @@ class Hover:
         p, v, a = self._arrays  # type: ignore[attr-defined]
         return _make_reference(t, p, v, a, self.yaw_rad, 0.0, _ZERO3, None)
 
+    def preview(self, t0: float, dt: float, n: int) -> ReferencePreview:
+        check_grid(dt, n)
+        p = np.broadcast_to(self._arrays[0], (n, 3))  # type: ignore[attr-defined]
+        z = np.broadcast_to(_ZERO3, (n, 3))
+        return make_preview(float(t0), float(dt), p, z, z, np.full(n, self.yaw_rad))
+
 
 @dataclass(frozen=True)
 class Step:
@@ -146,80 +150,19 @@ class Helix:
             return _make_reference(t, pos, vel, acc, math.atan2(ve, vn), w, jerk, None)
         return _make_reference(t, pos, vel, acc, 0.0, 0.0, jerk, None)
 
-
-def _waypoint_row(row: dict, cols: tuple[str, ...], where: str, max_t_s: float) -> list[float]:
-    out = []
-    for c in cols:
-        cell = row.get(c)
-        try:
-            v = float(cell)  # type: ignore[arg-type]
-        except (TypeError, ValueError):
-            raise ConfigError(f"{where}: {c} = {cell!r}: expected a number") from None
-        if not math.isfinite(v):
-            raise ConfigError(f"{where}: {c} = {cell!r}: must be finite")
-        lo, hi = (0.0, max_t_s) if c == "t_s" else (-1e4, 1e4)
-        if not lo <= v <= hi:
-            raise ConfigError(f"{where}: {c} = {v!r}: out of range, allowed [{lo:g}, {hi:g}]")
-        out.append(v)
-    if len(out) == 4:
-        out.append(0.0)
-    return out
-
-
-class WaypointTrajectory:
-    """Piecewise-linear trajectory from a CSV with columns ``t_s,n_m,e_m,d_m[,yaw_rad]``.
-
-    Velocity is the segment slope; before the first / after the last row the end points hold.
-    """
-
-    def __init__(self, t_s: np.ndarray, pos_ned: np.ndarray, yaw_rad: np.ndarray) -> None:
-        if len(t_s) < 1 or np.any(np.diff(t_s) <= 0):
-            raise ConfigError("waypoints: t_s must be strictly increasing with at least one row")
-        if not (np.all(np.isfinite(pos_ned)) and np.all(np.isfinite(yaw_rad))):
-            raise ConfigError("waypoints: non-finite position or yaw")
-        self.t_s, self.pos_ned, self.yaw_rad = t_s, pos_ned, yaw_rad
-
-    @classmethod
-    def from_csv(
-        cls, path: str | Path, *, max_t_s: float = 3600.0, max_rows: int = 1_000_000
-    ) -> WaypointTrajectory:
-        """Read and validate a waypoint CSV: every cell a finite number, ``t_s`` in
-        [0, ``max_t_s``] and strictly increasing, positions within 10 km. Any problem is a
-        `ConfigError` naming the file and line."""
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"{p}: waypoint file not found (or not a regular file)")
-        rows = []
-        try:
-            with p.open(newline="") as fh:
-                reader = csv.DictReader(fh)
-                need = ("t_s", "n_m", "e_m", "d_m")
-                if reader.fieldnames is None or not set(need) <= set(reader.fieldnames):
-                    raise ConfigError(
-                        f"{p}: header must contain {', '.join(need)} (optional yaw_rad)"
-                    )
-                cols = (*need, "yaw_rad") if "yaw_rad" in reader.fieldnames else need
-                for i, row in enumerate(reader, start=2):
-                    if len(rows) >= max_rows:
-                        raise ConfigError(f"{p}: more than {max_rows} rows")
-                    rows.append(_waypoint_row(row, cols, f"{p}:{i}", max_t_s))
-        except UnicodeDecodeError as exc:
-            raise ConfigError(f"{p}: not a text CSV file ({exc.reason})") from None
-        if not rows:
-            raise ConfigError(f"{p}: no waypoint rows")
-        a = np.array(rows, float).reshape(-1, 5)
-        return cls(a[:, 0], a[:, 1:4], a[:, 4])
-
-    def at(self, t: float) -> Reference:
-        ts = self.t_s
-        if t <= ts[0] or len(ts) == 1:
-            return Reference(t_s=t, pos_ned=self.pos_ned[0].copy(), yaw_rad=float(self.yaw_rad[0]))
-        if t >= ts[-1]:
-            return Reference(
-                t_s=t, pos_ned=self.pos_ned[-1].copy(), yaw_rad=float(self.yaw_rad[-1])
-            )
-        i = int(np.searchsorted(ts, t) - 1)
-        f = (t - ts[i]) / (ts[i + 1] - ts[i])
-        p = self.pos_ned[i] + f * (self.pos_ned[i + 1] - self.pos_ned[i])
-        v = (self.pos_ned[i + 1] - self.pos_ned[i]) / (ts[i + 1] - ts[i])
-        return Reference(t_s=t, pos_ned=p, vel_ned=v, yaw_rad=float(self.yaw_rad[i]))
+    def preview(self, t0: float, dt: float, n: int) -> ReferencePreview:
+        """`at` on the grid, vectorised (the same formulas; numpy's sin / cos may differ
+        from `math`'s in the last bit)."""
+        check_grid(dt, n)
+        w, r, climb, m_rw, rw, m_rww = self._consts  # type: ignore[attr-defined]
+        dur = self.duration_s
+        t = t0 + dt * np.arange(n)
+        inside = (t >= 0.0) & (t <= dur)
+        tc = np.clip(t, 0.0, dur)
+        c, s = np.cos(w * tc), np.sin(w * tc)
+        pos = np.column_stack([r * c, r * s, -(self.alt_start_m + climb * tc)])
+        vn, ve = m_rw * s, rw * c
+        vel = np.column_stack([vn, ve, np.where(inside, -climb, 0.0)])
+        acc = np.column_stack([m_rww * c, m_rww * s, np.zeros(n)])
+        yaw = np.arctan2(ve, vn) if self.yaw_from_velocity else np.zeros(n)
+        return make_preview(float(t0), float(dt), pos, vel, acc, yaw)
