@@ -31,16 +31,51 @@ def _default_vehicle() -> Path:
     return REPO_CONFIGS / "vehicles" / "paper_quad.toml"
 
 
-def _cmd_simulate(args: argparse.Namespace) -> int:
-    from hmmpc_offboard.evaluation.scenarios import hover_gust_run
+def _cmd_simulate_mission(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.evaluation.mission_run import mission_run
 
-    res, summary = hover_gust_run(
+    res, summary = mission_run(
+        Path(args.mission),
         vehicle_path=Path(args.vehicle),
         controller=args.controller,
         duration_s=args.duration_s,
         seed=args.seed,
-        w20_m_s=args.w20_m_s,
-        gust_m_s=args.gust_m_s,
+        w20_m_s=args.w20_m_s or 0.0,
+        gust_m_s=args.gust_m_s or 0.0,
+    )
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        res.to_csv(Path(args.out), detail=True)
+        summary["log"] = str(args.out)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0 if summary["outcome"] == "completed" else 1
+    rm, lost = summary["position_rmse_m"], summary["outcome"] == "lost"
+    print(f"{summary['vehicle']}: {summary['controller']} flew {summary['mission']} in-process")
+    print(
+        f"  position RMSE  N {rm[0]:.3f}  E {rm[1]:.3f}  D {rm[2]:.3f} m (3-D "
+        f"{summary['position_rmse_3d_m']:.3f} m), max deviation "
+        f"{summary['max_deviation_m']:.3f} m, max tilt {summary['max_tilt_deg']:.1f} deg"
+    )
+    if lost:
+        print(f"  LOST at t = {summary['lost_t_s']:.2f} s: {summary['lost_reason']}")
+    rtf = summary["realtime_factor"]
+    print(f"  {summary['sim_time_s']:.1f} s simulated ({rtf:.0f}x real time)")
+    return 1 if lost else 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from hmmpc_offboard.evaluation.scenarios import hover_gust_run
+
+    if args.mission:
+        return _cmd_simulate_mission(args)
+    res, summary = hover_gust_run(
+        vehicle_path=Path(args.vehicle),
+        controller=args.controller,
+        duration_s=60.0 if args.duration_s is None else args.duration_s,
+        seed=args.seed,
+        w20_m_s=7.71666 if args.w20_m_s is None else args.w20_m_s,
+        gust_m_s=3.0 if args.gust_m_s is None else args.gust_m_s,
         wall_clock=time.perf_counter,
     )
     if args.out:
@@ -322,13 +357,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def _add_simulate(sub: Any) -> None:
     """``hmmpc simulate``."""
-    p = sub.add_parser("simulate", help="in-process hover-and-gust flight")
+    p = sub.add_parser("simulate", help="in-process flight: hover-and-gust, or a mission")
     p.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
     p.add_argument("--controller", default="px4", help="controller name (default px4)")
-    p.add_argument("--duration-s", type=DURATION, default=60.0)
+    p.add_argument("--mission", default=None, help="mission TOML / CSV (docs/trajectories.md)")
+    p.add_argument("--duration-s", type=DURATION, default=None, help="60 s; a mission: its own")
     p.add_argument("--seed", type=SEED, default=1)
-    p.add_argument("--w20-m-s", type=number(0.0, 50.0), default=7.71666, help="Dryden W20")
-    p.add_argument("--gust-m-s", type=number(0.0, 50.0), default=3.0, help="gust peak, m/s")
+    p.add_argument("--w20-m-s", type=number(0.0, 50.0), default=None,
+                   help="Dryden W20 (7.7; a mission: 0)")  # fmt: skip
+    p.add_argument("--gust-m-s", type=number(0.0, 50.0), default=None,
+                   help="gust peak, m/s (3; a mission: 0)")  # fmt: skip
     p.add_argument("--out", default=None, help="write the time history CSV here")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 

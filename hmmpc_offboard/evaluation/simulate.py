@@ -134,7 +134,7 @@ class SimResult:
     wall_time_s: float = 0.0
     # Per tick and loop ("position", "attitude", "rate"): whether that loop's limits shaped
     # its output (loops with a ``constraint_active``), and whether its fallback produced it
-    # (`SolveInfo.fallback`, loops that report one).
+    # (`SolveInfo.fallback` or not ``ok``, loops that report one).
     constraint_active: dict[str, np.ndarray] = field(default_factory=dict)
     solve_fallback: dict[str, np.ndarray] = field(default_factory=dict)
     outcome: str = "completed"  # or "lost" (the history ends at the lost tick)
@@ -446,7 +446,7 @@ def _record_infos(tape: _Tape, infos: Mapping[str, SolveInfo], k: int, n: int) -
             tape.solve_fb[name] = np.zeros(n, bool)
         col[k] = info.solve_time_s
         solve_ok[name][k] = info.ok
-        tape.solve_fb[name][k] = info.fallback
+        tape.solve_fb[name][k] = info.fallback or not info.ok
 
 
 def _wrench_floats(
@@ -632,13 +632,13 @@ def _fill_solve_columns(
         if set(map(type, infos)) == {info_cls}:  # the usual case, in one pass each
             col[: len(infos)] = [info.solve_time_s for info in infos]
             ok[: len(infos)] = [info.ok for info in infos]
-            fb[: len(infos)] = [info.fallback for info in infos]
+            fb[: len(infos)] = [info.fallback or not info.ok for info in infos]
         else:
             for k, info in enumerate(infos):
                 if isinstance(info, info_cls):
                     col[k] = info.solve_time_s
                     ok[k] = info.ok
-                    fb[k] = info.fallback
+                    fb[k] = info.fallback or not info.ok
         tape.solve_t[names[i]] = col
         tape.solve_ok[names[i]] = ok
         tape.solve_fb[names[i]] = fb

@@ -32,7 +32,10 @@ _MAX_SPEED_M_S = 100.0
 
 
 def _phase_scalar(t: float, w: float, tr: float) -> tuple[float, float, float, float]:
-    """phi, phi', phi'', phi''' at ``t`` (see the module docstring)."""
+    """phi and its first three derivatives at ``t`` (see the module docstring); without a
+    ramp (``tr`` 0), at full speed from t = 0 on."""
+    if tr <= 0.0:
+        return (w * t, w, 0.0, 0.0) if t >= 0.0 else (0.0, 0.0, 0.0, 0.0)
     if t <= 0.0:
         return 0.0, 0.0, 0.0, 0.0
     if t >= tr:
@@ -52,7 +55,7 @@ def _phase_array(t: np.ndarray, w: float, tr: float) -> tuple[np.ndarray, ...]:
     tc = np.maximum(t, 0.0)
     if tr <= 0.0:
         z = np.zeros_like(tc)
-        return w * tc, np.where(t > 0.0, w, 0.0), z, z
+        return w * tc, np.where(t >= 0.0, w, 0.0), z, z
     u = np.minimum(tc / tr, 1.0)
     u2 = u * u
     u3 = u2 * u
