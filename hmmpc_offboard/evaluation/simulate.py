@@ -277,11 +277,7 @@ def simulate(
             watch=watch,
         )
     wall = (wall_clock() - t0_wall) if wall_clock else 0.0
-    res = tape.result(control_dt_s, wall)
-    if watch is not None and watch.lost_tick is not None:
-        res.outcome, res.lost_reason = "lost", watch.reason
-        res.lost_t_s = watch.lost_tick * control_dt_s
-    return res
+    return tape.result(control_dt_s, wall, watch)
 
 
 def _substeps(control_dt_s: float, plant_dt_s: float) -> int:
@@ -367,9 +363,13 @@ class _Tape:
             for k in d:
                 d[k] = d[k][:m]
 
-    def result(self, control_dt_s: float, wall_time_s: float) -> SimResult:
+    def result(
+        self, control_dt_s: float, wall_time_s: float, watch: LostWatch | None = None
+    ) -> SimResult:
+        """The recording as a `SimResult` (lost, if ``watch`` found a lost tick)."""
         n = len(self.x)
         r = self.rows
+        lost = watch is not None and watch.lost_tick is not None
 
         def col(c: slice | int) -> np.ndarray:
             return np.ascontiguousarray(r[:, c])
@@ -394,6 +394,9 @@ class _Tape:
             wall_time_s=wall_time_s,
             constraint_active=self.loop_active,
             solve_fallback=self.solve_fb,
+            outcome="lost" if lost else "completed",
+            lost_reason=watch.reason if watch is not None else "",
+            lost_t_s=watch.lost_tick * control_dt_s if lost else None,  # type: ignore[union-attr,operator]
         )
 
 
@@ -498,14 +501,15 @@ def _reference_former(controller: Controller, reference: ReferenceSource) -> Any
 
 
 def _constraint_flags(controller: Controller, tape: _Tape, n: int) -> list[tuple[Any, Any]]:
-    """The per-tick constraint-active columns (`SimResult.constraint_active`): the angle
-    loop's as ``tape.active`` (`SimResult.angle_constraint_active`, filled by the tick loop),
-    and a (loop, column) pair for each other cascade loop with a ``constraint_active``."""
+    """(loop, column) of each cascade loop with a ``constraint_active``, the columns of
+    `SimResult.constraint_active` (the tick loop fills them); the angle loop's is also
+    ``tape.active`` (`SimResult.angle_constraint_active`)."""
     angle_loop = getattr(controller, "attitude", None)
     tape.active = np.zeros(n, bool) if hasattr(angle_loop, "constraint_active") else None
+    out = []
     if tape.active is not None:
         tape.loop_active["attitude"] = tape.active
-    out = []
+        out.append((angle_loop, tape.active))
     for name in ("position", "rate"):
         loop = getattr(controller, name, None)
         if hasattr(loop, "constraint_active"):
@@ -529,14 +533,13 @@ def _fly_ticks(
     actuator_delay_ticks: int = 0,
     watch: LostWatch | None = None,
 ) -> None:
-    """The co-simulation loop: every control tick records the true state, asks the
-    controller, samples the wind (held over the tick), then steps the plant ``n_sub`` times;
-    every `_LOST_SCAN_TICKS` ticks ``watch`` scans the new rows, and a lost run stops and is
-    cut at its lost tick. At 100x real time a tick has 40 us for everything: lookups are
-    resolved once, wind and disturbance become floats only when their read-only arrays
-    change, a tick records one packed row (`_row_packer`), solve reports wait for the
-    flight's end (`_fill_solve_columns`), and the mixer and RK4 steps are one compiled call
-    on floats (`Quadrotor.wrench_stepper`, the arithmetic of `Quadrotor.step_wrench`)."""
+    """The co-simulation loop: each control tick records the true state, asks the
+    controller, samples the wind (held over the tick), steps the plant ``n_sub`` times;
+    ``watch`` scans every `_LOST_SCAN_TICKS` ticks (a lost run stops, cut at its lost tick).
+    A tick has 40 us at 100x real time: lookups resolved once, wind and disturbance floats
+    only when their read-only arrays change, one packed row (`_row_packer`), solve reports
+    after the flight (`_fill_solve_columns`), mixer + RK4 one compiled call on floats
+    (`Quadrotor.wrench_stepper`)."""
     n, x, xrec, rows = len(tape.x), plant.x, tape.x, tape.rows
     pack_row, row_bytes = _row_packer(rows)
     update, step = controller.update, plant.wrench_stepper()
@@ -547,7 +550,6 @@ def _fly_ticks(
     has_sp = hasattr(controller, "attitude_sp") and hasattr(controller, "rate_sp")
     loops, reports, report_slots, infos = _solve_reports(controller)
     flags = _constraint_flags(controller, tape, n)
-    angle_loop, active = getattr(controller, "attitude", None), tape.active
     sensor_fifo: deque[np.ndarray] = deque()  # delayed states, then commands
     cmd_fifo: deque[TorqueCommand] = deque()
     zero3 = [0.0, 0.0, 0.0]
@@ -565,16 +567,13 @@ def _fly_ticks(
         pos, vel = xs[0:3], xs[3:6]
         ref = ref_at(t)
         cmd = update(make_state(t, pos, vel, xs[6:10], xs[10:13]), ref, t)
-        if active is not None:
-            active[k] = angle_loop.constraint_active  # type: ignore[union-attr]
         for loop, col in flags:
             col[k] = loop.constraint_active
         if actuator_delay_ticks:
             cmd = _delayed(cmd_fifo, cmd, actuator_delay_ticks)
         if wind_at is not None:
             w = wind_at(t, pos, vel)
-            # A read-only array is never changed in place (`WindModel`): same object,
-            # same floats.
+            # A read-only array is never changed in place (`WindModel`): same floats.
             if w is not wind_arr:
                 wind_l, wind_arr = _floats(w), (None if w.flags.writeable else w)
         if wrench is not None:
