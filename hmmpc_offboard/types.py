@@ -75,11 +75,15 @@ class Reference:
 
 @dataclass(frozen=True, slots=True)
 class AttitudeSetpoint:
-    """Attitude + collective thrust (thrust along -z_FRD, newtons, >= 0)."""
+    """Attitude + collective thrust (thrust along -z_FRD, newtons, >= 0). ``rate_ff_frd``
+    (rad/s, FRD): the body rates the attitude is moving at (flatness feed-forward from the
+    jerk and the yaw rate; its z is the yaw rate on the body z axis), None where the producer
+    gives only the yaw rate."""
 
     q_ned_frd: np.ndarray
     thrust_n: float
     yaw_rate_ff_rad_s: float = 0.0
+    rate_ff_frd: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -370,6 +370,8 @@ class AngleLoop:
         ff_z = sp.yaw_rate_ff_rad_s
         omega = self._rate_estimate(state.omega_frd)
         mpc = self.mpc
+        if sp.rate_ff_frd is not None:
+            return self._update_ff(ex, ey, ez, omega, sp)
         if not self._n_delay and mpc is not None:
             # The MPC modes without delay, every tick: the step data as floats in one go
             # (`solve_packed`), arrays only when the solver fails. Pre-stabilised:
@@ -423,6 +425,41 @@ class AngleLoop:
                 self.fallback_count += 1
             self.last_info = info
         self._u_prev = u
+        if self._n_delay:
+            self._in_flight = np.concatenate([u, self._in_flight[:-3]])
+        return _make_rate_sp(u, sp.thrust_n)
+
+    def _update_ff(
+        self, ex: float, ey: float, ez: float, omega: np.ndarray, sp: AttitudeSetpoint
+    ) -> RateSetpoint:
+        """`update` with a full body-rate feed-forward (flatness, `AttitudeSetpoint.
+        rate_ff_frd`): the reference is ``[0, ff]`` on every axis, the law and the MPC
+        act on the error about it, so the setpoint sent carries the feed-forward."""
+        ff = np.asarray(sp.rate_ff_frd, float)
+        theta = np.array([-ex, -ey, -ez])
+        if self._n_delay:
+            x = np.concatenate([theta, omega, self._in_flight])
+            e0 = x - np.concatenate([np.zeros(3), ff, np.tile(ff, self._n_delay)])
+        else:
+            x = np.concatenate([theta, omega])
+            e0 = x - np.concatenate([np.zeros(3), ff])
+        mpc = self.mpc
+        if mpc is None:
+            u = self._clipped_law(e0, ff)
+        else:
+            if isinstance(mpc, PrestabilisedMPC):
+                u, info = mpc.solve_error(e0, ff, self._u_prev)
+            else:
+                x_ref = x - e0
+                u, info = mpc.solve(x, self._u_prev, x_ref, ff)
+            self.constraint_active = info.status != "law_feasible"
+            if u is None:
+                u = self._law(e0, ff)
+                info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)
+                self.fallback_count += 1
+            self.last_info = info
+        self._u_prev = u
+        self._u_prev_l = u.tolist()
         if self._n_delay:
             self._in_flight = np.concatenate([u, self._in_flight[:-3]])
         return _make_rate_sp(u, sp.thrust_n)

@@ -76,7 +76,11 @@ def _finite(cmd: Any) -> bool:
     name = _VECTOR_OF.get(type(cmd))
     if name is None:
         return False
-    extra = cmd.yaw_rate_ff_rad_s if name == "q_ned_frd" else 0.0
+    extra = 0.0
+    if name == "q_ned_frd":
+        extra = cmd.yaw_rate_ff_rad_s
+        if cmd.rate_ff_frd is not None:
+            extra += _sum_sq(cmd.rate_ff_frd)
     return math.isfinite(_sum_sq(getattr(cmd, name)) + cmd.thrust_n + extra)
 
 
@@ -145,9 +149,10 @@ def _output_finite(cmd: Any) -> bool:
         vals = cmd.q_ned_frd.tolist()
         if len(vals) == 4:
             w, x, y, z = vals
+            ff = cmd.rate_ff_frd
             return math.isfinite(
                 w * w + x * x + y * y + z * z + cmd.thrust_n + cmd.yaw_rate_ff_rad_s
-            )
+            ) and (ff is None or math.isfinite(_sum_sq(ff)))
     return _finite(cmd)
 
 
@@ -342,6 +347,13 @@ class Cascade:
             self.torque = torque
         assert torque is not None
         return torque
+
+    @property
+    def preview_request(self) -> tuple[float, int] | None:
+        """The reference preview the position loop optimises over, ``(dt_s, n)``: attach
+        ``Reference.preview`` sampled at ``t + k dt_s``, k = 0..n-1, to every reference.
+        None: this stack does not look ahead (a preview would be ignored)."""
+        return getattr(self.position, "preview_request", None)
 
     @property
     def reporting_loops(self) -> tuple[tuple[str, Any], ...]:

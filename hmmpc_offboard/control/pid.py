@@ -195,7 +195,7 @@ class PositionPID:
                 min(max(i1 + ki1 * e1 * dt, lo), hi),
                 min(max(i2 + ki2 * e2 * dt, lo), hi),
             ]
-        return _make_att_sp(q_sp, thrust, ref.yaw_rate_rad_s)
+        return _make_att_sp(q_sp, thrust, ref.yaw_rate_rad_s, None)
 
 
 @dataclass(frozen=True, kw_only=True)

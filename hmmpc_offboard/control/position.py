@@ -30,9 +30,9 @@ import numpy as np
 
 from hmmpc_common.configschema import param
 from hmmpc_common.quat import yaw_from_quat
+from hmmpc_offboard.control.flatness import airframe_limits, attitude_rates, limit_force
 from hmmpc_offboard.control.hinf import lqr
 from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
-from hmmpc_offboard.control.pid import attitude_from_thrust_vector
 from hmmpc_offboard.model import NominalModel, thrust_bounds, translational_model, zoh
 from hmmpc_offboard.types import (
     AttitudeSetpoint,
@@ -56,9 +56,43 @@ class PositionMPCConfig:
     q_vel: tuple[float, ...] = param((2.0, 2.0, 3.0), lo=0.0, hi=1e6, length=3)
     r_acc: tuple[float, ...] = param((0.5, 0.5, 0.5), lo=1e-9, hi=1e6, length=3)
     rd_acc: tuple[float, ...] = param((0.2, 0.2, 0.2), lo=0.0, hi=1e6, length=3)
-    tilt_max_rad: float = param(0.6, lo=0.05, hi=1.3, unit="rad")
+    tilt_max_rad: float | None = param(
+        None,
+        lo=0.05,
+        hi=1.3,
+        unit="rad",
+        doc="None: derived from the thrust-to-weight ratio (`flatness.airframe_limits`)",
+    )
     thrust_min_frac: float = param(0.1, lo=0.0, hi=0.9, doc="of max thrust")
     thrust_max_frac: float = param(0.9, lo=0.1, hi=1.0, doc="of max thrust, headroom for attitude")
+    vertical_margin: float = param(
+        1.15,
+        lo=1.0,
+        hi=3.0,
+        doc="the derived tilt limit holds this x hover thrust vertically at the ceiling",
+    )
+    tilt_cap_rad: float = param(
+        1.0, lo=0.05, hi=1.3, unit="rad", doc="the derived tilt limit never exceeds this"
+    )
+    preview_dt_s: float = param(
+        0.02, lo=0.005, hi=1.0, unit="s", doc="grid of the previewed reference (coarse MPC)"
+    )
+    preview_horizon: int = param(
+        50,
+        lo=0,
+        hi=200,
+        doc="steps of the preview MPC (x preview_dt_s: seconds ahead); 0: no preview",
+    )
+    lead_s: float = param(
+        0.0,
+        lo=0.0,
+        hi=0.5,
+        unit="s",
+        doc="the acceleration command leads by this x the reference jerk (inner-loop lag)",
+    )
+    rate_feedforward: bool = param(
+        True, doc="body-rate feed-forward from the reference jerk (flatness) to the angle loop"
+    )
     jerk_max_m_s3: float = param(60.0, lo=0.1, hi=1e4, unit="m/s^3")
     disturbance_tau_s: float = param(0.5, lo=0.01, hi=100.0, unit="s")
     disturbance_max_m_s2: float = param(4.0, lo=0.0, hi=50.0, unit="m/s^2")
@@ -87,6 +121,41 @@ def _ned_sum(n: list[float], h: list[float], c: float, s: float, d_max: float) -
     return [min(max(v, -d_max), d_max) for v in total]
 
 
+def _preview_mpc(
+    cfg: PositionMPCConfig, q: np.ndarray, r: np.ndarray, u_min: np.ndarray, u_max: np.ndarray
+) -> IncrementalMPC | None:
+    """The MPC over the previewed reference: the same model and limits on the grid
+    ``preview_dt_s`` for ``preview_horizon`` steps (1 s by default: long enough to plan a
+    braking manoeuvre from 8 m/s at the x500's authority). On a coarser grid than the loop's
+    the weights keep their continuous-time meaning: state and input weights x ``s``,
+    increment weights / ``s`` (``s`` = grid step / loop step). A coarse grid was measured
+    worse (x500 figure-8, 2 m/s: 0.027 m RMSE at 0.05 s x 20, 0.012 at 0.02 s x 50): its
+    first move is the mean over a whole coarse step but is applied for one loop tick.
+    None when the preview is off."""
+    if cfg.preview_horizon < 1:
+        return None
+    dt = cfg.preview_dt_s
+    s = dt * cfg.rate_hz
+    a, b = translational_model()
+    ad, bd = zoh(a, b, dt)
+    _, p = lqr(ad, bd, q * s, r * s, dt_s=dt)
+    return IncrementalMPC(
+        MPCSpec(
+            ad,
+            bd,
+            horizon=cfg.preview_horizon,
+            Q=q * s,
+            Rd=np.diag(cfg.rd_acc) / s,
+            Ru=r * s,
+            P=p,
+            u_min=u_min,
+            u_max=u_max,
+            du_max=np.full(3, cfg.jerk_max_m_s3 * dt),
+            max_iter=cfg.max_iter,
+        )
+    )
+
+
 class PositionMPC:
     """Reference (pos/vel/acc/yaw) -> attitude setpoint + collective thrust (N)."""
 
@@ -106,10 +175,20 @@ class PositionMPC:
             cfg.thrust_max_frac,
             keys=("position.thrust_min_frac", "position.thrust_max_frac"),
         )
-        self.design_notes = bounds.notes
+        lim = airframe_limits(
+            model,
+            thrust_max_frac=cfg.thrust_max_frac,
+            tilt_max_rad=cfg.tilt_max_rad,
+            vertical_margin=cfg.vertical_margin,
+            tilt_cap_rad=cfg.tilt_cap_rad,
+        )
+        self.design_notes = lim.notes + bounds.notes
+        self.tilt_max_rad = lim.tilt_max_rad
+        self._tan_tilt = math.tan(lim.tilt_max_rad)
+        self._t_lim_n = (bounds.min_n, bounds.max_n)
         t_max = bounds.max_n / model.mass_kg
         t_min = bounds.min_n / model.mass_kg
-        a_xy = g * math.tan(cfg.tilt_max_rad)
+        a_xy = g * self._tan_tilt
         self.u_min = np.array([-a_xy, -a_xy, g - t_max])
         self.u_max = np.array([a_xy, a_xy, g - t_min])
         self.mpc = IncrementalMPC(
@@ -126,6 +205,10 @@ class PositionMPC:
                 du_max=np.full(3, cfg.jerk_max_m_s3 * self.dt),
                 max_iter=cfg.max_iter,
             )
+        )
+        self.preview_mpc = _preview_mpc(cfg, q, r, self.u_min, self.u_max)
+        self.preview_request: tuple[float, int] | None = (
+            None if self.preview_mpc is None else (cfg.preview_dt_s, cfg.preview_horizon + 1)
         )
         self._e_d = self.bd.copy()  # the disturbance acts where the input does
         # Constant-acceleration extrapolation of the reference over the horizon, linear in
@@ -163,6 +246,8 @@ class PositionMPC:
 
     def reset(self) -> None:
         self.mpc.reset()
+        if self.preview_mpc is not None:
+            self.preview_mpc.reset()
         self._u_prev: list[float] | None = None
         self._v_last: list[float] | None = None
         self.d_hat = np.zeros(3)
@@ -247,6 +332,25 @@ class PositionMPC:
         elif self._smooth_a > 0.0:
             d_hat = self._d_sm_l
         self._v_last = v
+        pos = np.asarray(state.pos_ned, float).tolist()
+        pv = ref.preview
+        if pv is not None and self.preview_mpc is not None:
+            u, info = self._solve_preview(pos, v, d_hat, u_prev, ref)
+        else:
+            u, info = self._solve_extrapolated(pos, v, d_hat, u_prev, ref)
+        self.last_info = info
+        return self._setpoint(u, ref)
+
+    def _solve_extrapolated(
+        self,
+        pos: list[float],
+        v: list[float],
+        d_hat: list[float],
+        u_prev: list[float] | None,
+        ref: Reference,
+    ) -> tuple[list[float], SolveInfo]:
+        """The MPC on the fine grid, the reference extrapolated at constant acceleration
+        (a reference without a preview)."""
         acc = np.asarray(ref.acc_ned, float).tolist()
         rho = self._rho
         self._pack_rho(
@@ -261,22 +365,82 @@ class PositionMPC:
         if u_prev is None:
             u_prev = u_ref
         affine = self._e_d.dot(self.d_hat).tolist()  # e_d @ d_hat, as before
-        pos = np.asarray(state.pos_ned, float).tolist()
         # [x0, u_prev, x_ref (zero: the trajectory is r_traj), u_ref, affine]
         step = [*pos, *v, *u_prev, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *u_ref, *affine]
         u, info = self.mpc.solve_packed_floats(step, self._x_ref)
         if u is None:
-            x0 = np.array([*pos, *v])
-            u_arr = np.clip(
-                np.array(u_ref) - self.k_lqr @ (x0 - self._x_ref[0]), self.u_min, self.u_max
+            return self._fallback(pos, v, u_ref, self._x_ref[0], info)
+        return u, info
+
+    def _solve_preview(
+        self,
+        pos: list[float],
+        v: list[float],
+        d_hat: list[float],
+        u_prev: list[float] | None,
+        ref: Reference,
+    ) -> tuple[list[float], SolveInfo]:
+        """The MPC over the previewed reference on its coarse grid: rows 1..N of the
+        preview are the state reference, rows 0..N-1 less the disturbance estimate the
+        input reference. A preview on another grid is resampled (linear in time)."""
+        mpc, pv = self.preview_mpc, ref.preview
+        assert mpc is not None and pv is not None
+        n_rows = self.cfg.preview_horizon + 1
+        pos_r, vel_r, acc_r = (np.asarray(a, float) for a in (pv.pos_ned, pv.vel_ned, pv.acc_ned))
+        if pv.dt_s != self.cfg.preview_dt_s or pos_r.shape[0] != n_rows:
+            tk = np.arange(n_rows) * self.cfg.preview_dt_s
+            ts = np.arange(pos_r.shape[0]) * pv.dt_s
+            pos_r, vel_r, acc_r = (
+                np.column_stack([np.interp(tk, ts, a[:, i]) for i in range(3)])
+                for a in (pos_r, vel_r, acc_r)
             )
-            info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)
-            self.fallback_count += 1
-            u = u_arr.tolist()
-        self.last_info = info
-        self._u_prev = u
+        x_ref = np.hstack([pos_r, vel_r])
+        u_traj = acc_r[:-1] - np.asarray(d_hat)
+        u_ref0 = u_traj[0].tolist()
+        if u_prev is None:
+            u_prev = u_ref0
+        affine = self._e_d.dot(self.d_hat).tolist()
+        step = [*pos, *v, *u_prev, *([0.0] * 9), *affine]
+        u, info = mpc.solve_packed_floats(step, x_ref, u_traj)
+        if u is None:
+            return self._fallback(pos, v, u_ref0, x_ref[0], info)
+        return u, info
+
+    def _fallback(
+        self, pos: list[float], v: list[float], u_ref: list[float], x_ref0: np.ndarray,
+        info: SolveInfo,
+    ) -> tuple[list[float], SolveInfo]:  # fmt: skip
+        """The LQR law of the same weights, clipped into the input bounds (a failed solve)."""
+        x0 = np.array([*pos, *v])
+        u_arr = np.clip(np.array(u_ref) - self.k_lqr @ (x0 - x_ref0), self.u_min, self.u_max)
+        self.fallback_count += 1
+        return u_arr.tolist(), SolveInfo(
+            info.status, False, info.iterations, info.solve_time_s, True
+        )
+
+    def _setpoint(self, u: list[float], ref: Reference) -> AttitudeSetpoint:
+        """The MPC's acceleration ``u`` (led by ``lead_s`` x the reference jerk) as a thrust
+        force inside the airframe's limits (vertical first), then attitude, collective and
+        body-rate feed-forward by flatness. What the observer and the next solve take as
+        the applied input is the limited acceleration, without the lead."""
+        cfg = self.cfg
         mass, g = self.model.mass_kg, self._g_l
-        f = np.array([mass * (u[0] - g[0]), mass * (u[1] - g[1]), mass * (u[2] - g[2])])
-        q_sp, thrust = attitude_from_thrust_vector(f, ref.yaw_rad, cfg.tilt_max_rad)
-        thrust = min(thrust, self.model.max_thrust_n)
-        return _make_att_sp(q_sp, thrust, ref.yaw_rate_rad_s)
+        jerk = np.asarray(ref.jerk_ned, float).tolist()
+        lead = cfg.lead_s
+        f0, f1, f2 = limit_force(
+            mass * (u[0] + lead * jerk[0] - g[0]),
+            mass * (u[1] + lead * jerk[1] - g[1]),
+            mass * (u[2] + lead * jerk[2] - g[2]),
+            *self._t_lim_n,
+            self._tan_tilt,
+        )
+        self._u_prev = [
+            f0 / mass + g[0] - lead * jerk[0],
+            f1 / mass + g[1] - lead * jerk[1],
+            f2 / mass + g[2] - lead * jerk[2],
+        ]
+        yaw_rate = ref.yaw_rate_rad_s
+        q_sp, thrust, rates = attitude_rates(f0, f1, f2, ref.yaw_rad, jerk, yaw_rate, mass)
+        if not cfg.rate_feedforward:
+            return _make_att_sp(q_sp, thrust, yaw_rate, None)
+        return _make_att_sp(q_sp, thrust, yaw_rate, np.array(rates))

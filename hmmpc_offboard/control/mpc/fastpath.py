@@ -101,9 +101,10 @@ def unconstrained_test(
     ``u_min``, ``u_max``: the spec's input bounds; ``has_du``: whether there are increment
     bound rows.
 
-    With the data ``d = [1; v; R]`` (``R`` a state-reference trajectory, zero when the
-    reference is constant) the unconstrained optimum is :math:`z^* = -(2H)^{-1} (M_q v
-    + M_R R) = G d`, and every quantity the general path's shortcut tests or returns is
+    With the data ``d = [1; v; R; U]`` (``R`` a state-reference trajectory, ``U`` an
+    input-reference trajectory, each zero when the reference is constant) the unconstrained
+    optimum is :math:`z^* = -(2H)^{-1} (M_q v + M_R R + M_{UR} U) = G d`, and every
+    quantity the general path's shortcut tests or returns is
     linear in ``d``:
 
     * ``u0 = u_prev + s z*[:m]`` (the output, before its clip);
@@ -122,9 +123,9 @@ def unconstrained_test(
     """
     n, m, N, nz, ns = qp.n, qp.m, qp.N, qp.nz, qp.n_soft
     nv = 3 * n + 2 * m
-    nd = 1 + nv + N * n
+    nd = 1 + nv + N * n + N * m
     # z* = G d, column 0 (the constant) zero.
-    G = np.hstack([np.zeros((nz, 1)), qp.neg_inv_2H @ np.hstack([qp.Mq, qp.MR])])
+    G = np.hstack([np.zeros((nz, 1)), qp.neg_inv_2H @ np.hstack([qp.Mq, qp.MR, qp.MUR])])
     s = np.broadcast_to(np.asarray(qp.scale, float), (m,))
     up = slice(1 + n, 1 + n + m)  # u_prev's columns
     # Head: u0, held inside the input bounds (what makes the clip without an increment

@@ -93,13 +93,15 @@ class IncrementalMPC:
         """Per-step buffers (filled in place by solve) and the problem data solve reads."""
         n, m, N, ns, nz = qp.n, qp.m, qp.N, qp.n_soft, qp.nz
         nv = 3 * n + 2 * m
-        # The fast path's data [1; v; R] (`_init_fast`): a constant 1, the step data v and a
-        # state-reference trajectory R.
-        self._vr = np.zeros(1 + nv + N * n)
+        # The fast path's data [1; v; R; U] (`_init_fast`): a constant 1, the step data v, a
+        # state-reference trajectory R and an input-reference trajectory U.
+        self._vr = np.zeros(1 + nv + N * n + N * m)
         self._vr[0] = 1.0
         self._d_v = self._vr[: 1 + nv]
+        self._d_vr = self._vr[: 1 + nv + N * n]
         self._v = self._vr[1 : 1 + nv]
-        self._r_buf = self._vr[1 + nv :]
+        self._r_buf = self._vr[1 + nv : 1 + nv + N * n]
+        self._ur_buf = self._vr[1 + nv + N * n :]
         self._pack_v = struct.Struct(f"{nv}d").pack_into
         self._v_zeros = np.zeros(3 * n + 2 * m)  # for `_all_finite`
         self._up_view = self._v[n : n + m]  # u_prev inside v
@@ -188,16 +190,25 @@ class IncrementalMPC:
             self._fast = None
             return
         self._fast = test = unconstrained_test(qp, self._A_du, self._umin, self._umax, self._has_du)
-        # The two data layouts: [1; v] (constant reference) and [1; v; R].
-        self._W_v = test.columns(1 + 3 * self._n + 2 * self._m)
-        self._W_vr = test.w
+        # The three data layouts: [1; v] (constant reference), [1; v; R] and [1; v; R; U].
+        nv = 3 * self._n + 2 * self._m
+        self._W_v = test.columns(1 + nv)
+        self._W_vr = test.columns(1 + nv + self._N * self._n)
+        self._W_vru = test.w
         self._f_u0 = test.head
 
-    def _fast_step(self, traj: bool) -> list[float] | None:
+    def _fast_step(self, traj: int) -> list[float] | None:
         """The first input of the folded unconstrained step (`_init_fast`) on the loaded
-        data, as floats, or None when the general path must decide."""
+        data, as floats, or None when the general path must decide. ``traj``: 0 constant
+        references, 1 a state-reference trajectory, 2 state- and input-reference ones."""
         test = self._fast
-        if not (test.passes(self._W_vr, self._vr) if traj else test.passes(self._W_v, self._d_v)):
+        if traj == 2:
+            ok = test.passes(self._W_vru, self._vr)
+        elif traj:
+            ok = test.passes(self._W_vr, self._d_vr)
+        else:
+            ok = test.passes(self._W_v, self._d_v)
+        if not ok:
             return None
         self._vr_prev[:] = self._vr
         self._pending = traj
@@ -231,7 +242,10 @@ class IncrementalMPC:
         q_g = self._qg_tmp
         np.dot(self._Mq, d[1 : 1 + nv], out=q_g)
         if traj:
-            q_g += self._MR @ d[1 + nv :]
+            nr = self._N * self._n
+            q_g += self._MR @ d[1 + nv : 1 + nv + nr]
+            if traj == 2:
+                q_g += self._MUR @ d[1 + nv + nr :]
         zu = self._zu_tmp
         np.dot(self._neg_inv_P, q_g, out=zu)
         z = self._z
@@ -377,17 +391,31 @@ class IncrementalMPC:
         return self._solve_loaded(self._r_buf if traj else None, None)
 
     def solve_packed_floats(
-        self, step: Sequence[float], r_traj: np.ndarray | None = None
+        self,
+        step: Sequence[float],
+        r_traj: np.ndarray | None = None,
+        u_traj: np.ndarray | None = None,
     ) -> tuple[list[float] | None, SolveInfo]:
         """`solve_packed` with the input returned as a list of ``m`` Python floats (the
-        same values), for callers that go on in floats."""
-        traj = self._load_packed(step, r_traj)
+        same values), for callers that go on in floats. ``u_traj``, optional (only with
+        ``r_traj``): an input-reference trajectory ``(N, m)`` for the ``Ru`` term, added to
+        the step's ``u_ref`` (pass zeros there to follow ``u_traj`` alone)."""
+        traj = int(self._load_packed(step, r_traj))
+        if u_traj is not None:
+            if not traj:
+                raise ValueError("u_traj: needs r_traj")
+            if u_traj.shape != (self._N, self._m):
+                raise ValueError(f"u_traj: expected shape ({self._N}, {self._m})")
+            self._ur_buf.reshape(self._N, self._m)[:] = u_traj
+            traj = 2
         self._last_ok = False
         if self._fast is not None:
             u = self._fast_step(traj)
             if u is not None:
                 return u, _UNCONSTRAINED
-        u0, info = self._solve_general(self._r_buf if traj else None, None)
+        u0, info = self._solve_general(
+            self._r_buf if traj else None, self._ur_buf if traj == 2 else None
+        )
         return (None if u0 is None else u0.tolist()), info
 
     def _load_packed(self, step: Sequence[float], r_traj: np.ndarray | None) -> bool:
@@ -420,7 +448,7 @@ class IncrementalMPC:
         """The step whose data is in ``v`` (and the trajectories, None where constant)."""
         self._last_ok = False
         if self._fast is not None and U_traj is None:
-            u = self._fast_step(R_traj is not None)
+            u = self._fast_step(int(R_traj is not None))
             if u is not None:
                 return np.array(u), _UNCONSTRAINED
         return self._solve_general(R_traj, U_traj)

@@ -130,7 +130,7 @@ def test_limits_respected_in_closed_loop(name, paper_params, model):
             np.clip(1 - 2 * (res.q_sp_ned_frd[:, 1] ** 2 + res.q_sp_ned_frd[:, 2] ** 2), -1, 1)
         )
     )
-    assert tilt.max() <= np.degrees(ctrl.position.cfg.tilt_max_rad) + 1e-6
+    assert tilt.max() <= np.degrees(ctrl.position.tilt_max_rad) + 1e-6
     assert abs(res.pos_ned[-1, 0] - 3.0) < 0.3
 
 
