@@ -1,4 +1,4 @@
-"""`hmmpc` command line: demo, fly, plot, simulate, compare, campaign, design.
+"""`hmmpc` command line: demo, fly, plot, simulate, compare, campaign, design, configs.
 
 Owns argument parsing and user-facing messages only; the work lives in the modules it calls.
 Bad arguments or configs print one clear line and exit with code 2.
@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from hmmpc_common import configs
 from hmmpc_common.cliargs import SEED, SYSID, OneLineParser, UsageError, number
 from hmmpc_offboard.errors import ConfigError, DesignError, LinkError
 
@@ -24,11 +25,11 @@ DURATION = number(0.1, 3600.0, unit="s")
 
 __all__ = ["main"]
 
-REPO_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+VEHICLE = configs.arg("vehicles")  # a file, configs/vehicles/NAME.toml or a bare name
 
 
-def _default_vehicle() -> Path:
-    return REPO_CONFIGS / "vehicles" / "paper_quad.toml"
+def _default_vehicle() -> str:
+    return configs.default("vehicles", "paper_quad.toml")
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -320,10 +321,33 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     )
 
 
+def _cmd_configs(args: argparse.Namespace) -> int:
+    """``hmmpc configs list [KIND]`` / ``hmmpc configs copy DIR [--force]``."""
+    if args.action == "list":
+        for kind in [args.kind] if args.kind else configs.KINDS:
+            for name in configs.names(kind):
+                print(f"{kind}/{name}")
+        return 0
+    written = configs.copy_to(args.dir, force=args.force)
+    print(f"wrote {len(written)} files to {args.dir}/KIND/NAME (hmmpc configs list names them)")
+    return 0
+
+
+def _add_configs(sub: Any) -> None:
+    """``hmmpc configs``."""
+    c = sub.add_parser("configs", help="list the packaged config files, or copy them to edit")
+    act = c.add_subparsers(dest="action", required=True, parser_class=OneLineParser)
+    ls = act.add_parser("list", help="KIND/NAME, one per line")
+    ls.add_argument("kind", nargs="?", choices=configs.KINDS, help="only this kind")
+    cp = act.add_parser("copy", help="editable copies of every packaged config in DIR/KIND/")
+    cp.add_argument("dir", help="target directory (created)")
+    cp.add_argument("--force", action="store_true", help="overwrite existing files")
+
+
 def _add_simulate(sub: Any) -> None:
     """``hmmpc simulate``."""
     p = sub.add_parser("simulate", help="in-process hover-and-gust flight")
-    p.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
+    p.add_argument("--vehicle", type=VEHICLE, default=_default_vehicle(), help="vehicle TOML")
     p.add_argument("--controller", default="px4", help="controller name (default px4)")
     p.add_argument("--duration-s", type=DURATION, default=60.0)
     p.add_argument("--seed", type=SEED, default=1)
@@ -361,15 +385,18 @@ def _add_fly(sub: Any) -> None:
         help="udpin://0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:5760, tcpin:..., "
         "serial:///dev/ttyACM0:57600 or /dev/ttyACM0,57600 (MAVSDK or pymavlink syntax)",
     )
-    f.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML (model)")
     f.add_argument(
-        "--controller",
-        default=str(REPO_CONFIGS / "controllers" / "hmmpc.toml"),
+        "--vehicle", type=VEHICLE, default=_default_vehicle(), help="vehicle TOML (model)"
+    )
+    f.add_argument(
+        "--controller",  # a stack name is not a file: resolved in runtime.app
+        default=configs.default("controllers", "hmmpc.toml"),
         help="configs/controllers/*.toml or a controller name",
     )
     f.add_argument(
         "--mission",
-        default=str(REPO_CONFIGS / "missions" / "hover.toml"),
+        type=configs.arg("missions"),
+        default=configs.default("missions", "hover.toml"),
         help="configs/missions/*.toml or a waypoint CSV (t_s,n_m,e_m,d_m[,yaw_rad])",
     )
     f.add_argument("--log", default=None, help="flight log CSV (default logs/fly-DATE.csv)")
@@ -406,13 +433,16 @@ def _add_identify(sub: Any) -> None:
     idn.add_argument("log", help="flight log CSV written by hmmpc fly, or a PX4 ULog (.ulg)")
     idn.add_argument("--max-delay-s", type=number(0.0, 0.5), default=0.2)
     idn.add_argument("--out", default=None, help="write the [runner.angle] lines here")
-    idn.add_argument("--vehicle", default=None, help="the vehicle TOML the log flew (base)")
+    idn.add_argument(
+        "--vehicle", type=VEHICLE, default=None, help="the vehicle TOML the log flew (base)"
+    )
     idn.add_argument(
         "--vehicle-out", default=None, help="write --vehicle with the identified hover thrust"
     )
     idn.add_argument(
         "--controller",
-        default=str(REPO_CONFIGS / "controllers" / "hmmpc.toml"),
+        type=configs.arg("controllers"),
+        default=configs.default("controllers", "hmmpc.toml"),
         help="base controller TOML for --controller-out",
     )
     idn.add_argument(
@@ -426,7 +456,7 @@ def _add_identify(sub: Any) -> None:
 def _add_design(sub: Any) -> None:
     """``hmmpc design``."""
     d = sub.add_parser("design", help="H-infinity / MPC design report")
-    d.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
+    d.add_argument("--vehicle", type=VEHICLE, default=_default_vehicle(), help="vehicle TOML")
     d.add_argument("--json", action="store_true", help="full report as JSON")
 
 
@@ -463,7 +493,8 @@ def _add_compare(sub: Any) -> None:
 def _add_campaign(sub: Any) -> None:
     """``hmmpc campaign``."""
     c = sub.add_parser("campaign", help="a Monte Carlo campaign: controllers x seeds x sweep")
-    c.add_argument("campaign", help="campaign TOML (configs/campaigns/*.toml)")
+    c.add_argument("campaign", type=configs.arg("campaigns"),
+                   help="campaign TOML (configs/campaigns/*.toml or a name)")  # fmt: skip
     c.add_argument("--out", required=True, help="output directory (rerun on it to resume)")
     c.add_argument("--engine", choices=("local", "ray"), default="local")
     c.add_argument("--address", default=None, help="ray: an existing cluster (ray start --head)")
@@ -490,6 +521,7 @@ def _build_parser() -> argparse.ArgumentParser:
         _add_design,
         _add_compare,
         _add_campaign,
+        _add_configs,
     ):
         add(sub)
     return ap
@@ -526,6 +558,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_campaign(args)
         if args.cmd == "design":
             return _cmd_design(args)
+        if args.cmd == "configs":
+            return _cmd_configs(args)
     except (ConfigError, DesignError, ValueError) as exc:
         print(f"hmmpc {args.cmd}: {exc}", file=sys.stderr)
         return 2

@@ -36,6 +36,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from hmmpc_common import configs
 from hmmpc_common.cliargs import PORT, SEED, OneLineParser, UsageError, number
 from hmmpc_common.errors import ConfigError
 from sim_bridge.personality import NAMES as PERSONALITIES  # the registry only: light
@@ -56,6 +57,14 @@ def _number(kind: str) -> Callable[[str], float]:
 
 
 _seed = SEED
+# Config flags: a file, or a packaged config named ``configs/<kind>/<file>`` or bare
+# (`hmmpc_common.configs.resolve`); the default vehicle is the packaged x500.
+_VEHICLE = {
+    "type": configs.arg("vehicles"),
+    "default": configs.default("vehicles", "x500.toml"),
+    "help": "vehicle TOML",
+}
+_WIND = {"type": configs.arg("wind"), "default": None, "help": "wind TOML (default: calm)"}
 
 
 # --------------------------------------------------------------------------------------
@@ -83,7 +92,8 @@ def _add_wind(subparsers: Any) -> None:
         default=0.0,
         help="mean wind from-direction orienting the u axis, deg from north (0)",
     )
-    p.add_argument("--config", metavar="FILE.toml", help="add this wind file's layers")
+    p.add_argument("--config", type=configs.arg("wind"), metavar="FILE.toml",
+                   help="add this wind file's layers")  # fmt: skip
     p.add_argument("--out", metavar="FILE.csv", help="CSV output (required without --stats)")
     p.add_argument("--stats", action="store_true", help="print sigma, L per axis as JSON")
     p.set_defaults(handler=_run_wind)
@@ -181,11 +191,11 @@ def _add_run(subparsers: Any) -> None:
         "SITL: UDP 14580 -> 127.0.0.1:14540 (offboard/API), 18570 -> 14550 (GCS); "
         "ArduPilot adds a TCP server on 5760. Ctrl-C stops it.",
     )
-    p.add_argument("--vehicle", default="configs/vehicles/x500.toml", help="vehicle TOML")
-    p.add_argument("--wind", default=None, help="wind TOML (default: calm)")
+    p.add_argument("--vehicle", **_VEHICLE)
+    p.add_argument("--wind", **_WIND)
     p.add_argument("--personality", choices=PERSONALITIES, default=None,
                    help="autopilot to emulate (default: the profile's, else px4)")  # fmt: skip
-    p.add_argument("--profile", default=None, metavar="FILE.toml",
+    p.add_argument("--profile", type=configs.arg("bridge"), default=None, metavar="FILE.toml",
                    help="bridge profile (configs/bridge/px4_sih.toml: real PX4 SIH)")  # fmt: skip
     p.add_argument("--speed", type=number(0.0, 1000.0), default=1.0, help="x real time (0 = max)")
     p.add_argument("--seed", type=_seed, default=0)
@@ -229,9 +239,9 @@ def _add_px4sim(subparsers: Any) -> None:
         "PX4_SYS_AUTOSTART=10016 PX4_SIM_MODEL=none_iris (see docs/px4-hil.md). Listens on "
         "127.0.0.1:PORT; PX4 connects, and its clock follows the bridge's HIL_SENSOR.",
     )
-    p.add_argument("--vehicle", default="configs/vehicles/x500.toml", help="vehicle TOML")
-    p.add_argument("--wind", default=None, help="wind TOML (default: calm)")
-    p.add_argument("--config", default=None, metavar="FILE.toml",
+    p.add_argument("--vehicle", **_VEHICLE)
+    p.add_argument("--wind", **_WIND)
+    p.add_argument("--config", type=configs.arg("px4sim"), default=None, metavar="FILE.toml",
                    help="[sensors] and [faults] (configs/px4sim/*.toml)")  # fmt: skip
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--speed", type=number(0.0, 1000.0), default=1.0,
@@ -258,7 +268,7 @@ def _add_px4params(subparsers: Any) -> None:
         "px4-params",
         help="PX4 parameters (CA_ROTOR*, THR_MDL_FAC, MPC_THR_HOVER) for a vehicle file",
     )
-    p.add_argument("--vehicle", default="configs/vehicles/x500.toml", help="vehicle TOML")
+    p.add_argument("--vehicle", **_VEHICLE)
     p.add_argument("--format", choices=("env", "nsh"), default="env",
                    help="env: PX4_PARAM_* exports for PX4's rcS; nsh: param set lines")  # fmt: skip
     p.set_defaults(handler=_run_px4params)

@@ -67,9 +67,7 @@ def packaged(kind: str, name: str) -> Path:
     for n in tries:
         if "/" not in n and "\\" not in n and (folder / n).is_file():
             return folder / n
-    raise ConfigError(
-        f"{kind} {name!r}: no such packaged file; available: {', '.join(_stems(kind))}"
-    )
+    raise ConfigError(f"{kind} {name!r}: no such packaged file; known: {', '.join(_stems(kind))}")
 
 
 def resolve(value: str | Path, kind: str, base: str | Path | None = None) -> Path:
@@ -97,8 +95,8 @@ def resolve(value: str | Path, kind: str, base: str | Path | None = None) -> Pat
             pass
     raise ConfigError(
         f"{kind} {text!r}: file not found, nor a packaged config (configs/<kind>/<file> or a "
-        f"bare name; kinds: {', '.join(KINDS)}); packaged {kind}: {', '.join(_stems(kind))} "
-        "(hmmpc configs list)"
+        f"bare name; kinds: {', '.join(KINDS)}); known: {', '.join(_stems(kind))} (packaged "
+        f"{kind}; hmmpc configs list)"
     )
 
 

@@ -17,6 +17,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+from hmmpc_common import configs
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_offboard.control.factory import ControllerSpec
 from hmmpc_offboard.errors import ConfigError
@@ -31,8 +32,6 @@ __all__ = [
     "ToleranceConfig",
     "load_campaign",
 ]
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -132,19 +131,22 @@ class CampaignConfig:
         return ctrl_list.specs(self.controllers, resolve=self._resolve)
 
     def scenario_ref(self) -> str | Path:
-        """The scenario as `load_scenario` takes it: a name, or a path resolved against the
-        repository root and then the campaign file's folder."""
+        """The scenario as `load_scenario` takes it: a name, or a path resolved as
+        `_resolve` resolves one."""
         if Path(self.scenario).suffix != ".toml":
             return self.scenario
-        return self._resolve(self.scenario)
+        return self._resolve(self.scenario, "scenarios")
 
-    def _resolve(self, path: str) -> Path:
-        """``path`` against the repository root, then the campaign file's folder."""
-        p = Path(path)
-        for base in (REPO, Path(self.source).parent if self.source else None):
-            if base is not None and (base / p).exists():
-                return base / p
-        return p
+    def _resolve(self, path: str, kind: str = "controllers") -> Path:
+        """``path`` as `hmmpc_common.configs.resolve` finds it: an existing file (relative
+        to the working directory, then to the campaign file's folder), else the packaged
+        file ``configs/<kind>/<file>`` names; as given when none exists (its loader says
+        "file not found")."""
+        base = Path(self.source).parent if self.source else None
+        try:
+            return configs.resolve(path, kind, base=base)
+        except ConfigError:
+            return Path(path)
 
     def points(self) -> list[dict[str, float]]:
         """The swept points (``[{}]``, the base scenario alone, without a sweep)."""

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from hmmpc_common import configs
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.evaluation.hil_flight import HilOptions, run_hil_flights
 from hmmpc_offboard.evaluation.report import json_safe
@@ -47,12 +48,11 @@ __all__ = [
     "write_hil_report",
 ]
 
-ROOT = Path(__file__).resolve().parents[2]
 AUTOPILOTS = ("px4-sitl",)
 HIL_CONTROLLERS = ("hmmpc", "px4-own")
 HIL_SCENARIOS = {"paper": "helix_paper", "hover": "hover"}
-DEFAULT_WIND = ROOT / "configs/wind/light_dryden.toml"
-DEFAULT_VEHICLE = ROOT / "configs/vehicles/x500.toml"
+DEFAULT_WIND = configs.packaged("wind", "light_dryden.toml")
+DEFAULT_VEHICLE = configs.packaged("vehicles", "x500.toml")
 
 # (metrics.json key, the flight record's section, its key there, table label)
 METRICS = (
@@ -224,8 +224,11 @@ def run_hil_comparison(
     build = _check(controllers, seeds, px4, scenario)
     out_dir.mkdir(parents=True, exist_ok=True)
     flights = out_dir / "flights"
-    wind_path = str(wind or DEFAULT_WIND)
-    vehicle_path = str(vehicle or DEFAULT_VEHICLE)
+    # Absolute: the bridge and hmmpc run as subprocesses in another working directory.
+    wind_path = str(configs.resolve(wind, "wind").absolute() if wind else DEFAULT_WIND)
+    vehicle_path = str(
+        configs.resolve(vehicle, "vehicles").absolute() if vehicle else DEFAULT_VEHICLE
+    )
     opts = HilOptions(px4=str(build), vehicle=vehicle_path, wind=wind_path)
     missions = [mission_path(HIL_SCENARIOS[scenario])]
     # A SIGTERM exits through the flights' finally blocks (PX4 and the bridge stopped).

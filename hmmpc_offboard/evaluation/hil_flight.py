@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hmmpc_common import configs
 from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.evaluation.hil_truth import truth_metrics
 from hmmpc_offboard.realsitl.campaign import (
@@ -64,8 +65,8 @@ class HilOptions:
     """What every HIL flight of a campaign shares (``benchmarks/px4_hil.py``'s options)."""
 
     px4: str  # PX4 build dir (px4_sitl_default)
-    vehicle: str = str(ROOT / "configs/vehicles/x500.toml")
-    wind: str | None = str(ROOT / "configs/wind/light_dryden.toml")  # '' / None: calm
+    vehicle: str = configs.default("vehicles", "x500.toml")
+    wind: str | None = configs.default("wind", "light_dryden.toml")  # '' / None: calm
     config: str | None = None  # px4-sim [sensors] / [faults] TOML
     hmmpc_controller: str | None = None
     speed: float = 1.0  # lockstep pace for hmmpc flights (0: as fast as it goes)
@@ -204,7 +205,7 @@ def fly_hil(
 def _with_start_time(base: str | None, start_s: float, path: Path) -> Path:
     """A controller file: ``base`` (default: hmmpc's default config) with
     ``[runner] start_at_autopilot_s`` set, written to ``path``."""
-    src = Path(base) if base else ROOT / "configs/controllers/hmmpc.toml"
+    src = Path(base) if base else configs.packaged("controllers", "hmmpc.toml")
     lines = src.read_text().splitlines()
     key = f"start_at_autopilot_s = {start_s:g}  # set by benchmarks/px4_hil.py --start-at-s"
     if "[runner]" in lines:

@@ -17,6 +17,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+from hmmpc_common import configs
 from hmmpc_common.configschema import from_table, load_toml, param
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.evaluation.metrics import MetricsConfig
@@ -38,8 +39,7 @@ __all__ = [
     "scenario_path",
 ]
 
-REPO = Path(__file__).resolve().parents[2]
-SCENARIO_DIR = REPO / "configs" / "scenarios"
+SCENARIO_DIR = configs.root() / "scenarios"  # the packaged scenarios
 VARIANTS = ("clean", "faithful", "faithful_jump")
 
 
@@ -195,30 +195,21 @@ class ScenarioConfig:
         return getattr(self.variants, v)
 
     def vehicle_path(self) -> Path:
-        """The vehicle file: absolute, else relative to the repository root, else to the
-        scenario file's folder."""
-        p = Path(self.vehicle)
-        if p.is_absolute():
-            return p
-        if (REPO / p).exists() or not self.source:
-            return REPO / p
-        return Path(self.source).parent / p
+        """The vehicle file (`hmmpc_common.configs.resolve`): an existing path (relative to
+        the working directory, then to the scenario file's folder), else the packaged file
+        ``configs/vehicles/NAME.toml`` names, so a scenario works installed as in a
+        checkout."""
+        base = Path(self.source).parent if self.source else None
+        try:
+            return configs.resolve(self.vehicle, "vehicles", base=base)
+        except ConfigError as exc:
+            raise ConfigError(f"{self.source or 'scenario'}: vehicle = {exc}") from None
 
 
 def scenario_path(name_or_path: str | Path) -> Path:
-    """A scenario name in ``configs/scenarios`` or a path to a TOML file."""
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.exists():
-            raise ConfigError(f"scenario {str(p)!r}: file not found")
-        return p
-    cand = SCENARIO_DIR / f"{name_or_path}.toml"
-    if not cand.exists():
-        known = sorted(f.stem for f in SCENARIO_DIR.glob("*.toml"))
-        raise ConfigError(
-            f"scenario = {str(name_or_path)!r}: no such file or name; known: {', '.join(known)}"
-        )
-    return cand
+    """A scenario name in ``configs/scenarios`` or a path to a TOML file
+    (`hmmpc_common.configs.resolve`)."""
+    return configs.resolve(name_or_path, "scenarios")
 
 
 def load_scenario(name_or_path: str | Path = "paper") -> ScenarioConfig:

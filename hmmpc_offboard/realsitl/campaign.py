@@ -20,6 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from hmmpc_common import configs
 from hmmpc_offboard.realsitl.flights import ROOT
 
 __all__ = [
@@ -144,10 +145,9 @@ def tree_state() -> str:
 
 
 def mission_path(spec: str) -> Path:
-    """A mission file: ``spec`` itself if it names a .toml / .csv, else
-    ``configs/missions/<spec>.toml``."""
-    p = Path(spec)
-    return p if p.suffix in (".toml", ".csv") else ROOT / "configs" / "missions" / f"{spec}.toml"
+    """A mission file: ``spec`` itself if it exists, else the packaged one it names
+    (``hover``, ``configs/missions/hover.toml``: `hmmpc_common.configs.resolve`)."""
+    return configs.resolve(spec, "missions")
 
 
 def add_flight_arguments(

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
+from hmmpc_common import configs
 from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.mavlink.connection import parse_client_connection
@@ -38,7 +39,7 @@ INTERRUPT_SIGNALS = tuple(
     getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)
 )
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[2]  # the folder holding the packages (PYTHONPATH)
 
 
 class ProgressPrinter:
@@ -114,13 +115,11 @@ def _runner_config(spec: str | RunnerConfig | None) -> RunnerConfig:
         return RunnerConfig()
     if spec in CONTROLLERS:
         return RunnerConfig(controller=spec)
-    return load_runner_config(spec)
+    return load_runner_config(configs.resolve(spec, "controllers"))
 
 
 def _mission(spec: str | None) -> Mission:
-    if spec is None:
-        spec = str(ROOT / "configs/missions/hover.toml")
-    return load_mission(spec)
+    return load_mission(configs.resolve(spec or "hover.toml", "missions"))
 
 
 def fly(opts: FlyOptions, *, stream: TextIO | None = None) -> tuple[RunResult, Path | None]:

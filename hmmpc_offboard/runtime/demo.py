@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
+from hmmpc_common.configs import packaged
 from hmmpc_offboard.errors import ConfigError, LinkError
 from hmmpc_offboard.runtime.app import ROOT, FlyOptions, _fly, summary_lines
 from hmmpc_offboard.runtime.config import RunnerConfig
@@ -174,9 +175,9 @@ def demo(
     # Imported before the flight so a broken plotting stack fails before, not after, it.
     from hmmpc_offboard.runtime.logplots import plot_log
 
-    vehicle = vehicle or ROOT / "configs/vehicles/paper_quad.toml"
-    mission_path = mission_path or ROOT / "configs/missions/helix_demo.toml"
-    wind = ROOT / "configs/missions/demo_wind.toml"
+    vehicle = vehicle or packaged("vehicles", "paper_quad.toml")
+    mission_path = mission_path or packaged("missions", "helix_demo.toml")
+    wind = packaged("missions", "demo_wind.toml")
     mission = load_mission(mission_path)
     if duration_s is not None:
         mission = replace(mission, duration_s=duration_s)
