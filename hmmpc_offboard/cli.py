@@ -1,4 +1,5 @@
-"""`hmmpc` command line: demo, fly, plot, identify, tune, simulate, compare, campaign, design.
+"""`hmmpc` command line: demo, fly, plot, identify, tune, simulate, compare, campaign, design,
+configs.
 
 Owns argument parsing and user-facing messages only; the work lives in the modules it calls.
 Bad arguments or configs print one clear line and exit with code 2.
@@ -17,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from hmmpc_common import configs
 from hmmpc_common.cliargs import SEED, SYSID, OneLineParser, UsageError, number
 from hmmpc_offboard.errors import ConfigError, DesignError, LinkError
 
@@ -24,11 +26,11 @@ DURATION = number(0.1, 3600.0, unit="s")
 
 __all__ = ["main"]
 
-REPO_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+VEHICLE = configs.arg("vehicles")  # a file, configs/vehicles/NAME.toml or a bare name
 
 
-def _default_vehicle() -> Path:
-    return REPO_CONFIGS / "vehicles" / "paper_quad.toml"
+def _default_vehicle() -> str:
+    return configs.default("vehicles", "paper_quad.toml")
 
 
 def _cmd_simulate_mission(args: argparse.Namespace) -> int:
@@ -384,10 +386,33 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     )
 
 
+def _cmd_configs(args: argparse.Namespace) -> int:
+    """``hmmpc configs list [KIND]`` / ``hmmpc configs copy DIR [--force]``."""
+    if args.action == "list":
+        for kind in [args.kind] if args.kind else configs.KINDS:
+            for name in configs.names(kind):
+                print(f"{kind}/{name}")
+        return 0
+    written = configs.copy_to(args.dir, force=args.force)
+    print(f"wrote {len(written)} files to {args.dir}/KIND/NAME (hmmpc configs list names them)")
+    return 0
+
+
+def _add_configs(sub: Any) -> None:
+    """``hmmpc configs``."""
+    c = sub.add_parser("configs", help="list the packaged config files, or copy them to edit")
+    act = c.add_subparsers(dest="action", required=True, parser_class=OneLineParser)
+    ls = act.add_parser("list", help="KIND/NAME, one per line")
+    ls.add_argument("kind", nargs="?", choices=configs.KINDS, help="only this kind")
+    cp = act.add_parser("copy", help="editable copies of every packaged config in DIR/KIND/")
+    cp.add_argument("dir", help="target directory (created)")
+    cp.add_argument("--force", action="store_true", help="overwrite existing files")
+
+
 def _add_simulate(sub: Any) -> None:
     """``hmmpc simulate``."""
     p = sub.add_parser("simulate", help="in-process flight: hover-and-gust, or a mission")
-    p.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
+    p.add_argument("--vehicle", type=VEHICLE, default=_default_vehicle(), help="vehicle TOML")
     p.add_argument("--controller", default="px4", help="controller name (default px4)")
     p.add_argument("--mission", default=None, help="mission TOML / CSV (docs/trajectories.md)")
     p.add_argument("--duration-s", type=DURATION, default=None, help="60 s; a mission: its own")
@@ -422,16 +447,19 @@ def _add_demo(sub: Any) -> None:
 def _add_fly(sub: Any) -> None:
     """``hmmpc fly``."""
     f = sub.add_parser("fly", help="fly a mission on a PX4 / ArduPilot over MAVLink")
-    f.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML (model)")
     f.add_argument(
-        "--controller",
+        "--vehicle", type=VEHICLE, default=_default_vehicle(), help="vehicle TOML (model)"
+    )
+    f.add_argument(
+        "--controller",  # a stack name is not a file: resolved in runtime.app
         default=None,
         help="configs/controllers/*.toml or a controller name (default: the design for the "
         "autopilot the heartbeat names: hmmpc_px4.toml, hmmpc_ardupilot.toml, else hmmpc.toml)",
     )
     f.add_argument(
         "--mission",
-        default=str(REPO_CONFIGS / "missions" / "hover.toml"),
+        type=configs.arg("missions"),
+        default=configs.default("missions", "hover.toml"),
         help="configs/missions/*.toml or a waypoint CSV (t_s,n_m,e_m,d_m[,yaw_rad])",
     )
     f.add_argument("--log", default=None, help="flight log CSV (default logs/fly-DATE.csv)")
@@ -476,7 +504,7 @@ def _add_tune(sub: Any) -> None:
     t.add_argument("--vehicle", required=True, help="the vehicle TOML to tune (base)")
     t.add_argument(
         "--controller",
-        default=str(REPO_CONFIGS / "controllers" / "hmmpc.toml"),
+        default=configs.default("controllers", "hmmpc.toml"),
         help="base controller TOML or name (flies the identification and the untuned hover)",
     )
     t.add_argument(
@@ -484,12 +512,12 @@ def _add_tune(sub: Any) -> None:
     )
     t.add_argument(
         "--mission",
-        default=str(REPO_CONFIGS / "missions" / "rate_steps.toml"),
+        default=configs.default("missions", "rate_steps.toml"),
         help="identification mission (body-rate doublets)",
     )
     t.add_argument(
         "--hover-mission",
-        default=str(REPO_CONFIGS / "missions" / "hover.toml"),
+        default=configs.default("missions", "hover.toml"),
         help="the hover both verification flights fly",
     )
     t.add_argument(
@@ -514,13 +542,16 @@ def _add_identify(sub: Any) -> None:
     idn.add_argument("log", help="flight log CSV written by hmmpc fly, or a PX4 ULog (.ulg)")
     idn.add_argument("--max-delay-s", type=number(0.0, 0.5), default=0.2)
     idn.add_argument("--out", default=None, help="write the [runner.angle] lines here")
-    idn.add_argument("--vehicle", default=None, help="the vehicle TOML the log flew (base)")
+    idn.add_argument(
+        "--vehicle", type=VEHICLE, default=None, help="the vehicle TOML the log flew (base)"
+    )
     idn.add_argument(
         "--vehicle-out", default=None, help="write --vehicle with the identified hover thrust"
     )
     idn.add_argument(
         "--controller",
-        default=str(REPO_CONFIGS / "controllers" / "hmmpc.toml"),
+        type=configs.arg("controllers"),
+        default=configs.default("controllers", "hmmpc.toml"),
         help="base controller TOML for --controller-out",
     )
     idn.add_argument(
@@ -534,7 +565,7 @@ def _add_identify(sub: Any) -> None:
 def _add_design(sub: Any) -> None:
     """``hmmpc design``."""
     d = sub.add_parser("design", help="H-infinity / MPC design report")
-    d.add_argument("--vehicle", default=str(_default_vehicle()), help="vehicle TOML")
+    d.add_argument("--vehicle", type=VEHICLE, default=_default_vehicle(), help="vehicle TOML")
     d.add_argument("--json", action="store_true", help="full report as JSON")
 
 
@@ -571,7 +602,8 @@ def _add_compare(sub: Any) -> None:
 def _add_campaign(sub: Any) -> None:
     """``hmmpc campaign``."""
     c = sub.add_parser("campaign", help="a Monte Carlo campaign: controllers x seeds x sweep")
-    c.add_argument("campaign", help="campaign TOML (configs/campaigns/*.toml)")
+    c.add_argument("campaign", type=configs.arg("campaigns"),
+                   help="campaign TOML (configs/campaigns/*.toml or a name)")  # fmt: skip
     c.add_argument("--out", required=True, help="output directory (rerun on it to resume)")
     c.add_argument("--engine", choices=("local", "ray"), default="local")
     c.add_argument("--address", default=None, help="ray: an existing cluster (ray start --head)")
@@ -599,6 +631,7 @@ def _build_parser() -> argparse.ArgumentParser:
         _add_design,
         _add_compare,
         _add_campaign,
+        _add_configs,
     ):
         add(sub)
     return ap
@@ -637,6 +670,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_campaign(args)
         if args.cmd == "design":
             return _cmd_design(args)
+        if args.cmd == "configs":
+            return _cmd_configs(args)
     except (ConfigError, DesignError, ValueError) as exc:
         print(f"hmmpc {args.cmd}: {exc}", file=sys.stderr)
         return 2

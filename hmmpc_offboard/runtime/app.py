@@ -21,11 +21,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
+from hmmpc_common import configs
 from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.mavlink.connection import parse_client_connection
 from hmmpc_offboard.runtime.assembly import FlightParts, PreparedFlight, design_meta, flight_log
-from hmmpc_offboard.runtime.config import RunnerConfig
+from hmmpc_offboard.runtime.config import RunnerConfig, load_runner_config
 from hmmpc_offboard.runtime.designs import AutopilotDesigns, DesignChoice, user_choice
 from hmmpc_offboard.runtime.missions import Mission, load_mission
 from hmmpc_offboard.runtime.runner import Runner, RunResult
@@ -39,7 +40,7 @@ INTERRUPT_SIGNALS = tuple(
     getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)
 )
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[2]  # the folder holding the packages (PYTHONPATH)
 
 
 class ProgressPrinter:
@@ -125,10 +126,20 @@ def _design(opts: FlyOptions, model: Any) -> tuple[DesignChoice, AutopilotDesign
     return pending, designs
 
 
-def _mission(spec: str | None) -> Mission:
+def _runner_config(spec: str | RunnerConfig | None) -> RunnerConfig:
+    from hmmpc_offboard.control.factory import CONTROLLERS
+
+    if isinstance(spec, RunnerConfig):
+        return spec
     if spec is None:
-        spec = str(ROOT / "configs/missions/hover.toml")
-    return load_mission(spec)
+        return RunnerConfig()
+    if spec in CONTROLLERS:
+        return RunnerConfig(controller=spec)
+    return load_runner_config(configs.resolve(spec, "controllers"))
+
+
+def _mission(spec: str | None) -> Mission:
+    return load_mission(configs.resolve(spec or "hover.toml", "missions"))
 
 
 def fly(opts: FlyOptions, *, stream: TextIO | None = None) -> tuple[RunResult, Path | None]:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hmmpc_common import configs
 from hmmpc_offboard.control.cascade import Cascade
 from hmmpc_offboard.control.factory import CONTROLLERS, build_controller
 from hmmpc_offboard.model import NominalModel
@@ -33,8 +34,8 @@ __all__ = [
     "user_choice",
 ]
 
-CONTROLLERS_DIR = Path(__file__).resolve().parents[2] / "configs" / "controllers"
 BASE_DESIGN = "hmmpc.toml"
+CONTROLLERS_DIR = configs.packaged("controllers", BASE_DESIGN).parent  # the packaged designs
 # Autopilot profile name (`mavlink.profiles`) -> its design, and how the user calls it.
 AUTOPILOT_DESIGNS = {"px4": "hmmpc_px4.toml", "ardupilot": "hmmpc_ardupilot.toml"}
 _AUTOPILOT_LABEL = {"px4": "PX4", "ardupilot": "ArduPilot"}
@@ -66,7 +67,7 @@ def user_choice(spec: str | Path | RunnerConfig) -> DesignChoice:
     if isinstance(spec, str) and spec in CONTROLLERS:
         cfg = RunnerConfig(controller=spec)
         return DesignChoice(cfg, None, "user", f"controller: {spec} (--controller)")
-    path = Path(spec)
+    path = configs.resolve(spec, "controllers")
     return DesignChoice(
         load_runner_config(path), path, "user", f"controller: {path.stem} (--controller {path})"
     )

@@ -35,10 +35,11 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
+from hmmpc_common import configs
 from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.errors import ConfigError, LinkError
 from hmmpc_offboard.identify import TRUSTED_R2, Identification, identify
-from hmmpc_offboard.runtime.app import ROOT, FlyOptions, _runner_config, fly, summary_lines
+from hmmpc_offboard.runtime.app import FlyOptions, _runner_config, fly, summary_lines
 from hmmpc_offboard.runtime.config import load_runner_config
 from hmmpc_offboard.runtime.flightlog import read_log
 from hmmpc_offboard.runtime.missions import load_mission
@@ -49,8 +50,8 @@ __all__ = ["EXIT_FLIGHT", "EXIT_REFUSED", "TuneOptions", "TuneStopped", "tune"]
 
 EXIT_FLIGHT = 1  # a flight did not complete (as `hmmpc fly`)
 EXIT_REFUSED = 3  # the fit, or the files from it, refused
-IDENT_MISSION = ROOT / "configs" / "missions" / "rate_steps.toml"
-HOVER_MISSION = ROOT / "configs" / "missions" / "hover.toml"
+IDENT_MISSION = configs.packaged("missions", "rate_steps.toml")
+HOVER_MISSION = configs.packaged("missions", "hover.toml")
 
 FlyFn = Callable[[FlyOptions], tuple[RunResult, Path | None]]
 
