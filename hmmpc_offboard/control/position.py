@@ -56,8 +56,11 @@ class PositionMPCConfig:
     q_vel: tuple[float, ...] = param((2.0, 2.0, 3.0), lo=0.0, hi=1e6, length=3)
     r_acc: tuple[float, ...] = param((0.5, 0.5, 0.5), lo=1e-9, hi=1e6, length=3)
     rd_acc: tuple[float, ...] = param((0.2, 0.2, 0.2), lo=0.0, hi=1e6, length=3)
+    # Off by default (0.6 rad, preview 0, no rate feed-forward) until they are flown on the
+    # real autopilots: in-process they cut the x500 4 m/s figure-8 from 0.27 to 0.03 m
+    # (docs/results.md, "Agile flight"); the preview alone measured no better.
     tilt_max_rad: float | None = param(
-        None,
+        0.6,
         lo=0.05,
         hi=1.3,
         unit="rad",
@@ -78,7 +81,7 @@ class PositionMPCConfig:
         0.02, lo=0.005, hi=1.0, unit="s", doc="grid of the previewed reference (coarse MPC)"
     )
     preview_horizon: int = param(
-        50,
+        0,
         lo=0,
         hi=200,
         doc="steps of the preview MPC (x preview_dt_s: seconds ahead); 0: no preview",
@@ -91,7 +94,7 @@ class PositionMPCConfig:
         doc="the acceleration command leads by this x the reference jerk (inner-loop lag)",
     )
     rate_feedforward: bool = param(
-        True, doc="body-rate feed-forward from the reference jerk (flatness) to the angle loop"
+        False, doc="body-rate feed-forward from the reference jerk (flatness) to the angle loop"
     )
     jerk_max_m_s3: float = param(60.0, lo=0.1, hi=1e4, unit="m/s^3")
     disturbance_tau_s: float = param(0.5, lo=0.01, hi=100.0, unit="s")

@@ -23,6 +23,8 @@ from hmmpc_offboard.trajectory import Helix
 from hmmpc_offboard.types import AttitudeSetpoint, Reference, ReferencePreview, VehicleState
 
 ROOT = Path(__file__).resolve().parents[4]
+# The agile settings, off by default until flown on the real autopilots (position.py).
+AGILE = PositionMPCConfig(tilt_max_rad=None, preview_horizon=50, rate_feedforward=True)
 X500 = load_vehicle(ROOT / "configs/vehicles/x500.toml")
 
 
@@ -70,7 +72,7 @@ class Previewed:
 
 @pytest.mark.parametrize("tw", [1.5, 1.74, 2.0, 3.0, 6.0, 12.0])
 def test_derived_tilt_holds_the_vertical_margin_at_the_thrust_ceiling(tw):
-    cfg = PositionMPCConfig()
+    cfg = AGILE
     lim = airframe_limits(
         _model(tw),
         thrust_max_frac=cfg.thrust_max_frac,
@@ -81,14 +83,14 @@ def test_derived_tilt_holds_the_vertical_margin_at_the_thrust_ceiling(tw):
     assert 0.0 < lim.tilt_max_rad <= cfg.tilt_cap_rad
     # At the collective ceiling and full tilt, the vertical thrust still holds margin x hover.
     assert cfg.thrust_max_frac * tw * math.cos(lim.tilt_max_rad) >= cfg.vertical_margin - 1e-9
-    pos = PositionMPC(_model(tw))
+    pos = PositionMPC(_model(tw), AGILE)
     assert pos.tilt_max_rad == pytest.approx(lim.tilt_max_rad)
     # Hover is inside the MPC's input box with room on every side.
     assert np.all(pos.u_min < [0.0, 0.0, 0.0]) and np.all(pos.u_max > [0.0, 0.0, 0.0])
 
 
 def test_x500_tilt_is_from_its_thrust_to_weight_not_the_old_constant():
-    pos = PositionMPC(_model(1.74))
+    pos = PositionMPC(_model(1.74), AGILE)
     assert math.degrees(pos.tilt_max_rad) == pytest.approx(42.7, abs=0.5)
     assert PositionMPC(_model(1.74), PositionMPCConfig(tilt_max_rad=0.6)).tilt_max_rad == 0.6
 
@@ -150,14 +152,14 @@ def test_incremental_mpc_input_trajectory_fast_path_is_the_general_path():
 
 def test_position_mpc_asks_for_a_preview_and_falls_back_without_one():
     model = _model()
-    pos = PositionMPC(model)
+    pos = PositionMPC(model, AGILE)
     assert pos.preview_request == (0.02, 51)
-    assert build_controller("hmmpc", model).preview_request == (0.02, 51)
+    assert build_controller("hmmpc", model, position=AGILE).preview_request == (0.02, 51)
     assert build_controller("px4", model).preview_request is None
     assert PositionMPC(model, PositionMPCConfig(preview_horizon=0)).preview_request is None
     # Without a preview the MPC is the extrapolating one, whatever the preview settings.
     src = Helix()
-    off = PositionMPC(model, PositionMPCConfig(preview_horizon=0))
+    off = PositionMPC(model, replace(AGILE, preview_horizon=0))
     for k in range(10):
         t = 0.02 * k
         r = src.at(t)
@@ -167,9 +169,9 @@ def test_position_mpc_asks_for_a_preview_and_falls_back_without_one():
     # With one it flies the previewed path (and a preview on another grid is resampled).
     pv_src = Previewed(src, pos.preview_request)
     coarse = Previewed(src, (0.04, 26))
-    sp = PositionMPC(model).update(s, pv_src.at(0.2), 0.2)
+    sp = PositionMPC(model, AGILE).update(s, pv_src.at(0.2), 0.2)
     assert np.isfinite(sp.thrust_n) and sp.rate_ff_frd is not None
-    sp2 = PositionMPC(model).update(s, coarse.at(0.2), 0.2)
+    sp2 = PositionMPC(model, AGILE).update(s, coarse.at(0.2), 0.2)
     assert np.allclose(sp.q_ned_frd, sp2.q_ned_frd, atol=1e-3)
 
 
@@ -188,10 +190,17 @@ def test_angle_loop_passes_the_body_rate_feed_forward_through(mode):
 def test_x500_figure8_at_4_m_s_with_preview_tracks_and_8_m_s_is_not_lost():
     model = NominalModel.from_params(X500)
     for speed, bound in ((4.0, 0.05), (8.0, 4.0)):
-        ctrl = build_controller("hmmpc", model)
+        ctrl = build_controller("hmmpc", model, position=AGILE)
         src = Previewed(Figure8(speed), ctrl.preview_request)
         res = simulate(ctrl, X500, src, duration_s=5.0, rng=np.random.default_rng(0))
         err = np.linalg.norm(res.pos_ned - res.ref_pos_ned, axis=1)
         assert np.all(np.isfinite(res.pos_ned))
         assert np.sqrt(np.mean(err**2)) < bound, speed
         assert res.pos_ned[:, 2].max() < -5.0  # it stays up
+
+
+def test_the_agile_settings_are_off_by_default():
+    # Not yet flown on a real autopilot: the default flies as before the preview MPC.
+    cfg = PositionMPCConfig()
+    assert (cfg.tilt_max_rad, cfg.preview_horizon, cfg.rate_feedforward) == (0.6, 0, False)
+    assert build_controller("hmmpc", _model()).preview_request is None
