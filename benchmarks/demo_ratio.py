@@ -13,8 +13,9 @@ point; the ratio against an in-process run started on the path at the path's spe
 start-up transient.
 
 ``--link memory`` (default): the SITL in-process on the in-memory MAVLink link, lockstep, so
-every number is reproducible. ``--link udp``: the bridge as a subprocess on 127.0.0.1 at
-``--speed`` x real time, exactly as ``hmmpc demo`` runs it (timing-dependent).
+every number is reproducible: `hmmpc demo`'s own flight (`runtime.demo.fly_lockstep`).
+``--link udp``: the bridge as a subprocess on 127.0.0.1 at ``--speed`` x real time, as
+``hmmpc demo --realtime`` runs it (timing-dependent).
 ``--ideal-sensors``: the SITL's estimate equals the truth, which isolates the link and the
 autopilot's rate loop from the emulated EKF error (memory link only).
 
@@ -40,21 +41,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hmmpc_common.vehicle import load_vehicle  # noqa: E402
-from hmmpc_offboard.model import NominalModel  # noqa: E402
 from hmmpc_offboard.runtime.app import FlyOptions, _fly  # noqa: E402
 from hmmpc_offboard.runtime.config import RunnerConfig  # noqa: E402
 from hmmpc_offboard.runtime.demo import (  # noqa: E402
     _free_udp_port,
     _in_process_reference,
     bridge_command,
+    fly_lockstep,
 )
 from hmmpc_offboard.runtime.missions import Mission, load_mission  # noqa: E402
-from hmmpc_offboard.runtime.runner import Runner, RunResult  # noqa: E402
-from hmmpc_offboard.runtime.simlink import InProcessSitl  # noqa: E402
-from sim_bridge.bridge import BridgeConfig  # noqa: E402
-from sim_bridge.sensors import SensorConfig  # noqa: E402
-from sim_bridge.wind import load_wind  # noqa: E402
+from hmmpc_offboard.runtime.runner import RunResult  # noqa: E402
 
 VEHICLE = ROOT / "configs/vehicles/paper_quad.toml"
 WIND = ROOT / "configs/missions/demo_wind.toml"
@@ -62,19 +58,10 @@ MISSION = ROOT / "configs/missions/helix_demo.toml"
 
 
 def fly_memory(mission: Mission, cfg: RunnerConfig, seed: int, ideal: bool) -> RunResult:
-    params = load_vehicle(VEHICLE)
-    bridge = BridgeConfig(seed=seed)
-    if ideal:
-        bridge = replace(bridge, sensors=SensorConfig.ideal())
-    sitl = InProcessSitl(params, wind=load_wind(WIND), config=bridge)
-    runner = Runner(sitl.make_link(), NominalModel.from_params(params), mission, cfg,
-                    wall=sitl.wall)  # fmt: skip
-    runner.setup()
-    while runner.step(0.002):
-        if sitl.t_s > mission.duration_s + 300.0:
-            raise RuntimeError(f"flight did not end: {runner.events[-5:]}")
-    runner.close()
-    return runner.result
+    """`hmmpc demo`'s default (lockstep) flight, without its log and progress lines."""
+    res = fly_lockstep(mission, cfg, vehicle=VEHICLE, wind=WIND, seed=seed, ideal_sensors=ideal)
+    assert res is not None  # silent (no stream): a flight that does not end raises
+    return res
 
 
 def fly_udp(mission: Mission, cfg: RunnerConfig, seed: int, speed: float) -> RunResult:

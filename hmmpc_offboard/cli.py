@@ -310,9 +310,14 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from hmmpc_offboard.runtime.demo import demo
 
+    if args.speed is not None and not args.realtime:
+        print("hmmpc demo: --speed is the --realtime flight's rate; add --realtime (the "
+              "default flight is lockstep, on simulated time)", file=sys.stderr)  # fmt: skip
+        return 2
     return demo(
         out_dir=Path(args.out),
-        speed=args.speed,
+        realtime=args.realtime,
+        speed=4.0 if args.speed is None else args.speed,
         seed=args.seed,
         duration_s=args.duration_s,
         controller=args.controller,
@@ -337,11 +342,16 @@ def _add_demo(sub: Any) -> None:
     """``hmmpc demo``."""
     dm = sub.add_parser(
         "demo",
-        help="start the bundled SITL on loopback and fly the paper's helix in Dryden wind "
-        "with H-MMPC over MAVLink",
+        help="fly the paper's helix in Dryden wind with H-MMPC over MAVLink against the "
+        "bundled SITL, lockstep (same numbers on any machine)",
     )
     dm.add_argument(
-        "--speed", type=number(0.1, 50.0), default=4.0, help="SITL x real time (default 4)"
+        "--realtime",
+        action="store_true",
+        help="fly on the wall clock instead: the SITL as a subprocess over loopback UDP",
+    )
+    dm.add_argument(
+        "--speed", type=number(0.1, 50.0), default=None, help="--realtime: x real time (4)"
     )
     dm.add_argument("--seed", type=SEED, default=1)
     dm.add_argument("--duration-s", type=number(1.0, 3600.0), default=None, help="mission (50 s)")

@@ -1,37 +1,52 @@
-"""``hmmpc demo``: the bundled SITL on loopback, the paper's helix over MAVLink, compared.
+"""``hmmpc demo``: the bundled SITL, the paper's helix over MAVLink, compared.
 
-Owns the README's main command: the bridge started as a subprocess on loopback (PX4 SITL's
-port layout, ``--speed`` x real time) and waited for until it is ready (its kernels
-compiled), the helix flown over MAVLink in Dryden wind by `app._fly`, the log and its plots
-written, and the tracking compared with the in-process simulation of the same controller,
-helix, wind file and seed. The demo requests the SITL's ground truth: the comparison uses the
-TRUE trajectory's RMSE (what the in-process simulation measures), the estimate-based one is
+Owns the README's main command. By default the flight is lockstep: the bundled SITL runs
+in-process behind the in-memory MAVLink byte pipe (`simlink.InProcessSitl`), the runner's
+clock is the simulation's, so the demo takes as long as the CPU needs and prints the same
+numbers on any machine, loaded or not. ``--realtime`` keeps the wall-clock path: the bridge
+started as a subprocess on loopback (PX4 SITL's port layout, ``--speed`` x real time) and
+waited for until it is ready (its kernels compiled), then flown by `app._fly` over UDP.
+Either way the helix is flown in Dryden wind, the log and its plots written, and the
+tracking compared with the in-process simulation of the same controller, helix, wind file
+and seed. The demo requests the SITL's ground truth: the comparison uses the TRUE
+trajectory's RMSE (what the in-process simulation measures), the estimate-based one is
 printed beside it. Simulation code: allowed to import `sim_bridge`.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
 from hmmpc_offboard.errors import ConfigError, LinkError
-from hmmpc_offboard.runtime.app import ROOT, FlyOptions, _fly, summary_lines
+from hmmpc_offboard.runtime.app import (
+    INTERRUPT_SIGNALS,
+    ROOT,
+    FlyOptions,
+    ProgressPrinter,
+    _fly,
+    _signal_handler,
+    summary_lines,
+)
 from hmmpc_offboard.runtime.config import RunnerConfig
 from hmmpc_offboard.runtime.missions import Mission, load_mission
 
 if TYPE_CHECKING:
     from hmmpc_offboard.runtime.runner import RunResult
 
-__all__ = ["bridge_command", "demo"]
+__all__ = ["bridge_command", "demo", "fly_lockstep"]
 
 
 def _free_udp_port() -> int:
@@ -158,6 +173,7 @@ def bridge_command(
 def demo(
     *,
     out_dir: Path,
+    realtime: bool = False,
     speed: float = 4.0,
     seed: int = 1,
     mission_path: Path | None = None,
@@ -167,10 +183,9 @@ def demo(
     ideal_sensors: bool = False,
     stream: TextIO | None = None,
 ) -> int:
-    """The README's main command. Returns the process exit code."""
+    """The README's main command: lockstep unless ``realtime`` (then the bridge subprocess
+    at ``speed`` x real time over UDP). Returns the process exit code."""
     stream = stream or sys.stdout
-    from dataclasses import replace
-
     # Imported before the flight so a broken plotting stack fails before, not after, it.
     from hmmpc_offboard.runtime.logplots import plot_log
 
@@ -182,36 +197,28 @@ def demo(
         mission = replace(mission, duration_s=duration_s)
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / "flight.csv"
-    bridge_port, client_port = _free_udp_port(), _free_udp_port()
-    cmd, env = bridge_command(
-        bridge_port,
-        client_port,
-        vehicle=vehicle,
-        wind=wind,
-        speed=speed,
-        seed=seed,
-        ideal_sensors=ideal_sensors,
-    )
-    stream.write(
-        f"hmmpc demo: bundled SITL (PX4 personality, {speed:g}x real time, seed {seed}) on "
-        f"127.0.0.1:{bridge_port} -> :{client_port}; {controller} flies "
-        f"{mission.name} ({mission.duration_s:g} s) in Dryden wind over MAVLink\n"
-    )
-    stream.flush()
-    opts = FlyOptions(
-        connect=f"udpin://127.0.0.1:{client_port}",
-        vehicle=vehicle,
-        controller=RunnerConfig(controller=controller, ground_truth=True),
-        mission=None,
-        log=log_path,
-        time_scale=speed,
-        connect_timeout_s=30.0,
+    cfg = RunnerConfig(controller=controller, ground_truth=True)
+    what = (
+        f"{controller} flies {mission.name} ({mission.duration_s:g} s) in Dryden wind over MAVLink"
     )
     t0 = time.monotonic()
-    res = _fly_with_bridge(opts, mission, cmd, env, out_dir, stream)
+    if realtime:
+        res = _fly_realtime(vehicle, cfg, mission, wind, seed, speed, ideal_sensors, out_dir,
+                            what, stream)  # fmt: skip
+        how = f"at {speed:g}x real time"
+    else:
+        stream.write(
+            f"hmmpc demo: lockstep (simulated time, same numbers on any machine): bundled SITL "
+            f"(PX4 personality, seed {seed}) in-process on an in-memory MAVLink link; {what}\n"
+        )
+        stream.flush()
+        res = fly_lockstep(mission, cfg, vehicle=vehicle, wind=wind, seed=seed,
+                           ideal_sensors=ideal_sensors, log_path=log_path,
+                           stream=stream)  # fmt: skip
+        how = "lockstep (simulated time: the link adds no latency)"
     if res is None:
         return 1
-    _write_flight_summary(res, log_path, out_dir, time.monotonic() - t0, stream, plot_log)
+    _write_flight_summary(res, log_path, out_dir, time.monotonic() - t0, how, stream, plot_log)
     if not res.ok:
         return 1
     _write_comparison(
@@ -225,6 +232,146 @@ def demo(
         stream=stream,
     )
     return 0
+
+
+def _fly_realtime(
+    vehicle: Path,
+    cfg: RunnerConfig,
+    mission: Mission,
+    wind: Path,
+    seed: int,
+    speed: float,
+    ideal_sensors: bool,
+    out_dir: Path,
+    what: str,
+    stream: TextIO,
+) -> RunResult | None:
+    """``--realtime``: the bridge subprocess at ``speed`` x wall clock, flown over UDP."""
+    bridge_port, client_port = _free_udp_port(), _free_udp_port()
+    cmd, env = bridge_command(
+        bridge_port,
+        client_port,
+        vehicle=vehicle,
+        wind=wind,
+        speed=speed,
+        seed=seed,
+        ideal_sensors=ideal_sensors,
+    )
+    stream.write(
+        f"hmmpc demo: real time (--realtime, {speed:g}x wall clock over UDP): bundled SITL "
+        f"(PX4 personality, seed {seed}) as a subprocess on 127.0.0.1:{bridge_port} -> "
+        f":{client_port}; {what}\n"
+    )
+    stream.flush()
+    opts = FlyOptions(
+        connect=f"udpin://127.0.0.1:{client_port}",
+        vehicle=vehicle,
+        controller=cfg,
+        mission=None,
+        log=out_dir / "flight.csv",
+        time_scale=speed,
+        connect_timeout_s=30.0,
+    )
+    return _fly_with_bridge(opts, mission, cmd, env, out_dir, stream)
+
+
+class _SimTimeProgress:
+    """`ProgressPrinter` throttled on autopilot (simulated) time, not wall time: a lockstep
+    flight then prints the same lines on any machine."""
+
+    def __init__(self, stream: TextIO, interval_s: float = 4.0) -> None:
+        self.printer = ProgressPrinter(stream, interval_s=0.0)
+        self.interval_s = interval_s
+        self._last = -math.inf
+        self._phase = ""
+
+    def __call__(self, d: dict[str, Any]) -> None:
+        if "note" not in d:
+            if d["t_s"] - self._last < self.interval_s and d["phase"] == self._phase:
+                return
+            self._last, self._phase = d["t_s"], d["phase"]
+        self.printer(d)
+
+
+def fly_lockstep(
+    mission: Mission,
+    cfg: RunnerConfig,
+    *,
+    vehicle: Path,
+    wind: Path | None,
+    seed: int,
+    ideal_sensors: bool = False,
+    log_path: Path | None = None,
+    stream: TextIO | None = None,
+    max_sim_s: float = 300.0,
+) -> RunResult | None:
+    """Fly ``mission`` against the bundled SITL (PX4 personality, ``seed``) in-process on the
+    in-memory MAVLink link, on simulated time: deterministic, no sockets, no wall clock.
+    ``stream``: progress and errors (None: silent, and an error raises). Ctrl-C / SIGTERM /
+    SIGHUP land as in ``hmmpc fly``. None (said on ``stream``) if the flight has not ended
+    ``max_sim_s`` simulated seconds after the mission's duration."""
+    from hmmpc_common.vehicle import load_vehicle
+    from hmmpc_offboard.model import NominalModel
+    from hmmpc_offboard.runtime.runner import Runner
+    from hmmpc_offboard.runtime.simlink import InProcessSitl
+    from sim_bridge.bridge import BridgeConfig
+    from sim_bridge.sensors import SensorConfig
+    from sim_bridge.wind import load_wind
+
+    params = load_vehicle(vehicle)
+    bridge = BridgeConfig(personality="px4", seed=seed)
+    if ideal_sensors:
+        bridge = replace(bridge, sensors=SensorConfig.ideal())
+    say = stream.write if stream is not None else (lambda _text: 0)
+    say("  starting the bundled SITL (the first run compiles the plant: ~10 s)\n")
+    sitl = InProcessSitl(params, wind=load_wind(wind) if wind else None, config=bridge)
+    say(f"  sim-bridge: {sitl.compile_report.describe()}\n")
+    log = _lockstep_log(log_path, vehicle, cfg, mission) if log_path is not None else None
+    runner = Runner(sitl.make_link(), NominalModel.from_params(params), mission, cfg, log=log,
+                    wall=sitl.wall, progress=_SimTimeProgress(stream) if stream else None,
+                    connect_timeout_s=30.0)  # fmt: skip
+    # Python lets only the main thread install signal handlers (as `app._fly`).
+    in_main = stream is not None and threading.current_thread() is threading.main_thread()
+    previous = {sig: signal.getsignal(sig) for sig in INTERRUPT_SIGNALS} if in_main else {}
+    try:
+        if stream is not None and previous:
+            handler = _signal_handler(runner, stream)
+            for sig in previous:
+                signal.signal(sig, handler)
+        runner.setup()
+        while runner.step(0.002):
+            if sitl.t_s > mission.duration_s + max_sim_s:
+                if stream is None:
+                    raise RuntimeError(f"lockstep flight did not end: {runner.events[-5:]}")
+                say(f"hmmpc demo: the flight did not end by t = {sitl.t_s:.0f} s simulated; "
+                    f"last events: {runner.events[-3:]}\n")  # fmt: skip
+                return None
+    finally:
+        for sig, prev in previous.items():
+            signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
+        runner.close()
+    return runner.result
+
+
+def _lockstep_log(log_path: Path, vehicle: Path, cfg: RunnerConfig, mission: Mission) -> Any:
+    """The flight log, with `assembly.flight_log`'s metadata for a lockstep flight."""
+    from hmmpc_offboard.runtime.flightlog import FlightLog
+    from hmmpc_offboard.runtime.phases import Phase
+    from hmmpc_offboard.runtime.supervisor import LOG_COLUMNS
+
+    meta = {
+        "connect": "lockstep: bundled SITL in-process, in-memory MAVLink link",
+        "vehicle": str(vehicle),
+        "controller": cfg.controller,
+        "runner_config": repr(cfg),
+        "mission": mission.name,
+        "mission_duration_s": mission.duration_s,
+        "time_scale": 1.0,
+        "clock": "simulated (lockstep)",
+        "started_unix_s": time.time(),
+        "phase_codes": {p.name: int(p) for p in Phase},
+    }
+    return FlightLog(log_path, LOG_COLUMNS, meta=meta)
 
 
 def _fly_with_bridge(
@@ -270,15 +417,17 @@ def _write_flight_summary(
     log_path: Path,
     out_dir: Path,
     wall_s: float,
+    how: str,
     stream: TextIO,
     plot_log: Callable[[Path, Path], list[Path]],
 ) -> None:
-    """The runner's summary, the log's plots (``plot_log``, into ``out_dir``), the wall time."""
+    """The runner's summary, the log's plots (``plot_log``, into ``out_dir``), the wall time
+    and ``how`` it was flown (lockstep, or at N x real time)."""
     for line in summary_lines(res):
         stream.write(line + "\n")
     plots = plot_log(log_path, out_dir)
     stream.write(f"  log: {log_path}\n  plots: {', '.join(p.name for p in plots)} in {out_dir}\n")
-    stream.write(f"  flown in {wall_s:.1f} s wall\n")
+    stream.write(f"  flown {how} in {wall_s:.1f} s wall\n")
 
 
 def _write_comparison(

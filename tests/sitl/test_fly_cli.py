@@ -1,14 +1,11 @@
-"""`hmmpc fly` / `hmmpc plot` / `hmmpc demo` as a user runs them, over loopback UDP against
-`sim-bridge run` in a separate process."""
+"""`hmmpc fly` / `hmmpc plot` as a user runs them, over loopback UDP against `sim-bridge run`
+in a separate process (`hmmpc demo`: test_demo.py)."""
 
 from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
-
-import pytest
 
 from hmmpc_offboard.cli import main
 from hmmpc_offboard.runtime.demo import _free_udp_port, bridge_command
@@ -62,17 +59,3 @@ def test_fly_cli_mavsdk_backend_refuses_signing_with_a_clear_message(capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "MAVSDK has no MAVLink signing" in err and "--backend pymavlink" in err
-
-
-@pytest.mark.slow
-def test_demo_exits_0_and_reports_the_in_process_comparison(tmp_path):
-    r = subprocess.run(
-        [sys.executable, "-m", "hmmpc_offboard.cli", "demo", "--out", str(tmp_path),
-         "--duration-s", "20"],
-        capture_output=True, text=True, timeout=240, cwd=ROOT,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
-    )  # fmt: skip
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "outcome: completed" in r.stdout
-    assert "over MAVLink / in-process" in r.stdout
-    assert (tmp_path / "flight.csv").exists() and (tmp_path / "flight_position.png").exists()
