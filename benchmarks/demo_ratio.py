@@ -19,9 +19,11 @@ every number is reproducible: `hmmpc demo`'s own flight (`runtime.demo.fly_locks
 ``--ideal-sensors``: the SITL's estimate equals the truth, which isolates the link and the
 autopilot's rate loop from the emulated EKF error (memory link only).
 
-Measured (2-core VM, seeds 1-5, memory link, 2026-12-15): true RMSE norm over MAVLink
-14.8-16.1 mm, in-process from hover 12.4-12.6 mm, ratio median 1.21, max 1.30; against the
-on-path start median 2.04, max 2.17. ``--ideal-sensors`` (seeds 1-2): 1.05-1.06.
+Measured (2-core VM, seeds 1-5, memory link, 2026-12-25): true RMSE norm over MAVLink
+14.2-16.3 mm, in-process from hover 12.3-12.6 mm, ratio median 1.27, max 1.29; against the
+on-path start median 2.10, max 2.38 (the same numbers whatever the load: seed 5 took 490 s
+of wall on a machine shared with other jobs, seed 1 17 s). ``--ideal-sensors`` (seeds 1-2,
+2026-12-15): 1.05-1.06.
 
     PYTHONPATH=. python benchmarks/demo_ratio.py [--seeds 1,2,3,4,5] [--link memory|udp]
 """
