@@ -159,6 +159,18 @@ def _preview_mpc(
     )
 
 
+def _extrapolation_basis(horizon: int, dt: float) -> np.ndarray:
+    """Constant-acceleration extrapolation of the reference over the horizon, linear in
+    rho = [p, v, a] of the reference: p_ref(k) = p + k v + k2 a, v_ref(k) = v + k a
+    (k = step time, k2 = k^2 / 2), as one (N+1) 6 x 9 matrix into the buffer [p_ref, v_ref]
+    (N+1, 6), filled in place: this runs at 50 Hz inside a simulator meant to run at 100x."""
+    k = np.arange(horizon + 1) * dt
+    i3 = np.eye(3)
+    return np.vstack(
+        [np.block([[i3, kk * i3, 0.5 * kk**2 * i3], [np.zeros((3, 3)), i3, kk * i3]]) for kk in k]
+    )
+
+
 class PositionMPC:
     """Reference (pos/vel/acc/yaw) -> attitude setpoint + collective thrust (N)."""
 
@@ -214,19 +226,7 @@ class PositionMPC:
             None if self.preview_mpc is None else (cfg.preview_dt_s, cfg.preview_horizon + 1)
         )
         self._e_d = self.bd.copy()  # the disturbance acts where the input does
-        # Constant-acceleration extrapolation of the reference over the horizon, linear in
-        # rho = [p, v, a] of the reference: p_ref(k) = p + k v + k2 a, v_ref(k) = v + k a
-        # (k = step time, k2 = k^2 / 2), as one (N+1) 6 x 9 matrix into the buffer
-        # [p_ref, v_ref] (N+1, 6), filled in place: this runs at 50 Hz inside a simulator
-        # meant to run at 100x.
-        k = np.arange(cfg.horizon + 1) * self.dt
-        i3 = np.eye(3)
-        self._ref_basis = np.vstack(
-            [
-                np.block([[i3, kk * i3, 0.5 * kk**2 * i3], [np.zeros((3, 3)), i3, kk * i3]])
-                for kk in k
-            ]
-        )
+        self._ref_basis = _extrapolation_basis(cfg.horizon, self.dt)
         self._rho = np.zeros(9)
         self._pack_rho = struct.Struct("9d").pack_into
         self._obs_gain = self.dt / cfg.disturbance_tau_s

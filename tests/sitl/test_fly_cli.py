@@ -7,6 +7,8 @@ import json
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from hmmpc_offboard.cli import main
 from hmmpc_offboard.runtime.demo import _free_udp_port, bridge_command
 from hmmpc_offboard.runtime.flightlog import read_log

@@ -169,7 +169,6 @@ def test_the_cli_defaults_are_found():
     expected = {
         ("hmmpc", "simulate", "--vehicle"),
         ("hmmpc", "fly", "--vehicle"),
-        ("hmmpc", "fly", "--controller"),
         ("hmmpc", "fly", "--mission"),
         ("hmmpc", "identify", "--controller"),
         ("hmmpc", "design", "--vehicle"),
@@ -193,8 +192,14 @@ def test_parsed_defaults_resolve_from_an_empty_directory(tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)
     fly = _build_parser().parse_args(["fly", "--connect", "udpin://127.0.0.1:14540"])
-    for p in (fly.vehicle, fly.controller, fly.mission):
+    for p in (fly.vehicle, fly.mission):
         assert Path(p).is_file() and _under_packaged(p)
+    # No --controller: the design the heartbeat names, from the packaged designs.
+    from hmmpc_offboard.runtime.designs import AUTOPILOT_DESIGNS, CONTROLLERS_DIR
+
+    assert fly.controller is None
+    for name in AUTOPILOT_DESIGNS.values():
+        assert _under_packaged(CONTROLLERS_DIR / name) and (CONTROLLERS_DIR / name).is_file()
     for argv in (["run"], ["px4-sim"], ["px4-params"]):
         assert _under_packaged(build_parser().parse_args(argv).vehicle)
     run = build_parser().parse_args(["run", "--vehicle", "hummingbird", "--profile", "px4_sih"])
