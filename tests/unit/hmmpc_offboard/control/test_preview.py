@@ -187,6 +187,7 @@ def test_angle_loop_passes_the_body_rate_feed_forward_through(mode):
     np.testing.assert_allclose(out.omega_frd, ff, atol=1e-9)
 
 
+@pytest.mark.slow  # two 5 s closed-loop flights
 def test_x500_figure8_at_4_m_s_with_preview_tracks_and_8_m_s_is_not_lost():
     model = NominalModel.from_params(X500)
     for speed, bound in ((4.0, 0.05), (8.0, 4.0)):
