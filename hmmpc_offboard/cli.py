@@ -511,7 +511,7 @@ def _add_tune(sub: Any) -> None:
         help="fly the identification mission, fit, write tuned vehicle and controller files, "
         "fly a hover with and without them and compare",
     )
-    t.add_argument("--vehicle", required=True, help="the vehicle TOML to tune (base)")
+    t.add_argument("--vehicle", type=VEHICLE, required=True, help="the vehicle TOML to tune (base)")
     t.add_argument(
         "--controller",
         default=configs.default("controllers", "hmmpc.toml"),
@@ -522,11 +522,13 @@ def _add_tune(sub: Any) -> None:
     )
     t.add_argument(
         "--mission",
+        type=configs.arg("missions"),
         default=configs.default("missions", "rate_steps.toml"),
         help="identification mission (body-rate doublets)",
     )
     t.add_argument(
         "--hover-mission",
+        type=configs.arg("missions"),
         default=configs.default("missions", "hover.toml"),
         help="the hover both verification flights fly",
     )

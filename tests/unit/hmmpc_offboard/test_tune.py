@@ -222,3 +222,14 @@ def test_bad_inputs_are_refused_before_any_flight(tmp_path, monkeypatch):
     rc, _, err = _cli(tmp_path, monkeypatch, flights, "--controller", str(attitude))
     assert rc == 2 and "output = 'attitude'" in err and "body-rate setpoints" in err
     assert flights.flown == []
+
+
+def test_tune_takes_bare_config_names_as_fly_does():
+    from hmmpc_offboard.cli import _build_parser
+
+    a = _build_parser().parse_args(
+        ["tune", "--connect", "udpin://127.0.0.1:14540", "--vehicle", "x500", "--out", "d",
+         "--mission", "rate_steps", "--hover-mission", "hover"]
+    )  # fmt: skip
+    for p in (a.vehicle, a.mission, a.hover_mission):
+        assert Path(p).is_file(), p
