@@ -66,6 +66,17 @@ def test_tune_against_the_bundled_sitl_writes_loading_files_and_prints_the_table
             proc.terminate()
             proc.wait(10)
     text = capsys.readouterr()
+    ident_meta = json.loads((out / "identification.csv.meta.json").read_text())
+    assert ident_meta["result"]["outcome"] == "completed", text.out + text.err
+    if rc == 3:
+        # The bundled SITL's yaw rate loop fits poorly (gain 2.5-6, its lag found or not from
+        # run to run over UDP): a refusal must then name yaw alone, roll and pitch fitting.
+        report = json.loads((out / "tune.json").read_text())
+        assert (report["status"], report["step"]) == ("stopped", "fit"), report
+        assert "yaw (z)" in report["reason"], report["reason"]
+        assert "roll (x)" not in report["reason"] and "pitch (y)" not in report["reason"]
+        assert not (out / "vehicle.toml").exists() and not (out / "controller.toml").exists()
+        return
     assert rc == 0, text.out + text.err
     load_vehicle(out / "vehicle.toml")
     load_runner_config(out / "controller.toml")
