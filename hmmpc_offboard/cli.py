@@ -419,7 +419,8 @@ def _add_simulate(sub: Any) -> None:
     p = sub.add_parser("simulate", help="in-process flight: hover-and-gust, or a mission")
     p.add_argument("--vehicle", type=VEHICLE, default=_default_vehicle(), help="vehicle TOML")
     p.add_argument("--controller", default="px4", help="controller name (default px4)")
-    p.add_argument("--mission", default=None, help="mission TOML / CSV (docs/trajectories.md)")
+    p.add_argument("--mission", type=configs.arg("missions"), default=None,
+                   help="mission TOML / CSV (docs/trajectories.md)")  # fmt: skip
     p.add_argument("--duration-s", type=DURATION, default=None, help="60 s; a mission: its own")
     p.add_argument("--seed", type=SEED, default=1)
     p.add_argument("--w20-m-s", type=number(0.0, 50.0), default=None,

@@ -30,7 +30,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class NominalModel:
-    """What the controller knows: mass, inertia, actuator authority, rotor lag."""
+    """What the controller knows: mass, inertia, actuator authority, rotor lag and the
+    body-frame translational drag (linear N s/m, quadratic N s^2/m^2; zero: not modelled)."""
 
     mass_kg: float
     gravity_m_s2: float
@@ -38,6 +39,8 @@ class NominalModel:
     max_thrust_n: float
     torque_max_nm: np.ndarray
     motor_tau_s: float
+    drag_linear_n_s_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    drag_quadratic_n_s2_m2: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @classmethod
     def from_params(cls, p: VehicleParams) -> NominalModel:
@@ -49,6 +52,8 @@ class NominalModel:
             max_thrust_n=p.max_thrust_n,
             torque_max_nm=mixer.torque_limits_nm(),
             motor_tau_s=p.motor_tau_s,
+            drag_linear_n_s_m=tuple(float(x) for x in p.drag_linear_n_s_m),
+            drag_quadratic_n_s2_m2=tuple(float(x) for x in p.drag_quadratic_n_s2_m2),
         )
 
     @property

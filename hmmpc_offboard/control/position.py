@@ -56,11 +56,12 @@ class PositionMPCConfig:
     q_vel: tuple[float, ...] = param((2.0, 2.0, 3.0), lo=0.0, hi=1e6, length=3)
     r_acc: tuple[float, ...] = param((0.5, 0.5, 0.5), lo=1e-9, hi=1e6, length=3)
     rd_acc: tuple[float, ...] = param((0.2, 0.2, 0.2), lo=0.0, hi=1e6, length=3)
-    # Off by default (0.6 rad, preview 0, no rate feed-forward) until they are flown on the
-    # real autopilots: in-process they cut the x500 4 m/s figure-8 from 0.27 to 0.03 m
-    # (docs/results.md, "Agile flight"); the preview alone measured no better.
+    # The agile defaults (issue 22): tilt from the airframe, body-rate feed-forward from the
+    # reference jerk, the vehicle file's drag fed forward, a 10 ms lead for the inner loop's
+    # lag (docs/results.md, "Agile flight"). The preview MPC stays opt-in: it plans braking on
+    # infeasible references but costs a QP over a second of reference per solve.
     tilt_max_rad: float | None = param(
-        0.6,
+        None,
         lo=0.05,
         hi=1.3,
         unit="rad",
@@ -75,7 +76,7 @@ class PositionMPCConfig:
         doc="the derived tilt limit holds this x hover thrust vertically at the ceiling",
     )
     tilt_cap_rad: float = param(
-        1.0, lo=0.05, hi=1.3, unit="rad", doc="the derived tilt limit never exceeds this"
+        0.785, lo=0.05, hi=1.3, unit="rad", doc="the derived tilt limit never exceeds this"
     )
     preview_dt_s: float = param(
         0.02, lo=0.005, hi=1.0, unit="s", doc="grid of the previewed reference (coarse MPC)"
@@ -87,16 +88,26 @@ class PositionMPCConfig:
         doc="steps of the preview MPC (x preview_dt_s: seconds ahead); 0: no preview",
     )
     lead_s: float = param(
-        0.0,
+        0.01,
         lo=0.0,
         hi=0.5,
         unit="s",
         doc="the acceleration command leads by this x the reference jerk (inner-loop lag)",
     )
     rate_feedforward: bool = param(
-        False, doc="body-rate feed-forward from the reference jerk (flatness) to the angle loop"
+        True, doc="body-rate feed-forward from the reference jerk (flatness) to the angle loop"
     )
     jerk_max_m_s3: float = param(60.0, lo=0.1, hi=1e4, unit="m/s^3")
+    drag_feedforward: bool = param(
+        True,
+        doc="the vehicle file's body drag: fed forward along the reference velocity and "
+        "taken out of the disturbance observer's residual",
+    )
+    rd_reference_relative: bool = param(
+        True,
+        doc="rd_acc weighs the change of the command less the reference's own change (the "
+        "feed-forward passes through undamped); false: the change of the command",
+    )
     disturbance_tau_s: float = param(0.5, lo=0.01, hi=100.0, unit="s")
     disturbance_max_m_s2: float = param(4.0, lo=0.0, hi=50.0, unit="m/s^2")
     disturbance_heading_tau_s: float = param(
@@ -245,6 +256,11 @@ class PositionMPC:
         # ~10x the arithmetic (the same IEEE operations, in the same order, as the array
         # expressions they replace).
         self._g_l = self._g_ned.tolist()
+        self._u_lo_l, self._u_hi_l = self.u_min.tolist(), self.u_max.tolist()
+        m = model.mass_kg
+        self._drag_lin = [c / m for c in model.drag_linear_n_s_m]
+        self._drag_quad = [c / m for c in model.drag_quadratic_n_s2_m2]
+        self._drag_on = cfg.drag_feedforward and any(self._drag_lin + self._drag_quad)
         self.reset()
 
     def reset(self) -> None:
@@ -252,6 +268,7 @@ class PositionMPC:
         if self.preview_mpc is not None:
             self.preview_mpc.reset()
         self._u_prev: list[float] | None = None
+        self._ff_last: list[float] | None = None  # the reference's own input, last tick
         self._v_last: list[float] | None = None
         self.d_hat = np.zeros(3)
         self._d_hat_l = [0.0, 0.0, 0.0]  # the observer's state, as floats
@@ -311,6 +328,10 @@ class PositionMPC:
             r0 = (v0 - last[0]) / dt - u_prev[0] - h0
             r1 = (v1 - last[1]) / dt - u_prev[1] - h1
             r2 = (v2 - last[2]) / dt - u_prev[2] - h2
+            if self._drag_on:
+                # The drag the model knows is not a disturbance to estimate.
+                k0, k1, k2 = self._drag_acc(state, last)
+                r0, r1, r2 = r0 - k0, r1 - k1, r2 - k2
             if self._obs_gain_h == 0.0:
                 d_hat = [
                     min(max(h0 + gain * r0, -d_max), d_max),
@@ -335,6 +356,25 @@ class PositionMPC:
         elif self._smooth_a > 0.0:
             d_hat = self._d_sm_l
         self._v_last = v
+        k = (0.0, 0.0, 0.0)
+        if self._drag_on:
+            # Flatness with drag: the acceleration the reference needs includes beating the
+            # drag at the reference velocity; the MPC sees it as a known disturbance.
+            k = self._drag_acc(state, np.asarray(ref.vel_ned, float).tolist())
+            d_hat = [d_hat[0] + k[0], d_hat[1] + k[1], d_hat[2] + k[2]]
+        if cfg.rd_reference_relative:
+            # Rd damps the command's change; on a moving reference that change is the
+            # reference's own (jerk x dt), and damping it makes the command lag the
+            # feed-forward: a steady error on any curved path (6 mm on a 3 m/s circle of a
+            # point mass). The MPC sees the last command advanced by the reference's change.
+            # Only while the reference stays inside the input bounds: where it asks for
+            # more than the airframe has, the command is damped as before.
+            a = np.asarray(ref.acc_ned, float).tolist()
+            ff = [a[0] - k[0], a[1] - k[1], a[2] - k[2]]
+            last_ff, self._ff_last = self._ff_last, ff
+            if u_prev is not None and last_ff is not None:
+                if self._feasible(ff) and self._feasible(last_ff):
+                    u_prev = [u_prev[i] + ff[i] - last_ff[i] for i in range(3)]
         pos = np.asarray(state.pos_ned, float).tolist()
         pv = ref.preview
         if pv is not None and self.preview_mpc is not None:
@@ -367,7 +407,7 @@ class PositionMPC:
         u_ref = [acc[0] - d_hat[0], acc[1] - d_hat[1], acc[2] - d_hat[2]]
         if u_prev is None:
             u_prev = u_ref
-        affine = self._e_d.dot(self.d_hat).tolist()  # e_d @ d_hat, as before
+        affine = self._e_d.dot(np.array(d_hat) if self._drag_on else self.d_hat).tolist()
         # [x0, u_prev, x_ref (zero: the trajectory is r_traj), u_ref, affine]
         step = [*pos, *v, *u_prev, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *u_ref, *affine]
         u, info = self.mpc.solve_packed_floats(step, self._x_ref)
@@ -402,12 +442,45 @@ class PositionMPC:
         u_ref0 = u_traj[0].tolist()
         if u_prev is None:
             u_prev = u_ref0
-        affine = self._e_d.dot(self.d_hat).tolist()
+        affine = self._e_d.dot(np.array(d_hat) if self._drag_on else self.d_hat).tolist()
         step = [*pos, *v, *u_prev, *([0.0] * 9), *affine]
         u, info = mpc.solve_packed_floats(step, x_ref, u_traj)
         if u is None:
             return self._fallback(pos, v, u_ref0, x_ref[0], info)
         return u, info
+
+    def _feasible(self, acc: list[float]) -> bool:
+        """Whether the acceleration (NED, gravity in it) is inside the limits `limit_force`
+        keeps: the collective range and the tilt limit, with 25 % to spare."""
+        mass, g = self.model.mass_kg, self._g_l
+        f0, f1, f2 = (mass * (acc[i] - g[i]) for i in range(3))
+        t_min, t_max = self._t_lim_n
+        up, h = -f2, math.hypot(f0, f1)
+        return (
+            up > 0.0
+            and t_min < math.sqrt(up * up + h * h) < 0.75 * t_max
+            and h < 0.75 * up * self._tan_tilt
+        )
+
+    def _drag_acc(self, state: VehicleState, v: list[float]) -> tuple[float, float, float]:
+        """The NED acceleration (m/s^2) of the model's body-frame drag at the NED velocity
+        ``v`` and the estimated attitude (air at rest: wind is the observer's)."""
+        w, x, y, z = np.asarray(state.q_ned_frd, float).tolist()
+        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        b0 = r00 * v[0] + r10 * v[1] + r20 * v[2]
+        b1 = r01 * v[0] + r11 * v[1] + r21 * v[2]
+        b2 = r02 * v[0] + r12 * v[1] + r22 * v[2]
+        kl, kq = self._drag_lin, self._drag_quad
+        f0 = -kl[0] * b0 - kq[0] * abs(b0) * b0
+        f1 = -kl[1] * b1 - kq[1] * abs(b1) * b1
+        f2 = -kl[2] * b2 - kq[2] * abs(b2) * b2
+        return (
+            r00 * f0 + r01 * f1 + r02 * f2,
+            r10 * f0 + r11 * f1 + r12 * f2,
+            r20 * f0 + r21 * f1 + r22 * f2,
+        )
 
     def _fallback(
         self, pos: list[float], v: list[float], u_ref: list[float], x_ref0: np.ndarray,

@@ -201,6 +201,8 @@ class AngleTuning:
 
 
 _POS = PositionMPCConfig()
+# Degrees between the position loop's tilt cap and the tilt failsafe (`RunnerConfig.validate`).
+TILT_FAILSAFE_MARGIN_DEG = 5.0
 
 
 @dataclass(frozen=True)
@@ -221,6 +223,15 @@ class PositionTuning:
     disturbance_max_m_s2: float = _like(_POS, "disturbance_max_m_s2")
     disturbance_heading_tau_s: float = _like(_POS, "disturbance_heading_tau_s")
     disturbance_smooth_s: float = _like(_POS, "disturbance_smooth_s")
+    # Agile flight (docs/mpc.md): the limits and feed-forward of the position loop.
+    tilt_cap_rad: float = _like(_POS, "tilt_cap_rad")
+    thrust_max_frac: float = _like(_POS, "thrust_max_frac")
+    lead_s: float = _like(_POS, "lead_s")
+    rate_feedforward: bool = _like(_POS, "rate_feedforward")
+    drag_feedforward: bool = _like(_POS, "drag_feedforward")
+    rd_reference_relative: bool = _like(_POS, "rd_reference_relative")
+    preview_horizon: int = _like(_POS, "preview_horizon")
+    preview_dt_s: float = _like(_POS, "preview_dt_s")
     # The velocity the position loop flies (`estimation.PositionConsistentVelocity`):
     # "autopilot" flies the reported one; "position" one consistent with the reported
     # position below `velocity_filter_hz` (EKF2's velocity on PX4 SIH is not).
@@ -283,6 +294,16 @@ class RunnerConfig:
     link: LinkConfig = field(default_factory=LinkConfig)
 
     def validate(self) -> None:
+        # The position loop's tilt limit must leave the attitude loop room below the tilt
+        # failsafe: a manoeuvre at the limit overshoots it by a few degrees.
+        cap_deg = math.degrees(self.position.tilt_cap_rad)
+        if cap_deg > self.limits.max_tilt_deg - TILT_FAILSAFE_MARGIN_DEG:
+            raise ConfigError(
+                f"runner.position.tilt_cap_rad = {self.position.tilt_cap_rad:g} "
+                f"({cap_deg:.1f} deg): allowed up to runner.limits.max_tilt_deg - "
+                f"{TILT_FAILSAFE_MARGIN_DEG:g} deg = "
+                f"{math.radians(self.limits.max_tilt_deg - TILT_FAILSAFE_MARGIN_DEG):.3f} rad"
+            )
         if self.controller == "adrc" and self.output == "rate":
             raise ConfigError(
                 "runner.controller = 'adrc' has no body-rate output: use output = 'attitude'"

@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,9 @@ PUSH_HEADING = np.array([0.15, -0.10])  # forward, right [m/s^2]: a ~0.018 rad t
 
 
 def _model() -> NominalModel:
-    return NominalModel.from_params(load_vehicle(ROOT / "configs/vehicles/px4_sih_quadx.toml"))
+    # The point mass below has no drag: neither has the model (drag feed-forward off).
+    model = NominalModel.from_params(load_vehicle(ROOT / "configs/vehicles/px4_sih_quadx.toml"))
+    return replace(model, drag_linear_n_s_m=(0.0, 0.0, 0.0))
 
 
 def _fly(cfg: PositionMPCConfig, yaw_rate: float, t_end: float = 80.0) -> tuple[float, np.ndarray]:

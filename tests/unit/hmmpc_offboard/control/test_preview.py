@@ -200,8 +200,10 @@ def test_x500_figure8_at_4_m_s_with_preview_tracks_and_8_m_s_is_not_lost():
         assert res.pos_ned[:, 2].max() < -5.0  # it stays up
 
 
-def test_the_agile_settings_are_off_by_default():
-    # Not yet flown on a real autopilot: the default flies as before the preview MPC.
+def test_the_agile_defaults_and_the_opt_in_preview():
+    # Tilt from the airframe, rate / drag feed-forward and the reference-relative increment
+    # weight are the defaults; the preview MPC (a QP over a second of reference) is opt-in.
     cfg = PositionMPCConfig()
-    assert (cfg.tilt_max_rad, cfg.preview_horizon, cfg.rate_feedforward) == (0.6, 0, False)
+    assert cfg.tilt_max_rad is None and cfg.preview_horizon == 0
+    assert cfg.rate_feedforward and cfg.drag_feedforward and cfg.rd_reference_relative
     assert build_controller("hmmpc", _model()).preview_request is None
