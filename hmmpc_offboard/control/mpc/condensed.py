@@ -2,7 +2,8 @@
 
 What this module owns: the prediction matrices, the condensed Hessian, the constraint matrix
 with its row layout and initial bounds, the affine maps from the step data to the QP's
-linear term and bounds, and the warm-start shift indices (docs/mpc.md#condensed-qp). A pure
+linear term and bounds, the move blocking (docs/mpc.md#move-blocking) and the warm-start
+shift indices (docs/mpc.md#condensed-qp). A pure
 function: numpy in, numpy out (read-only arrays); no solver object, no state.
 """
 
@@ -33,14 +34,18 @@ class CondensedQP:
 
     Step data is the vector :math:`v = [x_0; u_\text{prev}; r; u_\text{ref}; w]` of length
     ``3 n + 2 m``. The QP variable is :math:`z = [\Delta\tilde U; \hat\epsilon]`
-    (``nz = N m`` scaled increments, then ``neps`` slacks in penalty units). Constraint rows
-    are ``[du bounds] [u bounds] [soft lower] [soft upper] [slack >= 0]``, the first block
-    present only with ``du_max``.
+    (``nz = nb m`` scaled increments, then ``neps`` slacks in penalty units; ``nb = N``
+    without move blocking, else the number of blocks). Constraint rows are
+    ``[du bounds] [u bounds] [soft lower] [soft upper] [slack >= 0]``, the first block
+    present only with ``du_max``; the input-bound rows are one per block (the input is
+    constant within a block), the soft rows one per step.
     """
 
     n: int
     m: int
     N: int
+    nb: int  # moves (blocks) per input: N without blocking
+    block_len: np.ndarray  # (nb,) steps per block
     nz: int
     neps: int
     row_u: int  # first row of the input-bound block
@@ -48,14 +53,14 @@ class CondensedQP:
     soft_states: np.ndarray  # (ns,) indices of the soft-bounded states
     scale: np.ndarray  # (m,) input scaling D's diagonal: du = scale * du_tilde
     slack_scale: np.ndarray  # (neps,) rho per slack: eps_hat = slack_scale * eps
-    # Prediction (unscaled increments): X = Phi x0 + Gu u_prev + Omega w + S dU,
-    # U = 1 u_prev + T dU.
+    # Prediction (unscaled increments, one per block): X = Phi x0 + Gu u_prev + Omega w +
+    # S dU, U = 1 u_prev + T dU (T is the running sum through the blocking matrix).
     Phi: np.ndarray  # (N n, n)
     Gamma: np.ndarray  # (N n, N m)
     Omega: np.ndarray  # (N n, n)
     Gu: np.ndarray  # (N n, m)
-    T: np.ndarray  # (N m, N m)
-    S: np.ndarray  # (N n, N m)
+    T: np.ndarray  # (N m, nb m)
+    S: np.ndarray  # (N n, nb m)
     H: np.ndarray  # (nz, nz) condensed Hessian in scaled increments
     P_qp: np.ndarray  # (nz + neps, nz + neps) OSQP's P, both triangles
     A_con: np.ndarray  # (n_con, nz + neps) constraint matrix
@@ -105,13 +110,26 @@ def _prediction(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarray, ...]:
     return Phi, Gamma, Omega
 
 
+def _move_shift(offset: int, nb: int, width: int, blocked: bool) -> np.ndarray:
+    """Warm-start gather indices of ``nb`` stacked per-move ``width``-vectors: shifted one
+    step (`_shift_index`) without blocking. With blocking they are left unshifted: the
+    blocks are fixed relative to the current step, so a one-step shift is not a shift of
+    moves (an exact block-aware map would mix moves); the previous solution is close to
+    the next one anyway."""
+    if blocked:
+        return np.arange(offset, offset + nb * width)
+    return _shift_index(offset, nb, width)
+
+
 def _constraint_rows(
-    spec: MPCSpec, T: np.ndarray, Sx: np.ndarray, s: np.ndarray, sig: np.ndarray
+    spec: MPCSpec, Tu: np.ndarray, Sx: np.ndarray, s: np.ndarray, sig: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """Constraint matrix, its initial bounds, the dual shift indices, and the first rows of
-    the input-bound and soft-lower blocks. ``Sx`` is the soft states' increment response."""
+    the input-bound and soft-lower blocks. ``Tu`` is the running sum at the block starts
+    (the inputs are constant within a block), ``Sx`` the soft states' increment response."""
     N, m, ns = spec.horizon, spec.n_u, spec.soft_states.size
-    nz, neps = N * m, sig.size
+    nz, neps = Tu.shape[1], sig.size
+    nb, blocked = nz // m, spec.blocks is not None
     blocks: list[np.ndarray] = []
     lo: list[np.ndarray] = []
     hi: list[np.ndarray] = []
@@ -119,16 +137,16 @@ def _constraint_rows(
     row = 0
     if spec.du_max is not None:
         blocks.append(np.hstack([np.eye(nz), np.zeros((nz, neps))]))
-        lim = np.tile(np.minimum(spec.du_max / s, OSQP_INF), N)
+        lim = np.tile(np.minimum(spec.du_max / s, OSQP_INF), nb)
         lo.append(-lim)
         hi.append(lim)
-        shift_y.append(_shift_index(row, N, m))
+        shift_y.append(_move_shift(row, nb, m, blocked))
         row += nz
     row_u = row
-    blocks.append(np.hstack([T, np.zeros((nz, neps))]))
+    blocks.append(np.hstack([Tu, np.zeros((nz, neps))]))
     lo.append(np.zeros(nz))
     hi.append(np.zeros(nz))
-    shift_y.append(_shift_index(row, N, m))
+    shift_y.append(_move_shift(row, nb, m, blocked))
     row += nz
     row_x = row
     if ns:
@@ -156,21 +174,21 @@ def _constraint_rows(
 
 
 def _qp_layout(
-    spec: MPCSpec, T: np.ndarray, Sx: np.ndarray, H: np.ndarray, s: np.ndarray
+    spec: MPCSpec, Tu: np.ndarray, Sx: np.ndarray, H: np.ndarray, s: np.ndarray
 ) -> dict[str, Any]:
     """The `CondensedQP` fields that depend on the variable and row layout."""
     N, m, sel = spec.horizon, spec.n_u, spec.soft_states
-    ns, nz = sel.size, N * m
+    ns, nz = sel.size, Tu.shape[1]
     per_step = spec.slack_mode == "per_step"
     neps = (N * ns if per_step else ns) if ns else 0
     reps = N if per_step else 1
     # Slack variables in penalty units, eps_hat = rho * eps (docs/mpc.md#constraints).
     sig = np.tile(spec.slack_weight[sel], reps)
-    A_con, l0, u0, shift_y, row_u, row_x = _constraint_rows(spec, T, Sx, s, sig)
+    A_con, l0, u0, shift_y, row_u, row_x = _constraint_rows(spec, Tu, Sx, s, sig)
     P_qp = np.zeros((nz + neps, nz + neps))
     P_qp[:nz, :nz] = 2.0 * H
     P_qp[nz:, nz:] = np.diag(2.0 * np.tile(spec.slack_quad_weight[sel], reps) / sig**2)
-    shift_x = [_shift_index(0, N, m)]
+    shift_x = [_move_shift(0, nz // m, m, spec.blocks is not None)]
     if ns:
         shift_x.append(_shift_index(nz, N, ns) if per_step else np.arange(nz, nz + neps))
     return {
@@ -193,11 +211,13 @@ def _hessian(
     spec: MPCSpec, St: np.ndarray, Tt: np.ndarray, Dbar: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Condensed Hessian ``H`` and the cost factors ``St' Qbar``, ``Tt' Rubar``."""
-    N, n = spec.horizon, spec.n_x
+    N, n, nb = spec.horizon, spec.n_x, Dbar.shape[0] // spec.n_u
     Qbar = np.kron(np.eye(N), spec.Q)
     Qbar[(N - 1) * n :, (N - 1) * n :] = spec.P
     Rub = np.kron(np.eye(N), spec.Ru)
-    Rdb = np.kron(np.eye(N), spec.Rd)
+    # One increment per block: the blocking matrix maps it onto the block's first step, so
+    # M' Rdbar M is one Rd per block.
+    Rdb = np.kron(np.eye(nb), spec.Rd)
     H = St.T @ Qbar @ St + Tt.T @ Rub @ Tt + Dbar @ Rdb @ Dbar
     H = 0.5 * (H + H.T)
     eig = np.linalg.eigvalsh(H)
@@ -227,8 +247,18 @@ def condense(spec: MPCSpec) -> CondensedQP:
     Phi, Gamma, Omega = _prediction(spec.A, spec.B, N)
     ones_m = np.kron(np.ones((N, 1)), np.eye(m))
     ones_n = np.kron(np.ones((N, 1)), np.eye(n))
-    T = np.kron(np.tril(np.ones((N, N))), np.eye(m))
-    Dbar = np.kron(np.eye(N), np.diag(s))
+    block_len = np.ones(N, dtype=np.intp) if spec.blocks is None else np.array(spec.blocks)
+    nb = block_len.size
+    starts = np.concatenate([[0], np.cumsum(block_len)[:-1]])
+    if spec.blocks is None:
+        T = np.kron(np.tril(np.ones((N, N))), np.eye(m))
+        Tu = T
+    else:
+        # T M with M the blocking matrix (Delta U = M dU_b): the running sum's columns at
+        # the block starts; the input rows only at the block starts.
+        T = np.kron(np.tril(np.ones((N, N)))[:, starts], np.eye(m))
+        Tu = np.kron(np.tril(np.ones((nb, nb))), np.eye(m))
+    Dbar = np.kron(np.eye(nb), np.diag(s))
     Gu = Gamma @ ones_m
     S = Gamma @ T
     St = S @ Dbar
@@ -245,6 +275,8 @@ def condense(spec: MPCSpec) -> CondensedQP:
         n=n,
         m=m,
         N=N,
+        nb=nb,
+        block_len=block_len,
         soft_states=sel,
         scale=s,
         Phi=Phi,
@@ -263,7 +295,7 @@ def condense(spec: MPCSpec) -> CondensedQP:
         umax_s=np.minimum(spec.u_max / s, OSQP_INF),
         xmin_t=np.tile(np.maximum(spec.x_min[sel], -OSQP_INF), N),
         xmax_t=np.tile(np.minimum(spec.x_max[sel], OSQP_INF), N),
-        **_qp_layout(spec, T, C @ St, H, s),
+        **_qp_layout(spec, Tu, C @ St, H, s),
     )
     return _lock_arrays(qp)
 

@@ -143,10 +143,11 @@ def unconstrained_test(
         hi.append(qp.u0[:nz])
     r_u = slice(qp.row_u, qp.row_u + nz)
     off_u = np.zeros((nz, nd))
-    off_u[:, up] = np.tile(np.diag(1.0 / s), (N, 1))
+    # One input row per move (per block with move blocking: the inputs are constant within).
+    off_u[:, up] = np.tile(np.diag(1.0 / s), (qp.nb, 1))
     rows.append(A[r_u] @ G + off_u)
-    lo.append(np.tile(qp.umin_s, N))
-    hi.append(np.tile(qp.umax_s, N))
+    lo.append(np.tile(qp.umin_s, qp.nb))
+    hi.append(np.tile(qp.umax_s, qp.nb))
     if ns:
         r_x = slice(qp.row_x, qp.row_x + N * ns)
         off_x = np.zeros((N * ns, nd))

@@ -121,8 +121,13 @@ class IncrementalMPC:
         self._ws_y = np.zeros(qp.n_con)
         self._shift_x = qp.shift_x
         self._shift_y = qp.shift_y
-        self._lu_view = self._l[qp.row_u : qp.row_u + nz].reshape(N, m)
-        self._uu_view = self._u[qp.row_u : qp.row_u + nz].reshape(N, m)
+        nb = qp.nb
+        self._lu_view = self._l[qp.row_u : qp.row_u + nz].reshape(nb, m)
+        self._uu_view = self._u[qp.row_u : qp.row_u + nz].reshape(nb, m)
+        self._nb, self._block_len = nb, qp.block_len
+        # The warm start's last move is zeroed (hold the input) only where it was shifted
+        # one step (no blocking: `condensed._move_shift`).
+        self._ws_hold = slice((N - 1) * m, N * m) if spec.blocks is None else slice(0, 0)
         self._l_x = self._l[qp.row_x : qp.row_x + N * ns]
         self._u_x = self._u[qp.row_x + N * ns : qp.row_x + 2 * N * ns]
         self._xmin_t, self._xmax_t = qp.xmin_t, qp.xmax_t
@@ -300,8 +305,11 @@ class IncrementalMPC:
         if not self._last_ok:
             return np.full((self._N, self._m), np.nan)
         self._materialise()
-        du = self._z[: self._nz].reshape(self._N, self._m) * self._s
-        return self._v[self._sl_u] + np.cumsum(du, axis=0)
+        du = self._z[: self._nz].reshape(self._nb, self._m) * self._s
+        plan = self._v[self._sl_u] + np.cumsum(du, axis=0)
+        if self._nb == self._N:
+            return plan
+        return np.repeat(plan, self._block_len, axis=0)  # constant within each block
 
     def reset(self) -> None:
         """Drop the warm start: the next solve starts from zero primal and dual iterates."""
@@ -618,16 +626,17 @@ class IncrementalMPC:
         """Primal and dual warm start.
 
         The previous plan (primal and dual) shifted one step, the last increment zero (hold
-        the input); zeros after reset(). Making the slacks and their multipliers consistent
-        with the shifted plan rolled out from the new x0 was tried and raised iteration
-        counts.
+        the input); with move blocking the moves unshifted (`condensed._move_shift`), the
+        per-step slack rows shifted; zeros after reset(). Making the slacks and their
+        multipliers consistent with the shifted plan rolled out from the new x0 was tried
+        and raised iteration counts.
         """
         if not self._have_ws:
             return self._z, self._y
         self._materialise()
         ws_x, ws_y = self._ws_x, self._ws_y
         np.take(self._z, self._shift_x, out=ws_x)
-        ws_x[(self._N - 1) * self._m : self._N * self._m] = 0.0
+        ws_x[self._ws_hold] = 0.0
         np.take(self._y, self._shift_y, out=ws_y)
         return ws_x, ws_y
 
@@ -651,7 +660,7 @@ class IncrementalMPC:
 
     def _accept(self, res: OSQPResult, up: np.ndarray) -> tuple[np.ndarray | None, SolveInfo]:
         """A solved status: reject a non-finite or bound-breaking plan, else clip ``u0``."""
-        N, m = self._N, self._m
+        m = self._m
         z = self._z
         z[:] = res.x
         u0 = up + self._s * z[:m]
@@ -665,7 +674,7 @@ class IncrementalMPC:
             )
         # OSQP's relative primal tolerance grows with the largest row activity, which a
         # large slack dominates; reject a "solved" plan that breaks the input bounds.
-        xi = np.cumsum(z[: self._nz].reshape(N, m), axis=0)
+        xi = np.cumsum(z[: self._nz].reshape(self._nb, m), axis=0)
         if max((self._lu_view - xi).max(), (xi - self._uu_view).max()) > _PLAN_TOL:
             self.reset()
             return None, SolveInfo(

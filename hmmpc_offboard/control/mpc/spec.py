@@ -64,6 +64,25 @@ def _vector(
     return arr
 
 
+def _blocks(value: Any, N: int) -> tuple[int, ...] | None:
+    """``value`` as a tuple of positive ints summing to ``N`` (None stays None)."""
+    if value is None:
+        return None
+    rule = f"blocks: expected positive ints summing to horizon ({N})"
+    try:
+        items = tuple(value)
+    except TypeError:
+        raise ValueError(f"{rule}, got {value!r}") from None
+    if not items or any(
+        isinstance(b, bool) or not isinstance(b, int | np.integer) or b < 1 for b in items
+    ):
+        raise ValueError(f"{rule}, got {value!r}")
+    out = tuple(int(b) for b in items)
+    if sum(out) != N:
+        raise ValueError(f"{rule}, got {out!r} (sum {sum(out)})")
+    return out
+
+
 def _readonly(arr: np.ndarray) -> np.ndarray:
     """A read-only copy of ``arr`` with its memory layout kept (a spec never aliases the
     caller's arrays, and nothing can write through it)."""
@@ -89,6 +108,10 @@ class MPCSpec:
         Discrete model, ``(n, n)`` and ``(n, m)``.
     horizon : int
         Prediction horizon ``N >= 1`` (steps).
+    blocks : sequence of int, optional
+        Move blocking (docs/mpc.md#move-blocking): the block lengths, positive ints summing
+        to ``horizon``. The input is held constant within a block, so the decision is one
+        increment per block (at its first step). None (the default): one block per step.
     Q : array_like
         Stage state weight ``(n, n)`` (or diagonal ``(n,)``/scalar), PSD, on ``k = 1..N-1``.
     Rd : array_like
@@ -149,6 +172,7 @@ class MPCSpec:
     B: np.ndarray
     _: KW_ONLY
     horizon: int
+    blocks: tuple[int, ...] | None = None
     Q: np.ndarray
     Rd: np.ndarray
     Ru: np.ndarray | None = None
@@ -202,11 +226,12 @@ class MPCSpec:
         N = int(horizon)
         if N < 1:
             raise ValueError(f"horizon: must be >= 1, got {N}")
+        blocks = _blocks(self.blocks, N)
         Q = _psd("Q", self.Q, n)
         P = Q if self.P is None else _psd("P", self.P, n)
         Rd = _psd("Rd", self.Rd, m)
         Ru = np.zeros((m, m)) if self.Ru is None else _psd("Ru", self.Ru, m)
-        return {"A": A, "B": B, "horizon": N, "Q": Q, "P": P, "Rd": Rd, "Ru": Ru}
+        return {"A": A, "B": B, "horizon": N, "blocks": blocks, "Q": Q, "P": P, "Rd": Rd, "Ru": Ru}
 
     def _checked_inputs(self, m: int) -> dict[str, Any]:
         umin = _vector("u_min", self.u_min, m, -np.inf, allow_inf=True)
