@@ -42,7 +42,7 @@ from hmmpc_offboard.types import (
     slot_constructor,
 )
 
-__all__ = ["PositionMPC", "PositionMPCConfig"]
+__all__ = ["PositionMPC", "PositionMPCConfig", "preview_block_lengths"]
 
 # `AttitudeSetpoint(q, thrust, yaw_rate_ff)` through its slots (`update` runs every tick).
 _make_att_sp = slot_constructor(AttitudeSetpoint)
@@ -86,6 +86,13 @@ class PositionMPCConfig:
         hi=200,
         doc="steps of the preview MPC (x preview_dt_s: seconds ahead); 0: no preview",
     )
+    preview_blocks: int = param(
+        10,
+        lo=0,
+        hi=200,
+        doc="move blocks of the preview MPC (`preview_block_lengths`: the first steps "
+        "single, then growing); 0 or >= preview_horizon: one move per step",
+    )
     lead_s: float = param(
         0.0,
         lo=0.0,
@@ -124,6 +131,37 @@ def _ned_sum(n: list[float], h: list[float], c: float, s: float, d_max: float) -
     return [min(max(v, -d_max), d_max) for v in total]
 
 
+def preview_block_lengths(horizon: int, count: int) -> tuple[int, ...] | None:
+    """Move blocking of the preview MPC (`MPCSpec.blocks`): ``count`` blocks over
+    ``horizon`` steps, the first (up to 3) one step long, the rest growing geometrically
+    (lengths rounded, each >= 1, summing to ``horizon``). None (one move per step) when
+    ``count`` is 0 or at least ``horizon``. The first moves stay fine because the first
+    move is what is applied: a coarse first step was measured worse (`_preview_mpc`)."""
+    if count < 1 or count >= horizon:
+        return None
+    fine = min(3, count)
+    rest, steps = count - fine, horizon - fine
+    if rest == 0:
+        return (1,) * (count - 1) + (horizon - count + 1,)
+    # Ratio r >= 1 with 1 + r + ... + r^(rest-1) = steps (bisection; the sum grows with r).
+    lo, hi = 1.0, float(steps)
+    for _ in range(100):
+        r = 0.5 * (lo + hi)
+        if sum(r**i for i in range(rest)) < steps:
+            lo = r
+        else:
+            hi = r
+    bounds, c, prev = [], 0.0, 0
+    for i in range(rest):
+        c += lo**i
+        b = min(max(round(c), prev + 1), steps - (rest - 1 - i))
+        bounds.append(b)
+        prev = b
+    bounds[-1] = steps
+    lengths = [b - a for a, b in zip([0, *bounds[:-1]], bounds, strict=True)]
+    return (1,) * fine + tuple(sorted(lengths))  # rounding can leave a shorter one later
+
+
 def _preview_mpc(
     cfg: PositionMPCConfig, q: np.ndarray, r: np.ndarray, u_min: np.ndarray, u_max: np.ndarray
 ) -> IncrementalMPC | None:
@@ -133,8 +171,14 @@ def _preview_mpc(
     the weights keep their continuous-time meaning: state and input weights x ``s``,
     increment weights / ``s`` (``s`` = grid step / loop step). A coarse grid was measured
     worse (x500 figure-8, 2 m/s: 0.027 m RMSE at 0.05 s x 20, 0.012 at 0.02 s x 50): its
-    first move is the mean over a whole coarse step but is applied for one loop tick.
-    None when the preview is off."""
+    first move is the mean over a whole coarse step but is applied for one loop tick. The
+    fine grid is kept cheap by move blocking instead (``preview_blocks``): fine first
+    moves, coarse later ones. Measured (benchmarks/preview_blocking.py, x500 figure-8, 50
+    steps): at 6 m/s, where the tilt limit binds on 85-90 % of the solves, 10 blocks took
+    70 / 114 / 244 us (median / p99 / max) against 472 / 875 / 999 us unblocked, at 0.575
+    against 0.585 m RMSE; at 4 m/s (no limit binds) 15 against 37 us median, at 0.025
+    against 0.036 m. 6 blocks (a 40-step last block) tracked 4 m/s at 0.19 m. None when
+    the preview is off."""
     if cfg.preview_horizon < 1:
         return None
     dt = cfg.preview_dt_s
@@ -147,6 +191,7 @@ def _preview_mpc(
             ad,
             bd,
             horizon=cfg.preview_horizon,
+            blocks=preview_block_lengths(cfg.preview_horizon, cfg.preview_blocks),
             Q=q * s,
             Rd=np.diag(cfg.rd_acc) / s,
             Ru=r * s,

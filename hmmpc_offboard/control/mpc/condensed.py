@@ -137,7 +137,14 @@ def _constraint_rows(
     row = 0
     if spec.du_max is not None:
         blocks.append(np.hstack([np.eye(nz), np.zeros((nz, neps))]))
-        lim = np.tile(np.minimum(spec.du_max / s, OSQP_INF), nb)
+        if blocked:
+            # A block's move stands for the ramp between the block centres, so its bound
+            # scales with their distance; the first move is applied and keeps du_max.
+            L = np.asarray(spec.blocks, float)
+            f = np.concatenate([[1.0], 0.5 * (L[:-1] + L[1:])])
+            lim = np.minimum(np.outer(f, spec.du_max / s), OSQP_INF).reshape(-1)
+        else:
+            lim = np.tile(np.minimum(spec.du_max / s, OSQP_INF), nb)
         lo.append(-lim)
         hi.append(lim)
         shift_y.append(_move_shift(row, nb, m, blocked))

@@ -124,7 +124,9 @@ class MPCSpec:
         Hard input bounds ``(m,)`` or scalar; ``+-inf`` is allowed per component.
     du_max : array_like, optional
         Hard bound on ``|u_k - u_{k-1}|`` per step, ``(m,)`` or scalar, ``> 0``; ``inf``
-        allowed. None means no increment bound (no constraint rows).
+        allowed. None means no increment bound (no constraint rows). With ``blocks``, the
+        move into block ``b >= 1`` may be ``du_max (L_{b-1} + L_b) / 2`` (the ramp between
+        the block centres); the first move keeps ``du_max``.
     x_min, x_max : array_like, optional
         Soft state bounds ``(n,)``; ``-inf``/``+inf`` (or None) leaves a side free. States
         with at least one finite side get slacks.

@@ -1,4 +1,5 @@
-"""Move blocking of `IncrementalMPC` (``MPCSpec.blocks``, docs/mpc.md#move-blocking).
+"""Move blocking of `IncrementalMPC` (``MPCSpec.blocks``, docs/mpc.md#move-blocking) and
+of the position loop's preview MPC (``PositionMPCConfig.preview_blocks``).
 
 References independent of the blocked condensing: blocks of all ones against the unblocked
 problem, and a blocked problem against the unblocked one with the in-block increments
@@ -8,12 +9,24 @@ pinned to zero by equal increment bounds (a dense solve of the same QP, built he
 from __future__ import annotations
 
 import re
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from hmmpc_common.configschema import from_table
+from hmmpc_common.errors import ConfigError
+from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec, condense
-from hmmpc_offboard.model import translational_model, zoh
+from hmmpc_offboard.control.position import (
+    PositionMPC,
+    PositionMPCConfig,
+    preview_block_lengths,
+)
+from hmmpc_offboard.model import NominalModel, translational_model, zoh
+
+ROOT = Path(__file__).resolve().parents[4]
 
 _A, _B = zoh(*translational_model(), 0.02)
 BLOCKS = (1, 1, 1, 2, 3, 4, 8)
@@ -54,6 +67,8 @@ def test_blocks_of_all_ones_are_no_blocking():
     qa, qb = condense(plain.spec), condense(ones.spec)
     np.testing.assert_allclose(qb.H, qa.H, rtol=1e-12, atol=0)
     np.testing.assert_array_equal(qb.A_con, qa.A_con)
+    np.testing.assert_array_equal(qb.l0, qa.l0)
+    np.testing.assert_array_equal(qb.u0, qa.u0)
     statuses = set()
     for x0, up, r in _steps(np.random.default_rng(0), 12):
         # Cold: the warm starts differ (one-step shift vs the unshifted blocked moves).
@@ -71,7 +86,10 @@ def test_blocks_of_all_ones_are_no_blocking():
 def test_blocked_plan_holds_the_input_within_blocks_and_keeps_the_bounds():
     mpc = _mpc(BLOCKS, max_iter=2000)
     starts = np.concatenate([[0], np.cumsum(BLOCKS)[:-1]])
-    bound_hit = False
+    # The move into a block stands for the ramp between the block centres.
+    L = np.array(BLOCKS, float)
+    du_bound = 0.8 * np.concatenate([[1.0], 0.5 * (L[:-1] + L[1:])])
+    bound_hit = move_hit = False
     for x0, up, r in _steps(np.random.default_rng(1), 30):
         u0, info = mpc.solve(x0, up, r)
         assert info.ok, info
@@ -85,9 +103,10 @@ def test_blocked_plan_holds_the_input_within_blocks_and_keeps_the_bounds():
         assert np.all(np.abs(u0 - np.clip(up, -3.0, 3.0)) <= 0.8 + 1e-12)
         assert np.all(np.abs(plan) <= 3.0 + 1e-2)
         moves = np.diff(np.vstack([np.clip(up, -3.0, 3.0), plan[starts]]), axis=0)
-        assert np.all(np.abs(moves) <= 0.8 + 1e-2)
+        assert np.all(np.abs(moves) <= du_bound[:, None] + 1e-2)
         bound_hit |= bool(np.any(np.abs(plan) > 3.0 - 1e-3))
-    assert bound_hit  # the input bound was active on some step
+        move_hit |= bool(np.any(np.abs(moves[1:]) > du_bound[1:, None] - 1e-3))
+    assert bound_hit and move_hit  # the input and later-move bounds were active
 
 
 def test_blocked_qp_is_the_unblocked_one_with_the_inblock_moves_pinned():
@@ -162,3 +181,29 @@ def test_spec_stores_blocks_as_a_tuple_of_ints():
     spec = MPCSpec(_A, _B, blocks=list(np.array(BLOCKS)), **_KW)
     assert spec.blocks == BLOCKS and all(type(b) is int for b in spec.blocks)
     assert MPCSpec(_A, _B, **_KW).blocks is None
+
+
+# --------------------------------------------------------------------------- position loop
+@pytest.mark.parametrize("horizon", [2, 5, 10, 50, 200])
+@pytest.mark.parametrize("count", [1, 2, 3, 4, 6, 10, 15, 40])
+def test_preview_block_lengths_are_fine_first_and_growing(horizon, count):
+    blocks = preview_block_lengths(horizon, count)
+    if count >= horizon:
+        assert blocks is None
+        return
+    assert len(blocks) == count and sum(blocks) == horizon and min(blocks) >= 1
+    assert blocks[: min(3, count - 1)] == (1,) * min(3, count - 1)  # the first moves fine
+    assert list(blocks[:-1]) == sorted(blocks[:-1])  # then growing
+    assert preview_block_lengths(horizon, 0) is None
+
+
+def test_position_preview_mpc_is_blocked_by_default_and_configurable():
+    model = NominalModel.from_params(load_vehicle(ROOT / "configs/vehicles/x500.toml"))
+    cfg = PositionMPCConfig(tilt_max_rad=None, preview_horizon=50)
+    assert PositionMPC(model, cfg).preview_mpc.spec.blocks == preview_block_lengths(50, 10)
+    plain = PositionMPC(model, replace(cfg, preview_blocks=0)).preview_mpc
+    assert plain.spec.blocks is None
+    assert PositionMPC(model).preview_mpc is None  # the preview stays off by default
+    assert from_table(PositionMPCConfig, {"preview_blocks": 8}).preview_blocks == 8
+    with pytest.raises(ConfigError, match="preview_blocks"):
+        from_table(PositionMPCConfig, {"preview_blocks": -1})
