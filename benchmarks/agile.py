@@ -3,6 +3,7 @@
     python benchmarks/agile.py --quick --jobs 1                 # a short subset (x500)
     python benchmarks/agile.py --jobs 1 --out agile_out         # the whole table
     python benchmarks/agile.py --wind 2.0 --seeds 1,2,3         # the same in Dryden wind
+    python benchmarks/agile.py --envelope --jobs 1              # the speed envelope
 
 Cases, on x500 and paper_quad (configs/vehicles), for every controller of
 `control.factory.CONTROLLERS` (or ``--controllers``):
@@ -23,6 +24,8 @@ lost (and why), the fraction of ticks each loop's constraints were active and it
 ran (`SimResult.constraint_active`, `SimResult.solve_fallback`). Writes ``agile.json`` and
 ``agile.md`` to ``--out`` and prints the table. No wind unless ``--wind W20`` (Dryden,
 MIL-HDBK-1797, W20 in m/s, one run per ``--seeds`` seed; the tables give the mean).
+``--envelope``: the speed envelope instead, the figure-8 from 1 to 8 m/s by 0.5 and the
+highest speed up to which every speed keeps RMSE <= 0.2 m without a loss.
 """
 
 from __future__ import annotations
@@ -221,6 +224,37 @@ def table(results: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+ENVELOPE_SPEEDS = tuple(0.5 * k for k in range(2, 17))  # 1.0 .. 8.0 m/s
+ENVELOPE_RMSE_M = 0.2
+
+
+def envelope(results: list[dict[str, Any]]) -> str:
+    """The speed envelope: per vehicle and controller, the highest figure-8 peak speed up to
+    which every speed of the sweep keeps RMSE <= ``ENVELOPE_RMSE_M`` without losing the
+    vehicle (a markdown table)."""
+    ctrls = list(dict.fromkeys(r["controller"] for r in results))
+    vehicles = list(dict.fromkeys(r["vehicle"] for r in results))
+    lines = [
+        f"| vehicle | {' | '.join(ctrls)} |",
+        f"|---|{'---|' * len(ctrls)}",
+    ]
+    for v in vehicles:
+        cells = []
+        for c in ctrls:
+            rows = sorted(
+                (r for r in results if r["vehicle"] == v and r["controller"] == c),
+                key=lambda r: float(r["case"].split("_")[1]),
+            )
+            best = 0.0
+            for r in rows:
+                if r["lost"] or not r["rmse_m"] <= ENVELOPE_RMSE_M:
+                    break
+                best = float(r["case"].split("_")[1])
+            cells.append(f"{best:.1f}" if best else "< 1")
+        lines.append(f"| {v} | {' | '.join(cells)} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="x500, 4 cases, 4 controllers")
@@ -231,6 +265,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="1", help="comma list (wind runs)")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--out", default=None, help="write agile.json and agile.md here")
+    ap.add_argument(
+        "--envelope",
+        action="store_true",
+        help=f"the speed envelope instead: figure-8 at 1-8 m/s by 0.5, highest speed with "
+        f"RMSE <= {ENVELOPE_RMSE_M} m at it and below",
+    )
     a = ap.parse_args(argv)
     quick_ctrls = ("pid", "hinf", "hmmpc", "px4")
     ctrls = (
@@ -238,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     vehicles = a.vehicles.split(",") if a.vehicles else (["x500"] if a.quick else list(VEHICLES))
     cases = a.cases.split(",") if a.cases else case_names(a.quick)
+    if a.envelope:
+        cases = [f"fig8_{v:g}" for v in ENVELOPE_SPEEDS]
     seeds: list[int | None] = [int(s) for s in a.seeds.split(",")] if a.wind > 0 else [None]
     jobs = [(v, c, k, s, a.wind) for v in vehicles for c in cases for k in ctrls for s in seeds]
     t0 = time.perf_counter()
@@ -252,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"  {j[0]} {j[1]} {j[2]} seed {j[3]}: {results[-1]['rmse_m']:.3f} m",
                 file=sys.stderr,
             )
-    md = table(results)
+    md = envelope(results) if a.envelope else table(results)
     print(md)
     print(f"\n{len(jobs)} runs in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     if a.out:

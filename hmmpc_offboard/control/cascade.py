@@ -355,6 +355,15 @@ class Cascade:
         None: this stack does not look ahead (a preview would be ignored)."""
         return getattr(self.position, "preview_request", None)
 
+    def preview_due(self, t: float) -> tuple[float, int] | None:
+        """`preview_request` on the ticks the position loop runs at ``t`` (the same test as
+        `update`'s), None on the others: a caller samples the preview only when it is read
+        (50 of the 250 ticks a second in-process)."""
+        req = self.preview_request
+        if req is None or (t + 1e-9 < self._next[0] and self.attitude_sp is not None):
+            return None
+        return req
+
     @property
     def reporting_loops(self) -> tuple[tuple[str, Any], ...]:
         """(name, loop) of every loop with a ``last_info``, in `solve_infos` order: a

@@ -82,7 +82,7 @@ class PositionMPCConfig:
         0.02, lo=0.005, hi=1.0, unit="s", doc="grid of the previewed reference (coarse MPC)"
     )
     preview_horizon: int = param(
-        0,
+        50,
         lo=0,
         hi=200,
         doc="steps of the preview MPC (x preview_dt_s: seconds ahead); 0: no preview",

@@ -490,9 +490,11 @@ def _reference_former(controller: Controller, reference: ReferenceSource) -> Any
         def prev(t0: float, dt: float, n: int) -> Any:
             return sample_preview(reference, t0, dt, n)
 
+    due = getattr(controller, "preview_due", None)
+
     def ref_at(t: float) -> Reference:
         ref = at(t)
-        req = controller.preview_request  # type: ignore[attr-defined]
+        req = due(t) if due is not None else controller.preview_request  # type: ignore[attr-defined]
         if req is None:
             return ref
         return with_preview(ref, prev(t, req[0], req[1]))

@@ -336,8 +336,9 @@ class FlightSupervisor:
         # Nothing integrates while the vehicle cannot move: on the ground an observer reads
         # "commanded, not achieved" as a disturbance and winds up to its limit.
         ctrl.set_grounded(self._on_ground(t, state))
-        ref = self.track.reference(t, state, self.phase == Phase.MISSION, self._phase_t,
-                                   getattr(ctrl, "preview_request", None))  # fmt: skip
+        due = getattr(ctrl, "preview_due", None)  # sampled on the position loop's ticks only
+        preview = due(t) if due is not None else getattr(ctrl, "preview_request", None)
+        ref = self.track.reference(t, state, self.phase == Phase.MISSION, self._phase_t, preview)
         c0 = time.perf_counter()
         out = ctrl.update(state, ref, t)
         ctrl_s = time.perf_counter() - c0

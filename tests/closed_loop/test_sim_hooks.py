@@ -15,8 +15,9 @@ def _fly(params, name="hinf", **kw):
     return simulate(
         ctrl,
         params,
-        Step(end_ned=(2.0, 0.0, -5.0), t_step_s=0.2, start_ned=(0.0, 0.0, -5.0)),
-        duration_s=3.0,
+        # The position loop previews 1 s ahead: a step at 1.5 s is first met at 0.5 s.
+        Step(end_ned=(2.0, 0.0, -5.0), t_step_s=1.5, start_ned=(0.0, 0.0, -5.0)),
+        duration_s=4.5,
         rng=np.random.default_rng(0),
         **kw,
     )

@@ -203,7 +203,7 @@ def test_position_preview_mpc_is_blocked_by_default_and_configurable():
     assert PositionMPC(model, cfg).preview_mpc.spec.blocks == preview_block_lengths(50, 10)
     plain = PositionMPC(model, replace(cfg, preview_blocks=0)).preview_mpc
     assert plain.spec.blocks is None
-    assert PositionMPC(model).preview_mpc is None  # the preview stays off by default
+    assert PositionMPC(model, replace(cfg, preview_horizon=0)).preview_mpc is None
     assert from_table(PositionMPCConfig, {"preview_blocks": 8}).preview_blocks == 8
     with pytest.raises(ConfigError, match="preview_blocks"):
         from_table(PositionMPCConfig, {"preview_blocks": -1})

@@ -13,7 +13,7 @@ import pytest
 from hmmpc_common.quat import quat_conj, quat_mul
 from hmmpc_common.vehicle import load_vehicle
 from hmmpc_offboard.control.attitude import AngleLoop, AngleLoopConfig
-from hmmpc_offboard.control.factory import build_controller
+from hmmpc_offboard.control.factory import ControllerSpec, build_controller
 from hmmpc_offboard.control.flatness import airframe_limits, attitude_rates, limit_force
 from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 from hmmpc_offboard.control.position import PositionMPC, PositionMPCConfig
@@ -200,10 +200,26 @@ def test_x500_figure8_at_4_m_s_with_preview_tracks_and_8_m_s_is_not_lost():
         assert res.pos_ned[:, 2].max() < -5.0  # it stays up
 
 
-def test_the_agile_defaults_and_the_opt_in_preview():
-    # Tilt from the airframe, rate / drag feed-forward and the reference-relative increment
-    # weight are the defaults; the preview MPC (a QP over a second of reference) is opt-in.
+def test_the_agile_defaults():
+    # Tilt from the airframe, rate / drag feed-forward, the reference-relative increment
+    # weight and a 1 s preview on 10 blocks are the defaults; preview_horizon 0 turns it off.
     cfg = PositionMPCConfig()
-    assert cfg.tilt_max_rad is None and cfg.preview_horizon == 0
+    assert cfg.tilt_max_rad is None and (cfg.preview_horizon, cfg.preview_blocks) == (50, 10)
     assert cfg.rate_feedforward and cfg.drag_feedforward and cfg.rd_reference_relative
-    assert build_controller("hmmpc", _model()).preview_request is None
+    assert build_controller("hmmpc", _model()).preview_request == (0.02, 51)
+    spec = ControllerSpec("hmmpc", position=replace(cfg, preview_horizon=0))
+    assert build_controller(spec, _model()).preview_request is None
+
+
+def test_the_preview_is_asked_for_only_on_the_position_loops_ticks():
+    ctrl = build_controller("hmmpc", _model())
+    hover = Reference(0.0, pos_ned=np.array([0.0, 0.0, -5.0]))
+    assert ctrl.preview_due(0.0) == (0.02, 51)  # nothing flown yet: the first tick is one
+    dt, n = ctrl.preview_due(0.0)
+    z = np.zeros((n, 3))
+    pv = ReferencePreview(0.0, dt, np.tile(hover.pos_ned, (n, 1)), z, z, np.zeros(n))
+    state = VehicleState(0.0, pos_ned=hover.pos_ned)
+    ctrl.update(state, Reference(0.0, pos_ned=hover.pos_ned, preview=pv), 0.0)
+    asked = [ctrl.preview_due(k * 0.004) is not None for k in range(1, 11)]
+    # The angle / rate loops' ticks between (250 Hz) need none; the next 50 Hz tick does.
+    assert asked[:4] == [False] * 4 and asked[4]
