@@ -4,6 +4,8 @@
     python benchmarks/agile.py --jobs 1 --out agile_out         # the whole table
     python benchmarks/agile.py --wind 2.0 --seeds 1,2,3         # the same in Dryden wind
     python benchmarks/agile.py --envelope --jobs 1              # the speed envelope
+    python benchmarks/agile.py --controllers hmmpc,hinf --wind 5 --seeds 1,2,3,4,5,6,7,8,9,10 \
+        --cases fig8_6,fig8_8,step_6,stop_5,yaw_180 --paired hmmpc,hinf   # the like-for-like
 
 Cases, on x500 and paper_quad (configs/vehicles), for every controller of
 `control.factory.CONTROLLERS` (or ``--controllers``):
@@ -37,14 +39,15 @@ import multiprocessing
 import statistics
 import sys
 import time
-from dataclasses import dataclass
+import tomllib
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hmmpc_common.vehicle import load_vehicle
-from hmmpc_offboard.control.factory import CONTROLLERS, build_controller
+from hmmpc_offboard.control.factory import CONTROLLERS, ControllerSpec, build_controller
 from hmmpc_offboard.evaluation.scenarios import hover_gust_wind, tilt_rad
 from hmmpc_offboard.evaluation.simulate import simulate
 from hmmpc_offboard.frames import wrap_pi
@@ -135,12 +138,17 @@ def _overshoot(name: str, ref: Any, res: Any) -> float:
     return math.nan
 
 
-def run_case(job: tuple[str, str, str, int | None, float]) -> dict[str, Any]:
-    """One (vehicle, case, controller, seed, W20) flight and its metrics."""
-    vehicle, name, ctrl_name, seed, w20 = job
+def run_case(job: tuple[Any, ...]) -> dict[str, Any]:
+    """One (vehicle, case, controller, seed, W20[, position overrides]) flight and its
+    metrics."""
+    vehicle, name, ctrl_name, seed, w20 = job[:5]
+    overrides: dict[str, Any] = dict(job[5]) if len(job) > 5 else {}
     params = load_vehicle(ROOT / "configs" / "vehicles" / f"{vehicle}.toml")
     ref, duration_s, rmse_from_s = build_case(name)
-    ctrl = build_controller(ctrl_name, NominalModel.from_params(params))
+    spec = ControllerSpec(ctrl_name)
+    if overrides:
+        spec = replace(spec, position=replace(spec.position, **overrides))
+    ctrl = build_controller(spec, NominalModel.from_params(params))
     wind = hover_gust_wind(w20, 0.0, 0.0) if w20 > 0 else None
     t0 = time.perf_counter()
     res = simulate(
@@ -255,6 +263,33 @@ def envelope(results: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def paired(results: list[dict[str, Any]], a: str, b: str) -> str:
+    """``a`` against ``b`` paired by vehicle, case and seed (a markdown table): mean RMSE and
+    max tilt of each, the median paired RMSE difference in % of ``b``'s, how many pairs
+    ``a`` wins, losses of each."""
+    pairs: dict[tuple[str, str], list[tuple[dict[str, Any], dict[str, Any]]]] = {}
+    by_key = {(r["vehicle"], r["case"], r["seed"], r["controller"]): r for r in results}
+    for (v, c, s, k), r in by_key.items():
+        if k == a and (v, c, s, b) in by_key:
+            pairs.setdefault((v, c), []).append((r, by_key[(v, c, s, b)]))
+    lines = [
+        f"| vehicle | case | {a} RMSE m | {b} RMSE m | median ({a} - {b}) / {b} | {a} wins "
+        f"| max tilt deg {a} / {b} | lost {a} / {b} |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for (v, c), ps in pairs.items():
+        diff = statistics.median(100.0 * (x["rmse_m"] - y["rmse_m"]) / y["rmse_m"] for x, y in ps)
+        wins = sum(x["rmse_m"] < y["rmse_m"] for x, y in ps)
+        ra, rb = (statistics.mean(p[i]["rmse_m"] for p in ps) for i in (0, 1))
+        ta, tb = (statistics.mean(p[i]["max_tilt_deg"] for p in ps) for i in (0, 1))
+        la, lb = (sum(bool(p[i]["lost"]) for p in ps) for i in (0, 1))
+        lines.append(
+            f"| {v} | {c} | {ra:.3f} | {rb:.3f} | {diff:+.1f} % | {wins}/{len(ps)} "
+            f"| {ta:.1f} / {tb:.1f} | {la} / {lb} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="x500, 4 cases, 4 controllers")
@@ -271,7 +306,18 @@ def main(argv: list[str] | None = None) -> int:
         help=f"the speed envelope instead: figure-8 at 1-8 m/s by 0.5, highest speed with "
         f"RMSE <= {ENVELOPE_RMSE_M} m at it and below",
     )
+    ap.add_argument(
+        "--position",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a PositionMPCConfig field for every stack, TOML value (e.g. preview_horizon=0, "
+        "tilt_max_rad=0.6, rate_feedforward=false); repeatable: the ablations of "
+        "docs/results.md",
+    )
+    ap.add_argument("--paired", default=None, metavar="A,B", help="also A against B, paired")
     a = ap.parse_args(argv)
+    overrides = tuple(tomllib.loads(kv).popitem() for kv in a.position)
     quick_ctrls = ("pid", "hinf", "hmmpc", "px4")
     ctrls = (
         a.controllers.split(",") if a.controllers else list(quick_ctrls if a.quick else CONTROLLERS)
@@ -281,7 +327,13 @@ def main(argv: list[str] | None = None) -> int:
     if a.envelope:
         cases = [f"fig8_{v:g}" for v in ENVELOPE_SPEEDS]
     seeds: list[int | None] = [int(s) for s in a.seeds.split(",")] if a.wind > 0 else [None]
-    jobs = [(v, c, k, s, a.wind) for v in vehicles for c in cases for k in ctrls for s in seeds]
+    jobs = [
+        (v, c, k, s, a.wind, overrides)
+        for v in vehicles
+        for c in cases
+        for k in ctrls
+        for s in seeds
+    ]
     t0 = time.perf_counter()
     if a.jobs > 1:
         with multiprocessing.get_context("spawn").Pool(a.jobs) as pool:
@@ -295,6 +347,8 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
     md = envelope(results) if a.envelope else table(results)
+    if a.paired:
+        md += "\n\n" + paired(results, *a.paired.split(",")[:2])
     print(md)
     print(f"\n{len(jobs)} runs in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     if a.out:
