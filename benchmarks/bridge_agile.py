@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
             csv = out / f"{autopilot}-seed{seed}.csv"
             res = fly_bridge(vehicle, mission, design, profile, seed, csv)
             m = flight_metrics(csv)
-            ratio = m["rmse_m"] / in_process if in_process > 0 else math.nan
+            # A hover in-process without wind is exact: no ratio to speak of.
+            ratio = m["rmse_m"] / in_process if in_process > 1e-4 else math.nan
             row = {"autopilot": autopilot, "design": design.stem, "seed": seed, **res, **m,
                    "in_process_rmse_m": in_process, "ratio": ratio}  # fmt: skip
             rows.append(row)
