@@ -524,7 +524,7 @@ def _add_tune(sub: Any) -> None:
     t.add_argument(
         "--mission",
         type=configs.arg("missions"),
-        default=configs.default("missions", "rate_steps.toml"),
+        default=configs.default("missions", "rate_steps_tune.toml"),
         help="identification mission (body-rate doublets)",
     )
     t.add_argument(

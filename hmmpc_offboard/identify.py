@@ -59,6 +59,10 @@ _FLYING_PHASES = (5, 6)  # TAKEOFF, MISSION (`runtime.phases.Phase`)
 _TAU_RANGE_S = (0.001, 1.0)
 _DELAY_MAX_S = 0.25
 TRUSTED_R2 = 0.8  # the least R^2 of a fit a file is written from (without --force)
+# The angle loop's design model is a unity-gain lag: an axis that answers with a gain outside
+# this range (PX4 SIH's yaw: 0.29 at +40 % inertia) is not that model, and its fitted lag
+# would tell the design it is fast. Its lag is not used (the default's is kept).
+LAG_GAIN_RANGE = (0.6, 1.6)
 _AXIS_NAMES = {"x": "roll", "y": "pitch", "z": "yaw"}
 # The hover thrust the runtime accepts (`mavlink.thrust.HoverThrustMap`).
 _HOVER_RANGE = (0.05, 0.95)
@@ -165,13 +169,21 @@ def _hover_thrust(
 def angle_tuning_toml(
     ident: Identification, defaults: tuple[float, float, float], *, default_delay_s: float = 0.0
 ) -> str:
-    """The ``[runner.angle]`` lines for this inner loop. An axis whose fit is not trusted
-    keeps its default lag (said in a comment); the delay is the largest trusted roll /
+    """The ``[runner.angle]`` lines for this inner loop. An axis whose fit is not trusted,
+    or whose gain is outside `LAG_GAIN_RANGE`, keeps its default lag (said in a comment);
+    the delay is the largest trusted roll /
     pitch delay (the design takes one delay for all axes), ``default_delay_s`` when neither
     roll nor pitch is trusted."""
     taus, notes = [], []
+    lo, hi = LAG_GAIN_RANGE
     for fit, default in zip(ident.axes, defaults, strict=True):
-        if fit.trusted:
+        if fit.trusted and not lo <= fit.gain <= hi:
+            taus.append(default)
+            notes.append(
+                f"# {fit.axis}: gain {fit.gain:.2f} outside [{lo:g}, {hi:g}], not a unity-gain "
+                f"lag: kept {default} s"
+            )
+        elif fit.trusted:
             taus.append(round(fit.tau_s, 4))
         else:
             taus.append(default)

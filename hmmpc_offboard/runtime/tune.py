@@ -2,7 +2,7 @@
 
 Owns the sequence and its I/O (the decisions are `tuning`'s, the fit `identify`'s):
 
-1. ``identification``: fly the identification mission (``configs/missions/rate_steps.toml``:
+1. ``identification``: fly the identification mission (``configs/missions/rate_steps_tune.toml``:
    a hover with body-rate doublets) with the base vehicle and controller files;
 2. ``fit``: the rate loop per axis and the hover thrust from its log (`identify.identify`),
    refused with every reason when `tuning.refusal` finds one;
@@ -50,7 +50,7 @@ __all__ = ["EXIT_FLIGHT", "EXIT_REFUSED", "TuneOptions", "TuneStopped", "tune"]
 
 EXIT_FLIGHT = 1  # a flight did not complete (as `hmmpc fly`)
 EXIT_REFUSED = 3  # the fit, or the files from it, refused
-IDENT_MISSION = configs.packaged("missions", "rate_steps.toml")
+IDENT_MISSION = configs.packaged("missions", "rate_steps_tune.toml")
 HOVER_MISSION = configs.packaged("missions", "hover.toml")
 
 FlyFn = Callable[[FlyOptions], tuple[RunResult, Path | None]]

@@ -228,3 +228,19 @@ def test_a_log_without_the_rate_columns_is_a_clear_error():
     cols = {k: v for k, v in _log().items() if k != "sp_type_mask"}
     with pytest.raises(ValueError, match="no column sp_type_mask"):
         identify(cols)
+
+
+def test_an_axis_far_from_unity_gain_keeps_its_default_lag():
+    """Real PX4 SIH at +40 % inertia: yaw answers at gain 0.29 with a fitted lag of 49 ms;
+    a unity-gain 49 ms lag would tell the angle design the yaw loop is three times faster
+    than the default's 150 ms."""
+    from hmmpc_offboard.identify import AxisFit, Identification
+
+    axes = (
+        AxisFit("x", 0.072, 0.0158, 0.87, 0.88, 5000),
+        AxisFit("y", 0.048, 0.0405, 0.94, 0.96, 5000),
+        AxisFit("z", 0.192, 0.0492, 0.29, 0.86, 5000),
+    )
+    text = angle_tuning_toml(Identification(0.008, axes, 0.69, 5000), (0.045, 0.045, 0.15))
+    assert "rate_tau_s = [0.0158, 0.0405, 0.15]" in text
+    assert "z: gain 0.29 outside" in text
