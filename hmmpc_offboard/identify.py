@@ -171,9 +171,9 @@ def angle_tuning_toml(
 ) -> str:
     """The ``[runner.angle]`` lines for this inner loop. An axis whose fit is not trusted,
     or whose gain is outside `LAG_GAIN_RANGE`, keeps its default lag (said in a comment);
-    the delay is the largest trusted roll /
-    pitch delay (the design takes one delay for all axes), ``default_delay_s`` when neither
-    roll nor pitch is trusted."""
+    the delay is that of the best-fitting (highest R^2) trusted roll / pitch axis (the
+    design takes one delay for all axes), ``default_delay_s`` when neither roll nor pitch is
+    trusted."""
     taus, notes = [], []
     lo, hi = LAG_GAIN_RANGE
     for fit, default in zip(ident.axes, defaults, strict=True):
@@ -188,9 +188,14 @@ def angle_tuning_toml(
         else:
             taus.append(default)
             notes.append(f"# {fit.axis}: fit not trusted (R^2 {fit.r2:.2f}): kept {default} s")
-    delays = [f.delay_s for f in ident.axes[:2] if f.trusted]
-    if delays:
-        delay = round(min(max(delays), _DELAY_MAX_S), 4)
+    # One delay for every axis (the design's): the best-fitting roll / pitch one. The two are
+    # the same loop on a symmetric airframe; the larger of them, once the rule, took roll's
+    # 72 ms (R^2 0.88) over pitch's 48 ms (0.96) on real SIH at +40 % inertia, and the
+    # tuned hover lost 15 % on pitch.
+    trusted = [f for f in ident.axes[:2] if f.trusted]
+    if trusted:
+        best = max(trusted, key=lambda f: f.r2)
+        delay = round(min(best.delay_s, _DELAY_MAX_S), 4)
     else:
         delay = default_delay_s
         notes.append(f"# roll / pitch fits not trusted: kept the delay {default_delay_s} s")
@@ -400,7 +405,7 @@ def identified_controller_toml(
         *provenance(ident, log_name, sha256).splitlines(),
         f"Changed: runner.angle.rate_tau_s {list(old.rate_tau_s)} -> {list(new.rate_tau_s)} s,",
         f"  runner.angle.rate_delay_s {old.rate_delay_s} -> {new.rate_delay_s} s"
-        " (the largest trusted roll / pitch delay).",
+        " (the best-fitting trusted roll / pitch delay).",
         *(line[2:] for line in snippet.splitlines() if line.startswith("# ")),
     ]
     text = "\n".join([*(f"# {c}".rstrip() for c in comment), *_config_toml("runner", out)]) + "\n"

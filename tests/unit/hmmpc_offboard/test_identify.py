@@ -69,7 +69,8 @@ def test_a_log_identifies_three_axes_and_writes_loadable_angle_lines(tmp_path):
     from hmmpc_offboard.runtime.config import load_runner_config
 
     angle = load_runner_config(path).angle
-    assert angle.rate_delay_s == pytest.approx(0.06)  # the larger of roll / pitch
+    best = max(ident.axes[:2], key=lambda f: f.r2)  # the better roll / pitch fit's delay
+    assert angle.rate_delay_s == pytest.approx(best.delay_s)
     assert angle.rate_tau_s == pytest.approx((0.05, 0.03, 0.2), rel=0.05)
 
 
@@ -214,7 +215,8 @@ def test_the_controller_file_is_the_base_with_the_identified_angle_loop(tmp_path
     path.write_text(text)
     back = load_runner_config(path)
     assert back == cfg
-    assert back.angle.rate_delay_s == pytest.approx(0.06)
+    best = max(ident.axes[:2], key=lambda f: f.r2)  # the better roll / pitch fit's delay
+    assert back.angle.rate_delay_s == pytest.approx(best.delay_s)
     assert back.angle.rate_tau_s == pytest.approx((0.05, 0.03, 0.2), rel=0.05)
     assert replace(back, angle=base.angle) == base  # nothing else changed
     # Forced with an untrusted yaw: yaw keeps the base's lag.
@@ -244,3 +246,5 @@ def test_an_axis_far_from_unity_gain_keeps_its_default_lag():
     text = angle_tuning_toml(Identification(0.008, axes, 0.69, 5000), (0.045, 0.045, 0.15))
     assert "rate_tau_s = [0.0158, 0.0405, 0.15]" in text
     assert "z: gain 0.29 outside" in text
+    # One delay for all axes: pitch's (R^2 0.96), not roll's larger one (0.88).
+    assert "rate_delay_s = 0.048" in text
