@@ -76,7 +76,7 @@ class PositionMPCConfig:
         doc="the derived tilt limit holds this x hover thrust vertically at the ceiling",
     )
     tilt_cap_rad: float = param(
-        0.785, lo=0.05, hi=1.3, unit="rad", doc="the derived tilt limit never exceeds this"
+        0.69, lo=0.05, hi=1.3, unit="rad", doc="the derived tilt limit never exceeds this"
     )
     preview_dt_s: float = param(
         0.02, lo=0.005, hi=1.0, unit="s", doc="grid of the previewed reference (coarse MPC)"

@@ -201,8 +201,10 @@ class AngleTuning:
 
 
 _POS = PositionMPCConfig()
-# Degrees between the position loop's tilt cap and the tilt failsafe (`RunnerConfig.validate`).
-TILT_FAILSAFE_MARGIN_DEG = 5.0
+# Degrees between the position loop's tilt cap and the tilt failsafe (`RunnerConfig.validate`):
+# room for the attitude loop's overshoot and an identification doublet on top of the cap.
+# With 5 (a 45 deg cap) the bundled ArduCopter's rate doublets tripped the 50 deg failsafe.
+TILT_FAILSAFE_MARGIN_DEG = 10.0
 
 
 @dataclass(frozen=True)

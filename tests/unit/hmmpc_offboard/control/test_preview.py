@@ -90,8 +90,10 @@ def test_derived_tilt_holds_the_vertical_margin_at_the_thrust_ceiling(tw):
 
 
 def test_x500_tilt_is_from_its_thrust_to_weight_not_the_old_constant():
-    pos = PositionMPC(_model(1.74), AGILE)
+    pos = PositionMPC(_model(1.74), replace(AGILE, tilt_cap_rad=1.0))
     assert math.degrees(pos.tilt_max_rad) == pytest.approx(42.7, abs=0.5)
+    # The default cap (10 deg below the runner's 50 deg tilt failsafe) binds first.
+    assert PositionMPC(_model(1.74), AGILE).tilt_max_rad == PositionMPCConfig().tilt_cap_rad
     assert PositionMPC(_model(1.74), PositionMPCConfig(tilt_max_rad=0.6)).tilt_max_rad == 0.6
 
 
