@@ -189,9 +189,9 @@ def test_ray_engine_gives_the_local_engines_numbers(tmp_path):
     assert local["runs_done_now"] == remote["runs_done_now"] == 8
     a, _ = read_journal(tmp_path / "local")
     b, _ = read_journal(tmp_path / "ray")
-    # Equal to 1e-12, not bit for bit: the preview MPC's condensed matrices (50 steps) are
+    # Equal to 1e-9, not bit for bit: the preview MPC's condensed matrices (50 steps) are
     # large enough for numpy's BLAS to thread their products, and Ray's workers run it on
-    # one thread: the same sums in another order (differences ~1e-15 relative).
+    # one thread: the same sums in another order (1e-15 relative, grown to ~1e-12 by a flight).
     sa, sb = _stable(a.values()), _stable(b.values())
     assert sa.keys() == sb.keys()
     for run_id, ra in sa.items():
@@ -199,7 +199,7 @@ def test_ray_engine_gives_the_local_engines_numbers(tmp_path):
         assert ra.keys() == rb.keys(), run_id
         for k, v in ra.items():
             if isinstance(v, float) and isinstance(rb[k], float):
-                assert rb[k] == pytest.approx(v, rel=1e-12, abs=1e-15, nan_ok=True), (run_id, k)
+                assert rb[k] == pytest.approx(v, rel=1e-9, abs=1e-15, nan_ok=True), (run_id, k)
             else:
                 assert rb[k] == v, (run_id, k)
     assert {r["engine"] for r in b.values()} == {"ray"}
