@@ -43,10 +43,25 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 class HilFaults:
     """``[faults]`` of a px4-sim scenario: each off by default."""
 
-    motor_efficiency: tuple[float, ...] = param((1.0,) * 4, lo=0.1, hi=1.0, length=4)
+    motor_efficiency: tuple[float, ...] = param(
+        (1.0,) * 4,
+        lo=0.1,
+        hi=1.0,
+        length=4,
+        doc="per motor output: the fraction of full thrust it can give (its max rotor speed "
+        "scaled by the square root); 1: healthy",
+    )
     gps_glitch_start_s: float = param(-1.0, lo=-1.0, hi=1e5, unit="s", doc="-1: none")
-    gps_glitch_duration_s: float = param(5.0, lo=0.0, hi=600.0, unit="s")
-    gps_glitch_offset_m: tuple[float, ...] = param((10.0, 0.0, 0.0), lo=-1e3, hi=1e3, length=3)
+    gps_glitch_duration_s: float = param(
+        5.0, lo=0.0, hi=600.0, unit="s", doc="how long the glitch lasts"
+    )
+    gps_glitch_offset_m: tuple[float, ...] = param(
+        (10.0, 0.0, 0.0),
+        lo=-1e3,
+        hi=1e3,
+        length=3,
+        doc="NED offset added to the GPS position during the glitch",
+    )
     sensor_delay_s: float = param(0.0, lo=0.0, hi=0.5, unit="s", doc="IMU / mag / baro")
 
     @classmethod

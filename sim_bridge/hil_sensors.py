@@ -48,40 +48,82 @@ _R_EARTH_M = 6378137.0
 class HilSensorConfig:
     """Noise and rates of the simulated sensors (``[sensors]`` of a px4-sim profile)."""
 
-    home_lat_deg: float = param(47.397742, lo=-89.0, hi=89.0, unit="deg")
-    home_lon_deg: float = param(8.545594, lo=-180.0, hi=180.0, unit="deg")
+    home_lat_deg: float = param(
+        47.397742,
+        lo=-89.0,
+        hi=89.0,
+        unit="deg",
+        doc="home latitude: the GPS fix is the NED position mapped around home",
+    )
+    home_lon_deg: float = param(8.545594, lo=-180.0, hi=180.0, unit="deg", doc="home longitude")
     home_alt_m: float = param(488.0, lo=-400.0, hi=8000.0, unit="m", doc="AMSL")
     # WMM at the default home (Zurich, 2026): what PX4's own magnetic tables expect there, so
     # its heading and mag-consistency checks pass.
     mag_declination_deg: float = param(3.3, lo=-180.0, hi=180.0, unit="deg")
-    mag_inclination_deg: float = param(63.6, lo=-90.0, hi=90.0, unit="deg")
-    mag_intensity_gauss: float = param(0.484, lo=0.1, hi=1.0, unit="gauss")
-    mag_noise_gauss: float = param(0.004, lo=0.0, hi=0.1, unit="gauss")
+    mag_inclination_deg: float = param(
+        63.6, lo=-90.0, hi=90.0, unit="deg", doc="Earth field's dip below horizontal at home (WMM)"
+    )
+    mag_intensity_gauss: float = param(
+        0.484, lo=0.1, hi=1.0, unit="gauss", doc="Earth field's strength at home (WMM)"
+    )
+    mag_noise_gauss: float = param(
+        0.004, lo=0.0, hi=0.1, unit="gauss", doc="white magnetometer noise per sample, 1 sigma"
+    )
     gyro_noise_density: float = param(
         0.00018665, lo=0.0, hi=0.1, unit="rad/s/sqrt(Hz)", doc="ADIS16448 datasheet"
     )
     gyro_turn_on_bias_rad_s: float = param(0.0087, lo=0.0, hi=0.2, unit="rad/s", doc="1 sigma")
     gyro_bias_drift_rad_s: float = param(0.001, lo=0.0, hi=0.1, unit="rad/s", doc="1 sigma")
-    gyro_bias_tau_s: float = param(1000.0, lo=1.0, hi=1e5, unit="s")
-    accel_noise_density: float = param(0.00186, lo=0.0, hi=1.0, unit="m/s^2/sqrt(Hz)")
+    gyro_bias_tau_s: float = param(
+        1000.0,
+        lo=1.0,
+        hi=1e5,
+        unit="s",
+        doc="correlation time of the gyro bias drift (Gauss-Markov)",
+    )
+    accel_noise_density: float = param(
+        0.00186,
+        lo=0.0,
+        hi=1.0,
+        unit="m/s^2/sqrt(Hz)",
+        doc="white accelerometer noise; per-sample sigma = density / sqrt(IMU step)",
+    )
     accel_turn_on_bias_m_s2: float = param(0.05, lo=0.0, hi=1.0, unit="m/s^2", doc="1 sigma")
     accel_bias_drift_m_s2: float = param(0.01, lo=0.0, hi=1.0, unit="m/s^2", doc="1 sigma")
-    accel_bias_tau_s: float = param(300.0, lo=1.0, hi=1e5, unit="s")
+    accel_bias_tau_s: float = param(
+        300.0,
+        lo=1.0,
+        hi=1e5,
+        unit="s",
+        doc="correlation time of the accelerometer bias drift (Gauss-Markov)",
+    )
     # A vibration floor (a real frame's motors): white, on the accelerometer only.
     accel_vibration_m_s2: float = param(0.05, lo=0.0, hi=5.0, unit="m/s^2", doc="1 sigma")
     baro_noise_m: float = param(0.1, lo=0.0, hi=5.0, unit="m", doc="white, 1 sigma")
     baro_drift_m: float = param(0.3, lo=0.0, hi=10.0, unit="m", doc="Gauss-Markov, 1 sigma")
-    baro_drift_tau_s: float = param(60.0, lo=1.0, hi=1e4, unit="s")
-    baro_rate_hz: float = param(50.0, lo=1.0, hi=250.0, unit="Hz")
-    mag_rate_hz: float = param(100.0, lo=1.0, hi=250.0, unit="Hz")
-    gps_rate_hz: float = param(10.0, lo=1.0, hi=50.0, unit="Hz")
+    baro_drift_tau_s: float = param(
+        60.0, lo=1.0, hi=1e4, unit="s", doc="correlation time of the barometer drift"
+    )
+    baro_rate_hz: float = param(
+        50.0, lo=1.0, hi=250.0, unit="Hz", doc="new barometer samples per second"
+    )
+    mag_rate_hz: float = param(
+        100.0, lo=1.0, hi=250.0, unit="Hz", doc="new magnetometer samples per second"
+    )
+    gps_rate_hz: float = param(10.0, lo=1.0, hi=50.0, unit="Hz", doc="HIL_GPS fixes per second")
     gps_pos_error_m: float = param(0.3, lo=0.0, hi=20.0, unit="m", doc="horizontal, 1 sigma")
     gps_alt_error_m: float = param(0.5, lo=0.0, hi=30.0, unit="m", doc="1 sigma")
-    gps_error_tau_s: float = param(30.0, lo=0.1, hi=1e4, unit="s")
+    gps_error_tau_s: float = param(
+        30.0,
+        lo=0.1,
+        hi=1e4,
+        unit="s",
+        doc="correlation time of the GPS position and altitude errors",
+    )
     gps_vel_noise_m_s: float = param(0.05, lo=0.0, hi=5.0, unit="m/s", doc="white, 1 sigma")
     gps_eph_m: float = param(0.8, lo=0.1, hi=50.0, unit="m", doc="reported HDOP-based accuracy")
-    gps_epv_m: float = param(1.2, lo=0.1, hi=50.0, unit="m")
-    gps_satellites: int = param(12, lo=0, hi=40)
+    gps_epv_m: float = param(1.2, lo=0.1, hi=50.0, unit="m", doc="reported vertical accuracy")
+    gps_satellites: int = param(12, lo=0, hi=40, doc="reported satellites visible")
 
     @classmethod
     def from_table(cls, table: dict, where: str = "sensors") -> HilSensorConfig:

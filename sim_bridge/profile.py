@@ -34,12 +34,45 @@ _V3 = {"length": 3}
 class ProfileSensors:
     """The IMU and estimator model (`sim_bridge.sensors.SensorConfig`), per axis."""
 
-    gyro_noise_rad_s: tuple[float, ...] = param((0.003,) * 3, lo=0.0, hi=1.0, unit="rad/s", **_V3)
-    gyro_noise_idle_rad_s: float | None = param(None, lo=0.0, hi=1.0, unit="rad/s")
+    gyro_noise_rad_s: tuple[float, ...] = param(
+        (0.003,) * 3,
+        lo=0.0,
+        hi=1.0,
+        unit="rad/s",
+        **_V3,
+        doc="white noise per sample on the gyro and the estimate's body rates, armed, per FRD axis",
+    )
+    gyro_noise_idle_rad_s: float | None = param(
+        None,
+        lo=0.0,
+        hi=1.0,
+        unit="rad/s",
+        doc="the estimate's body-rate noise while disarmed; unset: as armed",
+    )
     gyro_cutoff_hz: float = param(0.0, lo=0.0, hi=120.0, unit="Hz", doc="0: no low-pass")
-    accel_noise_m_s2: float = param(0.03, lo=0.0, hi=10.0, unit="m/s^2")
-    pos_error_m: tuple[float, ...] = param((0.01,) * 3, lo=0.0, hi=10.0, unit="m", **_V3)
-    pos_error_tau_s: float = param(1.5, lo=0.01, hi=600.0, unit="s")
+    accel_noise_m_s2: float = param(
+        0.03,
+        lo=0.0,
+        hi=10.0,
+        unit="m/s^2",
+        doc="white accelerometer noise per sample (HIGHRES_IMU)",
+    )
+    pos_error_m: tuple[float, ...] = param(
+        (0.01,) * 3,
+        lo=0.0,
+        hi=10.0,
+        unit="m",
+        **_V3,
+        doc="correlated (Gauss-Markov) estimator position error, 1 sigma per axis",
+    )
+    pos_error_tau_s: float = param(
+        1.5,
+        lo=0.01,
+        hi=600.0,
+        unit="s",
+        doc="its correlation time; its mean reversion -e / tau is in the velocity error unless "
+        "smoothed with pos_error_in_velocity",
+    )
     pos_error_smooth_s: tuple[float, ...] = param(
         (0.0,) * 3, lo=0.0, hi=600.0, unit="s", doc="0: none", **_V3
     )
@@ -47,20 +80,63 @@ class ProfileSensors:
     pos_error_in_velocity: bool = param(
         True, doc="smoothed, the position error's rate shows in the velocity (EKF3: yes)"
     )
-    pos_noise_m: float = param(0.002, lo=0.0, hi=1.0, unit="m")
-    vel_noise_m_s: float = param(0.005, lo=0.0, hi=1.0, unit="m/s")
-    vel_error_m_s: tuple[float, ...] = param((0.0,) * 3, lo=0.0, hi=10.0, unit="m/s", **_V3)
-    vel_error_tau_s: tuple[float, ...] = param((4.0,) * 3, lo=0.01, hi=600.0, unit="s", **_V3)
-    vel_error_smooth_s: float = param(0.0, lo=0.0, hi=10.0, unit="s")
-    att_error_rad: tuple[float, ...] = param((0.002,) * 3, lo=0.0, hi=0.2, unit="rad", **_V3)
-    att_error_tau_s: float = param(10.0, lo=0.01, hi=600.0, unit="s")
+    pos_noise_m: float = param(
+        0.002, lo=0.0, hi=1.0, unit="m", doc="white part of the position error, 1 sigma"
+    )
+    vel_noise_m_s: float = param(
+        0.005, lo=0.0, hi=1.0, unit="m/s", doc="white part of the velocity error, 1 sigma"
+    )
+    vel_error_m_s: tuple[float, ...] = param(
+        (0.0,) * 3,
+        lo=0.0,
+        hi=10.0,
+        unit="m/s",
+        **_V3,
+        doc="a Gauss-Markov velocity error of its own, independent of the position error, 1 sigma "
+        "per axis",
+    )
+    vel_error_tau_s: tuple[float, ...] = param(
+        (4.0,) * 3, lo=0.01, hi=600.0, unit="s", **_V3, doc="its correlation time, per axis"
+    )
+    vel_error_smooth_s: float = param(
+        0.0, lo=0.0, hi=10.0, unit="s", doc="first-order smoothing of that velocity error; 0: none"
+    )
+    att_error_rad: tuple[float, ...] = param(
+        (0.002,) * 3,
+        lo=0.0,
+        hi=0.2,
+        unit="rad",
+        **_V3,
+        doc="slowly wandering estimator attitude error, 1 sigma per body axis",
+    )
+    att_error_tau_s: float = param(
+        10.0, lo=0.01, hi=600.0, unit="s", doc="its (first-order) correlation time"
+    )
     att_error_smooth_s: float = param(0.0, lo=0.0, hi=600.0, unit="s", doc="0: none")
-    att_bias_rad: tuple[float, ...] = param((0.0,) * 3, lo=-0.2, hi=0.2, unit="rad", **_V3)
+    att_bias_rad: tuple[float, ...] = param(
+        (0.0,) * 3,
+        lo=-0.2,
+        hi=0.2,
+        unit="rad",
+        **_V3,
+        doc="a constant attitude error on top, body-frame rotation vector",
+    )
     vel_bias_heading_m_s: tuple[float, ...] = param(
         (0.0,) * 3, lo=-1.0, hi=1.0, unit="m/s", doc="forward, right, down", **_V3
     )
-    error_axes: str = param("ned", choices=("ned", "heading"))
-    latency_s: float = param(0.0, lo=0.0, hi=1.0, unit="s")
+    error_axes: str = param(
+        "ned",
+        choices=("ned", "heading"),
+        doc="axes of the position / velocity errors: ned, or heading (forward, right, down: they "
+        "turn with the yaw)",
+    )
+    latency_s: float = param(
+        0.0,
+        lo=0.0,
+        hi=1.0,
+        unit="s",
+        doc="the estimate is delayed by this (a slow estimator or telemetry path)",
+    )
 
     def sensor_config(self) -> SensorConfig:
         # Same field names as SensorConfig, which has no validation of its own.
@@ -69,12 +145,22 @@ class ProfileSensors:
 
 @dataclass(frozen=True, kw_only=True)
 class BridgeProfile:
-    name: str = param("")
-    personality: str = param(DEFAULT_PERSONALITY, choices=PERSONALITIES)
+    name: str = param("", doc="a label for the reader; nothing reads it")
+    personality: str = param(
+        DEFAULT_PERSONALITY,
+        choices=PERSONALITIES,
+        doc="the autopilot the bundled SITL emulates: its loops, dialect, parameters and habits",
+    )
     # The autopilot's inner-loop rate and the plant's step rate (`BridgeConfig`'s); the plant
     # rate must be a whole multiple of the loop rate (checked when the config is built).
     control_rate_hz: float = param(250.0, lo=50.0, hi=2000.0, unit="Hz")
-    plant_rate_hz: float = param(1000.0, lo=50.0, hi=10000.0, unit="Hz")
+    plant_rate_hz: float = param(
+        1000.0,
+        lo=50.0,
+        hi=10000.0,
+        unit="Hz",
+        doc="the plant's RK4 step rate; a whole multiple of control_rate_hz",
+    )
     sensors: ProfileSensors = field(default_factory=ProfileSensors)
     params: tuple[tuple[str, float], ...] = ()
 

@@ -55,7 +55,12 @@ class SweepParamConfig:
 class SweepConfig:
     """``[sweep]``: the design of experiments."""
 
-    design: str = param("grid", choices=("grid", "lhs"))
+    design: str = param(
+        "grid",
+        choices=("grid", "lhs"),
+        doc="grid: every combination of the params' values; lhs: a Latin hypercube of samples "
+        "points over their ranges",
+    )
     samples: int = param(0, lo=0, hi=1_000_000, doc="lhs: number of points")
     lhs_seed: int = param(0, lo=0, hi=2**63 - 1, doc="lhs: the points' random seed")
     params: tuple[SweepParamConfig, ...] = param(())
@@ -78,7 +83,9 @@ class SweepConfig:
 class OutcomeConfig:
     """``[outcome]``: when a run counts as a lost vehicle (or non-finite: always lost)."""
 
-    lost_tilt_deg: float = param(80.0, lo=1.0, hi=180.0, unit="deg")
+    lost_tilt_deg: float = param(
+        80.0, lo=1.0, hi=180.0, unit="deg", doc="a run tilting beyond this counts as lost"
+    )
     lost_position_error_m: float = param(5.0, lo=0.01, hi=1e4, unit="m", doc="max |e_pos|")
 
 
@@ -86,8 +93,22 @@ class OutcomeConfig:
 class ToleranceConfig:
     """``[tolerance]``: what a run that was not lost must also meet to be "in tolerance"."""
 
-    rmse_3d_m: float = param(0.5, lo=0.0, lo_open=True, hi=1e4, unit="m")
-    max_att_err_rad: float = param(0.3, lo=0.0, lo_open=True, hi=math.pi, unit="rad")
+    rmse_3d_m: float = param(
+        0.5,
+        lo=0.0,
+        lo_open=True,
+        hi=1e4,
+        unit="m",
+        doc="in tolerance only with the whole-run 3-D position RMSE at most this",
+    )
+    max_att_err_rad: float = param(
+        0.3,
+        lo=0.0,
+        lo_open=True,
+        hi=math.pi,
+        unit="rad",
+        doc="in tolerance only with the largest attitude error (any axis) at most this",
+    )
     envelope_rate: float = param(
         0.9, lo=0.0, hi=1.0, doc="the envelope's edge: in-tolerance fraction falls below this"
     )
@@ -95,10 +116,17 @@ class ToleranceConfig:
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class CampaignConfig:
-    name: str = param("campaign")
+    name: str = param("campaign", doc="in the results table, the progress bar and the report")
     scenario: str = param("paper", doc="name in configs/scenarios, or a TOML path")
     variant: str | None = param(None, doc="None: the scenario's")
-    duration_s: float | None = param(None, lo=0.0, lo_open=True, hi=3600.0, unit="s")
+    duration_s: float | None = param(
+        None,
+        lo=0.0,
+        lo_open=True,
+        hi=3600.0,
+        unit="s",
+        doc="seconds flown per run; unset: the scenario's",
+    )
     controllers: tuple[str, ...] = param(
         ("pid", "adrc", "hmmpc"), doc="stack names or controller TOML paths"
     )

@@ -90,10 +90,28 @@ class MetricsConfig:
     )
     settle_peak_frac: float = param(0.02, lo=0.0, hi=1.0, doc="fraction of window peak |e|")
     settle_quiet_mult: float = param(3.0, lo=0.0, hi=100.0, doc="multiple of quiet RMS")
-    quiet_from_s: float = param(10.0, lo=0.0, hi=3600.0, unit="s")
+    quiet_from_s: float = param(
+        10.0,
+        lo=0.0,
+        hi=3600.0,
+        unit="s",
+        doc="quiet RMS from this time on (the start transient excluded)",
+    )
     quiet_after_s: float = param(5.0, lo=0.0, hi=3600.0, unit="s", doc="after each onset")
-    min_dwell_s: float = param(0.5, lo=0.0, hi=3600.0, unit="s")
-    event_merge_s: float = param(0.5, lo=0.0, hi=60.0, unit="s")
+    min_dwell_s: float = param(
+        0.5,
+        lo=0.0,
+        hi=3600.0,
+        unit="s",
+        doc="settled only if the last in-bound stretch lasts this long; shorter: never (NaN)",
+    )
+    event_merge_s: float = param(
+        0.5,
+        lo=0.0,
+        hi=60.0,
+        unit="s",
+        doc="onsets closer than this to their group's first merge into one event",
+    )
     saturation_tol_frac: float = param(0.01, lo=0.0, hi=0.5, doc="of the rotor speed range")
 
 

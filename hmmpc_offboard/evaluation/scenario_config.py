@@ -47,12 +47,24 @@ VARIANTS = ("clean", "faithful", "faithful_jump")
 class HelixConfig:
     """``[helix]``: see `hmmpc_offboard.trajectory.Helix`."""
 
-    radius_m: float = param(2.0, lo=0.0, hi=1000.0, unit="m")
-    freq_hz: float = param(0.025, lo=0.0, hi=10.0, unit="Hz")
-    alt_start_m: float = param(5.0, lo=0.0, hi=1000.0, unit="m")
-    alt_end_m: float = param(25.0, lo=0.0, hi=1000.0, unit="m")
-    duration_s: float = param(100.0, lo=0.0, lo_open=True, hi=3600.0, unit="s")
-    yaw_from_velocity: bool = param(True)
+    radius_m: float = param(2.0, lo=0.0, hi=1000.0, unit="m", doc="circle radius about the origin")
+    freq_hz: float = param(0.025, lo=0.0, hi=10.0, unit="Hz", doc="turns per second")
+    alt_start_m: float = param(5.0, lo=0.0, hi=1000.0, unit="m", doc="altitude at t = 0")
+    alt_end_m: float = param(
+        25.0, lo=0.0, hi=1000.0, unit="m", doc="altitude at t = duration_s (a linear climb)"
+    )
+    duration_s: float = param(
+        100.0,
+        lo=0.0,
+        lo_open=True,
+        hi=3600.0,
+        unit="s",
+        doc="climb time from alt_start_m to alt_end_m; the reference position holds its end point "
+        "after it",
+    )
+    yaw_from_velocity: bool = param(
+        True, doc="yaw along the horizontal velocity; false: yaw 0 (north)"
+    )
 
     def build(self) -> Helix:
         return Helix(
@@ -98,23 +110,67 @@ class DrydenLayerConfig:
     """``[wind.dryden]``: fixed-parameter Dryden layer (fixed so the wind is the same for
     every controller)."""
 
-    enabled: bool = param(True)
-    w20_m_s: float = param(lo=0.0, hi=60.0, unit="m/s")
-    altitude_m: float = param(lo=0.0, hi=304.8, unit="m")
-    airspeed_m_s: float = param(lo=0.0, lo_open=True, hi=200.0, unit="m/s")
-    dt_s: float = param(0.01, lo=0.0, lo_open=True, hi=1.0, unit="s")
-    direction_from_deg: float = param(0.0, lo=-360.0, hi=360.0, unit="deg")
+    enabled: bool = param(
+        True, doc="false: no Dryden layer (a wind_w20_m_s sweep turns it back on)"
+    )
+    w20_m_s: float = param(
+        lo=0.0, hi=60.0, unit="m/s", doc="sets the intensities, sigma_w = 0.1 W20"
+    )
+    altitude_m: float = param(
+        lo=0.0,
+        hi=304.8,
+        unit="m",
+        doc="fixed altitude of the Dryden scales, not the flown one (same wind for every "
+        "controller)",
+    )
+    airspeed_m_s: float = param(
+        lo=0.0,
+        lo_open=True,
+        hi=200.0,
+        unit="m/s",
+        doc="fixed airspeed V of the Dryden scales (Taylor's frozen field), not the flown one",
+    )
+    dt_s: float = param(
+        0.01,
+        lo=0.0,
+        lo_open=True,
+        hi=1.0,
+        unit="s",
+        doc="the filter's sample time; the output is held between samples",
+    )
+    direction_from_deg: float = param(
+        0.0,
+        lo=-360.0,
+        hi=360.0,
+        unit="deg",
+        doc="mean-wind from-direction that orients the u axis, clockwise from north",
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class GustLayerConfig:
     """``[[wind.gusts]]``: a full 1-cosine gust timed by its peak."""
 
-    enabled: bool = param(True)
-    t_peak_s: float = param(lo=0.0, hi=3600.0, unit="s")
-    peak_m_s: float = param(lo=0.0, hi=60.0, unit="m/s")
-    rise_time_s: float = param(lo=0.0, lo_open=True, hi=600.0, unit="s")
-    direction_ned: tuple[float, ...] = param(lo=-1e3, hi=1e3, length=3)
+    enabled: bool = param(True, doc="false: neither flown nor a settle event")
+    t_peak_s: float = param(
+        lo=0.0,
+        hi=3600.0,
+        unit="s",
+        doc="time of the peak; the gust starts rise_time_s earlier (its event onset)",
+    )
+    peak_m_s: float = param(
+        lo=0.0, hi=60.0, unit="m/s", doc="peak gust speed (a gust_scale sweep multiplies it)"
+    )
+    rise_time_s: float = param(
+        lo=0.0,
+        lo_open=True,
+        hi=600.0,
+        unit="s",
+        doc="onset to peak; a full 1-cosine, back to zero 2 rise_time_s after the onset",
+    )
+    direction_ned: tuple[float, ...] = param(
+        lo=-1e3, hi=1e3, length=3, doc="gust direction, NED, normalised on load"
+    )
 
     @property
     def t_start_s(self) -> float:
@@ -142,17 +198,25 @@ class WindLayersConfig:
 class PulseConfig:
     """``[[disturbance.pulses]]``: a rectangular body-torque pulse."""
 
-    enabled: bool = param(True)
-    t_start_s: float = param(lo=0.0, hi=3600.0, unit="s")
-    duration_s: float = param(lo=0.0, lo_open=True, hi=600.0, unit="s")
-    tau_frd_nm: tuple[float, ...] = param(lo=-100.0, hi=100.0, unit="N m", length=3)
+    enabled: bool = param(True, doc="false: this pulse is neither flown nor a settle event")
+    t_start_s: float = param(lo=0.0, hi=3600.0, unit="s", doc="onset (a settle event)")
+    duration_s: float = param(
+        lo=0.0, lo_open=True, hi=600.0, unit="s", doc="length of the rectangle"
+    )
+    tau_frd_nm: tuple[float, ...] = param(
+        lo=-100.0,
+        hi=100.0,
+        unit="N m",
+        length=3,
+        doc="body torque added during the pulse, FRD (a pulse_scale sweep multiplies it)",
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class DisturbanceConfig:
     """``[disturbance]``: torque pulses, switchable as a whole and one by one."""
 
-    enabled: bool = param(True)
+    enabled: bool = param(True, doc="false: no pulse is flown (nor a settle event)")
     pulses: tuple[PulseConfig, ...] = param(())
 
 
@@ -160,12 +224,32 @@ class DisturbanceConfig:
 class ScenarioConfig:
     """A comparison scenario file (``configs/scenarios/paper.toml`` documents each key)."""
 
-    name: str = param("paper")
+    name: str = param("paper", doc="shown in plot titles and the results' name")
     vehicle: str = param(doc="vehicle TOML, relative to the repository root (or absolute)")
-    duration_s: float = param(100.0, lo=0.0, lo_open=True, hi=3600.0, unit="s")
-    plant_dt_s: float = param(0.001, lo=1e-5, hi=0.1, unit="s")
-    control_dt_s: float = param(0.004, lo=1e-5, hi=0.1, unit="s")
-    variant: str = param("clean", choices=VARIANTS)
+    duration_s: float = param(
+        100.0,
+        lo=0.0,
+        lo_open=True,
+        hi=3600.0,
+        unit="s",
+        doc="simulated time per run; `hmmpc compare --duration-s` or a campaign's duration_s "
+        "overrides it",
+    )
+    plant_dt_s: float = param(0.001, lo=1e-5, hi=0.1, unit="s", doc="RK4 plant step")
+    control_dt_s: float = param(
+        0.004,
+        lo=1e-5,
+        hi=0.1,
+        unit="s",
+        doc="the cascade's call period (wind sampled and held at it); a whole multiple of "
+        "plant_dt_s",
+    )
+    variant: str = param(
+        "clean",
+        choices=VARIANTS,
+        doc="the start variant flown unless `hmmpc compare --variant` or a campaign's variant "
+        "says otherwise",
+    )
     helix: HelixConfig = dataclasses.field(default_factory=HelixConfig)
     variants: VariantsConfig = dataclasses.field(default_factory=VariantsConfig)
     wind: WindLayersConfig = dataclasses.field(default_factory=WindLayersConfig)

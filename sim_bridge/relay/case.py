@@ -31,14 +31,27 @@ class Faults:
     burst_enter: float = param(0.0, lo=0.0, hi=1.0, doc="P(good -> bad) per datagram")
     burst_exit: float = param(0.25, lo=0.0, hi=1.0, doc="P(bad -> good) per datagram")
     burst_loss: float = param(1.0, lo=0.0, hi=1.0, doc="loss probability in the bad state")
-    delay_ms: float = param(0.0, lo=0.0, hi=60_000.0, unit="ms")
+    delay_ms: float = param(
+        0.0,
+        lo=0.0,
+        hi=60_000.0,
+        unit="ms",
+        doc="fixed delay added to every datagram (after the throttle)",
+    )
     jitter_ms: float = param(0.0, lo=0.0, hi=60_000.0, unit="ms", doc="std or half-width")
-    jitter_dist: str = param("normal", choices=("normal", "uniform"))
+    jitter_dist: str = param(
+        "normal",
+        choices=("normal", "uniform"),
+        doc="jitter_ms as a normal's std or a uniform's half-width; a negative total delay counts "
+        "as 0",
+    )
     fifo: bool = param(False, doc="keep the order despite jitter (a serial link)")
     reorder: float = param(0.0, lo=0.0, hi=1.0, doc="P(a datagram is held back)")
     reorder_ms: float = param(0.0, lo=0.0, hi=60_000.0, unit="ms", doc="how long")
     duplicate: float = param(0.0, lo=0.0, hi=1.0, doc="P(a second copy is sent)")
-    duplicate_gap_ms: float = param(0.0, lo=0.0, hi=60_000.0, unit="ms")
+    duplicate_gap_ms: float = param(
+        0.0, lo=0.0, hi=60_000.0, unit="ms", doc="the second copy's extra delay"
+    )
     baud: float = param(0.0, lo=0.0, hi=1e8, unit="bit/s", doc="0: no throttle; 8N1")
     rate_bytes_s: float = param(0.0, lo=0.0, hi=1e9, unit="B/s", doc="> 0 overrides baud")
     queue_bytes: int = param(2048, lo=1, hi=1 << 30, unit="B", doc="throttle queue")
@@ -76,31 +89,59 @@ class Injection:
     shares the link's faults (a source on the same radio), else it arrives unharmed.
     """
 
-    kind: str = param(choices=("heartbeat", "set_attitude_target", "garbage", "raw"))
-    direction: str = param(DOWN, choices=(UP, DOWN, "both"))
-    start_s: float = param(0.0, lo=0.0, hi=_FOREVER_S, unit="s")
-    end_s: float = param(_FOREVER_S, lo=0.0, hi=_FOREVER_S, unit="s")
-    rate_hz: float = param(1.0, lo=0.0, hi=10_000.0, lo_open=True, unit="Hz")
-    through_faults: bool = param(True)
-    sysid: int = param(1, lo=0, hi=255)
-    compid: int = param(1, lo=0, hi=255)
+    kind: str = param(
+        choices=("heartbeat", "set_attitude_target", "garbage", "raw"),
+        doc="heartbeat, set_attitude_target, garbage (size random bytes) or raw (hex)",
+    )
+    direction: str = param(
+        DOWN,
+        choices=(UP, DOWN, "both"),
+        doc="down: the client hears it; up: the autopilots do; both",
+    )
+    start_s: float = param(0.0, lo=0.0, hi=_FOREVER_S, unit="s", doc="first datagram, model time")
+    end_s: float = param(
+        _FOREVER_S, lo=0.0, hi=_FOREVER_S, unit="s", doc="none from this time on, model time"
+    )
+    rate_hz: float = param(
+        1.0, lo=0.0, hi=10_000.0, lo_open=True, unit="Hz", doc="datagrams per second"
+    )
+    through_faults: bool = param(
+        True,
+        doc="true: it shares the direction's faults (a source on the same radio); false: it "
+        "arrives unharmed",
+    )
+    sysid: int = param(1, lo=0, hi=255, doc="source system id of the frames it sends")
+    compid: int = param(1, lo=0, hi=255, doc="source component id of the frames it sends")
     # heartbeat
     mav_type: int = param(2, lo=0, hi=255, doc="MAV_TYPE (2: quadrotor)")
     autopilot: int = param(12, lo=0, hi=255, doc="MAV_AUTOPILOT (12: PX4, 3: ArduPilot)")
     # PX4's disarmed HOLD heartbeat: custom mode | auto | guided | stabilize (1 + 4 + 8 + 16).
     base_mode: int = param(0x1D, lo=0, hi=255)
-    custom_mode: int = param((4 << 16) | (3 << 24), lo=0, hi=(1 << 32) - 1)
+    custom_mode: int = param(
+        (4 << 16) | (3 << 24),
+        lo=0,
+        hi=(1 << 32) - 1,
+        doc="PX4 main mode << 16 | sub mode << 24 (default: AUTO.LOITER, HOLD)",
+    )
     system_status: int = param(3, lo=0, hi=255, doc="MAV_STATE (3: standby)")
     # set_attitude_target
     target_system: int = param(1, lo=0, hi=255)
-    target_component: int = param(1, lo=0, hi=255)
+    target_component: int = param(1, lo=0, hi=255, doc="component addressed")
     type_mask: int = param(7, lo=0, hi=255, doc="7: attitude + thrust, rates ignored")
-    q: tuple[float, ...] = param((1.0, 0.0, 0.0, 0.0), lo=-1.0, hi=1.0, length=4)
-    body_rates: tuple[float, ...] = param((0.0, 0.0, 0.0), lo=-50.0, hi=50.0, length=3)
-    thrust: float = param(0.5, lo=0.0, hi=1.0)
+    q: tuple[float, ...] = param(
+        (1.0, 0.0, 0.0, 0.0), lo=-1.0, hi=1.0, length=4, doc="attitude quaternion [w, x, y, z]"
+    )
+    body_rates: tuple[float, ...] = param(
+        (0.0, 0.0, 0.0),
+        lo=-50.0,
+        hi=50.0,
+        length=3,
+        doc="roll, pitch, yaw rates (ignored under the default type_mask 7)",
+    )
+    thrust: float = param(0.5, lo=0.0, hi=1.0, doc="normalised collective thrust")
     # garbage / raw
     size: int = param(32, lo=1, hi=65_000, unit="B")
-    hex: str = param("")
+    hex: str = param("", doc="raw: the datagram's bytes in hex")
 
     def validate(self) -> None:
         if self.end_s <= self.start_s:
@@ -126,11 +167,23 @@ class Rewrite:
     a new CRC; a signed one keeps a signature that no longer verifies.
     """
 
-    kind: str = param(choices=("time_reset", "time_jump", "sysid"))
-    at_s: float = param(0.0, lo=0.0, hi=_FOREVER_S, unit="s")
-    jump_s: float = param(0.0, lo=-1e7, hi=1e7, unit="s")
-    old_sysid: int = param(1, lo=1, hi=255)
-    new_sysid: int = param(2, lo=1, hi=255)
+    kind: str = param(
+        choices=("time_reset", "time_jump", "sysid"),
+        doc="time_reset: its boot clock restarts at 0; time_jump: jumps by jump_s; sysid: "
+        "old_sysid becomes new_sysid",
+    )
+    at_s: float = param(
+        0.0, lo=0.0, hi=_FOREVER_S, unit="s", doc="when the change happens, model time"
+    )
+    jump_s: float = param(
+        0.0,
+        lo=-1e7,
+        hi=1e7,
+        unit="s",
+        doc="time_jump: added to every time since boot the autopilot sends",
+    )
+    old_sysid: int = param(1, lo=1, hi=255, doc="sysid: the autopilot's id before at_s")
+    new_sysid: int = param(2, lo=1, hi=255, doc="sysid: its id from at_s on")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -28,7 +28,15 @@ class SteadyConfig:
     )
     shear: bool = param(False, doc="MIL-F-8785C log profile")
     z0_m: float = param(0.15, lo=0.0, lo_open=True, hi=3.0, unit="m", doc="roughness length")
-    shear_floor_m: float = param(1.0, lo=0.0, lo_open=True, hi=100.0, unit="m")
+    shear_floor_m: float = param(
+        1.0,
+        lo=0.0,
+        lo_open=True,
+        hi=100.0,
+        unit="m",
+        doc="lowest altitude the log profile uses, so the log stays positive near the ground; "
+        "must exceed z0_m",
+    )
 
     def validate(self) -> None:
         if self.shear_floor_m <= self.z0_m:
@@ -43,27 +51,87 @@ class DrydenConfig:
     """``[dryden]``: turbulence, see `DrydenWind` (omitted optional keys = follow vehicle)."""
 
     w20_m_s: float = param(lo=0.0, hi=60.0, unit="m/s", doc="sets sigma_w = 0.1 W20")
-    altitude_m: float | None = param(None, lo=0.0, hi=DRYDEN_MAX_ALTITUDE_M, unit="m")
-    airspeed_m_s: float | None = param(None, lo=0.0, lo_open=True, hi=200.0, unit="m/s")
-    dt_s: float = param(0.01, lo=0.0, lo_open=True, hi=1.0, unit="s")
-    direction_from_deg: float | None = param(None, lo=-360.0, hi=360.0, unit="deg")
-    airspeed_floor_m_s: float = param(1.0, lo=0.0, lo_open=True, hi=50.0, unit="m/s")
-    min_altitude_m: float = param(
-        DRYDEN_MIN_ALTITUDE_M, lo=0.0, lo_open=True, hi=DRYDEN_MAX_ALTITUDE_M, unit="m"
+    altitude_m: float | None = param(
+        None,
+        lo=0.0,
+        hi=DRYDEN_MAX_ALTITUDE_M,
+        unit="m",
+        doc="fixed altitude of the Dryden scales; unset: follow the vehicle's altitude in "
+        "altitude_bucket_m steps",
     )
-    airspeed_bucket_rel: float = param(0.05, lo=0.0, lo_open=True, hi=1.0)
-    altitude_bucket_m: float = param(0.5, lo=0.0, lo_open=True, hi=100.0, unit="m")
+    airspeed_m_s: float | None = param(
+        None,
+        lo=0.0,
+        lo_open=True,
+        hi=200.0,
+        unit="m/s",
+        doc="fixed airspeed V of the scales; unset: relative mode, V = max(|v - mean wind|, "
+        "airspeed_floor_m_s)",
+    )
+    dt_s: float = param(
+        0.01,
+        lo=0.0,
+        lo_open=True,
+        hi=1.0,
+        unit="s",
+        doc="the filter's sample time; the output is held between samples",
+    )
+    direction_from_deg: float | None = param(
+        None,
+        lo=-360.0,
+        hi=360.0,
+        unit="deg",
+        doc="mean-wind from-direction that orients the u axis; unset: the [steady] layer's, else 0",
+    )
+    airspeed_floor_m_s: float = param(
+        1.0,
+        lo=0.0,
+        lo_open=True,
+        hi=50.0,
+        unit="m/s",
+        doc="relative mode: lowest V, keeping the time scales L / V finite near hover",
+    )
+    min_altitude_m: float = param(
+        DRYDEN_MIN_ALTITUDE_M,
+        lo=0.0,
+        lo_open=True,
+        hi=DRYDEN_MAX_ALTITUDE_M,
+        unit="m",
+        doc="lower clip of the altitude in the Dryden scale formulas (10 ft)",
+    )
+    airspeed_bucket_rel: float = param(
+        0.05,
+        lo=0.0,
+        lo_open=True,
+        hi=1.0,
+        doc="relative mode: V quantised in steps of this relative size, each step's filters "
+        "cached; smaller follows V closer",
+    )
+    altitude_bucket_m: float = param(
+        0.5,
+        lo=0.0,
+        lo_open=True,
+        hi=100.0,
+        unit="m",
+        doc="following the altitude: it is quantised to this, each step's filters cached; smaller "
+        "follows it closer",
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class GustConfig:
     """``[[gusts]]``: one 1-cosine gust, see `OneMinusCosineGust`."""
 
-    t_start_s: float = param(lo=0.0, unit="s")
-    peak_m_s: float = param(lo=0.0, hi=60.0, unit="m/s")
+    t_start_s: float = param(lo=0.0, unit="s", doc="onset: zero before")
+    peak_m_s: float = param(lo=0.0, hi=60.0, unit="m/s", doc="peak gust speed")
     direction_ned: tuple[float, ...] = param(length=3, doc="NED, normalised on load")
-    rise_time_s: float = param(lo=0.0, lo_open=True, hi=600.0, unit="s")
-    shape: str = param("full", choices=("full", "rise_hold"))
+    rise_time_s: float = param(lo=0.0, lo_open=True, hi=600.0, unit="s", doc="onset to peak")
+    shape: str = param(
+        "full",
+        choices=("full", "rise_hold"),
+        doc="full: rises and falls back to zero over 2 rise_time_s; rise_hold: holds the peak "
+        "after the rise",
+    )
 
     def validate(self) -> None:
         if not any(self.direction_ned):
