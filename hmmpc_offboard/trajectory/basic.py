@@ -113,7 +113,10 @@ class Step:
 class Helix:
     """The paper's helix (docs/paper-notes.md#benchmark-scenario): radius 2 m at 0.025 Hz,
     climbing linearly from ``alt_start_m`` to ``alt_end_m`` over ``duration_s``; yaw =
-    horizontal velocity heading (so it turns at the angular rate of the circle)."""
+    horizontal velocity heading (so it turns at the angular rate of the circle). Outside
+    ``[0, duration_s]`` it is a hover at its end point, facing the heading it had there: its
+    derivatives are zero, as its clamped position's are (a preview past the end sees a stop,
+    not a circle that never moves)."""
 
     radius_m: float = 2.0
     freq_hz: float = 0.025
@@ -137,18 +140,30 @@ class Helix:
         tc = min(max(t, 0.0), dur)
         wt = w * tc
         c, s = math.cos(wt), math.sin(wt)
-        vz = -climb if 0.0 <= t <= dur else 0.0
+        vn, ve = m_rw * s, rw * c
+        heading = math.atan2(ve, vn) if self.yaw_from_velocity else 0.0
+        if not 0.0 <= t <= dur:
+            pos = np.array([r * c, r * s, -(self.alt_start_m + climb * tc)])
+            return _make_reference(t, pos, np.zeros(3), np.zeros(3), heading, 0.0, _ZERO3, None)
         # Floats first, then one 9-array whose thirds are the three vectors (one array
         # build instead of three; each tick's arrays are fresh, never reused).
-        vn, ve = m_rw * s, rw * c
         pva = np.array(
-            [r * c, r * s, -(self.alt_start_m + climb * tc), vn, ve, vz, m_rww * c, m_rww * s, 0.0]
+            [
+                r * c,
+                r * s,
+                -(self.alt_start_m + climb * tc),
+                vn,
+                ve,
+                -climb,
+                m_rww * c,
+                m_rww * s,
+                0,
+            ]
         )
         pos, vel, acc = pva[0:3], pva[3:6], pva[6:9]
-        jerk = np.array([-m_rww * w * s, m_rww * w * c, 0.0]) if 0.0 <= t <= dur else _ZERO3
-        if self.yaw_from_velocity:
-            return _make_reference(t, pos, vel, acc, math.atan2(ve, vn), w, jerk, None)
-        return _make_reference(t, pos, vel, acc, 0.0, 0.0, jerk, None)
+        jerk = np.array([-m_rww * w * s, m_rww * w * c, 0.0])
+        return _make_reference(t, pos, vel, acc, heading, w if self.yaw_from_velocity else 0.0,
+                               jerk, None)  # fmt: skip
 
     def preview(self, t0: float, dt: float, n: int) -> ReferencePreview:
         """`at` on the grid, vectorised (the same formulas; numpy's sin / cos may differ
@@ -162,7 +177,7 @@ class Helix:
         c, s = np.cos(w * tc), np.sin(w * tc)
         pos = np.column_stack([r * c, r * s, -(self.alt_start_m + climb * tc)])
         vn, ve = m_rw * s, rw * c
-        vel = np.column_stack([vn, ve, np.where(inside, -climb, 0.0)])
-        acc = np.column_stack([m_rww * c, m_rww * s, np.zeros(n)])
         yaw = np.arctan2(ve, vn) if self.yaw_from_velocity else np.zeros(n)
+        vel = np.column_stack([vn, ve, np.full(n, -climb)]) * inside[:, None]
+        acc = np.column_stack([m_rww * c, m_rww * s, np.zeros(n)]) * inside[:, None]
         return make_preview(float(t0), float(dt), pos, vel, acc, yaw)

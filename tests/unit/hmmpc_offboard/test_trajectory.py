@@ -101,6 +101,21 @@ def test_vectorised_preview_matches_at(src) -> None:
     assert np.allclose(np.unwrap(p.yaw_rad), np.unwrap(q.yaw_rad), atol=1e-9)
 
 
+def test_helix_outside_its_duration_is_a_hover_at_its_end_point() -> None:
+    """Its position is clamped, so its derivatives are zero there: a preview past the end
+    (or before the start) sees a stop, not a circle flown on the spot."""
+    h = Helix(duration_s=10.0)
+    for t in (-1.0, 10.5, 30.0):
+        r = h.at(t)
+        assert np.array_equal(r.vel_ned, np.zeros(3)) and np.array_equal(r.acc_ned, np.zeros(3))
+        assert r.yaw_rate_rad_s == 0.0
+    end, past = h.at(10.0), h.at(12.0)
+    assert np.allclose(past.pos_ned, end.pos_ned) and past.yaw_rad == pytest.approx(end.yaw_rad)
+    p = h.preview(9.0, 0.5, 8)
+    assert np.abs(p.vel_ned[4:]).max() == 0.0 and np.abs(p.vel_ned[:3]).min() >= 0.0
+    assert np.linalg.norm(p.vel_ned[2]) > 0.1  # t = 10.0 is still inside
+
+
 class _Mine:
     """A user trajectory with only ``at``: the generic preview samples it."""
 
