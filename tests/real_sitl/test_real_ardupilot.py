@@ -53,7 +53,7 @@ def test_rate_doublets_on_arducopter_sitl_match_the_recording(ardupilot_build, t
         "rate_steps-hmmpc",
         tmp_path,
         ROOT / "configs/vehicles/ardupilot_sitl_quad.toml",
-        hmmpc_controller=ROOT / "configs/controllers/hmmpc_ardupilot.toml",
+        hmmpc_controller=ROOT / "tests/data/hmmpc_ardupilot_recorded.toml",  # the recording's
     )
     assert rec["outcome"] == "completed", (rec.get("reason"), rec.get("ap_noteworthy"))
     now = doublet_responses(read_log(rec["csv"]))

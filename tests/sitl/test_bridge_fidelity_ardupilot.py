@@ -3,7 +3,7 @@ and the hover's metrics.
 
 `tests/data/ardupilot_sitl_rate_doublets.csv` holds the doublets of one `rate_steps` flight of
 `hmmpc fly` on real ArduCopter SITL (`configs/vehicles/ardupilot_sitl_quad.toml`,
-`configs/controllers/hmmpc_ardupilot.toml`; see tests/data/README.md). Here the bridge, with
+`tests/data/hmmpc_ardupilot_recorded.toml`; see tests/data/README.md). Here the bridge, with
 the ArduCopter SITL profile and the same vehicle and controller files, flies the same mission
 in-process and the mean step responses must agree per axis: delay to 50 %, 10-90 % rise and
 plateau on roll and pitch, and on yaw the part ArduCopter's attitude target makes: the yaw
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[2]
 REAL = ROOT / "tests" / "data" / "ardupilot_sitl_rate_doublets.csv"
 METRICS = ROOT / "tests" / "data" / "ardupilot_sitl_flight_metrics.json"
 VEHICLE = ROOT / "configs/vehicles/ardupilot_sitl_quad.toml"
-CONTROLLER = ROOT / "configs/controllers/hmmpc_ardupilot.toml"
+CONTROLLER = ROOT / "tests/data/hmmpc_ardupilot_recorded.toml"  # what the recordings flew
 PROFILE = ROOT / "configs/bridge/ardupilot_sitl.toml"
 
 

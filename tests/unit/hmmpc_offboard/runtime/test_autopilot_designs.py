@@ -11,6 +11,7 @@ autopilot's hover parameter, WHEN set up, THEN a warning names both numbers.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import io
 import json
@@ -62,6 +63,21 @@ def _pre_overlay_text(name: str) -> str | None:
     return out.stdout if out.returncode == 0 else None
 
 
+# What a shipped file changed on purpose since PRE_OVERLAY_COMMIT (section -> keys -> value);
+# every other key must still load as it did.
+CHANGED_SINCE = {
+    # 2026-12-25: ArduCopter SITL hover 0.0184 -> 0.005 m (EKF3's velocity bias), calmer.
+    "hmmpc_ardupilot": {
+        "angle": {"q_angle": (100.0, 100.0, 30.0), "rate_observer_hz": 8.0},
+        "position": {
+            "velocity_source": "position",
+            "r_acc": (8.0, 8.0, 0.5),
+            "rd_acc": (1.0, 1.0, 0.2),
+        },
+    },
+}
+
+
 @pytest.mark.parametrize("name", SHIPPED)
 def test_each_overlay_loads_to_exactly_what_the_whole_file_loaded_to(name):
     old = _pre_overlay_text(name)
@@ -69,6 +85,10 @@ def test_each_overlay_loads_to_exactly_what_the_whole_file_loaded_to(name):
         pytest.skip(f"no git history with {PRE_OVERLAY_COMMIT} (an installed copy)")
     # Today's way (before overlays): the [runner] table over the defaults.
     before = from_table(RunnerConfig, tomllib.loads(old).get("runner", {}), prefix="runner.")
+    for section, keys in CHANGED_SINCE.get(name, {}).items():
+        before = dataclasses.replace(
+            before, **{section: dataclasses.replace(getattr(before, section), **keys)}
+        )
     path = CONTROLLERS_DIR / f"{name}.toml"
     assert load_runner_config(path) == before
     if name != "hmmpc":  # an overlay: names the base, and only what it changes
