@@ -7,13 +7,18 @@ first-order lag with gain ``k``::
     omega[j+1] = a omega[j] + b u[j-n],   tau = -dt / ln(a),   k = b / (1 - a)
 
 by least squares for every delay up to ``max_delay_s``, keeping the delay with the best
-fit (R^2 of the one-step prediction). ``dt`` is the log's median tick: telemetry-driven
-ticks are not exactly uniform, which the fit ignores. Also the hover thrust (normalised
-thrust the autopilot needed, over the log's steady hover rows), a `[runner.angle]`
-snippet a user can paste into a controller file, and the files `hmmpc fly` takes with what
-the log identified folded in: a vehicle file (`identified_vehicle`: the hover thrust fixes
-the rotors' full-command speed, see there) and a full controller file
-(`identified_controller_toml`: the base controller with the identified lag and delay).
+fit (R^2 of the one-step prediction). The angle loop is designed for one delay on every
+axis (the best-fitting trusted roll / pitch axis's), so each axis is fitted again at that
+delay (`Identification.design`) and its lag is taken from there: the same phase split the
+design will use (a free fit of real PX4 SIH split roll as 72 ms of delay and 27 ms of lag,
+pitch as 48 and 75; at the design's 48 ms roll's lag is 36 ms). ``dt`` is the log's
+median tick: telemetry-driven ticks are not exactly uniform, which the fit ignores. Also
+the hover thrust (normalised thrust the autopilot needed, over the log's steady hover
+rows), a `[runner.angle]` snippet a user can paste into a controller file, and the files
+`hmmpc fly` takes with what the log identified folded in: a vehicle file
+(`identified_vehicle`: the hover thrust fixes the rotors' full-command speed, see there)
+and a full controller file (`identified_controller_toml`: the base controller with the
+identified lag and delay).
 
 What the fit cannot tell apart: a delay from an unmodelled second-order lag of similar
 phase; a rate loop that saturates (its rows are kept). The R^2 says how much to trust it.
@@ -43,6 +48,7 @@ __all__ = [
     "AxisFit",
     "Identification",
     "angle_tuning_toml",
+    "design_delay",
     "fit_rate_response",
     "hover_throttle",
     "identified_controller_toml",
@@ -92,15 +98,28 @@ class Identification:
     rows: int
     hover_rows: int = 0  # the steady hover rows the hover thrust is the median of
     hover_iqr: tuple[float, float] | None = None  # their 25th and 75th percentiles
+    # Each axis fitted again at the design's one delay (`design_delay`); empty: not fitted
+    # (no trusted roll / pitch axis, or built without the log), the free fits are used.
+    design: tuple[AxisFit, ...] = ()
 
 
 def fit_rate_response(
-    u: np.ndarray, omega: np.ndarray, dt_s: float, *, axis: str = "", max_delay_s: float = 0.2
+    u: np.ndarray,
+    omega: np.ndarray,
+    dt_s: float,
+    *,
+    axis: str = "",
+    max_delay_s: float = 0.2,
+    delay_s: float | None = None,
 ) -> AxisFit:
-    """Delay + first-order lag from ``u`` (setpoints) to ``omega`` (measured), one axis."""
+    """Delay + first-order lag from ``u`` (setpoints) to ``omega`` (measured), one axis;
+    with ``delay_s`` the lag at that delay (whole ticks) instead of the best delay."""
     u, omega = np.asarray(u, float), np.asarray(omega, float)
     best: tuple[float, int, float, float] | None = None
-    for n in range(round(max_delay_s / dt_s) + 1):
+    delays = range(round(max_delay_s / dt_s) + 1)
+    if delay_s is not None:
+        delays = range(round(delay_s / dt_s), round(delay_s / dt_s) + 1)
+    for n in delays:
         y, w, x = omega[n + 1 :], omega[n:-1], u[: len(u) - n - 1]
         if len(y) < 20:
             break
@@ -136,14 +155,31 @@ def identify(cols: dict[str, np.ndarray], *, max_delay_s: float = 0.2) -> Identi
             "of `hmmpc fly` with output = 'rate')"
         )
     dt = float(np.median(np.diff(t)))
-    axes = []
+    data, axes = [], []
     for ax in "xyz":
         u = cols[f"sp_rate_{ax}_rad_s"][keep]
         w = cols[f"omega_{ax}_rad_s"][keep]
         ok = np.isfinite(u) & np.isfinite(w)
+        data.append((ax, u[ok], w[ok]))
         axes.append(fit_rate_response(u[ok], w[ok], dt, axis=ax, max_delay_s=max_delay_s))
+    delay = design_delay(axes)
+    design = () if delay is None else tuple(
+        fit_rate_response(u, w, dt, axis=ax, delay_s=delay) for ax, u, w in data
+    )  # fmt: skip
     hover, n_hover, iqr = _hover_thrust(cols)
-    return Identification(dt, tuple(axes), hover, int(keep.sum()), n_hover, iqr)
+    return Identification(dt, tuple(axes), hover, int(keep.sum()), n_hover, iqr, design)
+
+
+def design_delay(axes: tuple[AxisFit, ...] | list[AxisFit]) -> float | None:
+    """The one delay the angle loop is designed for: the best-fitting (highest R^2) trusted
+    roll / pitch axis's, at most the angle loop's limit (None: neither is trusted). The two
+    are the same loop on a symmetric airframe; the larger of them, once the rule, took
+    roll's 72 ms (R^2 0.88) over pitch's 48 ms (0.96) on real SIH at +40 % inertia, and the
+    tuned hover lost 15 % on pitch."""
+    trusted = [f for f in axes[:2] if f.trusted]
+    if not trusted:
+        return None
+    return round(min(max(trusted, key=lambda f: f.r2).delay_s, _DELAY_MAX_S), 4)
 
 
 def _hover_thrust(
@@ -171,37 +207,37 @@ def angle_tuning_toml(
 ) -> str:
     """The ``[runner.angle]`` lines for this inner loop. An axis whose fit is not trusted,
     or whose gain is outside `LAG_GAIN_RANGE`, keeps its default lag (said in a comment);
-    the delay is that of the best-fitting (highest R^2) trusted roll / pitch axis (the
-    design takes one delay for all axes), ``default_delay_s`` when neither roll nor pitch is
-    trusted."""
+    the delay is `design_delay` (the design takes one delay for all axes),
+    ``default_delay_s`` when neither roll nor pitch is trusted. A trusted axis's lag is its
+    fit at that delay (`Identification.design`; its free fit when there is none)."""
     taus, notes = [], []
     lo, hi = LAG_GAIN_RANGE
-    for fit, default in zip(ident.axes, defaults, strict=True):
-        if fit.trusted and not lo <= fit.gain <= hi:
+    at_delay = ident.design or ident.axes
+    for free, fit, default in zip(ident.axes, at_delay, defaults, strict=True):
+        if free.trusted and not (fit.trusted or fit is free):
+            taus.append(default)
+            notes.append(
+                f"# {fit.axis}: at the design's delay the lag {1e3 * fit.tau_s:.1f} ms fits "
+                f"with R^2 {fit.r2:.2f}: kept {default} s"
+            )
+        elif free.trusted and not lo <= fit.gain <= hi:
             taus.append(default)
             notes.append(
                 f"# {fit.axis}: gain {fit.gain:.2f} outside [{lo:g}, {hi:g}], not a unity-gain "
                 f"lag: kept {default} s"
             )
-        elif fit.trusted:
+        elif free.trusted:
             taus.append(round(fit.tau_s, 4))
         else:
             taus.append(default)
-            notes.append(f"# {fit.axis}: fit not trusted (R^2 {fit.r2:.2f}): kept {default} s")
-    # One delay for every axis (the design's): the best-fitting roll / pitch one. The two are
-    # the same loop on a symmetric airframe; the larger of them, once the rule, took roll's
-    # 72 ms (R^2 0.88) over pitch's 48 ms (0.96) on real SIH at +40 % inertia, and the
-    # tuned hover lost 15 % on pitch.
-    trusted = [f for f in ident.axes[:2] if f.trusted]
-    if trusted:
-        best = max(trusted, key=lambda f: f.r2)
-        delay = round(min(best.delay_s, _DELAY_MAX_S), 4)
-    else:
+            notes.append(f"# {fit.axis}: fit not trusted (R^2 {free.r2:.2f}): kept {default} s")
+    delay = design_delay(ident.axes)
+    if delay is None:
         delay = default_delay_s
         notes.append(f"# roll / pitch fits not trusted: kept the delay {default_delay_s} s")
     lines = [
         "[runner.angle]",
-        f"rate_tau_s = [{taus[0]}, {taus[1]}, {taus[2]}]  # identified lag (roll, pitch, yaw)",
+        f"rate_tau_s = [{taus[0]}, {taus[1]}, {taus[2]}]  # lag at that delay (roll, pitch, yaw)",
         f"rate_delay_s = {delay}  # identified pure delay (roll / pitch)",
         *notes,
     ]
@@ -249,6 +285,12 @@ def provenance(ident: Identification, log_name: str, log_sha256: str = "") -> st
             f"lag {1e3 * f.tau_s:.1f} ms, gain {f.gain:.2f}, R^2 {f.r2:.3f}"
             f"{'' if f.trusted else ' (NOT TRUSTED)'}"
         )
+    if ident.design:
+        at = f"at the design's one delay, {1e3 * ident.design[0].delay_s:.1f} ms: lag " + ", ".join(
+            f"{_AXIS_NAMES.get(f.axis, f.axis)} {1e3 * f.tau_s:.1f} ms (R^2 {f.r2:.3f})"
+            for f in ident.design
+        )
+        lines += textwrap.wrap(at, 93, initial_indent="  ", subsequent_indent="    ")
     if ident.hover_thrust is not None and ident.hover_iqr is not None:
         lines.append(
             f"  hover thrust {ident.hover_thrust:.4f} (median of {ident.hover_rows} steady "
@@ -405,7 +447,7 @@ def identified_controller_toml(
         *provenance(ident, log_name, sha256).splitlines(),
         f"Changed: runner.angle.rate_tau_s {list(old.rate_tau_s)} -> {list(new.rate_tau_s)} s,",
         f"  runner.angle.rate_delay_s {old.rate_delay_s} -> {new.rate_delay_s} s"
-        " (the best-fitting trusted roll / pitch delay).",
+        " (the best-fitting trusted roll / pitch delay; each lag fitted at it).",
         *(line[2:] for line in snippet.splitlines() if line.startswith("# ")),
     ]
     text = "\n".join([*(f"# {c}".rstrip() for c in comment), *_config_toml("runner", out)]) + "\n"

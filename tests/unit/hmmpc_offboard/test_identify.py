@@ -70,8 +70,29 @@ def test_a_log_identifies_three_axes_and_writes_loadable_angle_lines(tmp_path):
 
     angle = load_runner_config(path).angle
     best = max(ident.axes[:2], key=lambda f: f.r2)  # the better roll / pitch fit's delay
-    assert angle.rate_delay_s == pytest.approx(best.delay_s)
-    assert angle.rate_tau_s == pytest.approx((0.05, 0.03, 0.2), rel=0.05)
+    assert best.axis == "x" and angle.rate_delay_s == pytest.approx(best.delay_s)
+    # Each lag is fitted at the design's one delay (40 ms): roll's is its own; pitch, 20 ms
+    # later in truth, takes a longer lag for it; yaw (150 ms late) cannot be described at
+    # 40 ms (R^2 < 0.8) and keeps its default, saying why.
+    assert [f.delay_s for f in ident.design] == pytest.approx([0.04] * 3)
+    assert angle.rate_tau_s[0] == pytest.approx(0.05, rel=0.05)
+    assert angle.rate_tau_s[1] == pytest.approx(ident.design[1].tau_s, abs=1e-4)
+    assert angle.rate_tau_s[1] > 0.03 + 0.015
+    assert angle.rate_tau_s[2] == 0.04 and "z: at the design's delay" in text
+
+
+def test_the_design_lag_is_the_fit_at_the_design_delay():
+    """A fixed-delay fit recovers the lag at the true delay, and at a shorter one the lag
+    that best takes up the missing delay (same one-step least squares)."""
+    rng = np.random.default_rng(8)
+    dt = 0.01
+    u = np.repeat(rng.uniform(-1, 1, 400), 8)
+    w = late_lag(u, dt, 6, 0.03, 1.0)
+    at_true = fit_rate_response(u, w, dt, delay_s=0.06)
+    assert at_true.delay_s == pytest.approx(0.06) and at_true.tau_s == pytest.approx(0.03, rel=0.05)
+    early = fit_rate_response(u, w, dt, delay_s=0.04)
+    assert early.delay_s == pytest.approx(0.04) and early.tau_s > at_true.tau_s
+    assert early.r2 < at_true.r2
 
 
 def test_noise_alone_is_not_trusted_and_keeps_the_default():
@@ -217,7 +238,10 @@ def test_the_controller_file_is_the_base_with_the_identified_angle_loop(tmp_path
     assert back == cfg
     best = max(ident.axes[:2], key=lambda f: f.r2)  # the better roll / pitch fit's delay
     assert back.angle.rate_delay_s == pytest.approx(best.delay_s)
-    assert back.angle.rate_tau_s == pytest.approx((0.05, 0.03, 0.2), rel=0.05)
+    # The lags at that delay (roll's own; pitch's takes up its 20 ms more; yaw kept).
+    assert back.angle.rate_tau_s[0] == pytest.approx(0.05, rel=0.05)
+    assert back.angle.rate_tau_s[1] == pytest.approx(ident.design[1].tau_s, abs=1e-4)
+    assert back.angle.rate_tau_s[2] == base.angle.rate_tau_s[2]
     assert replace(back, angle=base.angle) == base  # nothing else changed
     # Forced with an untrusted yaw: yaw keeps the base's lag.
     noisy = identify(_log(yaw_noise=True))

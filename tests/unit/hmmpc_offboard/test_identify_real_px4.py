@@ -62,7 +62,8 @@ def test_real_px4_logs_write_a_vehicle_that_hovers_where_px4_sih_did(tmp_path, s
     assert hover_throttle(load_vehicle(SIH)) == pytest.approx(ident.hover_thrust, abs=0.006)
     angle = load_runner_config(ctrl).angle
     assert 0.04 <= angle.rate_delay_s <= 0.09
-    assert angle.rate_tau_s[0] == pytest.approx(ident.axes[0].tau_s, abs=1e-4)
+    assert angle.rate_tau_s[0] == pytest.approx(ident.design[0].tau_s, abs=1e-4)
+    assert ident.design[0].delay_s == pytest.approx(angle.rate_delay_s)
     # The written vehicle flies: 3 s of in-process hover in the scenario's wind and gust.
     _, summary = hover_gust_run(vehicle_path=vehicle, controller="hmmpc", duration_s=3.0)
     assert summary["max_deviation_m"] < 0.3, summary
