@@ -60,6 +60,7 @@ class HilFaults:
         lo=-1e3,
         hi=1e3,
         length=3,
+        unit="m",
         doc="NED offset added to the GPS position during the glitch",
     )
     sensor_delay_s: float = param(0.0, lo=0.0, hi=0.5, unit="s", doc="IMU / mag / baro")

@@ -153,7 +153,9 @@ class BridgeProfile:
     )
     # The autopilot's inner-loop rate and the plant's step rate (`BridgeConfig`'s); the plant
     # rate must be a whole multiple of the loop rate (checked when the config is built).
-    control_rate_hz: float = param(250.0, lo=50.0, hi=2000.0, unit="Hz")
+    control_rate_hz: float = param(
+        250.0, lo=50.0, hi=2000.0, unit="Hz", doc="the emulated autopilot's inner-loop rate"
+    )
     plant_rate_hz: float = param(
         1000.0,
         lo=50.0,

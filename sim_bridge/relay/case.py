@@ -125,7 +125,7 @@ class Injection:
     )
     system_status: int = param(3, lo=0, hi=255, doc="MAV_STATE (3: standby)")
     # set_attitude_target
-    target_system: int = param(1, lo=0, hi=255)
+    target_system: int = param(1, lo=0, hi=255, doc="system addressed")
     target_component: int = param(1, lo=0, hi=255, doc="component addressed")
     type_mask: int = param(7, lo=0, hi=255, doc="7: attitude + thrust, rates ignored")
     q: tuple[float, ...] = param(
@@ -140,7 +140,7 @@ class Injection:
     )
     thrust: float = param(0.5, lo=0.0, hi=1.0, doc="normalised collective thrust")
     # garbage / raw
-    size: int = param(32, lo=1, hi=65_000, unit="B")
+    size: int = param(32, lo=1, hi=65_000, unit="B", doc="garbage: the datagram's length")
     hex: str = param("", doc="raw: the datagram's bytes in hex")
 
     def validate(self) -> None:
