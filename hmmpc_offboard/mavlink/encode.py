@@ -6,7 +6,9 @@ Owns the setpoint -> wire map (``docs/protocol.md#set_attitude_target``):
   path needs roll *and* pitch rates, an ignored yaw rate would leave yaw uncontrolled, and
   ArduCopter rejects partial rate masks), q = identity (ArduCopter checks the quaternion is
   unit length even when it is ignored);
-- `AttitudeSetpoint` -> type_mask 7 (rates ignored), the unit quaternion LOCAL_NED -> BODY_FRD;
+- `AttitudeSetpoint` -> the unit quaternion LOCAL_NED -> BODY_FRD with type_mask 7 (rates
+  ignored), or with its feed-forward as the autopilot reads it (``attitude_mask``, the
+  profile's): 3 sends the yaw rate (PX4), 0 the three body rates (ArduCopter);
 - thrust: newtons -> 0..1 through a `HoverThrustMap` (whose ``max_thrust_n`` makes the
   bound physical: never more than the controller's maximum thrust in newtons through the
   current hover point, never more than its ``norm_max``), or, for ArduCopter without
@@ -25,13 +27,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hmmpc_offboard.mavlink.profiles import MASK_ATTITUDE_THRUST, MASK_RATES_THRUST
+from hmmpc_offboard.mavlink.profiles import (
+    MASK_ATTITUDE_RATES_FF,
+    MASK_ATTITUDE_THRUST,
+    MASK_ATTITUDE_YAW_FF,
+    MASK_RATES_THRUST,
+)
 from hmmpc_offboard.mavlink.thrust import HoverThrustMap
 from hmmpc_offboard.types import AttitudeSetpoint, RateSetpoint
 
 __all__ = ["AttitudeTarget", "climb_rate_thrust", "encode_setpoint", "level_hover_target"]
 
 _IDENTITY = (1.0, 0.0, 0.0, 0.0)
+_ATTITUDE_MASKS = frozenset({MASK_ATTITUDE_THRUST, MASK_ATTITUDE_YAW_FF, MASK_ATTITUDE_RATES_FF})
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,12 +80,17 @@ def encode_setpoint(
     thrust_map: HoverThrustMap,
     *,
     thrust_override: float | None = None,
+    attitude_mask: int = MASK_ATTITUDE_THRUST,
 ) -> AttitudeTarget:
     """A controller output -> SET_ATTITUDE_TARGET fields.
 
     ``thrust_override``: the already-normalised thrust to send instead of mapping
-    ``sp.thrust_n`` (the climb-rate mode).
+    ``sp.thrust_n`` (the climb-rate mode). ``attitude_mask``: an attitude's type_mask,
+    7 (no feed-forward), 3 (its yaw rate) or 0 (its body rates, ``rate_ff_frd``, or the
+    yaw rate alone on z where the producer gives none).
     """
+    if attitude_mask not in _ATTITUDE_MASKS:
+        raise ValueError(f"attitude_mask {attitude_mask}: allowed {sorted(_ATTITUDE_MASKS)}")
     if thrust_override is None:
         thrust = thrust_map.to_norm(sp.thrust_n)
     else:
@@ -91,9 +104,16 @@ def encode_setpoint(
             MASK_RATES_THRUST, _IDENTITY, float(w[0]), float(w[1]), float(w[2]), float(thrust)
         )
     if isinstance(sp, AttitudeSetpoint):
-        return AttitudeTarget(
-            MASK_ATTITUDE_THRUST, _unit(sp.q_ned_frd), 0.0, 0.0, 0.0, float(thrust)
-        )
+        rates = (0.0, 0.0, 0.0)
+        if attitude_mask == MASK_ATTITUDE_YAW_FF:
+            rates = (0.0, 0.0, float(sp.yaw_rate_ff_rad_s))
+        elif attitude_mask == MASK_ATTITUDE_RATES_FF:
+            ff = sp.rate_ff_frd
+            if ff is None:
+                rates = (0.0, 0.0, float(sp.yaw_rate_ff_rad_s))
+            else:
+                rates = (float(ff[0]), float(ff[1]), float(ff[2]))
+        return AttitudeTarget(attitude_mask, _unit(sp.q_ned_frd), *rates, float(thrust))
     raise TypeError(f"cannot encode {type(sp).__name__} for MAVLink (rate or attitude only)")
 
 

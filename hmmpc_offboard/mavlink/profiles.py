@@ -8,7 +8,8 @@ Owns, per autopilot (``docs/protocol.md``):
 - the offboard mode (PX4 OFFBOARD; ArduCopter GUIDED, or GUIDED_NOGPS without GPS) and the
   safe modes the runner falls back to (hold / land / rtl);
 - SET_ATTITUDE_TARGET type masks (rates + thrust: 128 = attitude ignored, all three rates
-  given, which both autopilots accept; attitude + thrust: 7 = rates ignored) and thrust
+  given, which both autopilots accept; attitude + thrust: 7 = rates ignored, or with the
+  feed-forward each autopilot reads: PX4 3, the yaw rate; ArduCopter 0, all three) and thrust
   semantics (ArduCopter reads the scalar thrust as a climb-rate command unless GUID_OPTIONS
   bit 3 is set);
 - parameters: the hover-thrust parameter, PARAM_VALUE decoding (PX4 sends integers
@@ -26,7 +27,9 @@ from typing import Literal
 from hmmpc_offboard.errors import ConfigError
 
 __all__ = [
+    "MASK_ATTITUDE_RATES_FF",
     "MASK_ATTITUDE_THRUST",
+    "MASK_ATTITUDE_YAW_FF",
     "MASK_RATES_THRUST",
     "ArduCopterProfile",
     "AutopilotProfile",
@@ -42,6 +45,12 @@ ROLL_RATE_IGNORE, PITCH_RATE_IGNORE, YAW_RATE_IGNORE = 1, 2, 4
 THRUST_BODY_SET, THROTTLE_IGNORE, ATTITUDE_IGNORE = 32, 64, 128
 MASK_RATES_THRUST = ATTITUDE_IGNORE  # 128
 MASK_ATTITUDE_THRUST = ROLL_RATE_IGNORE | PITCH_RATE_IGNORE | YAW_RATE_IGNORE  # 7
+# Attitude + thrust with the body rates it moves at as feed-forward, as each autopilot reads
+# rates given beside an attitude (docs/protocol.md): PX4 the yaw rate alone (it ignores roll
+# / pitch rates there, and with all three given publishes a rate setpoint too), ArduCopter
+# all three (it rejects a partial rate mask).
+MASK_ATTITUDE_YAW_FF = ROLL_RATE_IGNORE | PITCH_RATE_IGNORE  # 3
+MASK_ATTITUDE_RATES_FF = 0
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
@@ -65,6 +74,8 @@ class AutopilotProfile:
     hover_param: str
     force_arm_magic: float
     land_mode: str
+    # The mask an attitude output goes out with over pymavlink (the feed-forward it reads).
+    attitude_mask: int = MASK_ATTITUDE_THRUST
 
     # -- modes --------------------------------------------------------------------------------
     def custom_mode(self, mode: str) -> int:
@@ -111,6 +122,8 @@ class AutopilotProfile:
 
 @dataclass(frozen=True)
 class Px4Profile(AutopilotProfile):
+    attitude_mask: int = MASK_ATTITUDE_YAW_FF
+
     def set_mode_params(self, mode: str) -> tuple[float, float, float]:
         cm = self.custom_mode(mode)
         # PX4 reads param2/param3 as the main/sub mode numbers (plain floats, not bits).
@@ -128,6 +141,7 @@ class Px4Profile(AutopilotProfile):
 
 @dataclass(frozen=True)
 class ArduCopterProfile(AutopilotProfile):
+    attitude_mask: int = MASK_ATTITUDE_RATES_FF
     gps: bool = True
 
 

@@ -199,6 +199,8 @@ class Runner(FlightSupervisor):
         self._event(f"hover thrust {hover:.3f} from {self.profile.hover_param}")
         if self.cfg.hover_estimator:
             self.hte = HoverThrustEstimator(hover, gravity_m_s2=self.model.gravity_m_s2)
+        # Attitude outputs carry their feed-forward as this autopilot reads it.
+        self.attitude_mask = self.profile.attitude_mask
         if self.profile.name == "ardupilot":
             guid = link.read_param("GUID_OPTIONS")
             has_bit = guid is not None and (int(guid) & GUID_OPTIONS_SET_ATTITUDE_TARGET_THRUST)

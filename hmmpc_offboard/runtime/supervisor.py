@@ -46,7 +46,7 @@ from hmmpc_offboard.mavlink.encode import (
     encode_setpoint,
     level_hover_target,
 )
-from hmmpc_offboard.mavlink.profiles import MASK_RATES_THRUST
+from hmmpc_offboard.mavlink.profiles import MASK_ATTITUDE_THRUST, MASK_RATES_THRUST
 from hmmpc_offboard.mavlink.thrust import HoverThrustEstimator, HoverThrustMap
 from hmmpc_offboard.model import NominalModel
 from hmmpc_offboard.runtime.clock import RunnerClock, TickGrid
@@ -193,6 +193,9 @@ class FlightSupervisor:
         )
         self.hte: HoverThrustEstimator | None = None
         self.climb_rate_mode = False  # ArduCopter's climb-rate thrust (pymavlink only)
+        # An attitude output's type_mask: 7 (no feed-forward; MAVSDK's API sends only that),
+        # or the profile's, which carries the feed-forward (pymavlink, `profiles`).
+        self.attitude_mask = MASK_ATTITUDE_THRUST
         self._speed_up_m_s, self._speed_dn_m_s = 2.5, 1.5  # its WPNAV_SPEED_UP / _DN, m/s
         self.ctrl: Cascade | None = None
         self.fallback: Cascade | None = None
@@ -299,7 +302,9 @@ class FlightSupervisor:
                 if self.climb_rate_mode
                 else None
             )
-            plan.target = encode_setpoint(out, self.thrust_map, thrust_override=override)
+            plan.target = encode_setpoint(
+                out, self.thrust_map, thrust_override=override, attitude_mask=self.attitude_mask
+            )
             if self.phase in FLYING:
                 self._judge_tick(ctrl, plan.infos, state, plan.target)
             if self._stream_kind == "level":  # a check above just judged the output unfit

@@ -150,6 +150,31 @@ def test_attitude_setpoint_encodes_mask_7_and_a_unit_quaternion():
     assert tgt.thrust == pytest.approx(0.2)
 
 
+def test_an_attitude_carries_its_feed_forward_as_each_autopilot_reads_it():
+    """PX4 reads the yaw rate beside an attitude (mask 3), ArduCopter all three body rates
+    (mask 0; it rejects a partial mask); 7 sends none (MAVSDK's API, the default)."""
+    assert (PX4.attitude_mask, ARDUCOPTER.attitude_mask) == (3, 0)
+    tm = HoverThrustMap(hover_thrust_n=10.0, hover_norm=0.4)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    sp = AttitudeSetpoint(q, 10.0, yaw_rate_ff_rad_s=0.5, rate_ff_frd=np.array([0.2, -0.1, 0.45]))
+    none = encode_setpoint(sp, tm)
+    assert none.type_mask == 7
+    assert (none.body_roll_rate, none.body_pitch_rate, none.body_yaw_rate) == (0.0, 0.0, 0.0)
+    yaw = encode_setpoint(sp, tm, attitude_mask=PX4.attitude_mask)
+    assert yaw.type_mask == 3 and yaw.q == (1.0, 0.0, 0.0, 0.0) and yaw.thrust == 0.4
+    assert (yaw.body_roll_rate, yaw.body_pitch_rate, yaw.body_yaw_rate) == (0.0, 0.0, 0.5)
+    body = encode_setpoint(sp, tm, attitude_mask=ARDUCOPTER.attitude_mask)
+    assert body.type_mask == 0
+    assert (body.body_roll_rate, body.body_pitch_rate, body.body_yaw_rate) == (0.2, -0.1, 0.45)
+    # A producer without body rates: the yaw rate alone, on z.
+    bare = encode_setpoint(AttitudeSetpoint(q, 10.0, 0.3), tm, attitude_mask=0)
+    assert (bare.body_roll_rate, bare.body_pitch_rate, bare.body_yaw_rate) == (0.0, 0.0, 0.3)
+    # A rate setpoint is mask 128 whatever the attitude mask.
+    assert encode_setpoint(RateSetpoint(np.zeros(3), 10.0), tm, attitude_mask=0).type_mask == 128
+    with pytest.raises(ValueError, match="attitude_mask 5"):
+        encode_setpoint(sp, tm, attitude_mask=5)
+
+
 def test_thrust_override_carries_the_climb_rate_command():
     tm = HoverThrustMap(hover_thrust_n=10.0, hover_norm=0.4)
     tgt = encode_setpoint(RateSetpoint(np.zeros(3), 10.0), tm, thrust_override=0.62)

@@ -8,6 +8,7 @@ SET_MESSAGE_INTERVAL path, link cut, geofence, tilt).
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -57,6 +58,31 @@ def test_px4_helix_with_hmmpc_completes_and_lands_disarmed():
     assert res.stats["duplicate_acks"] >= 1  # the bridge ACKs DO_SET_MODE twice, as v1.17
     hb = sitl.core.autopilot.heartbeat(sitl.t_s)
     assert not hb[2] & 128  # disarmed
+
+
+@pytest.mark.parametrize(("personality", "mask"), [("px4", 3), ("ardupilot", 0)])
+def test_attitude_output_sends_its_feed_forward_and_the_bridge_reads_it(personality, mask):
+    """Over pymavlink an attitude output goes out with the feed-forward its autopilot reads
+    (PX4: the yaw rate, mask 3; ArduCopter: the body rates, mask 0), and the bundled SITL
+    takes it as the real ones do (`docs/protocol.md`): every setpoint in flight has it."""
+    seen: list[tuple[int, object, float]] = []
+
+    def each(runner, sitl):
+        sp = sitl.core.autopilot.setpoint
+        if runner.phase == Phase.MISSION and sp is not None:
+            seen.append((sp.raw_type_mask, sp.rates, sp.yaw_ff))
+
+    cfg = replace(CFG, output="attitude")
+    res, runner, _ = fly(personality, cfg=cfg, mission=Mission("helix", Helix(), 4.0), each=each)
+    assert res.ok, res
+    assert runner.attitude_mask == mask
+    assert seen and {m for m, _, _ in seen} == {mask}
+    if personality == "px4":
+        assert all(r is None and math.isfinite(y) for _, r, y in seen)  # yaw rate alone
+        assert max(abs(y) for _, _, y in seen) > 0.1  # the helix turns at 0.157 rad/s
+    else:
+        assert all(r is not None for _, r, _ in seen)
+        assert max(abs(float(r[2])) for _, r, _ in seen) > 0.1
 
 
 def test_ardupilot_guided_completes_once_guid_options_bit_3_is_set():
