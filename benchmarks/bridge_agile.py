@@ -2,6 +2,7 @@
 
     python benchmarks/bridge_agile.py                       # x500, 4 m/s figure-8, seed 1
     python benchmarks/bridge_agile.py --mission figure8_10x5_5ms --vehicle px4_sih_quadx
+    python benchmarks/bridge_agile.py --ideal-sensors       # the estimate is the truth
 
 For each personality of the bundled SITL (PX4 SIH, ArduCopter SITL: `configs/bridge/`), the
 mission flown by `hmmpc fly`'s runner in lockstep on the in-memory link
@@ -40,6 +41,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--autopilots", default="px4,ardupilot")
     ap.add_argument("--controller", default=None, help="a controller file for every autopilot")
     ap.add_argument("--out", default=None, help="keep the flight logs and results.json here")
+    ap.add_argument(
+        "--ideal-sensors",
+        action="store_true",
+        help="the bridge's sensor and estimator errors off: what the MAVLink path and the "
+        "emulated autopilot cost on their own",
+    )
     args = ap.parse_args(argv)
     mission = configs.resolve(args.mission, "missions")
     vehicle = configs.resolve(args.vehicle, "vehicles")
@@ -58,7 +65,9 @@ def main(argv: list[str] | None = None) -> int:
         profile = configs.resolve(PERSONALITIES[autopilot], "bridge")
         for seed in (int(s) for s in args.seeds.split(",")):
             csv = out / f"{autopilot}-seed{seed}.csv"
-            res = fly_bridge(vehicle, mission, design, profile, seed, csv)
+            res = fly_bridge(
+                vehicle, mission, design, profile, seed, csv, ideal_sensors=args.ideal_sensors
+            )
             m = flight_metrics(csv)
             # A hover in-process without wind is exact: no ratio to speak of.
             ratio = m["rmse_m"] / in_process if in_process > 1e-4 else math.nan

@@ -10,6 +10,7 @@ fidelity tests).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ from hmmpc_offboard.runtime.missions import load_mission
 from hmmpc_offboard.runtime.runner import LOG_COLUMNS, Runner
 from hmmpc_offboard.runtime.simlink import InProcessSitl
 from sim_bridge.profile import load_bridge_profile
+from sim_bridge.sensors import SensorConfig
 
 __all__ = ["fly_bridge"]
 
@@ -32,12 +34,17 @@ def fly_bridge(
     profile: Path | None,
     seed: int,
     csv: Path,
+    *,
+    ideal_sensors: bool = False,
 ) -> dict[str, Any]:
     """One flight of ``mission`` on the bridge with ``profile`` and ``seed``, logged to
-    ``csv``: its outcome and reason."""
+    ``csv``: its outcome and reason. ``ideal_sensors``: the profile's sensors and estimator
+    errors off (the autopilot's estimate is the truth), its autopilot and link kept."""
     veh = load_vehicle(vehicle)
     cfg = load_runner_config(controller) if controller is not None else RunnerConfig()
     bcfg = load_bridge_profile(profile, seed=seed)
+    if ideal_sensors:
+        bcfg = replace(bcfg, sensors=SensorConfig.ideal())
     sitl = InProcessSitl(veh, config=bcfg)
     log = FlightLog(csv, LOG_COLUMNS, wall=sitl.wall)
     r = Runner(sitl.make_link(), NominalModel.from_params(veh), load_mission(mission), cfg,
