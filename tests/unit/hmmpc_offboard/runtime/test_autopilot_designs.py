@@ -66,14 +66,10 @@ def _pre_overlay_text(name: str) -> str | None:
 # What a shipped file changed on purpose since PRE_OVERLAY_COMMIT (section -> keys -> value);
 # every other key must still load as it did.
 CHANGED_SINCE = {
-    # 2026-12-25: ArduCopter SITL hover 0.0184 -> 0.005 m (EKF3's velocity bias), calmer.
+    # 2026-12-25: ArduCopter SITL hover 0.0184 -> 0.003 m (EKF3's velocity bias).
     "hmmpc_ardupilot": {
         "angle": {"q_angle": (100.0, 100.0, 30.0), "rate_observer_hz": 8.0},
-        "position": {
-            "velocity_source": "position",
-            "r_acc": (8.0, 8.0, 0.5),
-            "rd_acc": (1.0, 1.0, 0.2),
-        },
+        "position": {"velocity_source": "position"},
     },
 }
 
