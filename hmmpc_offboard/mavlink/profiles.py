@@ -108,10 +108,11 @@ class AutopilotProfile:
 
     # -- setpoints ----------------------------------------------------------------------------
     def type_mask(self, output: OutputKind) -> int:
+        """The SET_ATTITUDE_TARGET type_mask an output goes out with over pymavlink."""
         if output == "rate":
             return MASK_RATES_THRUST
         if output == "attitude":
-            return MASK_ATTITUDE_THRUST
+            return self.attitude_mask
         raise ConfigError(f"output {output!r}: MAVLink carries 'rate' or 'attitude'")
 
     # -- params -------------------------------------------------------------------------------

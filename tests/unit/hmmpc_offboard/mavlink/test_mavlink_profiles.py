@@ -48,10 +48,10 @@ def test_profiles_by_heartbeat_autopilot_id_and_name():
         PX4.custom_mode("SPORT")
 
 
-def test_type_masks_rates_128_attitude_7_on_both_autopilots():
+def test_type_masks_rates_128_on_both_attitude_with_the_feed_forward_each_reads():
     for p in (PX4, ARDUCOPTER):
         assert p.type_mask("rate") == 128
-        assert p.type_mask("attitude") == 7
+    assert (PX4.type_mask("attitude"), ARDUCOPTER.type_mask("attitude")) == (3, 0)
     with pytest.raises(ConfigError):
         PX4.type_mask("torque")  # type: ignore[arg-type]
 
