@@ -6,6 +6,7 @@
     python benchmarks/agile.py --envelope --jobs 1              # the speed envelope
     python benchmarks/agile.py --controllers hmmpc,hinf --wind 5 --seeds 1,2,3,4,5,6,7,8,9,10 \
         --cases fig8_6,fig8_8,step_6,stop_5,yaw_180 --paired hmmpc,hinf   # the like-for-like
+    python benchmarks/agile.py ... --angle 'mpc_form="planned"'   # with the planned angle MPC
 
 Cases, on x500 and paper_quad (configs/vehicles), for every controller of
 `control.factory.CONTROLLERS` (or ``--controllers``):
@@ -57,6 +58,7 @@ from hmmpc_offboard.types import Reference
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLES = ("x500", "paper_quad")
+# --vehicles accepts any file of configs/vehicles, e.g. px4_sih_quadx (real SIH's airframe).
 ALT_M = 10.0
 RAMP_S = 3.0
 
@@ -139,15 +141,18 @@ def _overshoot(name: str, ref: Any, res: Any) -> float:
 
 
 def run_case(job: tuple[Any, ...]) -> dict[str, Any]:
-    """One (vehicle, case, controller, seed, W20[, position overrides]) flight and its
-    metrics."""
+    """One (vehicle, case, controller, seed, W20[, position overrides[, angle overrides]])
+    flight and its metrics."""
     vehicle, name, ctrl_name, seed, w20 = job[:5]
     overrides: dict[str, Any] = dict(job[5]) if len(job) > 5 else {}
+    angle: dict[str, Any] = dict(job[6]) if len(job) > 6 else {}
     params = load_vehicle(ROOT / "configs" / "vehicles" / f"{vehicle}.toml")
     ref, duration_s, rmse_from_s = build_case(name)
     spec = ControllerSpec(ctrl_name)
     if overrides:
         spec = replace(spec, position=replace(spec.position, **overrides))
+    if angle:
+        spec = replace(spec, angle=replace(spec.angle, **angle))
     ctrl = build_controller(spec, NominalModel.from_params(params))
     wind = hover_gust_wind(w20, 0.0, 0.0) if w20 > 0 else None
     t0 = time.perf_counter()
@@ -274,8 +279,9 @@ def paired(results: list[dict[str, Any]], a: str, b: str) -> str:
             pairs.setdefault((v, c), []).append((r, by_key[(v, c, s, b)]))
     lines = [
         f"| vehicle | case | {a} RMSE m | {b} RMSE m | median ({a} - {b}) / {b} | {a} wins "
-        f"| max tilt deg {a} / {b} | lost {a} / {b} |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| max tilt deg {a} / {b} | overshoot {a} / {b} | median overshoot change "
+        f"| lost {a} / {b} |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for (v, c), ps in pairs.items():
         diff = statistics.median(100.0 * (x["rmse_m"] - y["rmse_m"]) / y["rmse_m"] for x, y in ps)
@@ -283,9 +289,18 @@ def paired(results: list[dict[str, Any]], a: str, b: str) -> str:
         ra, rb = (statistics.mean(p[i]["rmse_m"] for p in ps) for i in (0, 1))
         ta, tb = (statistics.mean(p[i]["max_tilt_deg"] for p in ps) for i in (0, 1))
         la, lb = (sum(bool(p[i]["lost"]) for p in ps) for i in (0, 1))
+        # Overshoot (steps: m past the target; yaw: deg), the attitude metric of a yaw step.
+        oa, ob = (statistics.mean(p[i]["overshoot"] for p in ps) for i in (0, 1))
+        if math.isfinite(oa) and math.isfinite(ob):
+            od = [100.0 * (x["overshoot"] - y["overshoot"]) / y["overshoot"]
+                  for x, y in ps if y["overshoot"] > 0.0]  # fmt: skip
+            ocell = f"{oa:.3f} / {ob:.3f}"
+            ochg = f"{statistics.median(od):+.1f} %" if od else "-"
+        else:
+            ocell, ochg = "-", "-"
         lines.append(
             f"| {v} | {c} | {ra:.3f} | {rb:.3f} | {diff:+.1f} % | {wins}/{len(ps)} "
-            f"| {ta:.1f} / {tb:.1f} | {la} / {lb} |"
+            f"| {ta:.1f} / {tb:.1f} | {ocell} | {ochg} | {la} / {lb} |"
         )
     return "\n".join(lines)
 
@@ -315,9 +330,18 @@ def main(argv: list[str] | None = None) -> int:
         "tilt_max_rad=0.6, rate_feedforward=false); repeatable: the ablations of "
         "docs/results.md",
     )
+    ap.add_argument(
+        "--angle",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an AngleLoopConfig field for every stack with an angle loop, TOML value (e.g. "
+        'mpc_form="planned": the planned angle MPC); repeatable',
+    )
     ap.add_argument("--paired", default=None, metavar="A,B", help="also A against B, paired")
     a = ap.parse_args(argv)
     overrides = tuple(tomllib.loads(kv).popitem() for kv in a.position)
+    angle = tuple(tomllib.loads(kv).popitem() for kv in a.angle)
     quick_ctrls = ("pid", "hinf", "hmmpc", "px4")
     ctrls = (
         a.controllers.split(",") if a.controllers else list(quick_ctrls if a.quick else CONTROLLERS)
@@ -328,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
         cases = [f"fig8_{v:g}" for v in ENVELOPE_SPEEDS]
     seeds: list[int | None] = [int(s) for s in a.seeds.split(",")] if a.wind > 0 else [None]
     jobs = [
-        (v, c, k, s, a.wind, overrides)
+        (v, c, k, s, a.wind, overrides, angle)
         for v in vehicles
         for c in cases
         for k in ctrls

@@ -45,7 +45,9 @@ import numpy as np
 from hmmpc_common.configschema import param
 from hmmpc_offboard.control.hinf import HinfDesign, lqr, synthesize
 from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
+from hmmpc_offboard.control.planned import PlannedMPC
 from hmmpc_offboard.control.prestab import PrestabilisedMPC
+from hmmpc_offboard.errors import ConfigError
 from hmmpc_offboard.frames import quat_error_xyz
 from hmmpc_offboard.model import angle_model, zoh
 from hmmpc_offboard.types import (
@@ -113,11 +115,52 @@ class AngleLoopConfig:
         doc="0: feed back the measured body rate; > 0: a model-based estimate of it, "
         "corrected by the measurement at this bandwidth (a noisy gyro)",
     )
+    accel_limit_frac: float = param(
+        0.9,
+        lo=0.0,
+        hi=1.0,
+        doc="planned form with accel_max_rad_s2 unset: the bound is this fraction of the "
+        "vehicle's torque authority at hover over its inertia (0: none)",
+    )
     max_iter: int = param(60, lo=1, hi=10000)
     mpc_form: str = param(
         "prestabilised",
-        choices=("prestabilised", "terminal_cost"),
-        doc="u = -Kx + c with QP over c, or MPC with the value matrix as terminal cost",
+        choices=("prestabilised", "planned", "terminal_cost"),
+        doc="prestabilised: u = -Kx + c with QP over c; planned: per-axis QPs over a braking "
+        "horizon with the airframe's rate and acceleration limits (`control.planned`); "
+        "terminal_cost: MPC with the value matrix as terminal cost",
+    )
+    plan_horizon_s: float = param(
+        1.0,
+        lo=0.05,
+        hi=5.0,
+        unit="s",
+        doc="planned form: how far it looks ahead; must cover a stop from rate_max at the "
+        "acceleration bound",
+    )
+    plan_ratio: float = param(
+        2.0,
+        lo=0.0,
+        hi=1e3,
+        doc="planned form: an axis plans where the law's braking from the rate limit "
+        "(angle gain x rate_max) exceeds the acceleration bound this many times; the others "
+        "fly the clipped law",
+    )
+    plan_free_s: float = param(
+        0.04,
+        lo=0.0,
+        hi=1.0,
+        unit="s",
+        doc="planned form: the acceleration bound applies from this long after the delay on; "
+        "before that the rate loop's own torque limit shapes the response, and a bound there "
+        "only slows disturbance rejection (the plan is for the braking)",
+    )
+    plan_block_s: float = param(
+        0.04,
+        lo=0.0,
+        hi=1.0,
+        unit="s",
+        doc="planned form: each move held this long (4 free ticks first)",
     )
 
 
@@ -290,8 +333,57 @@ def _terminal_cost_mpc(
     )
 
 
+def _planned_mpc(
+    cfg: AngleLoopConfig, d: AngleLoopDesign, k: np.ndarray, value: np.ndarray, n_delay: int
+) -> PlannedMPC:
+    """Per-axis QPs over a braking horizon (`control.planned`).
+
+    Sized from the vehicle at design time: the horizon is at least ``plan_horizon_s`` and
+    covers a whole stop from the rate limit at the acceleration bound (plus the rate loop's
+    lag and delay) with a fifth to spare, or the plan would brake as late as the clipped law
+    does; the blocks grow with it, so every axis's QP stays near 30 moves."""
+    rate_max = np.asarray(cfg.rate_max_rad_s, float)
+    accel = None if cfg.accel_max_rad_s2 is None else np.asarray(cfg.accel_max_rad_s2, float)
+    horizon_s = cfg.plan_horizon_s
+    if accel is not None:
+        stop_s = rate_max / accel + 2.0 * np.asarray(cfg.rate_tau_s, float) + cfg.rate_delay_s
+        need_s = 1.2 * float(np.max(stop_s))
+        if need_s > _PLAN_HORIZON_MAX_S:
+            raise ConfigError(
+                f"angle.accel_max_rad_s2 = {tuple(np.round(accel, 3))}: a stop from "
+                f"rate_max_rad_s {tuple(rate_max)} takes {need_s / 1.2:.2f} s, beyond the "
+                f"planned MPC's {_PLAN_HORIZON_MAX_S / 1.2:.2f} s; lower angle.rate_max_rad_s "
+                "or use angle.mpc_form = 'prestabilised'"
+            )
+        horizon_s = max(horizon_s, need_s)
+    horizon = max(round(horizon_s * cfg.rate_hz), n_delay + 2)
+    # After `AxisPlanMPC`'s 4 free ticks, ~28 blocks at most.
+    block = max(1, round(cfg.plan_block_s * cfg.rate_hz), -(-(horizon - 4) // 28))
+    return PlannedMPC(
+        d.ad,
+        d.bd,
+        k,
+        value,
+        d.r,
+        dt_s=1.0 / cfg.rate_hz,
+        horizon=horizon,
+        block=block,
+        rate_max=rate_max,
+        accel_max=accel,
+        delay=n_delay,
+        plan_ratio=cfg.plan_ratio,
+        free_accel=min(round(cfg.plan_free_s * cfg.rate_hz), horizon - n_delay - 2),
+    )
+
+
+# The planned form's longest horizon: its QPs stay small (blocks grow with the horizon), but
+# its prediction matrices are horizon x moves.
+_PLAN_HORIZON_MAX_S = 6.0
+
+
 # mpc_form -> the MPC built around the law.
-_MPC_FORMS: dict[str, Callable[..., IncrementalMPC | PrestabilisedMPC]] = {
+_MPC_FORMS: dict[str, Callable[..., IncrementalMPC | PrestabilisedMPC | PlannedMPC]] = {
+    "planned": _planned_mpc,
     "prestabilised": _prestabilised_mpc,
     "terminal_cost": _terminal_cost_mpc,
 }
@@ -316,7 +408,7 @@ class AngleLoop:
         # body rate from the setpoints sent; the measurement corrects it at rate_observer_hz.
         self._obs_a = np.exp(-dt / np.asarray(cfg.rate_tau_s, float))
         self._obs_gain = 1.0 - math.exp(-2.0 * math.pi * cfg.rate_observer_hz * dt)
-        self.mpc: IncrementalMPC | PrestabilisedMPC | None = None
+        self.mpc: IncrementalMPC | PrestabilisedMPC | PlannedMPC | None = None
         self._affine_l: list[float] = []
         if MODES[mode].mpc:
             if cfg.mpc_form not in _MPC_FORMS:
@@ -370,6 +462,13 @@ class AngleLoop:
         ff_z = sp.yaw_rate_ff_rad_s
         omega = self._rate_estimate(state.omega_frd)
         mpc = self.mpc
+        if isinstance(mpc, PlannedMPC):
+            ff = (
+                np.array([0.0, 0.0, ff_z])
+                if sp.rate_ff_frd is None
+                else np.asarray(sp.rate_ff_frd, float)
+            )
+            return self._update_planned(mpc, ex, ey, ez, omega, ff, sp.thrust_n)
         if sp.rate_ff_frd is not None:
             return self._update_ff(ex, ey, ez, omega, sp)
         if not self._n_delay and mpc is not None:
@@ -428,6 +527,35 @@ class AngleLoop:
         if self._n_delay:
             self._in_flight = np.concatenate([u, self._in_flight[:-3]])
         return _make_rate_sp(u, sp.thrust_n)
+
+    def _update_planned(
+        self,
+        mpc: PlannedMPC,
+        ex: float,
+        ey: float,
+        ez: float,
+        omega: np.ndarray,
+        ff: np.ndarray,
+        thrust_n: float,
+    ) -> RateSetpoint:
+        """`update` with the planned MPC: the error about ``[0, ff]`` (and the setpoints in
+        flight about ff), three axis QPs, each the law where the law keeps its limits."""
+        theta = np.array([-ex, -ey, -ez])
+        if self._n_delay:
+            x = np.concatenate([theta, omega, self._in_flight])
+            e0 = x - np.concatenate([np.zeros(3), ff, np.tile(ff, self._n_delay)])
+        else:
+            e0 = np.concatenate([theta, omega - ff])
+        u, info, active = mpc.solve_error(e0, ff)
+        self.constraint_active = active
+        if info.fallback:
+            self.fallback_count += 1
+        self.last_info = info
+        self._u_prev = u
+        self._u_prev_l = u.tolist()
+        if self._n_delay:
+            self._in_flight = np.concatenate([u, self._in_flight[:-3]])
+        return _make_rate_sp(u, thrust_n)
 
     def _update_ff(
         self, ex: float, ey: float, ez: float, omega: np.ndarray, sp: AttitudeSetpoint

@@ -131,8 +131,13 @@ def _angle_loop(b: _Build) -> tuple[AngleLoop, RateMPC | None]:
     angle_cfg = replace(b.spec.angle, rate_hz=b.inner_hz)
     if b.rate_max_rad_s is not None:
         angle_cfg = replace(angle_cfg, rate_max_rad_s=tuple(b.rate_max_rad_s))
-    if b.accel_limit_frac > 0.0 and MODES[name].mpc:
-        alpha = b.accel_limit_frac * model.torque_max_nm / model.inertia_kg_m2
+    # The acceleration bound: the caller's fraction, else, for the planned form (which is
+    # built around it) without a bound of its own, the config's: limits from the airframe.
+    frac = b.accel_limit_frac
+    if frac == 0.0 and angle_cfg.accel_max_rad_s2 is None and angle_cfg.mpc_form == "planned":
+        frac = angle_cfg.accel_limit_frac
+    if frac > 0.0 and MODES[name].mpc:
+        alpha = frac * model.torque_max_nm / model.inertia_kg_m2
         # Hover needs no angular acceleration, so any positive authority keeps the
         # equilibrium feasible; a vehicle without authority on an axis cannot fly.
         if not np.all(alpha > 0.0):

@@ -192,6 +192,9 @@ class AngleTuning:
     gamma_margin: float = _like(_ANGLE, "gamma_margin")
     horizon: int = _like(_ANGLE, "horizon")
     rate_observer_hz: float = _like(_ANGLE, "rate_observer_hz")
+    mpc_form: str = _like(_ANGLE, "mpc_form")
+    accel_limit_frac: float = _like(_ANGLE, "accel_limit_frac")
+    plan_horizon_s: float = _like(_ANGLE, "plan_horizon_s")
 
     def angle_config(self, rate_hz: float) -> AngleLoopConfig:
         """`_ANGLE` with this table's values, at ``rate_hz``."""

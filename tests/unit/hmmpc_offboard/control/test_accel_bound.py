@@ -1,5 +1,6 @@
-"""The angle MPC's angular-acceleration bound (torque authority): the predicted body-rate
-increments stay inside it where the clipped law's would not, and it is off by default."""
+"""The pre-stabilised angle MPC's angular-acceleration bound (torque authority): the predicted
+body-rate increments stay inside it where the clipped law's would not. The factory derives the
+bound from the vehicle on request (test_planned.py has the planned form's)."""
 
 import numpy as np
 import pytest
@@ -28,8 +29,9 @@ def _sp(roll):
 
 def test_the_bound_limits_the_first_predicted_acceleration():
     accel = (30.0, 30.0, 10.0)
-    free = AngleLoop(AngleLoopConfig(), mode="hmmpc")
-    bound = AngleLoop(AngleLoopConfig(accel_max_rad_s2=accel), mode="hmmpc")
+    pre = "prestabilised"
+    free = AngleLoop(AngleLoopConfig(mpc_form=pre), mode="hmmpc")
+    bound = AngleLoop(AngleLoopConfig(accel_max_rad_s2=accel, mpc_form=pre), mode="hmmpc")
     u_free = free.update(_state(), _sp(0.05), 0.0).omega_frd
     u_bound = bound.update(_state(), _sp(0.05), 0.0).omega_frd
     assert bound.constraint_active and not free.constraint_active
@@ -41,7 +43,7 @@ def test_the_bound_limits_the_first_predicted_acceleration():
 
 
 def test_small_errors_leave_the_law_untouched():
-    cfg = AngleLoopConfig(accel_max_rad_s2=(200.0, 200.0, 40.0))
+    cfg = AngleLoopConfig(accel_max_rad_s2=(200.0, 200.0, 40.0), mpc_form="prestabilised")
     bound, law = AngleLoop(cfg, mode="hmmpc"), AngleLoop(AngleLoopConfig(), mode="hinf")
     u_b = bound.update(_state(), _sp(0.01), 0.0).omega_frd
     u_l = law.update(_state(), _sp(0.01), 0.0).omega_frd

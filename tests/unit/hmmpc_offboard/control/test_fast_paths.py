@@ -35,8 +35,12 @@ def test_packed_non_finite_step_is_refused(paper_params):
 
 
 def test_solve_error_is_solve():
-    loop_a = AngleLoop(AngleLoopConfig(accel_max_rad_s2=(30.0, 30.0, 10.0)), mode="hmmpc")
-    loop_b = AngleLoop(AngleLoopConfig(accel_max_rad_s2=(30.0, 30.0, 10.0)), mode="hmmpc")
+    loop_a = AngleLoop(
+        AngleLoopConfig(accel_max_rad_s2=(30.0, 30.0, 10.0), mpc_form="prestabilised"), mode="hmmpc"
+    )
+    loop_b = AngleLoop(
+        AngleLoopConfig(accel_max_rad_s2=(30.0, 30.0, 10.0), mpc_form="prestabilised"), mode="hmmpc"
+    )
     a, b = loop_a.mpc, loop_b.mpc
     rng = np.random.default_rng(1)
     u_prev = np.zeros(3)

@@ -63,7 +63,7 @@ def test_no_controller_outputs_non_finite_values(name, output, model):
 
 
 def test_angle_loop_falls_back_to_hinf_law_when_solver_is_capped():
-    loop = AngleLoop(AngleLoopConfig(max_iter=1), mode="hmmpc")
+    loop = AngleLoop(AngleLoopConfig(max_iter=1, mpc_form="prestabilised"), mode="hmmpc")
     st = VehicleState(t_s=0.0, q_ned_frd=quat_from_euler(0.2, -0.1, 0.0))
     sp = AttitudeSetpoint(q_ned_frd=np.array([1.0, 0, 0, 0]), thrust_n=6.8)
     out = loop.update(st, sp, 0.0)

@@ -88,7 +88,7 @@ def test_angle_mpc_fast_path_is_the_general_path(form):
 
 
 def test_prestabilised_packed_solve_is_solve_error():
-    cfg = AngleLoopConfig(accel_max_rad_s2=(30.0, 30.0, 10.0))
+    cfg = AngleLoopConfig(accel_max_rad_s2=(30.0, 30.0, 10.0), mpc_form="prestabilised")
     a, b = AngleLoop(cfg, mode="hmmpc").mpc, AngleLoop(cfg, mode="hmmpc").mpc
 
     def gen(rng, k):
