@@ -216,6 +216,9 @@ class StepSpec(_Common):
     end_ned: tuple[float, ...] = param((1.0, 0.0, -5.0), **_POS)
     t_step_s: float = param(5.0, lo=0.0, hi=MAX_DURATION_S, unit="s")
     yaw_rad: float = param(0.0, lo=-2 * math.pi, hi=2 * math.pi, unit="rad")
+    yaw_end_rad: float | None = param(
+        None, lo=-2 * math.pi, hi=2 * math.pi, unit="rad", doc="the yaw after the step"
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -330,7 +333,7 @@ def load_mission(path: str | Path) -> Mission:
         ref = Hover(spec.pos_ned, spec.yaw_rad)  # type: ignore[arg-type]
         default_t = 20.0
     elif isinstance(spec, StepSpec):
-        ref = Step(spec.start_ned, spec.end_ned, spec.t_step_s, spec.yaw_rad)  # type: ignore[arg-type]
+        ref = Step(spec.start_ned, spec.end_ned, spec.t_step_s, spec.yaw_rad, spec.yaw_end_rad)  # type: ignore[arg-type]
         default_t = 15.0
     elif isinstance(spec, HelixSpec):
         ref = Helix(

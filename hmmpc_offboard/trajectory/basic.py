@@ -97,16 +97,21 @@ class Hover:
 
 @dataclass(frozen=True)
 class Step:
-    """Hover at ``start`` then jump to ``end`` at ``t_step_s`` (no feed-forward)."""
+    """Hover at ``start`` then jump to ``end`` at ``t_step_s`` (no feed-forward); the yaw
+    jumps from ``yaw_rad`` to ``yaw_end_rad`` with it (None: it stays), so ``start == end``
+    is a pure yaw step."""
 
     start_ned: tuple[float, float, float] = (0.0, 0.0, -5.0)
     end_ned: tuple[float, float, float] = (1.0, 0.0, -5.0)
     t_step_s: float = 1.0
     yaw_rad: float = 0.0
+    yaw_end_rad: float | None = None
 
     def at(self, t: float) -> Reference:
-        p = self.end_ned if t >= self.t_step_s else self.start_ned
-        return Reference(t_s=t, pos_ned=np.array(p, float), yaw_rad=self.yaw_rad)
+        after = t >= self.t_step_s
+        p = self.end_ned if after else self.start_ned
+        yaw = self.yaw_end_rad if after and self.yaw_end_rad is not None else self.yaw_rad
+        return Reference(t_s=t, pos_ned=np.array(p, float), yaw_rad=yaw)
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from hmmpc_offboard.trajectory import (
     Helix,
     Hover,
     PolynomialTrajectory,
+    Step,
     WaypointTrajectory,
     preview_of,
     sample_preview,
@@ -215,3 +216,16 @@ def test_track_attaches_a_preview_on_autopilot_time() -> None:
     # The take-off (no vectorised preview) is sampled.
     take = tr.reference(95.0, s, False, 90.0, (0.1, 3))
     assert take.preview is not None and take.preview.pos_ned.shape == (3, 3)
+
+
+def test_a_step_with_yaw_end_is_a_yaw_step(tmp_path: Path) -> None:
+    m = load_mission(ROOT / "configs/missions/yaw_step.toml")
+    before, after = m.reference.at(4.99), m.reference.at(5.0)
+    assert before.yaw_rad == 0.0 and after.yaw_rad == pytest.approx(math.pi, abs=2e-3)
+    np.testing.assert_array_equal(before.pos_ned, after.pos_ned)  # a pure yaw step
+    # Without yaw_end_rad a step keeps its yaw.
+    assert Step((0.0, 0.0, -5.0), (1.0, 0.0, -5.0), 1.0, 0.3).at(2.0).yaw_rad == 0.3
+    f = tmp_path / "bad.toml"
+    f.write_text('kind = "step"\nyaw_end_rad = 9.0\n')
+    with pytest.raises(ConfigError, match="yaw_end_rad"):
+        load_mission(f)
