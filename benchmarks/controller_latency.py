@@ -3,6 +3,8 @@
     python benchmarks/controller_latency.py [--controllers hmmpc,pid] [--duration-s 60]
     python benchmarks/controller_latency.py --case fig8_6 --vehicle configs/vehicles/x500.toml \
         --preview-horizon 50     # agile, limits binding, the preview MPC on
+    python benchmarks/controller_latency.py --controllers hmmpc --case yaw_180 \
+        --vehicle configs/vehicles/x500.toml --angle 'mpc_form="planned"'   # the planned MPC
 
 Flies the paper's helix in Dryden wind with gusts and torque pulses in-process (1 kHz plant,
 250 Hz cascade), or with ``--case`` one of `benchmarks/agile.py`'s cases without wind, and
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import tomllib
 from dataclasses import replace
 from pathlib import Path
 
@@ -85,7 +88,10 @@ def main() -> None:
     ap.add_argument("--duration-s", type=float, default=60.0, help=">= 40 s gives 10,000 steps")
     ap.add_argument("--case", default="", help="an agile.py case (fig8_6, stop_5, ...); no wind")
     ap.add_argument("--preview-horizon", type=int, default=None, help="position preview steps")
+    ap.add_argument("--angle", action="append", default=[], metavar="KEY=VALUE",
+                    help="an AngleLoopConfig field, TOML value; repeatable")  # fmt: skip
     args = ap.parse_args()
+    angle = dict(tomllib.loads(kv).popitem() for kv in args.angle)
     params = load_vehicle(args.vehicle)
     model = NominalModel.from_params(params)
     pulses = TorquePulses(
@@ -99,6 +105,8 @@ def main() -> None:
             spec = replace(
                 spec, position=replace(spec.position, preview_horizon=args.preview_horizon)
             )
+        if angle:
+            spec = replace(spec, angle=replace(spec.angle, **angle))
         ctrl = build_controller(spec, model)
         for attr in ("position", "attitude", "rate"):
             if getattr(ctrl, attr) is not None:
