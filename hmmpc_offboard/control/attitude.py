@@ -147,13 +147,20 @@ class AngleLoopConfig:
         "fly the clipped law",
     )
     plan_free_s: float = param(
-        0.04,
+        0.1,
         lo=0.0,
         hi=1.0,
         unit="s",
         doc="planned form: the acceleration bound applies from this long after the delay on; "
         "before that the rate loop's own torque limit shapes the response, and a bound there "
         "only slows disturbance rejection (the plan is for the braking)",
+    )
+    plan_limit: str = param(
+        "slew",
+        choices=("slew", "accel"),
+        doc="planned form: the acceleration bound on the setpoint's own slew, or on the "
+        "predicted body rate (which also bounds the command by the rate it measures: a rate "
+        "loop slower than its model then brakes late)",
     )
     plan_block_s: float = param(
         0.04,
@@ -373,6 +380,7 @@ def _planned_mpc(
         delay=n_delay,
         plan_ratio=cfg.plan_ratio,
         free_accel=min(round(cfg.plan_free_s * cfg.rate_hz), horizon - n_delay - 2),
+        limit=cfg.plan_limit,
     )
 
 
@@ -546,7 +554,7 @@ class AngleLoop:
             e0 = x - np.concatenate([np.zeros(3), ff, np.tile(ff, self._n_delay)])
         else:
             e0 = np.concatenate([theta, omega - ff])
-        u, info, active = mpc.solve_error(e0, ff)
+        u, info, active = mpc.solve_error(e0, ff, self._u_prev)
         self.constraint_active = active
         if info.fallback:
             self.fallback_count += 1

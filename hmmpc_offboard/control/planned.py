@@ -21,9 +21,18 @@ Formulation, per axis (the design model is decoupled, and so is every bound):
   matrix. So the plan is the least departure from the robust law that keeps the limits, and
   the law itself wherever the law keeps them.
 * Limits: ``|u| <= rate_max`` at every block (hard, exact: the input is constant over a
-  block); ``|omega_{k+1} - omega_k| <= accel_max dt`` from the first tick a new setpoint can
-  reach the rate loop (soft, so the QP is always feasible; rows at every block's arrival and
-  every ``stride`` ticks).
+  block), and the acceleration bound, ``limit`` one of:
+
+  - ``"slew"`` (the default): the setpoint itself slews at ``accel_max`` (from the last one
+    sent, then block to block over the ramp between block centres). The plan brakes on a
+    ramp the rate loop can follow, and the command is never tied to the measured rate: a
+    rate loop slower than its model (PX4's yaw) still gets the full reversal it needs.
+  - ``"accel"``: ``|omega_{k+1} - omega_k| <= accel_max dt`` on the predicted body rate from
+    the first tick a new setpoint reaches the rate loop (rows at every block's arrival and
+    every ``stride`` ticks). Through the lag model that bounds ``u - omega``, so behind a
+    slower loop than modelled it brakes later than the law (docs/results.md).
+
+  Both soft, so the QP is always feasible.
 * Per tick: the law's own prediction is tested against the limits at every tick (two
   mat-vecs); when it keeps them, the law's input is returned unchanged. Otherwise DAQP (a dual
   active-set solver for small dense QPs: exact solutions in tens of iterations where OSQP's
@@ -62,6 +71,8 @@ class AxisPlanMPC:
     dt_s : the tick. horizon : ticks. block : ticks per held move after ``head`` free ticks.
     u_max : rad/s. accel_max : rad/s^2. delay : ticks before a new setpoint reaches the rate
     loop (the model's past-setpoint states). stride : accel rows every ``stride`` ticks too.
+    free_accel : ticks the law test leaves unbounded (see `law_input`). limit : ``"slew"``
+    or ``"accel"`` (module doc).
     """
 
     def __init__(
@@ -81,8 +92,12 @@ class AxisPlanMPC:
         head: int = 4,
         stride: int = 5,
         free_accel: int = 0,
+        limit: str = "accel",
     ) -> None:
         n = A.shape[0]
+        if limit not in ("accel", "slew"):
+            raise ValueError(f"limit = {limit!r}: allowed 'accel', 'slew'")
+        self.limit = limit
         if B.shape != (n, 1) or K.shape != (1, n) or X.shape != (n, n):
             raise ValueError(f"shapes: A {A.shape}, B {B.shape}, K {K.shape}, X {X.shape}")
         if not (horizon > delay + free_accel + 1 and block >= 1 and head >= 1 and stride >= 1):
@@ -118,6 +133,15 @@ class AxisPlanMPC:
         self._a_rows = np.array([(G[k + 1] - G[k])[1] for k in ks])
         self._a_free = np.array([(F[k + 1] - F[k])[1] for k in ks])
         # DAQP: the first nb bounds are the simple bounds on v, then the rows.
+        if limit == "slew":
+            # The setpoint itself slews at the acceleration bound: move b - 1 to move b
+            # stands for the ramp between their centres; the first move from u_prev.
+            lens = np.diff([*starts, horizon]).astype(float)
+            D = np.eye(nb) - np.eye(nb, k=-1)
+            self._a_rows = D
+            self._a_free = np.zeros((nb, n))
+            self._slew = np.concatenate([[1.0], 0.5 * (lens[:-1] + lens[1:])]) * self.accel_step
+            ks = list(range(nb))
         self._sense0 = np.concatenate(
             [np.zeros(nb, np.int32), np.full(len(ks), _SOFT, np.int32)]
         ).astype(np.int32)
@@ -133,9 +157,12 @@ class AxisPlanMPC:
             law_u.append((-K @ P)[0])
             # The law test skips the first `free_accel` ticks: there the rate loop's own
             # torque limit shapes the response, and planning for it only slowed disturbance
-            # rejection (x500 figure-8s). A plan, once needed, keeps the bound from the start.
-            if k >= delay + free_accel:
+            # rejection (x500 figure-8s: +3.4 % RMSE with none skipped, +0.1 % with 0.1 s).
+            # A plan, once needed, keeps the bound from the start.
+            if limit == "accel" and k >= delay + free_accel:
                 law_a.append((nxt - P)[1])
+            elif limit == "slew" and k >= max(free_accel, 1):
+                law_a.append((-K @ P)[0] - law_u[-2])  # u_k - u_{k-1}
             P = nxt
         self._law_u = np.array(law_u)
         self._law_a = np.array(law_a)
@@ -152,11 +179,11 @@ class AxisPlanMPC:
         lu = self._law_u @ e0
         lu += u_ref
         ok = bool(np.all(np.abs(lu) <= self.u_max)) and bool(
-            np.all(np.abs(self._law_a @ e0) <= self.accel_step)
+            len(self._law_a) == 0 or np.all(np.abs(self._law_a @ e0) <= self.accel_step)
         )
         return float(lu[0]), ok
 
-    def solve(self, e0: np.ndarray, u_ref: float) -> tuple[float, SolveInfo]:
+    def solve(self, e0: np.ndarray, u_ref: float, u_prev: float = 0.0) -> tuple[float, SolveInfo]:
         """The rate setpoint for error state ``e0`` about the reference (``u_ref`` its
         feed-forward) and what produced it."""
         u_law, ok = self.law_input(e0, u_ref)
@@ -169,9 +196,15 @@ class AxisPlanMPC:
         # Decision v = u - u_ref: e0 is already an error about the reference.
         up[:nb] = self.u_max - u_ref
         lo[:nb] = -self.u_max - u_ref
-        fa = self._a_free @ e0
-        up[nb:] = self.accel_step - fa
-        lo[nb:] = -self.accel_step - fa
+        if self.limit == "slew":
+            up[nb:] = self._slew
+            lo[nb:] = -self._slew
+            up[nb] += u_prev - u_ref
+            lo[nb] += u_prev - u_ref
+        else:
+            fa = self._a_free @ e0
+            up[nb:] = self.accel_step - fa
+            lo[nb:] = -self.accel_step - fa
         x, _, flag, info = daqp.solve(self._H, self._f_gain @ e0, self._a_rows, up, lo, self._sense)
         t_s = float(info.get("solve_time", 0.0)) + float(info.get("setup_time", 0.0))
         iters = int(info.get("iterations", 0))
@@ -220,6 +253,7 @@ class PlannedMPC:
         delay: int = 0,
         plan_ratio: float = 2.0,
         free_accel: int = 0,
+        limit: str = "accel",
     ) -> None:
         self.axes: list[AxisPlanMPC] = []
         self._ix: list[np.ndarray] = []
@@ -248,6 +282,7 @@ class PlannedMPC:
                     accel_max=_NO_BOUND if accel_max is None else float(accel_max[i]),
                     delay=delay,
                     free_accel=free_accel,
+                    limit=limit,
                 )
             )
 
@@ -259,7 +294,9 @@ class PlannedMPC:
     def fallback_count(self) -> int:
         return sum(a.fallback_count for a in self.axes)
 
-    def solve_error(self, e0: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, SolveInfo, bool]:
+    def solve_error(
+        self, e0: np.ndarray, u_ref: np.ndarray, u_prev: np.ndarray | None = None
+    ) -> tuple[np.ndarray, SolveInfo, bool]:
         """Rate setpoints for the stacked error state ``e0``, the step's `SolveInfo` and
         whether any axis planned (a limit shaped the output)."""
         u = np.empty(3)
@@ -271,7 +308,8 @@ class PlannedMPC:
                 u[i] = min(max(ui, -ax.u_max), ax.u_max)
                 planned |= u[i] != ui
                 continue
-            u[i], info = ax.solve(e0[ix], float(u_ref[i]))
+            up = 0.0 if u_prev is None else float(u_prev[i])
+            u[i], info = ax.solve(e0[ix], float(u_ref[i]), up)
             if info is not _LAW:
                 planned = True
                 fallback |= info.fallback

@@ -195,6 +195,7 @@ class AngleTuning:
     mpc_form: str = _like(_ANGLE, "mpc_form")
     accel_limit_frac: float = _like(_ANGLE, "accel_limit_frac")
     plan_horizon_s: float = _like(_ANGLE, "plan_horizon_s")
+    plan_limit: str = _like(_ANGLE, "plan_limit")
 
     def angle_config(self, rate_hz: float) -> AngleLoopConfig:
         """`_ANGLE` with this table's values, at ``rate_hz``."""

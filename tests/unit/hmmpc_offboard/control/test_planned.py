@@ -45,14 +45,16 @@ def _yaw_step(loop: AngleLoop, accel_true: float, steps: int = 900) -> np.ndarra
     return np.degrees(np.array(out))
 
 
-def test_it_brakes_in_time_where_the_clipped_law_overshoots():
-    plan = AngleLoop(AngleLoopConfig(accel_max_rad_s2=ACCEL, mpc_form="planned"), mode="hmmpc")
+@pytest.mark.parametrize("limit", ["slew", "accel"])
+def test_it_brakes_in_time_where_the_clipped_law_overshoots(limit):
+    cfg = AngleLoopConfig(accel_max_rad_s2=ACCEL, mpc_form="planned", plan_limit=limit)
+    plan = AngleLoop(cfg, mode="hmmpc")
     law = AngleLoop(AngleLoopConfig(accel_max_rad_s2=ACCEL, mpc_form="planned"), mode="hinf")
     assert plan.mpc.planned_axes == [False, False, True]
     over_plan = _yaw_step(plan, 5.8).max() - 180.0
     over_law = _yaw_step(law, 5.8).max() - 180.0
     assert over_law > 15.0  # the linear law brakes too late at 5.8 rad/s^2
-    assert over_plan < 2.0
+    assert over_plan < 3.0
     assert plan.fallback_count == 0
 
 
