@@ -126,49 +126,63 @@ class AxisPlanMPC:
         L = np.array([(K @ F[k])[0] for k in range(horizon)])
         self._H = np.ascontiguousarray(2.0 * w * M.T @ M)
         self._f_gain = np.ascontiguousarray(2.0 * w * M.T @ L)
-        # Acceleration rows: the tick each move reaches the rate loop, and every `stride`.
-        ks = sorted(
-            {s + delay for s in starts if s + delay < horizon} | set(range(delay, horizon, stride))
-        )
-        self._a_rows = np.array([(G[k + 1] - G[k])[1] for k in ks])
-        self._a_free = np.array([(F[k + 1] - F[k])[1] for k in ks])
-        # DAQP: the first nb bounds are the simple bounds on v, then the rows.
-        if limit == "slew":
+        self._init_rows(F, G, starts, delay, stride)
+        self._init_law_test(A, B, K, delay, free_accel)
+        self._plan: np.ndarray | None = None  # the last plan's inputs, tick by tick
+        self._T = T
+        self.fallback_count = 0
+
+    def _init_rows(
+        self, F: list[np.ndarray], G: list[np.ndarray], starts: list[int], delay: int, stride: int
+    ) -> None:
+        """The acceleration rows and DAQP's buffers (the first ``nb`` bounds are the simple
+        bounds on the moves, then the rows)."""
+        n, nb, horizon = self.n, self.n_moves, self.N
+        if self.limit == "slew":
             # The setpoint itself slews at the acceleration bound: move b - 1 to move b
             # stands for the ramp between their centres; the first move from u_prev.
             lens = np.diff([*starts, horizon]).astype(float)
-            D = np.eye(nb) - np.eye(nb, k=-1)
-            self._a_rows = D
+            self._a_rows = np.eye(nb) - np.eye(nb, k=-1)
             self._a_free = np.zeros((nb, n))
             self._slew = np.concatenate([[1.0], 0.5 * (lens[:-1] + lens[1:])]) * self.accel_step
-            ks = list(range(nb))
+        else:
+            # The predicted rate's change: at each move's arrival, and every `stride`.
+            ks = sorted(
+                {s + delay for s in starts if s + delay < horizon}
+                | set(range(delay, horizon, stride))
+            )
+            self._a_rows = np.array([(G[k + 1] - G[k])[1] for k in ks])
+            self._a_free = np.array([(F[k + 1] - F[k])[1] for k in ks])
+        rows = self._a_rows.shape[0]
         self._sense0 = np.concatenate(
-            [np.zeros(nb, np.int32), np.full(len(ks), _SOFT, np.int32)]
+            [np.zeros(nb, np.int32), np.full(rows, _SOFT, np.int32)]
         ).astype(np.int32)
         self._sense = self._sense0.copy()
-        self._up = np.empty(nb + len(ks))
-        self._lo = np.empty(nb + len(ks))
-        # The law's own prediction at every tick: u_k = -K phi^k e0, its accelerations.
+        self._up = np.empty(nb + rows)
+        self._lo = np.empty(nb + rows)
+
+    def _init_law_test(
+        self, A: np.ndarray, B: np.ndarray, K: np.ndarray, delay: int, free_accel: int
+    ) -> None:
+        """The law's own prediction at every tick, ``u_k = -K phi^k e0``, and the rows of
+        its acceleration (or slew) test."""
         phi = A - B @ K
-        P = np.eye(n)
+        P = np.eye(self.n)
         law_u, law_a = [], []
-        for k in range(horizon):
+        for k in range(self.N):
             nxt = phi @ P
             law_u.append((-K @ P)[0])
             # The law test skips the first `free_accel` ticks: there the rate loop's own
             # torque limit shapes the response, and planning for it only slowed disturbance
             # rejection (x500 figure-8s: +3.4 % RMSE with none skipped, +0.1 % with 0.1 s).
             # A plan, once needed, keeps the bound from the start.
-            if limit == "accel" and k >= delay + free_accel:
+            if self.limit == "accel" and k >= delay + free_accel:
                 law_a.append((nxt - P)[1])
-            elif limit == "slew" and k >= max(free_accel, 1):
+            elif self.limit == "slew" and k >= max(free_accel, 1):
                 law_a.append((-K @ P)[0] - law_u[-2])  # u_k - u_{k-1}
             P = nxt
         self._law_u = np.array(law_u)
         self._law_a = np.array(law_a)
-        self._plan: np.ndarray | None = None  # the last plan's inputs, tick by tick
-        self._T = T
-        self.fallback_count = 0
 
     def reset(self) -> None:
         self._plan = None
