@@ -67,8 +67,14 @@ def _pre_overlay_text(name: str) -> str | None:
 # every other key must still load as it did.
 CHANGED_SINCE = {
     # 2026-12-25: ArduCopter SITL hover 0.0184 -> 0.003 m (EKF3's velocity bias).
+    # 2026-12-25: the planned angle MPC on ArduCopter's rate shaping (yaw step 46 -> 8 deg).
     "hmmpc_ardupilot": {
-        "angle": {"q_angle": (100.0, 100.0, 30.0), "rate_observer_hz": 8.0},
+        "angle": {
+            "q_angle": (100.0, 100.0, 30.0),
+            "rate_observer_hz": 8.0,
+            "mpc_form": "planned",
+            "accel_max_rad_s2": (19.2, 19.2, 3.0),
+        },
         "position": {"velocity_source": "position"},
     },
 }
