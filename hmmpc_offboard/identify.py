@@ -407,6 +407,9 @@ def _config_toml(name: str, obj: Any) -> list[str]:
         value = getattr(obj, f.name)
         if is_dataclass(value):
             subs += ["", *_config_toml(f"{name}.{f.name}", value)]
+        elif value is None:
+            # TOML has no null: an unset optional key stays out (it loads back as None).
+            head.append(f"# {f.name}: unset")
         else:
             text = f"{f.name} = {_toml_value(value)}"
             unit = f.metadata.get("unit", "")
