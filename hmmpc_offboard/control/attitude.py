@@ -548,17 +548,28 @@ class AngleLoop:
     ) -> RateSetpoint:
         """`update` with the planned MPC: the error about ``[0, ff]`` (and the setpoints in
         flight about ff), three axis QPs, each the law where the law keeps its limits."""
-        theta = np.array([-ex, -ey, -ez])
-        if self._n_delay:
-            x = np.concatenate([theta, omega, self._in_flight])
-            e0 = x - np.concatenate([np.zeros(3), ff, np.tile(ff, self._n_delay)])
-        else:
-            e0 = np.concatenate([theta, omega - ff])
+        _, e0 = self._error_state(ex, ey, ez, omega, ff)
         u, info, active = mpc.solve_error(e0, ff, self._u_prev)
         self.constraint_active = active
         if info.fallback:
             self.fallback_count += 1
         self.last_info = info
+        return self._send(u, thrust_n)
+
+    def _error_state(
+        self, ex: float, ey: float, ez: float, omega: np.ndarray, ff: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The state ``x`` (with the setpoints in flight) and its error ``e0`` about the
+        reference ``[0, ff]`` (the setpoints in flight about ff)."""
+        theta = np.array([-ex, -ey, -ez])
+        if self._n_delay:
+            x = np.concatenate([theta, omega, self._in_flight])
+            return x, x - np.concatenate([np.zeros(3), ff, np.tile(ff, self._n_delay)])
+        x = np.concatenate([theta, omega])
+        return x, x - np.concatenate([np.zeros(3), ff])
+
+    def _send(self, u: np.ndarray, thrust_n: float) -> RateSetpoint:
+        """Record ``u`` as the last setpoint (and in flight) and return it."""
         self._u_prev = u
         self._u_prev_l = u.tolist()
         if self._n_delay:
@@ -572,13 +583,7 @@ class AngleLoop:
         rate_ff_frd`): the reference is ``[0, ff]`` on every axis, the law and the MPC
         act on the error about it, so the setpoint sent carries the feed-forward."""
         ff = np.asarray(sp.rate_ff_frd, float)
-        theta = np.array([-ex, -ey, -ez])
-        if self._n_delay:
-            x = np.concatenate([theta, omega, self._in_flight])
-            e0 = x - np.concatenate([np.zeros(3), ff, np.tile(ff, self._n_delay)])
-        else:
-            x = np.concatenate([theta, omega])
-            e0 = x - np.concatenate([np.zeros(3), ff])
+        x, e0 = self._error_state(ex, ey, ez, omega, ff)
         mpc = self.mpc
         if mpc is None:
             u = self._clipped_law(e0, ff)
@@ -594,8 +599,4 @@ class AngleLoop:
                 info = SolveInfo(info.status, False, info.iterations, info.solve_time_s, True)
                 self.fallback_count += 1
             self.last_info = info
-        self._u_prev = u
-        self._u_prev_l = u.tolist()
-        if self._n_delay:
-            self._in_flight = np.concatenate([u, self._in_flight[:-3]])
-        return _make_rate_sp(u, sp.thrust_n)
+        return self._send(u, sp.thrust_n)

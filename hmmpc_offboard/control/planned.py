@@ -137,13 +137,12 @@ class AxisPlanMPC:
     ) -> None:
         """The acceleration rows and DAQP's buffers (the first ``nb`` bounds are the simple
         bounds on the moves, then the rows)."""
-        n, nb, horizon = self.n, self.n_moves, self.N
+        nb, horizon = self.n_moves, self.N
         if self.limit == "slew":
             # The setpoint itself slews at the acceleration bound: move b - 1 to move b
             # stands for the ramp between their centres; the first move from u_prev.
             lens = np.diff([*starts, horizon]).astype(float)
             self._a_rows = np.eye(nb) - np.eye(nb, k=-1)
-            self._a_free = np.zeros((nb, n))
             self._slew = np.concatenate([[1.0], 0.5 * (lens[:-1] + lens[1:])]) * self.accel_step
         else:
             # The predicted rate's change: at each move's arrival, and every `stride`.
