@@ -15,7 +15,9 @@ import numpy as np
 __all__ = [
     "cross3",
     "euler_from_quat",
+    "px4_attitude_error",
     "quat_conj",
+    "quat_error_tilt_first_xyz",
     "quat_from_euler",
     "quat_from_rot",
     "quat_mul",
@@ -107,3 +109,79 @@ def euler_from_quat(q: np.ndarray) -> tuple[float, float, float]:
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     return roll, pitch, yaw_from_quat(q)
+
+
+def _tilt_twist(q: np.ndarray, qd: np.ndarray) -> tuple[float, ...] | None:
+    """The rotation from ``q`` to ``qd`` in the body frame, ``c = q^-1 (x) qd``, split into a
+    tilt (the shortest rotation of the body's z axis onto the setpoint's, about a horizontal
+    axis) and a twist about z: ``c = [rw, rx, ry, 0] (x) Rz(psi)``. Returns (rw, rx, ry, tilt
+    angle, psi in (-pi, pi]), or None where the z axes are opposite (no shortest tilt)."""
+    aw, ax, ay, az = q.tolist() if type(q) is np.ndarray else (float(v) for v in q)
+    bw, bx, by, bz = qd.tolist() if type(qd) is np.ndarray else (float(v) for v in qd)
+    cw = aw * bw + ax * bx + ay * by + az * bz
+    cx = aw * bx - ax * bw - ay * bz + az * by
+    cy = aw * by + ax * bz - ay * bw - az * bx
+    cz = aw * bz - ax * by + ay * bx - az * bw
+    # The setpoint's z axis seen from the body: the third column of R(c).
+    zx = 2.0 * (cx * cz + cw * cy)
+    zy = 2.0 * (cy * cz - cw * cx)
+    zz = 1.0 - 2.0 * (cx * cx + cy * cy)
+    if zz < -0.999:
+        return None
+    # About e3 x z = (-zy, zx, 0). |z| = 1, so zz = cos(tilt) and sin(tilt/2) / sin(tilt) =
+    # 0.5 / cos(tilt/2).
+    rw = math.sqrt(max(0.5 * (1.0 + zz), 0.0))
+    rx, ry = -zy * 0.5 / rw, zx * 0.5 / rw
+    tw = rw * cw + rx * cx + ry * cy
+    tz = rw * cz - rx * cy + ry * cx
+    if tw < 0.0:
+        tw, tz = -tw, -tz
+    return rw, rx, ry, math.atan2(math.hypot(zx, zy), zz), 2.0 * math.atan2(tz, tw)
+
+
+def _full_error(q: np.ndarray, qd: np.ndarray) -> tuple[float, float, float, float]:
+    """``q^-1 (x) qd``, canonical (w >= 0)."""
+    c = quat_mul(quat_conj(np.asarray(q, float)), np.asarray(qd, float)).tolist()
+    return tuple(c) if c[0] >= 0.0 else tuple(-v for v in c)
+
+
+def quat_error_tilt_first_xyz(q: np.ndarray, qd: np.ndarray) -> tuple[float, float, float]:
+    """The attitude error (FRD, rad) as tilt and yaw apart: the tilt's rotation vector (roll /
+    pitch components only), and the twist about z left after it as the third component.
+
+    For small errors it equals the shortest rotation's rotation vector to first order. For a
+    large yaw error it does not tilt the vehicle: the shortest rotation to a setpoint 180 deg
+    away in yaw and a few degrees away in tilt turns about an axis far from vertical, and a
+    law acting on that rotation vector tilts the vehicle by tens of degrees on the way. The
+    split is PX4's (`px4_attitude_error`) with the yaw kept whole, because the law's yaw gain
+    says how hard yaw is chased. Opposite z axes (a flip): the shortest rotation's vector."""
+    tt = _tilt_twist(q, qd)
+    if tt is None:
+        cw, cx, cy, cz = _full_error(q, qd)
+        s = math.sqrt(cx * cx + cy * cy + cz * cz)
+        k = 2.0 if s < 1e-9 else 2.0 * math.atan2(s, cw) / s
+        return k * cx, k * cy, k * cz
+    _rw, rx, ry, tilt, psi = tt
+    s = math.hypot(rx, ry)
+    k = tilt / s if s > 1e-12 else 2.0
+    return k * rx, k * ry, psi
+
+
+def px4_attitude_error(q: np.ndarray, qd: np.ndarray, yaw_weight: float) -> np.ndarray:
+    """PX4's attitude error (``AttitudeControl::update``, FRD): ``2 imag(q^-1 (x) qd')`` with
+    ``qd'`` the reduced attitude (the body's z axis turned the shortest way onto the
+    setpoint's) followed by ``yaw_weight`` of the yaw left.
+
+    ``yaw_weight`` in [0, 1] de-prioritises yaw against tilt. PX4 divides its yaw gain by it
+    (``setProportionalGain``), so a small yaw error gets ``MC_YAW_P`` whatever the weight;
+    callers multiply the z component by ``yaw_p / yaw_weight``. Opposite z axes have no
+    reduced attitude; the full setpoint is used."""
+    tt = _tilt_twist(q, qd)
+    if tt is None:
+        _cw, cx, cy, cz = _full_error(q, qd)
+        return np.array([2.0 * cx, 2.0 * cy, 2.0 * cz])
+    rw, rx, ry, _, psi = tt
+    h = 0.5 * min(max(yaw_weight, 0.0), 1.0) * psi
+    c, s = math.cos(h), math.sin(h)
+    # [rw, rx, ry, 0] (x) [c, 0, 0, s]; w = rw c >= 0, so it is canonical.
+    return np.array([2.0 * (rx * c + ry * s), 2.0 * (ry * c - rx * s), 2.0 * rw * s])

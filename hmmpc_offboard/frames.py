@@ -13,7 +13,15 @@ import numpy as np
 
 # The scalar quaternion maths lives once, in the bridge's dependency-free module (the bridge
 # may not import this package); this module is still the one place the product imports it from.
-from hmmpc_common.quat import cross3, quat_conj, quat_from_euler, quat_mul, rot_from_quat
+from hmmpc_common.quat import (
+    cross3,
+    px4_attitude_error,
+    quat_conj,
+    quat_error_tilt_first_xyz,
+    quat_from_euler,
+    quat_mul,
+    rot_from_quat,
+)
 from hmmpc_common.quat import euler_from_quat as _euler_tuple
 from hmmpc_common.quat import quat_from_rot as _quat_from_rot_any_sign
 
@@ -23,8 +31,10 @@ __all__ = [
     "enu_from_ned",
     "euler_from_quat",
     "euler_from_quat_array",
+    "px4_attitude_error",
     "quat_conj",
     "quat_error_rotvec",
+    "quat_error_tilt_first_xyz",
     "quat_error_xyz",
     "quat_from_euler",
     "quat_from_rot",

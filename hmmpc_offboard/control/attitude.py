@@ -48,7 +48,7 @@ from hmmpc_offboard.control.mpc import IncrementalMPC, MPCSpec
 from hmmpc_offboard.control.planned import PlannedMPC
 from hmmpc_offboard.control.prestab import PrestabilisedMPC
 from hmmpc_offboard.errors import ConfigError
-from hmmpc_offboard.frames import quat_error_xyz
+from hmmpc_offboard.frames import quat_error_tilt_first_xyz, quat_error_xyz
 from hmmpc_offboard.model import angle_model, zoh
 from hmmpc_offboard.types import (
     AttitudeSetpoint,
@@ -123,6 +123,13 @@ class AngleLoopConfig:
         "vehicle's torque authority at hover over its inertia (0: none)",
     )
     max_iter: int = param(60, lo=1, hi=10000)
+    error_form: str = param(
+        "tilt_first",
+        choices=("rotvec", "tilt_first"),
+        doc="the attitude error the loop acts on: rotvec, the shortest rotation to the "
+        "setpoint; tilt_first, the tilt (roll / pitch) and the yaw about z apart, so a large "
+        "yaw error does not tilt the vehicle (`frames.quat_error_tilt_first_xyz`)",
+    )
     mpc_form: str = param(
         "prestabilised",
         choices=("prestabilised", "planned", "terminal_cost"),
@@ -407,6 +414,9 @@ class AngleLoop:
         self.mode: Mode = mode
         self.design = d = design_angle_loop(cfg)
         self._n_delay = delay_ticks(cfg)
+        self._error = (
+            quat_error_tilt_first_xyz if cfg.error_form == "tilt_first" else quat_error_xyz
+        )
         self.k, value = _LAWS[MODES[mode].law](d)
         self.rate_max = np.asarray(cfg.rate_max_rad_s, float)
         self._rate_max_l = self.rate_max.tolist()
@@ -466,7 +476,7 @@ class AngleLoop:
         return np.array(u)
 
     def update(self, state: VehicleState, sp: AttitudeSetpoint, t: float) -> RateSetpoint:
-        ex, ey, ez = quat_error_xyz(state.q_ned_frd, sp.q_ned_frd)
+        ex, ey, ez = self._error(state.q_ned_frd, sp.q_ned_frd)
         ff_z = sp.yaw_rate_ff_rad_s
         omega = self._rate_estimate(state.omega_frd)
         mpc = self.mpc

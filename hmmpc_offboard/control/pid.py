@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hmmpc_common.configschema import param
-from hmmpc_offboard.frames import quat_error_xyz, quat_from_rot
+from hmmpc_offboard.frames import px4_attitude_error, quat_from_rot
 from hmmpc_offboard.model import NominalModel, thrust_bounds
 from hmmpc_offboard.types import (
     AttitudeSetpoint,
@@ -203,27 +203,37 @@ class AttitudePGains:
     roll_p: float = param(6.5, lo=0.0, hi=20.0, unit="1/s", doc="MC_ROLL_P")
     pitch_p: float = param(6.5, lo=0.0, hi=20.0, unit="1/s", doc="MC_PITCH_P")
     yaw_p: float = param(2.8, lo=0.0, hi=10.0, unit="1/s", doc="MC_YAW_P")
+    yaw_weight: float = param(
+        0.4,
+        lo=0.0,
+        hi=1.0,
+        doc="MC_YAW_WEIGHT: how much of a large yaw error the reduced attitude keeps "
+        "(1: none de-prioritised); yaw_p stays the small-error gain",
+    )
     rollrate_max_rad_s: float = param(3.84, lo=0.1, hi=30.0, unit="rad/s", doc="MC_ROLLRATE_MAX")
     pitchrate_max_rad_s: float = param(3.84, lo=0.1, hi=30.0, unit="rad/s")
     yawrate_max_rad_s: float = param(3.49, lo=0.1, hi=30.0, unit="rad/s", doc="MC_YAWRATE_MAX")
 
 
 class AttitudeP:
-    """Quaternion P attitude law -> body-rate setpoint (PX4 ``AttitudeControl``, without the
-    reduced-attitude yaw de-prioritisation, which matters only for large yaw errors)."""
+    """Quaternion P attitude law -> body-rate setpoint (PX4 ``AttitudeControl``: the reduced
+    attitude first, then ``yaw_weight`` of the yaw, `hmmpc_common.quat.px4_attitude_error`)."""
 
     def __init__(self, gains: AttitudePGains | None = None) -> None:
         self.gains = gains or AttitudePGains()
         g = self.gains
-        self._kp = np.array([g.roll_p, g.pitch_p, g.yaw_p])
+        # PX4's compensation of the weight (`setProportionalGain`).
+        yaw_gain = g.yaw_p / g.yaw_weight if g.yaw_weight > 1e-4 else g.yaw_p
+        self._kp = np.array([g.roll_p, g.pitch_p, yaw_gain])
         self._max = np.array([g.rollrate_max_rad_s, g.pitchrate_max_rad_s, g.yawrate_max_rad_s])
         self._kp_l, self._max_l = self._kp.tolist(), self._max.tolist()
+        self._yaw_w = g.yaw_weight
 
     def reset(self) -> None:
         """Stateless: nothing to reset."""
 
     def update(self, state: VehicleState, sp: AttitudeSetpoint, t: float) -> RateSetpoint:
-        ex, ey, ez = quat_error_xyz(state.q_ned_frd, sp.q_ned_frd)
+        ex, ey, ez = px4_attitude_error(state.q_ned_frd, sp.q_ned_frd, self._yaw_w).tolist()
         kr, kq, ky = self._kp_l
         mr, mq, my = self._max_l
         # min(max(x, -m), m) written out (`_SAT`): the builtins' exact choice, NaN included.

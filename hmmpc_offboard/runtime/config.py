@@ -197,6 +197,7 @@ class AngleTuning:
     plan_horizon_s: float = _like(_ANGLE, "plan_horizon_s")
     plan_limit: str = _like(_ANGLE, "plan_limit")
     accel_max_rad_s2: tuple[float, ...] | None = _like(_ANGLE, "accel_max_rad_s2")
+    error_form: str = _like(_ANGLE, "error_form")
 
     def angle_config(self, rate_hz: float) -> AngleLoopConfig:
         """`_ANGLE` with this table's values, at ``rate_hz``."""

@@ -15,6 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from hmmpc_common.quat import cross3 as _cross
+from hmmpc_common.quat import px4_attitude_error
 from hmmpc_common.quat import quat_conj as _qconj
 from hmmpc_common.quat import quat_from_rot as _quat_from_rotmat
 from hmmpc_common.quat import quat_mul as _qmul
@@ -23,21 +24,6 @@ from hmmpc_common.vehicle import VehicleParams
 from sim_bridge.sensors import Estimate
 
 # --- small quaternion helpers (wxyz, body -> world) ---------------------------------------------
-
-
-def _quat_from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Shortest rotation taking unit vector src onto unit vector dst."""
-    c = float(src @ dst)
-    axis = _cross(src, dst)
-    if c < -1.0 + 1e-9:
-        # Antiparallel: rotate pi about any axis orthogonal to src.
-        perp = _cross(src, np.array([1.0, 0.0, 0.0]))
-        if np.linalg.norm(perp) < 1e-6:
-            perp = _cross(src, np.array([0.0, 1.0, 0.0]))
-        perp /= np.linalg.norm(perp)
-        return np.array([0.0, *perp])
-    q = np.array([1.0 + c, *axis])
-    return q / np.linalg.norm(q)
 
 
 # --- thrust normalisation -------------------------------------------------------------------------
@@ -106,31 +92,12 @@ class AttitudeControl:
         self.rate_limit = np.deg2rad([220.0, 220.0, 200.0])
 
     def update(self, q: np.ndarray, qd: np.ndarray, yawspeed_ff: float = 0.0) -> np.ndarray:
-        e_z = _rotmat(q)[:, 2]
-        e_z_d = _rotmat(qd)[:, 2]
-        qd_red = _qmul(_quat_from_two_vectors(e_z, e_z_d), q)
-        if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
-            # 180 deg tilt error: the reduced attitude is ill-defined; use the full one.
-            qd_red = qd
-        else:
-            q_mix = _qmul(_qconj(qd_red), qd)
-            if q_mix[0] < 0.0:
-                q_mix = -q_mix
-            w = min(max(q_mix[0], -1.0), 1.0)
-            z = min(max(q_mix[3], -1.0), 1.0)
-            q_mix = np.array(
-                [
-                    math.cos(self.yaw_weight * math.acos(w)),
-                    0.0,
-                    0.0,
-                    math.sin(self.yaw_weight * math.asin(z)),
-                ]
-            )
-            qd_red = _qmul(qd_red, q_mix)
-        qe = _qmul(_qconj(q), qd_red)
-        if qe[0] < 0.0:
-            qe = -qe
-        rate_sp = 2.0 * qe[1:] * self.gain
+        gain = self.gain.copy()
+        if self.yaw_weight > 1e-4:
+            # PX4 compensates the weight in the yaw gain (`setProportionalGain`): MC_YAW_P
+            # is the small-error yaw gain whatever MC_YAW_WEIGHT is.
+            gain[2] /= min(self.yaw_weight, 1.0)
+        rate_sp = px4_attitude_error(q, qd, self.yaw_weight) * gain
         if math.isfinite(yawspeed_ff):
             # Feed-forward about world z, expressed in the body frame.
             rate_sp = rate_sp + _rotmat(q)[2, :] * yawspeed_ff

@@ -90,7 +90,7 @@ def test_attitude_p_matches_min_max() -> None:
     rng = np.random.default_rng(1)
     law = AttitudeP()
     kp, mx = law._kp_l, law._max_l
-    from hmmpc_offboard.frames import quat_error_xyz
+    from hmmpc_offboard.frames import px4_attitude_error
 
     for k in range(2000):
         q = rng.normal(size=4)
@@ -99,7 +99,7 @@ def test_attitude_p_matches_min_max() -> None:
         q_sp /= np.linalg.norm(q_sp)
         ff = [0.0, -0.0, math.nan, 50.0, rng.normal()][k % 5]
         got = law.update(VehicleState(0.0, q_ned_frd=q), AttitudeSetpoint(q_sp, 5.0, ff), 0.0)
-        e = quat_error_xyz(q, q_sp)
+        e = px4_attitude_error(q, q_sp, law.gains.yaw_weight).tolist()
         want = [
             min(max(kp[0] * e[0], -mx[0]), mx[0]),
             min(max(kp[1] * e[1], -mx[1]), mx[1]),
