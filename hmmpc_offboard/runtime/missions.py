@@ -229,6 +229,14 @@ class HelixSpec(_Common):
     alt_end_m: float = param(25.0, lo=-1e4, hi=1e4, unit="m")
     helix_duration_s: float = param(100.0, lo=MIN_DURATION_S, hi=MAX_DURATION_S, unit="s")
     yaw_from_velocity: bool = param(True)
+    ramp_s: float = param(
+        0.0,
+        lo=0.0,
+        hi=MAX_DURATION_S,
+        unit="s",
+        doc="enter the helix from rest and leave it to rest over this long (no velocity "
+        "step at either end); the mission then lasts helix_duration_s + ramp_s",
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -336,6 +344,11 @@ def load_mission(path: str | Path) -> Mission:
         ref = Step(spec.start_ned, spec.end_ned, spec.t_step_s, spec.yaw_rad, spec.yaw_end_rad)  # type: ignore[arg-type]
         default_t = 15.0
     elif isinstance(spec, HelixSpec):
+        if spec.ramp_s > spec.helix_duration_s:
+            raise ConfigError(
+                f"{p}: ramp_s = {spec.ramp_s:g}: allowed [0, helix_duration_s = "
+                f"{spec.helix_duration_s:g}] s"
+            )
         ref = Helix(
             radius_m=spec.radius_m,
             freq_hz=spec.freq_hz,
@@ -343,8 +356,9 @@ def load_mission(path: str | Path) -> Mission:
             alt_end_m=spec.alt_end_m,
             duration_s=spec.helix_duration_s,
             yaw_from_velocity=spec.yaw_from_velocity,
+            ramp_s=spec.ramp_s,
         )
-        default_t = ref.duration_s
+        default_t = ref.total_s
     elif isinstance(spec, (Figure8Spec, CircleSpec, PolynomialSpec)):
         ref, default_t = _path_reference(spec, p)
     else:

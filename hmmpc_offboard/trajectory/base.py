@@ -20,7 +20,14 @@ import numpy as np
 
 from hmmpc_offboard.types import Reference, ReferencePreview, slot_constructor
 
-__all__ = ["Trajectory", "preview_of", "sample_preview", "shifted_preview", "with_preview"]
+__all__ = [
+    "Trajectory",
+    "preview_of",
+    "ramp_phase",
+    "sample_preview",
+    "shifted_preview",
+    "with_preview",
+]
 
 # `Reference(t, pos, vel, acc, yaw, yaw_rate, jerk, preview)` without the frozen
 # dataclass's per-field ``object.__setattr__`` (the per-tick paths use it).
@@ -87,3 +94,25 @@ def with_preview(ref: Reference, preview: ReferencePreview | None) -> Reference:
         ref.jerk_ned,
         preview,
     )
+
+
+def ramp_phase(t: float, w: float, tr: float) -> tuple[float, float, float, float]:
+    """A phase phi(t) that starts from rest and reaches the rate ``w`` at ``tr`` s (a quintic in
+    its rate: zero rate, acceleration and jerk at 0, the full rate with zero acceleration and
+    jerk at ``tr``; phi(t) = w (t - tr / 2) after), and its first three derivatives. Without
+    a ramp (``tr`` 0), at full rate from t = 0 on; 0 before t = 0. The figure-8 and circle
+    ramp in along it; the helix ramps in and out."""
+    if tr <= 0.0:
+        return (w * t, w, 0.0, 0.0) if t >= 0.0 else (0.0, 0.0, 0.0, 0.0)
+    if t <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    if t >= tr:
+        return w * (t - 0.5 * tr), w, 0.0, 0.0
+    u = t / tr
+    u2 = u * u
+    u3 = u2 * u
+    phi = w * tr * u2 * u2 * (2.5 - 3.0 * u + u2)
+    d1 = w * u3 * (10.0 - 15.0 * u + 6.0 * u2)
+    d2 = w / tr * u2 * (30.0 - 60.0 * u + 30.0 * u2)
+    d3 = w / (tr * tr) * u * (60.0 - 180.0 * u + 120.0 * u2)
+    return phi, d1, d2, d3

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hmmpc_offboard.trajectory.base import check_grid, make_preview
+from hmmpc_offboard.trajectory.base import check_grid, make_preview, ramp_phase
 from hmmpc_offboard.types import Reference, ReferencePreview, slot_constructor
 
 __all__ = [
@@ -121,7 +121,13 @@ class Helix:
     horizontal velocity heading (so it turns at the angular rate of the circle). Outside
     ``[0, duration_s]`` it is a hover at its end point, facing the heading it had there: its
     derivatives are zero, as its clamped position's are (a preview past the end sees a stop,
-    not a circle that never moves)."""
+    not a circle that never moves).
+
+    ``ramp_s`` > 0: the same path entered from rest and left to rest. Its time runs through
+    the quintic ramp of `Figure8` (zero speed, acceleration and jerk at the ends) over the
+    first and last ``ramp_s``; the path takes ``duration_s + ramp_s`` (`total_s`). Without it
+    the reference starts and stops with a velocity step (0.39 m/s and a 0.16 rad/s yaw rate
+    for the paper's), which a vehicle answers with a kick."""
 
     radius_m: float = 2.0
     freq_hz: float = 0.025
@@ -129,8 +135,18 @@ class Helix:
     alt_end_m: float = 25.0
     duration_s: float = 100.0
     yaw_from_velocity: bool = True
+    ramp_s: float = 0.0
+
+    @property
+    def total_s(self) -> float:
+        """How long the path takes (its duration plus one ramp: each ramp loses half)."""
+        return self.duration_s + self.ramp_s
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.ramp_s <= self.duration_s:
+            raise ValueError(
+                f"ramp_s = {self.ramp_s:g}: allowed [0, duration_s = {self.duration_s:g}] s"
+            )
         # The per-tick constants of `at`, each formed as `at` would form it inline (same
         # operations in the same order, so the same floats): `at` runs every control tick.
         w = 2 * math.pi * self.freq_hz
@@ -139,7 +155,33 @@ class Helix:
         consts = (w, r, (self.alt_end_m - self.alt_start_m) / self.duration_s, rw, r * w, rw * w)
         object.__setattr__(self, "_consts", consts)
 
+    def _warp(self, t: float) -> tuple[float, float, float, float]:
+        """The path's own time at ``t`` and its first three derivatives (`ramp_s`)."""
+        tr, end = self.ramp_s, self.total_s
+        if t <= 0.5 * end:
+            return ramp_phase(t, 1.0, tr)
+        tau, d1, d2, d3 = ramp_phase(end - t, 1.0, tr)
+        return self.duration_s - tau, d1, -d2, d3
+
+    def _at_ramped(self, t: float) -> Reference:
+        w, r, climb, m_rw, rw, m_rww = self._consts  # type: ignore[attr-defined]
+        tau, d1, d2, d3 = self._warp(min(max(t, 0.0), self.total_s))
+        c, s = math.cos(w * tau), math.sin(w * tau)
+        # The unramped path's derivatives in its own time, then the chain rule.
+        v = (m_rw * s, rw * c, -climb)
+        a = (m_rww * c, m_rww * s, 0.0)
+        j = (-m_rww * w * s, m_rww * w * c, 0.0)
+        pos = np.array([r * c, r * s, -(self.alt_start_m + climb * tau)])
+        vel = np.array([v[i] * d1 for i in range(3)])
+        acc = np.array([a[i] * d1 * d1 + v[i] * d2 for i in range(3)])
+        jerk = np.array([j[i] * d1**3 + 3.0 * a[i] * d1 * d2 + v[i] * d3 for i in range(3)])
+        heading = math.atan2(v[1], v[0]) if self.yaw_from_velocity else 0.0
+        yaw_rate = w * d1 if self.yaw_from_velocity else 0.0
+        return _make_reference(t, pos, vel, acc, heading, yaw_rate, jerk, None)
+
     def at(self, t: float) -> Reference:
+        if self.ramp_s > 0.0:
+            return self._at_ramped(t)
         w, r, climb, m_rw, rw, m_rww = self._consts  # type: ignore[attr-defined]
         dur = self.duration_s
         tc = min(max(t, 0.0), dur)
@@ -174,6 +216,16 @@ class Helix:
         """`at` on the grid, vectorised (the same formulas; numpy's sin / cos may differ
         from `math`'s in the last bit)."""
         check_grid(dt, n)
+        if self.ramp_s > 0.0:
+            refs = [self._at_ramped(t0 + dt * k) for k in range(n)]
+            return make_preview(
+                float(t0),
+                float(dt),
+                np.array([x.pos_ned for x in refs]),
+                np.array([x.vel_ned for x in refs]),
+                np.array([x.acc_ned for x in refs]),
+                np.array([x.yaw_rad for x in refs]),
+            )
         w, r, climb, m_rw, rw, m_rww = self._consts  # type: ignore[attr-defined]
         dur = self.duration_s
         t = t0 + dt * np.arange(n)

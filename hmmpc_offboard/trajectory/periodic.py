@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from hmmpc_offboard.trajectory.base import check_grid, make_preview, make_reference
+from hmmpc_offboard.trajectory.base import check_grid, make_preview, make_reference, ramp_phase
 from hmmpc_offboard.types import Reference, ReferencePreview
 
 __all__ = ["Circle", "Figure8"]
@@ -31,27 +31,8 @@ __all__ = ["Circle", "Figure8"]
 _MAX_SPEED_M_S = 100.0
 
 
-def _phase_scalar(t: float, w: float, tr: float) -> tuple[float, float, float, float]:
-    """phi and its first three derivatives at ``t`` (see the module docstring); without a
-    ramp (``tr`` 0), at full speed from t = 0 on."""
-    if tr <= 0.0:
-        return (w * t, w, 0.0, 0.0) if t >= 0.0 else (0.0, 0.0, 0.0, 0.0)
-    if t <= 0.0:
-        return 0.0, 0.0, 0.0, 0.0
-    if t >= tr:
-        return w * (t - 0.5 * tr), w, 0.0, 0.0
-    u = t / tr
-    u2 = u * u
-    u3 = u2 * u
-    phi = w * tr * u2 * u2 * (2.5 - 3.0 * u + u2)
-    d1 = w * u3 * (10.0 - 15.0 * u + 6.0 * u2)
-    d2 = w / tr * u2 * (30.0 - 60.0 * u + 30.0 * u2)
-    d3 = w / (tr * tr) * u * (60.0 - 180.0 * u + 120.0 * u2)
-    return phi, d1, d2, d3
-
-
 def _phase_array(t: np.ndarray, w: float, tr: float) -> tuple[np.ndarray, ...]:
-    """`_phase_scalar` on an array of times."""
+    """`ramp_phase` on an array of times."""
     tc = np.maximum(t, 0.0)
     if tr <= 0.0:
         z = np.zeros_like(tc)
@@ -104,7 +85,7 @@ class _RampedPath:
         return (pn, pe), vel, acc, jerk, yaw, yaw_rate
 
     def at(self, t: float) -> Reference:
-        phi, d1, d2, d3 = _phase_scalar(t, self._w, self._tr)
+        phi, d1, d2, d3 = ramp_phase(t, self._w, self._tr)
         (pn, pe), v, a, j, yaw, yaw_rate = self._flat(
             phi, d1, d2, d3, math.sin, math.cos, math.atan2
         )

@@ -46,10 +46,11 @@ def _fd(src, t: float, h: float = 1e-5):
         Figure8(peak_speed_m_s=4.0),
         Figure8(6.0, 3.0, 5.0, (1.0, 2.0, -7.0), ramp_s=2.0, yaw_from_velocity=True),
         Circle(radius_m=3.0, peak_speed_m_s=3.0, yaw_from_velocity=True),
+        Helix(ramp_s=3.0),
     ],
 )
 def test_closed_paths_are_flat_consistent(src) -> None:
-    for t in (0.3, 1.1, 2.5, 4.0, 9.7):
+    for t in (0.3, 1.1, 2.5, 4.0, 9.7, 101.2, 102.5):
         r = src.at(t)
         dp, dv, da, dyaw = _fd(src, t)
         assert np.allclose(dp, r.vel_ned, atol=1e-6)
@@ -89,6 +90,7 @@ def test_circle_centripetal_acceleration() -> None:
         Figure8(peak_speed_m_s=5.0, yaw_from_velocity=True),
         Circle(),
         Helix(),
+        Helix(ramp_s=3.0, duration_s=6.0),
         Hover((1.0, 2.0, -3.0), 0.5),
         PolynomialTrajectory.through([[0, 0, -5], [4, 0, -5], [4, 4, -6]], FlightLimits()),
     ],
@@ -100,6 +102,38 @@ def test_vectorised_preview_matches_at(src) -> None:
     for a, b in ((p.pos_ned, q.pos_ned), (p.vel_ned, q.vel_ned), (p.acc_ned, q.acc_ned)):
         assert np.allclose(a, b, atol=1e-9)
     assert np.allclose(np.unwrap(p.yaw_rad), np.unwrap(q.yaw_rad), atol=1e-9)
+
+
+def test_a_ramped_helix_starts_and_ends_at_rest_on_the_same_path() -> None:
+    plain, ramped = Helix(), Helix(ramp_s=3.0)
+    assert ramped.total_s == 103.0
+    for t in (0.0, ramped.total_s):
+        r = ramped.at(t)
+        assert not np.any(r.vel_ned) and not np.any(r.acc_ned) and not np.any(r.jerk_ned)
+        assert r.yaw_rate_rad_s == 0.0
+    # The same start and end points and headings as the paper's helix.
+    for a, b in ((0.0, 0.0), (ramped.total_s, plain.duration_s)):
+        assert np.allclose(ramped.at(a).pos_ned, plain.at(b).pos_ned, atol=1e-12)
+        assert ramped.at(a).yaw_rad == pytest.approx(plain.at(b).yaw_rad, abs=1e-12)
+    # Between the ramps: the paper's helix, 1.5 s late, at its speed.
+    for t in (3.0, 50.0, 100.0):
+        a, b = ramped.at(t), plain.at(t - 1.5)
+        assert np.allclose(a.pos_ned, b.pos_ned, atol=1e-12)
+        assert np.allclose(a.vel_ned, b.vel_ned, atol=1e-12)
+    # Continuous through the joins: no velocity, acceleration or jerk step.
+    for t in (3.0, 100.0, 51.5):
+        lo, hi = ramped.at(t - 1e-7), ramped.at(t + 1e-7)
+        for f in ("vel_ned", "acc_ned", "jerk_ned"):
+            assert np.allclose(getattr(lo, f), getattr(hi, f), atol=1e-5), (t, f)
+
+
+def test_a_helix_ramp_longer_than_the_helix_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="ramp_s"):
+        Helix(duration_s=10.0, ramp_s=11.0)
+    f = tmp_path / "h.toml"
+    f.write_text('kind = "helix"\nhelix_duration_s = 10.0\nramp_s = 12.0\n')
+    with pytest.raises(ConfigError, match="ramp_s = 12"):
+        load_mission(f)
 
 
 def test_helix_outside_its_duration_is_a_hover_at_its_end_point() -> None:
