@@ -50,6 +50,8 @@ SUMMARY_METRICS = (
     ("omega_y_frac_above_2hz", "omega_y power > 2 Hz"),
     ("max_tilt_rad", "max tilt [rad]"),
     ("yaw_err_rms_rad", "yaw error RMS [rad]"),
+    ("yaw_overshoot_rad", "yaw step overshoot [rad]"),
+    ("yaw_settle_s", "yaw step within 5 deg after [s]"),
     ("samples", "MISSION samples"),
     ("rate_hz", "log rate [Hz]"),
 )

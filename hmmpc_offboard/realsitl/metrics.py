@@ -24,7 +24,7 @@ from scipy import signal
 
 from hmmpc_offboard.runtime.flightlog import read_log
 
-__all__ = ["MISSION_PHASE", "SPLIT_HZ", "flight_metrics", "rate_spectrum"]
+__all__ = ["MISSION_PHASE", "SPLIT_HZ", "flight_metrics", "rate_spectrum", "yaw_step_metrics"]
 
 MISSION_PHASE = 6  # hmmpc_offboard.runtime.phases.Phase.MISSION
 SPLIT_HZ = 2.0  # the limit cycle seen on PX4 SIH sits at 2.5-2.8 Hz; tracking is below 1 Hz
@@ -66,6 +66,36 @@ def rate_spectrum(
     return float(f[k]), float(np.sum(p[f > split_hz]) / total), fs
 
 
+YAW_STEP_RAD = 1.0  # a reference yaw jump above this between two rows is a yaw step
+YAW_BAND_RAD = math.radians(5.0)  # "arrived": within this of the target, and staying
+
+
+def yaw_step_metrics(t: np.ndarray, yaw: np.ndarray, ref_yaw: np.ndarray) -> tuple[float, float]:
+    """(overshoot rad, settling time s) of the first yaw step in the reference: how far the
+    yaw went past the target (0 if never), and the time from the step until the yaw is
+    within `YAW_BAND_RAD` of the target for good. NaNs without a step."""
+    ok = np.isfinite(t) & np.isfinite(yaw) & np.isfinite(ref_yaw)
+    t, yaw, ref_yaw = t[ok], yaw[ok], ref_yaw[ok]
+    d = np.abs(np.angle(np.exp(1j * np.diff(ref_yaw))))
+    jumps = np.flatnonzero(d > YAW_STEP_RAD)
+    if not jumps.size:
+        return math.nan, math.nan
+    k = int(jumps[0]) + 1
+    # Unwrapped from the sample before the step; the target the short way round from there.
+    y = np.unwrap(yaw[k - 1 :])
+    target = y[0] + float(np.angle(np.exp(1j * (ref_yaw[k] - yaw[k - 1]))))
+    sign = 1.0 if target >= y[0] else -1.0
+    # Only while the reference holds the target (a later step is another manoeuvre).
+    held = np.abs(np.angle(np.exp(1j * (ref_yaw[k - 1 :] - ref_yaw[k])))) < 1e-3
+    held[0] = True
+    end = int(np.argmin(held)) if not held.all() else held.size
+    y, tt = y[:end], t[k - 1 : k - 1 + end]
+    overshoot = max(0.0, float(np.max(sign * (y - target))))
+    out = np.flatnonzero(np.abs(y - target) > YAW_BAND_RAD)
+    settle = float(tt[out[-1] + 1] - t[k]) if out.size and out[-1] + 1 < tt.size else math.nan
+    return overshoot, settle if out.size else 0.0
+
+
 def _std(x: np.ndarray) -> float:
     x = x[np.isfinite(x)]
     return float(np.std(x)) if x.size else math.nan
@@ -83,7 +113,8 @@ def flight_metrics(csv_path: str | Path) -> dict[str, Any]:
     ``rmse_e_m``, ``rmse_d_m``, ``rmse_m`` (norm of the three), ``omega_{x,y,z}_rms_rad_s``
     (about the mean), ``roll_std_rad``, ``pitch_std_rad``, ``max_tilt_rad``,
     ``omega_{x,y}_peak_hz``, ``omega_{x,y}_frac_above_2hz`` (above `SPLIT_HZ`),
-    ``yaw_err_rms_rad``. No MISSION row: ``samples`` 0 and the rest NaN.
+    ``yaw_err_rms_rad``, ``yaw_overshoot_rad`` and ``yaw_settle_s`` (`yaw_step_metrics`:
+    NaN without a yaw step). No MISSION row: ``samples`` 0 and the rest NaN.
     """
     cols = read_log(csv_path)
     m = cols["phase"] == MISSION_PHASE
@@ -112,6 +143,9 @@ def flight_metrics(csv_path: str | Path) -> dict[str, Any]:
         out[f"omega_{ax}_frac_above_2hz"] = frac
     dyaw = np.angle(np.exp(1j * (cols["yaw_rad"][m] - cols["ref_yaw_rad"][m])))
     out["yaw_err_rms_rad"] = _rmse(dyaw)
+    out["yaw_overshoot_rad"], out["yaw_settle_s"] = yaw_step_metrics(
+        t, cols["yaw_rad"][m], cols["ref_yaw_rad"][m]
+    )
     return out
 
 
@@ -120,5 +154,5 @@ _KEYS = (
     "omega_x_rms_rad_s", "omega_y_rms_rad_s", "omega_z_rms_rad_s",
     "roll_std_rad", "pitch_std_rad", "max_tilt_rad",
     "omega_x_peak_hz", "omega_x_frac_above_2hz", "omega_y_peak_hz", "omega_y_frac_above_2hz",
-    "yaw_err_rms_rad",
+    "yaw_err_rms_rad", "yaw_overshoot_rad", "yaw_settle_s",
 )  # fmt: skip

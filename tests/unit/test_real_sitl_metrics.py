@@ -107,3 +107,20 @@ def test_a_log_without_mission_rows_gives_zero_samples_and_nans(tmp_path):
     m = rsm.flight_metrics(_write_log(tmp_path / "none.csv", _rows(100, 50.0, phase=5)))
     assert m["samples"] == 0
     assert math.isnan(m["rmse_m"]) and math.isnan(m["omega_x_peak_hz"])
+
+
+def test_yaw_step_overshoot_and_settling() -> None:
+    """A 170 deg step at t = 1 s across the +-pi seam: the yaw goes 10 deg past the target
+    at t = 3 s and is back within 5 deg of it from t = 4 s."""
+    t = np.arange(0.0, 6.0, 0.01)
+    start, target = math.radians(100.0), math.radians(270.0)
+    ref = np.where(t < 1.0, start, target)
+    # Rises to 10 deg past, then decays linearly back to the target by t = 5.
+    past = np.interp(t, [1.0, 2.0, 3.0, 5.0], [-170.0, 0.0, 10.0, 0.0])
+    yaw = np.where(t < 1.0, start, target + np.radians(past))
+    wrap = lambda a: np.angle(np.exp(1j * a))  # noqa: E731 -- logs hold yaw in [-pi, pi)
+    over, settle = rsm.yaw_step_metrics(t, wrap(yaw), wrap(ref))
+    assert math.degrees(over) == pytest.approx(10.0, abs=0.1)
+    assert settle == pytest.approx(3.0, abs=0.02)
+    over, settle = rsm.yaw_step_metrics(t, wrap(yaw), np.full_like(t, start))
+    assert math.isnan(over) and math.isnan(settle)
