@@ -123,6 +123,12 @@ class AngleLoopConfig:
         "vehicle's torque authority at hover over its inertia (0: none)",
     )
     max_iter: int = param(60, lo=1, hi=10000)
+    law_slew_clip: bool = param(
+        False,
+        doc="law modes (hinf, lqr): also clip the setpoint's change per tick at "
+        "accel_max_rad_s2 (derived from the airframe as for the planned form when unset): "
+        "the planned form's slew limit as a clip, for a like-for-like ablation",
+    )
     error_form: str = param(
         "tilt_first",
         choices=("rotvec", "tilt_first"),
@@ -422,6 +428,14 @@ class AngleLoop:
         self._rate_max_l = self.rate_max.tolist()
         self._neg_rate_max_l = (-self.rate_max).tolist()
         dt = 1.0 / cfg.rate_hz
+        self._slew_l: list[float] | None = None
+        if cfg.law_slew_clip and not MODES[mode].mpc:
+            if cfg.accel_max_rad_s2 is None:
+                raise ConfigError(
+                    "law_slew_clip: set accel_max_rad_s2 (or build it through "
+                    "control.factory, which derives it from the airframe)"
+                )
+            self._slew_l = [a * dt for a in cfg.accel_max_rad_s2]
         # Rate observer: the design's own rate-loop model (lag after the delay) predicts the
         # body rate from the setpoints sent; the measurement corrects it at rate_observer_hz.
         self._obs_a = np.exp(-dt / np.asarray(cfg.rate_tau_s, float))
@@ -472,6 +486,9 @@ class AngleLoop:
         # counts as "shaped" (nan != nan), as it did with np.clip and np.any(u != raw).
         lo, hi = self._neg_rate_max_l, self._rate_max_l
         u = [min(max(raw[i], lo[i]), hi[i]) for i in range(3)]
+        if self._slew_l is not None:
+            prev = self._u_prev.tolist()
+            u = [min(max(u[i], prev[i] - d), prev[i] + d) for i, d in enumerate(self._slew_l)]
         self.constraint_active = any(a != b for a, b in zip(u, raw, strict=True))
         return np.array(u)
 

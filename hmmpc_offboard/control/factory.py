@@ -133,10 +133,13 @@ def _angle_loop(b: _Build) -> tuple[AngleLoop, RateMPC | None]:
         angle_cfg = replace(angle_cfg, rate_max_rad_s=tuple(b.rate_max_rad_s))
     # The acceleration bound: the caller's fraction, else, for the planned form (which is
     # built around it) without a bound of its own, the config's: limits from the airframe.
+    # A law with `law_slew_clip` gets the same bound, as a clip (the like-for-like).
     frac = b.accel_limit_frac
-    if frac == 0.0 and angle_cfg.accel_max_rad_s2 is None and angle_cfg.mpc_form == "planned":
+    planned = MODES[name].mpc and angle_cfg.mpc_form == "planned"
+    clipped = not MODES[name].mpc and angle_cfg.law_slew_clip
+    if frac == 0.0 and angle_cfg.accel_max_rad_s2 is None and (planned or clipped):
         frac = angle_cfg.accel_limit_frac
-    if frac > 0.0 and MODES[name].mpc:
+    if frac > 0.0 and (MODES[name].mpc or clipped):
         alpha = frac * model.torque_max_nm / model.inertia_kg_m2
         # Hover needs no angular acceleration, so any positive authority keeps the
         # equilibrium feasible; a vehicle without authority on an axis cannot fly.

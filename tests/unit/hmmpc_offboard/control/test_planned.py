@@ -147,3 +147,26 @@ def test_the_factory_bounds_it_from_the_airframe(paper_params):
     assert ctrl.attitude.cfg.accel_max_rad_s2 == pytest.approx(tuple(want))
     none = dataclasses.replace(ctrl.attitude.cfg, accel_limit_frac=0.0, accel_max_rad_s2=None)
     assert AngleLoop(none, mode="hmmpc").mpc.planned_axes == [False, False, False]
+
+
+def test_the_law_with_the_slew_clip_keeps_the_same_bound_and_brakes_later(paper_params):
+    """The like-for-like: hinf with `law_slew_clip` slews its setpoint at the plan's bound
+    every tick, and so overshoots the yaw step more than the unclipped law, which overshoots
+    more than the plan."""
+    clipped = AngleLoop(AngleLoopConfig(accel_max_rad_s2=ACCEL, law_slew_clip=True), "hinf")
+    law = AngleLoop(AngleLoopConfig(accel_max_rad_s2=ACCEL), mode="hinf")
+    sp = AttitudeSetpoint(q_ned_frd=quat_from_euler(0.0, 0.0, np.pi - 1e-3), thrust_n=20.0)
+    u = [clipped.update(_state(), sp, 0.0).omega_frd for _ in range(5)]
+    steps = np.abs(np.diff(np.array([np.zeros(3), *u]), axis=0))
+    assert np.all(steps <= np.array(ACCEL) * DT + 1e-12)
+    assert steps[0, 2] == pytest.approx(ACCEL[2] * DT)  # the law asks for more: clipped
+    clipped.reset()
+    assert _yaw_step(clipped, 5.8).max() > _yaw_step(law, 5.8).max() > 195.0
+    with pytest.raises(ConfigError, match="law_slew_clip"):
+        AngleLoop(AngleLoopConfig(law_slew_clip=True), mode="hinf")
+    # The factory gives the law the planned form's bound from the airframe.
+    model = NominalModel.from_params(paper_params)
+    spec = ControllerSpec("hinf", angle=AngleLoopConfig(law_slew_clip=True))
+    want = 0.9 * model.torque_max_nm / model.inertia_kg_m2
+    cfg = build_controller(spec, model).attitude.cfg
+    assert cfg.accel_max_rad_s2 == pytest.approx(tuple(want))
