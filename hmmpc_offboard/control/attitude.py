@@ -125,9 +125,10 @@ class AngleLoopConfig:
     max_iter: int = param(60, lo=1, hi=10000)
     law_slew_clip: bool = param(
         False,
-        doc="law modes (hinf, lqr): also clip the setpoint's change per tick at "
-        "accel_max_rad_s2 (derived from the airframe as for the planned form when unset): "
-        "the planned form's slew limit as a clip, for a like-for-like ablation",
+        doc="the law (hinf, lqr, and the planned form's unplanned axes) also clips the "
+        "setpoint's change per tick at accel_max_rad_s2 (derived from the airframe as for "
+        "the planned form when unset): the planned form's slew limit as a clip, for a "
+        "like-for-like ablation",
     )
     error_form: str = param(
         "tilt_first",
@@ -392,6 +393,7 @@ def _planned_mpc(
         accel_max=accel,
         delay=n_delay,
         plan_ratio=cfg.plan_ratio,
+        slew_clip=cfg.law_slew_clip,
         free_accel=min(round(cfg.plan_free_s * cfg.rate_hz), horizon - n_delay - 2),
         limit=cfg.plan_limit,
     )

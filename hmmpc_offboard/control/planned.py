@@ -267,8 +267,14 @@ class PlannedMPC:
         plan_ratio: float = 2.0,
         free_accel: int = 0,
         limit: str = "accel",
+        slew_clip: bool = False,
     ) -> None:
         self.axes: list[AxisPlanMPC] = []
+        # The unplanned axes' law clips its slew at the bound too (`law_slew_clip`): then
+        # this differs from the clipped law of the law modes only on the planned axes.
+        self._slew: list[float] | None = (
+            None if not slew_clip or accel_max is None else [float(a) * dt_s for a in accel_max]
+        )
         self._ix: list[np.ndarray] = []
         self.planned_axes: list[bool] = []
         for i in range(3):
@@ -319,6 +325,9 @@ class PlannedMPC:
             if not self.planned_axes[i]:
                 ui, _ = ax.law_input(e0[ix], float(u_ref[i]))
                 u[i] = min(max(ui, -ax.u_max), ax.u_max)
+                if self._slew is not None and u_prev is not None:
+                    d, up = self._slew[i], float(u_prev[i])
+                    u[i] = min(max(u[i], up - d), up + d)
                 planned |= u[i] != ui
                 continue
             up = 0.0 if u_prev is None else float(u_prev[i])

@@ -164,6 +164,14 @@ def test_the_law_with_the_slew_clip_keeps_the_same_bound_and_brakes_later(paper_
     assert _yaw_step(clipped, 5.8).max() > _yaw_step(law, 5.8).max() > 195.0
     with pytest.raises(ConfigError, match="law_slew_clip"):
         AngleLoop(AngleLoopConfig(law_slew_clip=True), mode="hinf")
+    # Where no axis plans, the planned form with the clip is that clipped law, exactly.
+    fast = (105.0, 105.0, 60.0)
+    cfg = AngleLoopConfig(accel_max_rad_s2=fast, law_slew_clip=True, mpc_form="planned")
+    plan = AngleLoop(cfg, mode="hmmpc")
+    assert plan.mpc.planned_axes == [False, False, False]
+    np.testing.assert_array_equal(
+        _yaw_step(plan, 5.8, steps=300), _yaw_step(AngleLoop(cfg, mode="hinf"), 5.8, steps=300)
+    )
     # The factory gives the law the planned form's bound from the airframe.
     model = NominalModel.from_params(paper_params)
     spec = ControllerSpec("hinf", angle=AngleLoopConfig(law_slew_clip=True))
