@@ -24,6 +24,7 @@ __all__ = [
     "Trajectory",
     "preview_of",
     "ramp_phase",
+    "ramp_phase_array",
     "sample_preview",
     "shifted_preview",
     "with_preview",
@@ -115,4 +116,21 @@ def ramp_phase(t: float, w: float, tr: float) -> tuple[float, float, float, floa
     d1 = w * u3 * (10.0 - 15.0 * u + 6.0 * u2)
     d2 = w / tr * u2 * (30.0 - 60.0 * u + 30.0 * u2)
     d3 = w / (tr * tr) * u * (60.0 - 180.0 * u + 120.0 * u2)
+    return phi, d1, d2, d3
+
+
+def ramp_phase_array(t: np.ndarray, w: float, tr: float) -> tuple[np.ndarray, ...]:
+    """`ramp_phase` on an array of times."""
+    tc = np.maximum(t, 0.0)
+    if tr <= 0.0:
+        z = np.zeros_like(tc)
+        return w * tc, np.where(t >= 0.0, w, 0.0), z, z
+    u = np.minimum(tc / tr, 1.0)
+    u2 = u * u
+    u3 = u2 * u
+    ramp = tc < tr
+    phi = np.where(ramp, w * tr * u2 * u2 * (2.5 - 3.0 * u + u2), w * (tc - 0.5 * tr))
+    d1 = np.where(ramp, w * u3 * (10.0 - 15.0 * u + 6.0 * u2), w)
+    d2 = np.where(ramp, w / tr * u2 * (30.0 - 60.0 * u + 30.0 * u2), 0.0)
+    d3 = np.where(ramp, w / (tr * tr) * u * (60.0 - 180.0 * u + 120.0 * u2), 0.0)
     return phi, d1, d2, d3

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hmmpc_offboard.trajectory.base import check_grid, make_preview, ramp_phase
+from hmmpc_offboard.trajectory.base import check_grid, make_preview, ramp_phase, ramp_phase_array
 from hmmpc_offboard.types import Reference, ReferencePreview, slot_constructor
 
 __all__ = [
@@ -179,6 +179,25 @@ class Helix:
         yaw_rate = w * d1 if self.yaw_from_velocity else 0.0
         return _make_reference(t, pos, vel, acc, heading, yaw_rate, jerk, None)
 
+    def _preview_ramped(self, t0: float, dt: float, n: int) -> ReferencePreview:
+        """`_at_ramped` on the grid, vectorised (the position MPC asks every tick)."""
+        w, r, climb, m_rw, rw, m_rww = self._consts  # type: ignore[attr-defined]
+        end = self.total_s
+        t = np.clip(t0 + dt * np.arange(n), 0.0, end)
+        first = t <= 0.5 * end
+        tau_in, d1_in, d2_in, _ = ramp_phase_array(t, 1.0, self.ramp_s)
+        tau_out, d1_out, d2_out, _ = ramp_phase_array(end - t, 1.0, self.ramp_s)
+        tau = np.where(first, tau_in, self.duration_s - tau_out)
+        d1 = np.where(first, d1_in, d1_out)
+        d2 = np.where(first, d2_in, -d2_out)
+        c, s = np.cos(w * tau), np.sin(w * tau)
+        v = np.column_stack([m_rw * s, rw * c, np.full(n, -climb)])
+        a = np.column_stack([m_rww * c, m_rww * s, np.zeros(n)])
+        pos = np.column_stack([r * c, r * s, -(self.alt_start_m + climb * tau)])
+        acc = a * (d1 * d1)[:, None] + v * d2[:, None]
+        yaw = np.arctan2(v[:, 1], v[:, 0]) if self.yaw_from_velocity else np.zeros(n)
+        return make_preview(float(t0), float(dt), pos, v * d1[:, None], acc, yaw)
+
     def at(self, t: float) -> Reference:
         if self.ramp_s > 0.0:
             return self._at_ramped(t)
@@ -217,15 +236,7 @@ class Helix:
         from `math`'s in the last bit)."""
         check_grid(dt, n)
         if self.ramp_s > 0.0:
-            refs = [self._at_ramped(t0 + dt * k) for k in range(n)]
-            return make_preview(
-                float(t0),
-                float(dt),
-                np.array([x.pos_ned for x in refs]),
-                np.array([x.vel_ned for x in refs]),
-                np.array([x.acc_ned for x in refs]),
-                np.array([x.yaw_rad for x in refs]),
-            )
+            return self._preview_ramped(t0, dt, n)
         w, r, climb, m_rw, rw, m_rww = self._consts  # type: ignore[attr-defined]
         dur = self.duration_s
         t = t0 + dt * np.arange(n)

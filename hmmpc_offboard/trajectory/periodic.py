@@ -23,29 +23,18 @@ from typing import Any
 
 import numpy as np
 
-from hmmpc_offboard.trajectory.base import check_grid, make_preview, make_reference, ramp_phase
+from hmmpc_offboard.trajectory.base import (
+    check_grid,
+    make_preview,
+    make_reference,
+    ramp_phase,
+    ramp_phase_array,
+)
 from hmmpc_offboard.types import Reference, ReferencePreview
 
 __all__ = ["Circle", "Figure8"]
 
 _MAX_SPEED_M_S = 100.0
-
-
-def _phase_array(t: np.ndarray, w: float, tr: float) -> tuple[np.ndarray, ...]:
-    """`ramp_phase` on an array of times."""
-    tc = np.maximum(t, 0.0)
-    if tr <= 0.0:
-        z = np.zeros_like(tc)
-        return w * tc, np.where(t >= 0.0, w, 0.0), z, z
-    u = np.minimum(tc / tr, 1.0)
-    u2 = u * u
-    u3 = u2 * u
-    ramp = tc < tr
-    phi = np.where(ramp, w * tr * u2 * u2 * (2.5 - 3.0 * u + u2), w * (tc - 0.5 * tr))
-    d1 = np.where(ramp, w * u3 * (10.0 - 15.0 * u + 6.0 * u2), w)
-    d2 = np.where(ramp, w / tr * u2 * (30.0 - 60.0 * u + 30.0 * u2), 0.0)
-    d3 = np.where(ramp, w / (tr * tr) * u * (60.0 - 180.0 * u + 120.0 * u2), 0.0)
-    return phi, d1, d2, d3
 
 
 # A shape: (phi, sin, cos) -> (P, P', P'', P''') each as (n, e) components (d offset 0).
@@ -98,7 +87,7 @@ class _RampedPath:
     def preview(self, t0: float, dt: float, n: int) -> ReferencePreview:
         check_grid(dt, n)
         t = t0 + dt * np.arange(n)
-        phi, d1, d2, d3 = _phase_array(t, self._w, self._tr)
+        phi, d1, d2, d3 = ramp_phase_array(t, self._w, self._tr)
         (pn, pe), v, a, _j, yaw, _ = self._flat(phi, d1, d2, d3, np.sin, np.cos, np.arctan2)
         cn, ce, cd = self._c
         z = np.zeros(n)

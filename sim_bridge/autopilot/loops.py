@@ -92,12 +92,11 @@ class AttitudeControl:
         self.rate_limit = np.deg2rad([220.0, 220.0, 200.0])
 
     def update(self, q: np.ndarray, qd: np.ndarray, yawspeed_ff: float = 0.0) -> np.ndarray:
-        gain = self.gain.copy()
+        rate_sp = px4_attitude_error(q, qd, self.yaw_weight) * self.gain
         if self.yaw_weight > 1e-4:
             # PX4 compensates the weight in the yaw gain (`setProportionalGain`): MC_YAW_P
             # is the small-error yaw gain whatever MC_YAW_WEIGHT is.
-            gain[2] /= min(self.yaw_weight, 1.0)
-        rate_sp = px4_attitude_error(q, qd, self.yaw_weight) * gain
+            rate_sp[2] /= min(self.yaw_weight, 1.0)
         if math.isfinite(yawspeed_ff):
             # Feed-forward about world z, expressed in the body frame.
             rate_sp = rate_sp + _rotmat(q)[2, :] * yawspeed_ff
